@@ -1,0 +1,1 @@
+"""Sequential estimation over RHO volumes: particle filter, grid filter, GTSAM smoother."""

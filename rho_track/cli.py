@@ -1,0 +1,125 @@
+"""``rho-track`` command line (DESIGN.md section 6). Subcommands are thin: parse the
+arguments, call one typed function, print where the result went.
+
+Exit codes: 0 success, 2 bad input (a RhoTrackError: one line on stderr, no traceback),
+1 internal failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from . import __version__
+from .errors import RhoTrackError
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _parse_xy(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'x,y' in metres, got {text!r}") from None
+    return x, y
+
+
+# ---------------------------------------------------------------- commands
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+    from .osm.summary import format_summary
+
+    summary = run_demo(Path(args.out))
+    print(format_summary(summary))
+    print(f"parse + rasterize: {summary['timings_s']['parse_and_rasterize']:.2f} s")
+    print(f"wrote {summary['outputs']['map_png']} and {Path(args.out) / 'summary.json'}")
+    return 0
+
+
+def _cmd_map_info(args: argparse.Namespace) -> int:
+    from .osm import load_map
+    from .osm.summary import format_summary, map_summary
+
+    s = map_summary(load_map(args.map))
+    print(json.dumps(s, indent=2) if args.json else format_summary(s))
+    return 0
+
+
+def _cmd_rasterize(args: argparse.Namespace) -> int:
+    from .osm import load_map
+    from .osm.render import colourize, with_legend, write_png
+
+    m = load_map(args.map)
+    if args.center is None:
+        raster = m.canvas
+        what = f"whole map, {m.grid.width} x {m.grid.height} px"
+    else:
+        t = m.tile(args.center[0], args.center[1], args.half_size)
+        raster = t.raster
+        what = f"tile at ({args.center[0]:.1f}, {args.center[1]:.1f}) m, {t.size} x {t.size} px"
+    rgb = colourize(raster, node_radius=args.node_radius)
+    out = write_png(args.out, rgb if args.no_legend else with_legend(rgb, raster))
+    print(f"wrote {out} ({what}, {m.grid.resolution} m/px)")
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rho-track",
+        description="Localize cameras on OpenStreetMap over image sequences (RHO model, "
+        "particle filter, GTSAM smoother).",
+    )
+    p.add_argument("--version", action="version", version=f"rho-track {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, handler: Handler, help_: str) -> argparse.ArgumentParser:
+        sp = sub.add_parser(name, help=help_, description=help_)
+        sp.set_defaults(handler=handler)
+        return sp
+
+    sp = add("demo", _cmd_demo, "run the main job on the bundled defaults")
+    sp.add_argument("--out", default="rho-demo", help="output folder (default: ./rho-demo)")
+
+    sp = add("map-info", _cmd_map_info, "bounds, origin and class counts of an OSM extract")
+    sp.add_argument("map", help="OSM file (.osm, .osm.pbf, .osm.bz2) or a bundled map name")
+    sp.add_argument("--json", action="store_true", help="print JSON")
+
+    sp = add("rasterize", _cmd_rasterize, "draw an OSM extract (or one tile) as a PNG")
+    sp.add_argument("map", help="OSM file or a bundled map name")
+    sp.add_argument("--out", required=True, help="output .png")
+    sp.add_argument("--center", type=_parse_xy, help="tile centre 'x,y' in the map's ENU metres")
+    sp.add_argument("--half-size", type=float, default=32.0, help="tile half-size in m (32)")
+    sp.add_argument("--node-radius", type=int, default=0, help="draw nodes as discs (px)")
+    sp.add_argument("--no-legend", action="store_true", help="omit the legend panel")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        return int(args.handler(args))
+    except RhoTrackError as e:
+        print(f"rho-track: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rho-track: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

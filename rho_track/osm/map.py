@@ -1,0 +1,123 @@
+"""A rasterized OSM map in a local ENU frame, and fast tile queries around any (x, y).
+
+``load_map(path)`` parses an extract once, rasterizes the whole of it into one canvas
+(0.5 m/px), and serves square tiles by slicing that canvas (zero padding outside it).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import MapError, TileError
+from ..geo import LocalFrame
+from .parse import OsmData, parse_osm
+from .raster import DEFAULT_RESOLUTION_M, RasterGrid, grid_for_bounds, rasterize
+
+DEFAULT_MAP = "helsinki"
+MARGIN_M = 0.0  # the canvas covers exactly the extract's node bounding box
+
+
+def bundled_maps_dir() -> Path:
+    """Folder of the OSM extracts shipped in the package (ODbL, see SOURCES.md there)."""
+    return Path(str(resources.files("rho_track") / "data" / "maps"))
+
+
+def bundled_maps() -> dict[str, Path]:
+    """Bundled extracts by short name (file name up to the first dot)."""
+    d = bundled_maps_dir()
+    return {p.name.split(".")[0]: p for p in sorted(d.iterdir()) if ".osm" in p.name}
+
+
+def resolve_map(path_or_name: str | os.PathLike[str]) -> Path:
+    """A path to an OSM file; a bare bundled name such as ``helsinki`` also works."""
+    p = Path(path_or_name)
+    if p.exists():
+        return p
+    maps = bundled_maps()
+    if str(path_or_name) in maps:
+        return maps[str(path_or_name)]
+    raise MapError(f"{p}: no such file (bundled maps: {', '.join(maps)})")
+
+
+@dataclass(frozen=True)
+class Tile:
+    """A square crop of the canvas. ``grid`` places its pixel (0, 0) in the world."""
+
+    raster: NDArray[np.uint8]  # [3, N, N]
+    grid: RasterGrid
+    center_xy: tuple[float, float]  # the requested centre (world metres)
+
+    @property
+    def size(self) -> int:
+        return self.grid.width
+
+
+@dataclass
+class OsmMap:
+    """An extract rasterized in its ENU frame."""
+
+    path: Path
+    frame: LocalFrame
+    grid: RasterGrid
+    canvas: NDArray[np.uint8]  # [3, H, W]
+    data: OsmData
+
+    def to_xy(self, lonlat: ArrayLike) -> NDArray[np.float64]:
+        """``[..., 2] (lon, lat)`` -> this map's ENU ``[..., 2] (x, y)``."""
+        q = np.asarray(lonlat, np.float64)
+        return self.frame.to_enu_xy(q[..., 1], q[..., 0])
+
+    def tile(self, x: float, y: float, half_size_m: float) -> Tile:
+        """The square tile of side ``2 * half_size_m`` centred on the canvas pixel nearest
+        (x, y); parts outside the map are zero. Raises TileError if (x, y) is off the map."""
+        if not (np.isfinite(x) and np.isfinite(y)):
+            raise TileError(f"{self.path}: tile centre ({x}, {y}) is not finite")
+        if not half_size_m > 0:
+            raise TileError(f"tile half-size must be positive, got {half_size_m}")
+        if not self.grid.contains((x, y)):
+            xmin, ymin, xmax, ymax = self.grid.extent
+            raise TileError(
+                f"{self.path}: tile centre ({x:.1f}, {y:.1f}) m is outside the map "
+                f"(x {xmin:.1f}..{xmax:.1f}, y {ymin:.1f}..{ymax:.1f})"
+            )
+        g = self.grid
+        n = round(2.0 * half_size_m / g.resolution)
+        uc = round((x - g.x0) / g.resolution)
+        vc = round((g.y0 - y) / g.resolution)
+        u0, v0 = uc - n // 2, vc - n // 2
+        out = np.zeros((3, n, n), np.uint8)
+        su0, sv0 = max(u0, 0), max(v0, 0)
+        su1, sv1 = min(u0 + n, g.width), min(v0 + n, g.height)
+        if su1 > su0 and sv1 > sv0:
+            out[:, sv0 - v0 : sv1 - v0, su0 - u0 : su1 - u0] = self.canvas[:, sv0:sv1, su0:su1]
+        tgrid = RasterGrid(g.x0 + u0 * g.resolution, g.y0 - v0 * g.resolution, g.resolution, n, n)
+        return Tile(out, tgrid, (float(x), float(y)))
+
+
+def load_map(
+    path: str | os.PathLike[str],
+    origin: tuple[float, float] | None = None,
+    resolution: float = DEFAULT_RESOLUTION_M,
+) -> OsmMap:
+    """Parse and rasterize an extract. ``origin`` (lat, lon) fixes the ENU frame (a
+    sequence log's origin, say); by default the centre of the extract's bounding box."""
+    p = resolve_map(path)
+    data = parse_osm(p)
+    min_lon, min_lat, max_lon, max_lat = data.lonlat_bounds
+    if origin is None:
+        origin = (0.5 * (min_lat + max_lat), 0.5 * (min_lon + max_lon))
+    frame = LocalFrame(float(origin[0]), float(origin[1]))
+    corners = frame.to_enu_xy(
+        np.array([min_lat, min_lat, max_lat, max_lat]),
+        np.array([min_lon, max_lon, min_lon, max_lon]),
+    )
+    frame.check_extent(corners, f"{p}: map extent")
+    grid = grid_for_bounds(corners.min(0) - MARGIN_M, corners.max(0) + MARGIN_M, resolution)
+    canvas = rasterize(data, frame, grid)
+    return OsmMap(p, frame, grid, canvas, data)

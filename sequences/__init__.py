@@ -1,0 +1,1 @@
+"""Sequence logs (MCAP), importers, and synthetic sequences rendered from OSM."""

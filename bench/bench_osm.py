@@ -1,6 +1,6 @@
 """Benchmark: parse + rasterize of the bundled Helsinki extract, and tile queries/s.
 
-    .venv/bin/python bench/bench_osm.py [--repeats 5]
+    .venv/bin/python -m bench.bench_osm [--repeats 5]
 
 Goal (issue 2): >= 1,000 tiles of 128 x 128 px per second from a rasterized canvas.
 """
@@ -8,15 +8,11 @@ Goal (issue 2): >= 1,000 tiles of 128 x 128 px per second from a rasterized canv
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, median_time  # noqa: E402
-
-from rho_track.osm import load_map  # noqa: E402
+from bench._common import machine, median_time
+from rho_track.osm import load_map
 
 
 def main() -> None:

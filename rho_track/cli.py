@@ -69,6 +69,15 @@ def _cmd_rasterize(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- handlers: sequence logs (issue 3) ----
+
+# ---- handlers: synthetic sequences (issue 4) ----
+
+# ---- handlers: model, training, evaluation (issues 5, 6) ----
+
+# ---- handlers: localize, report (issue 7) ----
+
+
 # ---------------------------------------------------------------- parser
 
 
@@ -101,6 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--half-size", type=float, default=32.0, help="tile half-size in m (32)")
     sp.add_argument("--node-radius", type=int, default=0, help="draw nodes as discs (px)")
     sp.add_argument("--no-legend", action="store_true", help="omit the legend panel")
+
+    # ---- parsers: sequence logs (issue 3) ----
+
+    # ---- parsers: synthetic sequences (issue 4) ----
+
+    # ---- parsers: model, training, evaluation (issues 5, 6) ----
+
+    # ---- parsers: localize, report (issue 7) ----
+
     return p
 
 

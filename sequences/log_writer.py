@@ -1,0 +1,224 @@
+"""Write sequence logs: the Foxglove protobuf family, zstd chunks, ``log_time =
+publish_time =`` the message's own timestamp, and the ``rho_track.sequence`` metadata record
+(written first, so a log cut off mid-way still carries it).
+
+Output is atomic: the log is written to a temporary file beside the final name and renamed
+on a successful close; after an exception nothing exists under the final name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from mcap.writer import CompressionType
+from mcap_protobuf.writer import Writer as ProtobufWriter
+from numpy.typing import ArrayLike
+
+from rho_track.errors import LogError
+from rho_track.io_utils import atomic_open
+
+from .frame import Frame, SequenceMeta
+from .log_schema import (
+    METADATA_NAME,
+    LogTopics,
+    camera_calibration_msg,
+    compressed_image_msg,
+    location_fix_msg,
+    meta_to_record,
+    pose_in_frame_msg,
+    resolve_topics,
+)
+
+ImageFormat = Literal["jpeg", "png"]
+
+
+def encode_image(image: np.ndarray, fmt: ImageFormat = "jpeg", jpeg_quality: int = 90) -> bytes:
+    """RGB ``[H x W x 3]`` uint8 -> JPEG or PNG bytes."""
+    arr = np.asarray(image)
+    if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
+        raise ValueError(f"expected an RGB [H x W x 3] uint8 image, got {arr.dtype} {arr.shape}")
+    bgr = np.ascontiguousarray(arr[:, :, ::-1])
+    if fmt == "jpeg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+    else:
+        ok, buf = cv2.imencode(".png", bgr)
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {arr.shape} image as {fmt}")
+    return buf.tobytes()
+
+
+class LogWriter:
+    """Context manager writing Frames (and any extra Foxglove topics) to an MCAP log.
+
+    ``write(frame)`` writes, all with the frame's timestamp: /camera/calibration (pinhole
+    frames with K), /gps (at the fix's own timestamp, each fix once), /odom ("odom"),
+    /ground_truth/pose ("map") when present, and /camera/image. ``write_message`` adds any
+    other topic (e.g. ``/rho/pose/per_frame``), see also ``write_pose`` and ``write_fix``.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        meta: SequenceMeta,
+        *,
+        topics: LogTopics | Mapping[str, str] | None = None,
+        image_format: ImageFormat = "jpeg",
+        jpeg_quality: int = 90,
+        chunk_size: int = 1 << 20,
+    ) -> None:
+        self.path = Path(path)
+        self.meta = meta
+        self.topics = resolve_topics("foxglove", topics)
+        self.image_format: ImageFormat = image_format
+        self.jpeg_quality = int(jpeg_quality)
+        self.frames_written = 0
+        self._last_t: int | None = None
+        self._last_fix_t: int | None = None
+        self._last_topic_t: dict[str, int] = {}
+        record = meta_to_record(meta)  # validates before anything is created
+        self._stack = contextlib.ExitStack()
+        try:
+            f = self._stack.enter_context(atomic_open(self.path))
+            self._writer = ProtobufWriter(
+                f, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=True
+            )
+            self._writer.add_metadata(METADATA_NAME, record)
+        except BaseException as e:
+            self._stack.__exit__(type(e), e, e.__traceback__)
+            raise
+        self._open = True
+
+    # ------------------------------------------------------------ context manager
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is None:
+            self.close()
+        else:
+            self.abort(exc)
+
+    def close(self) -> Path:
+        """Finish the MCAP (summary, footer) and move it under its final name."""
+        if self._open:
+            self._open = False
+            try:
+                self._writer.finish()
+            except BaseException as e:
+                self._stack.__exit__(type(e), e, e.__traceback__)
+                raise
+            self._stack.close()
+        return self.path
+
+    def abort(self, exc: BaseException | None = None) -> None:
+        """Drop the temporary file; nothing appears under the final name."""
+        if self._open:
+            self._open = False
+            err = exc if exc is not None else LogError(f"{self.path}: writing aborted")
+            with contextlib.suppress(BaseException):
+                self._stack.__exit__(type(err), err, err.__traceback__)
+
+    # ------------------------------------------------------------ messages
+
+    def write_message(self, topic: str, message: Any, timestamp_ns: int) -> None:
+        """Write any Foxglove protobuf message with log_time = publish_time = timestamp_ns.
+
+        Timestamps must not decrease on a topic (LogError), so readers see time order.
+        """
+        if not self._open:
+            raise LogError(f"{self.path}: writer is closed")
+        t = int(timestamp_ns)
+        last = self._last_topic_t.get(topic)
+        if t < 0 or (last is not None and t < last):
+            raise LogError(f"{self.path}: {topic}: timestamp {t} ns goes back in time")
+        self._last_topic_t[topic] = t
+        try:
+            self._writer.write_message(topic, message, log_time=t, publish_time=t)
+        except ValueError as e:  # a topic already registered with another schema
+            raise LogError(f"{self.path}: {e}") from None
+
+    def write_pose(
+        self, topic: str, timestamp_ns: int, pose: ArrayLike, frame_id: str = "map"
+    ) -> None:
+        """A Pose2 ``[3] (x_m, y_m, yaw_deg)`` as foxglove.PoseInFrame."""
+        p = np.asarray(pose, np.float64).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise LogError(f"{self.path}: {topic}: NaN or infinite pose at {timestamp_ns} ns")
+        self.write_message(topic, pose_in_frame_msg(timestamp_ns, p, frame_id), timestamp_ns)
+
+    def write_fix(
+        self,
+        topic: str,
+        timestamp_ns: int,
+        lat: float,
+        lon: float,
+        alt: float = 0.0,
+        covariance_enu: ArrayLike | None = None,
+    ) -> None:
+        """A geodetic position as foxglove.LocationFix (covariance ENU, m^2)."""
+        if not (np.isfinite(lat) and np.isfinite(lon)):
+            raise LogError(f"{self.path}: {topic}: NaN coordinates at {timestamp_ns} ns")
+        msg = location_fix_msg(timestamp_ns, lat, lon, alt, covariance_enu)
+        self.write_message(topic, msg, timestamp_ns)
+
+    def write(
+        self, frame: Frame, *, image_bytes: bytes | None = None, image_format: str | None = None
+    ) -> None:
+        """Write one frame. ``image_bytes`` (already JPEG/PNG, e.g. a Mapillary original or
+        ``frame.extra["image_bytes"]`` of a frame read from a log) is copied as is instead
+        of encoding ``frame.image``."""
+        t = int(frame.timestamp_ns)
+        if self._last_t is not None and t <= self._last_t:
+            raise LogError(
+                f"{self.path}: frame {frame.index}: timestamp {t} ns is not after the previous "
+                f"frame's {self._last_t} ns"
+            )
+        if image_bytes is None:
+            if frame.image is None:
+                raise LogError(f"{self.path}: frame {frame.index} has neither image nor bytes")
+            data = encode_image(frame.image, self.image_format, self.jpeg_quality)
+            fmt: str = self.image_format
+        else:
+            data, fmt = image_bytes, image_format or "jpeg"
+        tp = self.topics
+        cam = frame.camera
+        if cam.model == "pinhole" and cam.K is not None:
+            msg = camera_calibration_msg(t, cam.width, cam.height, cam.K, cam.D)
+            self.write_message(tp.calibration, msg, t)
+        g = frame.gps
+        if g is not None and (self._last_fix_t is None or g.timestamp_ns > self._last_fix_t):
+            self.write_fix(tp.gps, g.timestamp_ns, g.lat, g.lon, g.alt, g.covariance_enu)
+            self._last_fix_t = g.timestamp_ns
+        if frame.odom is not None:
+            self.write_pose(tp.odom, t, frame.odom, "odom")
+        if frame.ground_truth is not None:
+            self.write_pose(tp.ground_truth, t, frame.ground_truth, "map")
+        self.write_message(tp.image, compressed_image_msg(t, data, fmt), t)
+        self._last_t = t
+        self.frames_written += 1
+
+
+def write_log(
+    path: str | os.PathLike[str],
+    meta: SequenceMeta,
+    frames: Iterable[Frame],
+    **writer_options: Any,
+) -> Path:
+    """Write ``frames`` (any iterable, consumed lazily) to ``path``; returns the path."""
+    with LogWriter(path, meta, **writer_options) as w:
+        for frame in frames:
+            w.write(frame)
+    return w.path

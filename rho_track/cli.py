@@ -71,6 +71,37 @@ def _cmd_rasterize(args: argparse.Namespace) -> int:
 
 # ---- handlers: sequence logs (issue 3) ----
 
+
+def _parse_topic(text: str) -> tuple[str, str]:
+    role, sep, topic = text.partition("=")
+    if not sep or not role or not topic:
+        raise argparse.ArgumentTypeError(f"expected ROLE=TOPIC, got {text!r}")
+    return role, topic
+
+
+def _cmd_log_info(args: argparse.Namespace) -> int:
+    from sequences.log_info import format_log_info, log_info
+
+    info = log_info(args.log, topics=dict(args.topic) or None)
+    print(json.dumps(info.to_json(), indent=2) if args.json else format_log_info(info))
+    return 0
+
+
+def _cmd_import_mapillary(args: argparse.Namespace) -> int:
+    from sequences.mapillary import OdomNoise, import_mapillary
+
+    report = import_mapillary(
+        args.dir,
+        args.out,
+        odom_noise=OdomNoise.preset(args.odom_noise, seed=args.seed),
+        gps_sigma_m=args.gps_sigma,
+        camera_height_m=args.camera_height,
+    )
+    for line in report.lines():
+        print(line)
+    return 0
+
+
 # ---- handlers: synthetic sequences (issue 4) ----
 
 # ---- handlers: model, training, evaluation (issues 5, 6) ----
@@ -112,6 +143,30 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-legend", action="store_true", help="omit the legend panel")
 
     # ---- parsers: sequence logs (issue 3) ----
+    sp = add("log-info", _cmd_log_info, "family, topics, frames, duration, extent of a log")
+    sp.add_argument("log", help="MCAP sequence log (Foxglove protobuf or ROS 2)")
+    sp.add_argument("--json", action="store_true", help="print JSON")
+    sp.add_argument(
+        "--topic",
+        type=_parse_topic,
+        action="append",
+        default=[],
+        metavar="ROLE=TOPIC",
+        help="topic of a role (image, calibration, gps, odom, ground_truth); repeatable",
+    )
+
+    sp = add("import-mapillary", _cmd_import_mapillary, "Mapillary images + JSON -> MCAP logs")
+    sp.add_argument("dir", help="folder of images and their Mapillary API v4 metadata (JSON)")
+    sp.add_argument("--out", required=True, help="output .mcap (one sequence) or name stem")
+    sp.add_argument(
+        "--odom-noise",
+        default="none",
+        choices=["none", "low", "high"],
+        help="noise on the odometry simulated from computed poses (default: none)",
+    )
+    sp.add_argument("--seed", type=int, default=0, help="seed of the odometry noise (0)")
+    sp.add_argument("--gps-sigma", type=float, default=5.0, help="assumed GPS sigma, m (5)")
+    sp.add_argument("--camera-height", type=float, default=1.5, help="camera height, m (1.5)")
 
     # ---- parsers: synthetic sequences (issue 4) ----
 

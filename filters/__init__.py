@@ -1,1 +1,46 @@
-"""Sequential estimation over RHO volumes: particle filter, grid filter, GTSAM smoother."""
+"""Sequential estimation over RHO volumes: particle filter, grid filter, GTSAM smoother.
+
+Poses are ``[..., 3] (x_m, y_m, yaw_deg)`` in the log's ENU frame, compass yaw
+(rho_track.geo); odometry increments ``(forward_m, left_m, dyaw_deg)`` come from
+``rho_track.geo.between`` on consecutive odometry poses.
+"""
+
+from .factor_graph import (
+    OnlineSmoother,
+    SmootherConfig,
+    SmoothResult,
+    smooth_batch,
+    smoother_config,
+)
+from .grid import GridFilter, GridFilterConfig
+from .likelihood import LikelihoodConfig, Mode, VolumeLikelihood, gps_log_likelihood
+from .motion import OdometryNoise
+from .particle import (
+    Estimate,
+    ParticleFilter,
+    ParticleFilterConfig,
+    particle_config,
+    suggest_tile,
+    systematic_resample,
+)
+
+__all__ = [
+    "Estimate",
+    "GridFilter",
+    "GridFilterConfig",
+    "LikelihoodConfig",
+    "Mode",
+    "OdometryNoise",
+    "OnlineSmoother",
+    "ParticleFilter",
+    "ParticleFilterConfig",
+    "SmoothResult",
+    "SmootherConfig",
+    "VolumeLikelihood",
+    "gps_log_likelihood",
+    "particle_config",
+    "smooth_batch",
+    "smoother_config",
+    "suggest_tile",
+    "systematic_resample",
+]

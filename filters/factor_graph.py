@@ -1,0 +1,357 @@
+"""GTSAM smoother over a sequence: odometry BetweenFactors + robust volume-mode priors.
+
+Pose ``i`` is the variable ``X(i)`` (gtsam.symbol_shorthand). Only built-in factors:
+
+- ``BetweenFactorPose2(X(i), X(i+1))`` from the odometry increment, covariance from
+  ``filters.motion.increment_covariance`` (the particle filter's noise model);
+- one measurement per frame from its volume's modes (``VolumeLikelihood.modes``):
+  a ``PriorFactorPose2`` at the mode, its covariance rotated into the factor's frame,
+  under a robust kernel (``gtsam.noiseModel.Robust``, Huber or Cauchy);
+- optional robust GPS ``PoseTranslationPrior2D`` factors (world-frame translation);
+- a very weak anchor prior on frame 0 at its initial guess, so a graph without any
+  absolute measurement stays solvable (it moves nothing measurable).
+
+Conventions: our yaw is compass (clockwise from north, degrees); GTSAM's Pose2 theta is
+counter-clockwise from east in radians (``geo.to_gtsam_xyt``). GTSAM's Pose2 tangent is
+(x, y, theta) in the *body* frame, so a world covariance ``S`` over (x_m, y_m, yaw_deg)
+becomes ``J S J^T`` with ``J = blockdiag(R(theta)^T, -pi/180)``.
+
+Measurement factor choice (``measurement``): "mode" puts one robust prior at the volume's
+best mode; "max_mixture" keeps the top-K modes and, Olson & Agarwal's max-mixture, uses for
+each frame the component (mode) with the highest weighted Gaussian likelihood at the
+current estimate, re-selecting and re-optimizing until the selection is stable (each
+inner solve is built-in factors, so it stays fast). Measured with
+``python -m bench.bench_filters`` on synthetic multi-modal volumes (1,000 frames, the
+top mode wrong in 25 % of frames, a distractor 8-30 m away): position RMSE of
+mode+Huber 1.18 m, mode+Cauchy 0.26 m, max-mixture+Huber 0.22 m, max-mixture+Cauchy
+0.22 m (filter initialization 0.74 m). Default: max-mixture with Huber, best accuracy
+with the convex kernel; "mode" + Cauchy is close and a few times cheaper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import X
+from numpy.typing import ArrayLike, NDArray
+
+from rho_track.errors import ConfigError
+from rho_track.geo import from_gtsam_xyt, to_gtsam_xyt, yaw_difference
+
+from ._config import with_overrides
+from .likelihood import Mode
+from .motion import OdometryNoise, increment_covariance, scaled_noise
+
+F64 = NDArray[np.float64]
+GpsFix2 = tuple[ArrayLike, ArrayLike]  # (xy [2] ENU metres, covariance [2 x 2] or [3 x 3])
+
+_DEG = np.pi / 180.0
+_MEASUREMENTS = ("mode", "max_mixture")
+_KERNELS = ("huber", "cauchy", "none")
+
+
+@dataclass(frozen=True)
+class SmootherConfig:
+    measurement: str = "max_mixture"  # "mode" | "max_mixture" (module docstring)
+    robust: str = "huber"  # measurement kernel: "huber" | "cauchy" | "none"
+    robust_k: float = 1.345  # kernel threshold, in standard deviations
+    num_modes: int = 3  # components of the max-mixture
+    max_mixture_iterations: int = 6  # re-selections at most
+    min_sigma_m: float = 0.25  # floor on a mode's position std
+    min_sigma_deg: float = 1.0  # floor on a mode's yaw std
+    gps_inflation: float = 2.0  # GPS std multiplier
+    gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
+    no_odometry_inflation: float = 3.0  # noise multiplier of a constant-velocity link
+    anchor_sigma_m: float = 1e4  # the weak frame-0 anchor
+    max_iterations: int = 100  # Levenberg-Marquardt
+    relative_error_tol: float = 1e-8
+    odometry: OdometryNoise = field(default_factory=OdometryNoise)
+
+    def __post_init__(self) -> None:
+        if self.measurement not in _MEASUREMENTS:
+            raise ConfigError(f"smoother measurement {self.measurement!r} not in {_MEASUREMENTS}")
+        if self.robust not in _KERNELS:
+            raise ConfigError(f"smoother robust kernel {self.robust!r} not in {_KERNELS}")
+
+
+def smoother_config(**overrides: object) -> SmootherConfig:
+    """The default config with ``key=value`` overrides; unknown keys raise ConfigError."""
+    return with_overrides(SmootherConfig(), **overrides)
+
+
+# ---------------------------------------------------------------- conversions
+
+
+def pose_to_gtsam(pose: ArrayLike) -> gtsam.Pose2:
+    return gtsam.Pose2(*to_gtsam_xyt(np.asarray(pose, np.float64)))
+
+
+def world_cov_to_local(pose: ArrayLike, cov: ArrayLike) -> F64:
+    """Covariance over world (x_m, y_m, yaw_deg) at ``pose`` -> GTSAM Pose2 tangent
+    (x, y, theta) in the pose's body frame."""
+    theta = float(to_gtsam_xyt(np.asarray(pose, np.float64))[2])
+    c, s = np.cos(theta), np.sin(theta)
+    j = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, -_DEG]])
+    return np.asarray(j @ np.asarray(cov, np.float64) @ j.T)
+
+
+def local_cov_to_world(pose: ArrayLike, cov: ArrayLike) -> F64:
+    """Inverse of ``world_cov_to_local``."""
+    theta = float(to_gtsam_xyt(np.asarray(pose, np.float64))[2])
+    c, s = np.cos(theta), np.sin(theta)
+    j = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, -1.0 / _DEG]])
+    return np.asarray(j @ np.asarray(cov, np.float64) @ j.T)
+
+
+def increment_to_gtsam(delta: ArrayLike) -> gtsam.Pose2:
+    """``(forward_m, left_m, dyaw_deg)`` -> the relative Pose2 (dyaw is clockwise)."""
+    f, lft, dyaw = (float(v) for v in np.asarray(delta, np.float64))
+    return gtsam.Pose2(f, lft, -dyaw * _DEG)
+
+
+def _kernel(name: str, k: float) -> gtsam.noiseModel.mEstimator.Base | None:
+    if name == "huber":
+        return gtsam.noiseModel.mEstimator.Huber.Create(k)
+    if name == "cauchy":
+        return gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+    return None
+
+
+def _noise(cov: F64, kernel: gtsam.noiseModel.mEstimator.Base | None) -> gtsam.noiseModel.Base:
+    gauss = gtsam.noiseModel.Gaussian.Covariance(np.ascontiguousarray(cov))
+    return gauss if kernel is None else gtsam.noiseModel.Robust.Create(kernel, gauss)
+
+
+def _floored(cov: F64, config: SmootherConfig) -> F64:
+    ev, vec = np.linalg.eigh(0.5 * (cov[:2, :2] + cov[:2, :2].T))
+    out = np.array(cov, np.float64)
+    out[:2, :2] = (vec * np.maximum(ev, config.min_sigma_m**2)) @ vec.T
+    out[2, 2] = max(out[2, 2], config.min_sigma_deg**2)
+    return out
+
+
+# ---------------------------------------------------------------- graph pieces
+
+
+def odometry_factor(i: int, delta: ArrayLike, noise: OdometryNoise) -> gtsam.BetweenFactorPose2:
+    """The BetweenFactor X(i) -> X(i+1) of one increment."""
+    j = np.diag([1.0, 1.0, -_DEG])
+    cov = j @ increment_covariance(delta, noise) @ j.T
+    return gtsam.BetweenFactorPose2(X(i), X(i + 1), increment_to_gtsam(delta), _noise(cov, None))
+
+
+def mode_factor(i: int, mode: Mode, config: SmootherConfig) -> gtsam.PriorFactorPose2:
+    """A robust prior on X(i) at a volume mode."""
+    cov = world_cov_to_local(mode.pose, _floored(mode.covariance, config))
+    kern = _kernel(config.robust, config.robust_k)
+    return gtsam.PriorFactorPose2(X(i), pose_to_gtsam(mode.pose), _noise(cov, kern))
+
+
+def gps_factor(i: int, fix: GpsFix2, config: SmootherConfig) -> gtsam.PoseTranslationPrior2D:
+    """A robust world-frame translation prior on X(i) at a GPS fix."""
+    xy, cov = fix
+    c = np.asarray(cov, np.float64)[:2, :2] * config.gps_inflation**2
+    kern = _kernel("huber", config.gps_robust_k)
+    return gtsam.PoseTranslationPrior2D(
+        X(i), gtsam.Point2(*np.asarray(xy, np.float64)), _noise(c, kern)
+    )
+
+
+def _increments(
+    deltas: Sequence[ArrayLike | None], config: SmootherConfig
+) -> list[tuple[F64, OdometryNoise]]:
+    """Each link's increment and noise; a missing one repeats the last (constant velocity)."""
+    out = []
+    last = np.zeros(3)
+    for d in deltas:
+        if d is None:
+            out.append((last, scaled_noise(config.odometry, config.no_odometry_inflation)))
+        else:
+            last = np.asarray(d, np.float64)
+            out.append((last, config.odometry))
+    return out
+
+
+def build_graph(
+    initial: ArrayLike,
+    deltas: Sequence[ArrayLike | None],
+    modes: Sequence[Sequence[Mode]],
+    gps: Sequence[GpsFix2 | None] | None = None,
+    config: SmootherConfig = SmootherConfig(),
+    selection: Sequence[int] | None = None,
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """The factor graph and initial values of a sequence of N frames: ``initial`` poses
+    ``[N x 3]``, N-1 increments, per frame a list of modes (best first, may be empty) of
+    which ``selection[i]`` (default 0) is used, optional per-frame GPS fixes."""
+    init = np.asarray(initial, np.float64).reshape(-1, 3)
+    n = len(init)
+    if len(deltas) != n - 1 or len(modes) != n:
+        raise ValueError(f"{n} frames need {n - 1} increments and {n} mode lists")
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    xyt = to_gtsam_xyt(init)
+    for i in range(n):
+        values.insert(X(i), gtsam.Pose2(*xyt[i]))
+    s = config.anchor_sigma_m
+    graph.add(
+        gtsam.PriorFactorPose2(
+            X(0), gtsam.Pose2(*xyt[0]), gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, np.pi]))
+        )
+    )
+    for i, (d, noise) in enumerate(_increments(deltas, config)):
+        graph.add(odometry_factor(i, d, noise))
+    for i, ms in enumerate(modes):
+        if ms:
+            j = 0 if selection is None else selection[i]
+            graph.add(mode_factor(i, ms[j], config))
+    if gps is not None:
+        for i, fix in enumerate(gps):
+            if fix is not None and np.all(np.isfinite(np.asarray(fix[0], np.float64))):
+                graph.add(gps_factor(i, fix, config))
+    return graph, values
+
+
+def _poses(values: gtsam.Values) -> F64:
+    return from_gtsam_xyt(gtsam.utilities.extractPose2(values))
+
+
+def select_modes(
+    poses: ArrayLike, modes: Sequence[Sequence[Mode]], config: SmootherConfig
+) -> list[int]:
+    """Max-mixture selection: per frame, the mode maximizing weight * N(pose; mode, cov)."""
+    p = np.asarray(poses, np.float64)
+    out = []
+    for i, ms in enumerate(modes):
+        if not ms:
+            out.append(0)
+            continue
+        scores = []
+        for m in ms[: config.num_modes]:
+            cov = _floored(m.covariance, config)
+            d = np.array([*(p[i, :2] - m.pose[:2]), float(yaw_difference(p[i, 2], m.pose[2]))])
+            m2 = float(d @ np.linalg.solve(cov, d))
+            scores.append(m.log_weight - 0.5 * np.log(np.linalg.det(cov)) - 0.5 * m2)
+        out.append(int(np.argmax(scores)))
+    return out
+
+
+@dataclass(frozen=True)
+class SmoothResult:
+    poses: F64  # [N x 3] (x_m, y_m, yaw_deg)
+    covariances: F64 | None  # [N x 3 x 3] world (x_m, y_m, yaw_deg), when asked for
+    selection: list[int]  # the mode used per frame
+    error: float  # final graph error
+    rounds: int  # LM solves (1 for "mode")
+
+
+def _optimize(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, config: SmootherConfig
+) -> gtsam.Values:
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(config.max_iterations)
+    params.setRelativeErrorTol(config.relative_error_tol)
+    params.setAbsoluteErrorTol(0.0)
+    return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+
+
+def smooth_batch(
+    initial: ArrayLike,
+    deltas: Sequence[ArrayLike | None],
+    modes: Sequence[Sequence[Mode]],
+    gps: Sequence[GpsFix2 | None] | None = None,
+    config: SmootherConfig = SmootherConfig(),
+    covariances: bool = False,
+) -> SmoothResult:
+    """Offline batch Levenberg-Marquardt over the whole sequence, initialized from
+    ``initial`` (the filter's estimates). See ``build_graph`` for the inputs."""
+    sel = [0] * len(modes)
+    graph, values = build_graph(initial, deltas, modes, gps, config, sel)
+    result = _optimize(graph, values, config)
+    rounds = 1
+    if config.measurement == "max_mixture":
+        for _ in range(config.max_mixture_iterations):
+            new = select_modes(_poses(result), modes, config)
+            if new == sel:
+                break
+            sel = new
+            graph, _ = build_graph(initial, deltas, modes, gps, config, sel)
+            result = _optimize(graph, result, config)
+            rounds += 1
+    covs = None
+    if covariances:
+        marg = gtsam.Marginals(graph, result)
+        poses = _poses(result)
+        covs = np.stack(
+            [local_cov_to_world(poses[i], marg.marginalCovariance(X(i))) for i in range(len(poses))]
+        )
+    return SmoothResult(_poses(result), covs, sel, float(graph.error(result)), rounds)
+
+
+class OnlineSmoother:
+    """Incremental smoothing with iSAM2: ``add_frame`` per frame returns the newest pose.
+    The new-factor and new-value containers are cleared after every update. The
+    measurement is the mode that best explains the frame's initial guess (max-mixture
+    selection at insertion time)."""
+
+    def __init__(self, config: SmootherConfig = SmootherConfig()) -> None:
+        self.config = config
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(0.01)
+        self.isam = gtsam.ISAM2(params)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        self._last_delta = np.zeros(3)
+        self.num_frames = 0
+
+    def add_frame(
+        self,
+        initial_pose: ArrayLike,
+        delta: ArrayLike | None,
+        modes: Sequence[Mode] = (),
+        gps: GpsFix2 | None = None,
+    ) -> F64:
+        """Add frame ``num_frames`` with its initial guess ``[3]``, the increment from the
+        previous frame (ignored for the first; None = constant velocity), its volume's
+        modes and optional GPS fix. Returns the frame's current estimate ``[3]``."""
+        c = self.config
+        i = self.num_frames
+        guess = np.asarray(initial_pose, np.float64)
+        if i == 0:
+            s = c.anchor_sigma_m
+            self._graph.add(
+                gtsam.PriorFactorPose2(
+                    X(0),
+                    pose_to_gtsam(guess),
+                    gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, np.pi])),
+                )
+            )
+        else:
+            if delta is None:
+                d, noise = self._last_delta, scaled_noise(c.odometry, c.no_odometry_inflation)
+            else:
+                d, noise = np.asarray(delta, np.float64), c.odometry
+                self._last_delta = d
+            self._graph.add(odometry_factor(i - 1, d, noise))
+        if modes:
+            j = (
+                select_modes(guess[None], [list(modes)], c)[0]
+                if c.measurement == "max_mixture"
+                else 0
+            )
+            self._graph.add(mode_factor(i, modes[j], c))
+        if gps is not None and np.all(np.isfinite(np.asarray(gps[0], np.float64))):
+            self._graph.add(gps_factor(i, gps, c))
+        self._values.insert(X(i), pose_to_gtsam(guess))
+        self.isam.update(self._graph, self._values)
+        self._graph.resize(0)
+        self._values.clear()
+        self.num_frames += 1
+        est = self.isam.calculateEstimatePose2(X(i))
+        return from_gtsam_xyt(np.array([est.x(), est.y(), est.theta()]))
+
+    def estimate(self) -> F64:
+        """All poses ``[N x 3]`` as iSAM2 currently estimates them."""
+        return _poses(self.isam.calculateEstimate())

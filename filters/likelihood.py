@@ -1,0 +1,266 @@
+"""Volume -> likelihood adapter: log p(image | x, y, yaw) at continuous world poses.
+
+A fused RHO volume ``[K, H, W]`` is a log-probability over the tile's cells (the
+contract of docs/ARCHITECTURE.md): entry ``(k, v, u)`` is the camera at tile pixel
+``(u, v)`` (world ``grid.pixel_to_world((u, v))``) with compass yaw ``k * 360 / K``.
+``VolumeLikelihood`` turns it into a measurement model for the filters:
+
+- temperature: ``log_softmax(volume / T)`` (``T = 1`` takes the volume as calibrated);
+- trilinear interpolation between cell centres, circular in yaw (bin K-1 neighbours 0);
+- a robust floor: the likelihood is the mixture ``(1 - eps) p + eps / (K H W)`` of the
+  volume and a uniform outlier component, so it is finite everywhere; outside the tile
+  (beyond the half-pixel border) only the outlier component remains. The floor keeps one
+  confidently wrong volume from annihilating the particles at the true pose.
+
+Values are log-probabilities *per cell*; constants cancel inside one frame.
+``modes()`` gives the volume's top-K modes with covariances fitted around each (for the
+smoother), ``sample()`` draws poses from the volume (filter init and recovery).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rho_track.geo import wrap_yaw
+from rho_track.osm.raster import RasterGrid
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LikelihoodConfig:
+    temperature: float = 1.0  # log-likelihood = log_softmax(volume / temperature)
+    outlier_weight: float = 0.01  # eps of the uniform outlier component (sets the floor)
+    sample_nats: float = 20.0  # cells this far below the peak are never sampled
+
+
+@dataclass(frozen=True)
+class Mode:
+    """A mode of a volume: its pose, covariance and probability mass."""
+
+    pose: F64  # [3] (x_m, y_m, yaw_deg), weighted mean of the window around the peak
+    covariance: F64  # [3 x 3] world frame, order (x_m, y_m, yaw_deg)
+    log_weight: float  # log of the volume's probability mass in that window
+    peak_log_prob: float  # the volume's value at the peak cell
+
+
+def _logsumexp(a: NDArray[np.floating]) -> float:
+    m = float(np.max(a))
+    return m + float(np.log(np.sum(np.exp(a - m, dtype=np.float64))))
+
+
+class VolumeLikelihood:
+    """log p(image | pose) from one frame's volume ``[K, H, W]`` on its tile ``grid``."""
+
+    def __init__(
+        self,
+        volume: ArrayLike,
+        grid: RasterGrid,
+        config: LikelihoodConfig = LikelihoodConfig(),
+    ) -> None:
+        vol = np.asarray(volume, np.float32)
+        if vol.ndim != 3 or vol.shape[1:] != (grid.height, grid.width):
+            raise ValueError(f"volume {vol.shape} does not match the tile grid {grid}")
+        if vol.shape[1] < 2 or vol.shape[2] < 2:
+            raise ValueError(f"volume {vol.shape} is too small to interpolate")
+        if not config.temperature > 0 or not 0 < config.outlier_weight < 1:
+            raise ValueError(f"bad likelihood config {config}")
+        self.grid = grid
+        self.config = config
+        self.num_yaw = vol.shape[0]
+        self.yaw_step_deg = 360.0 / self.num_yaw
+        n_cells = vol.size
+        self.floor = float(np.log(config.outlier_weight / n_cells))
+        self._log_inlier = float(np.log1p(-config.outlier_weight))
+        lo = np.float32(self.floor - 50.0)  # -inf cells become finite, far below the floor
+        vol = np.maximum(vol, lo)  # a copy: the caller's volume is never touched
+        if config.temperature != 1.0:
+            vol = vol / np.float32(config.temperature)
+            vol -= np.float32(_logsumexp(vol))
+        self.peak = float(vol.max())
+        if not np.isfinite(self.peak):
+            raise ValueError("volume contains NaN")
+        self._vol = np.ascontiguousarray(vol)  # [K,H,W] float32
+        self._flat = self._vol.reshape(-1)
+        self._sampler: tuple[NDArray[np.intp], F64, float] | None = None
+
+    @property
+    def volume(self) -> NDArray[np.float32]:
+        """The tempered log-volume ``[K, H, W]`` (read it, do not write it)."""
+        return self._vol
+
+    @property
+    def cell_volume(self) -> float:
+        """Size of one cell in m^2 * deg."""
+        return self.grid.resolution**2 * self.yaw_step_deg
+
+    # ------------------------------------------------------------ evaluation
+
+    def log_likelihood(self, poses: ArrayLike) -> F64:
+        """``[N]`` log-likelihood at world poses ``[N x 3] (x_m, y_m, yaw_deg)``."""
+        p = np.asarray(poses, np.float64).reshape(-1, 3)
+        k_n, h_n, w_n = self._vol.shape
+        uv = self.grid.world_to_pixel(p[:, :2])
+        u, v = uv[:, 0], uv[:, 1]
+        inside = (u >= -0.5) & (u <= w_n - 0.5) & (v >= -0.5) & (v <= h_n - 0.5)
+        u = np.clip(u, 0.0, w_n - 1.0)
+        v = np.clip(v, 0.0, h_n - 1.0)
+        u0 = np.minimum(u.astype(np.intp), w_n - 2)
+        v0 = np.minimum(v.astype(np.intp), h_n - 2)
+        fu, fv = u - u0, v - v0
+        kc = wrap_yaw(p[:, 2]) / self.yaw_step_deg
+        k0f = np.floor(kc)
+        fk = kc - k0f
+        k0 = k0f.astype(np.intp) % k_n
+        k1 = (k0 + 1) % k_n
+        f = self._flat
+        hw = h_n * w_n
+        b0, b1 = k0 * hw + v0 * w_n + u0, k1 * hw + v0 * w_n + u0  # corner (u0, v0)
+        val = np.zeros(len(p))
+        for base, wk in ((b0, 1.0 - fk), (b1, fk)):
+            c00, c01 = f[base], f[base + 1]
+            c10, c11 = f[base + w_n], f[base + w_n + 1]
+            top = c00 + fu * (c01 - c00)
+            bot = c10 + fu * (c11 - c10)
+            val += wk * (top + fv * (bot - top))
+        ll = np.logaddexp(self._log_inlier + val, self.floor)
+        return np.where(inside, ll, self.floor)
+
+    def _cell_index(self, poses: F64) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+        k_n, h_n, w_n = self._vol.shape
+        uv = np.rint(self.grid.world_to_pixel(poses[:, :2])).astype(np.intp)
+        k = np.rint(wrap_yaw(poses[:, 2]) / self.yaw_step_deg).astype(np.intp) % k_n
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < w_n) & (uv[:, 1] >= 0) & (uv[:, 1] < h_n)
+        idx = k * h_n * w_n + np.clip(uv[:, 1], 0, h_n - 1) * w_n + np.clip(uv[:, 0], 0, w_n - 1)
+        return idx, ok
+
+    # ------------------------------------------------------------ sampling
+
+    def _get_sampler(self) -> tuple[NDArray[np.intp], F64, float]:
+        if self._sampler is None:
+            idx = np.flatnonzero(self._flat > self.peak - self.config.sample_nats)
+            w = np.exp(self._flat[idx].astype(np.float64) - self.peak)
+            total = float(w.sum())
+            cdf = np.cumsum(w) / total
+            cdf[-1] = 1.0
+            self._sampler = (idx, cdf, float(np.log(total)) + self.peak)
+        return self._sampler
+
+    def sample(self, n: int, rng: np.random.Generator) -> F64:
+        """``n`` poses ``[n x 3]`` drawn from the volume: a cell by its probability, then
+        uniformly inside the cell (position and yaw bin)."""
+        idx, cdf, _ = self._get_sampler()
+        cells = idx[np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(idx) - 1)]
+        _k_n, h_n, w_n = self._vol.shape
+        k, rem = np.divmod(cells, h_n * w_n)
+        v, u = np.divmod(rem, w_n)
+        jit = rng.uniform(-0.5, 0.5, (n, 3))
+        xy = self.grid.pixel_to_world(np.column_stack([u + jit[:, 0], v + jit[:, 1]]))
+        yaw = wrap_yaw((k + jit[:, 2]) * self.yaw_step_deg)
+        return np.column_stack([xy, yaw])
+
+    def sample_log_density(self, poses: ArrayLike) -> F64:
+        """Log density (per m^2 deg) of ``sample()`` at ``poses`` ``[N x 3]``; -inf where
+        it never samples."""
+        p = np.asarray(poses, np.float64).reshape(-1, 3)
+        idx, ok = self._cell_index(p)
+        _, _, log_total = self._get_sampler()
+        val = self._flat[idx].astype(np.float64)
+        ok &= val > self.peak - self.config.sample_nats
+        dens = val - log_total - np.log(self.cell_volume)
+        return np.where(ok, dens, -np.inf)
+
+    # ------------------------------------------------------------ modes
+
+    def modes(self, k: int = 3, window_m: float = 4.0, window_deg: float = 30.0) -> list[Mode]:
+        """The ``k`` heaviest modes (by probability mass), best first. Candidates (2k) are
+        found greedily: each is the peak of what is left after suppressing the windows
+        (+-window_m, +-window_deg) of the candidates before it, if it is a local maximum of
+        the volume; its pose
+        and covariance are the moments of the volume's probability in its window (minus
+        the window's minimum, so a flat background does not inflate them), plus the
+        quantization variance of a cell."""
+        k_n, h_n, w_n = self._vol.shape
+        res = self.grid.resolution
+        wp = max(1, round(window_m / res))
+        wk = min(max(1, round(window_deg / self.yaw_step_deg)), (k_n - 1) // 2)
+        work = self._vol.copy()
+        out: list[Mode] = []
+        koff = np.arange(-wk, wk + 1)
+        one = np.arange(-1, 2)
+        for _ in range(50 * k):
+            if len(out) == 2 * k:
+                break
+            flat = int(np.argmax(work))
+            peak = float(work.reshape(-1)[flat])
+            if peak <= self.peak - self.config.sample_nats:
+                break
+            kk, vv, uu = (int(i) for i in np.unravel_index(flat, work.shape))
+            ks = (kk + koff) % k_n
+            vs = np.arange(max(vv - wp, 0), min(vv + wp + 1, h_n))
+            us = np.arange(max(uu - wp, 0), min(uu + wp + 1, w_n))
+            near = self._vol[
+                np.ix_(
+                    (kk + one) % k_n, np.clip(vv + one, 0, h_n - 1), np.clip(uu + one, 0, w_n - 1)
+                )
+            ]
+            if peak < float(near.max()):  # the slope of a suppressed mode, not a mode
+                work[np.ix_(ks, vs, us)] = -np.inf
+                continue
+            sub = self._vol[np.ix_(ks, vs, us)].astype(np.float64)  # [k,v,u]
+            prob = np.exp(sub - peak)
+            above = np.maximum(prob - prob.min(), 0.0)
+            prob = above if above.sum() > 0 else prob  # a flat window keeps its moments
+            prob /= prob.sum()
+            pk, pv, pu = prob.sum((1, 2)), prob.sum((0, 2)), prob.sum((0, 1))
+            xs = self.grid.x0 + us * res
+            ys = self.grid.y0 - vs * res
+            ds = koff * self.yaw_step_deg
+            mean = np.array([pu @ xs, pv @ ys, pk @ ds])
+            cx, cy, cd = xs - mean[0], ys - mean[1], ds - mean[2]
+            cov = np.empty((3, 3))
+            cov[0, 0] = pu @ cx**2
+            cov[1, 1] = pv @ cy**2
+            cov[2, 2] = pk @ cd**2
+            cov[0, 1] = cov[1, 0] = float(np.einsum("kvu,v,u->", prob, cy, cx))
+            cov[0, 2] = cov[2, 0] = float(np.einsum("kvu,k,u->", prob, cd, cx))
+            cov[1, 2] = cov[2, 1] = float(np.einsum("kvu,k,v->", prob, cd, cy))
+            cov += np.diag([res**2 / 12, res**2 / 12, self.yaw_step_deg**2 / 12])
+            pose = np.array([mean[0], mean[1], float(wrap_yaw(kk * self.yaw_step_deg + mean[2]))])
+            out.append(Mode(pose, cov, _logsumexp(sub), peak))
+            work[np.ix_(ks, vs, us)] = -np.inf
+        out.sort(key=lambda m: -m.log_weight)
+        return out[:k]
+
+
+def cell_poses(grid: RasterGrid, num_yaw: int) -> F64:
+    """World poses ``[K, H, W, 3]`` of every cell of a volume on ``grid`` (the contract)."""
+    v, u = np.mgrid[0 : grid.height, 0 : grid.width]
+    xy = grid.pixel_to_world(np.stack([u, v], -1))  # [H,W,2]
+    out = np.empty((num_yaw, grid.height, grid.width, 3))
+    out[..., :2] = xy[None]
+    out[..., 2] = (np.arange(num_yaw) * 360.0 / num_yaw)[:, None, None]
+    return out
+
+
+def gps_log_likelihood(
+    xy: ArrayLike,
+    fix_xy: ArrayLike,
+    fix_cov: ArrayLike,
+    inflation: float = 2.0,
+    outlier_prob: float = 0.05,
+    outlier_radius_m: float = 200.0,
+) -> F64:
+    """A weak, robust GPS likelihood ``[N]`` at positions ``[N x 2]``: the mixture
+    ``(1 - p_out) N(xy; fix, inflation^2 * cov) + p_out / (pi r^2)``, so a fix that jumps
+    100 m costs the true position a bounded log-likelihood instead of excluding it."""
+    d = np.asarray(xy, np.float64).reshape(-1, 2) - np.asarray(fix_xy, np.float64)
+    cov = np.asarray(fix_cov, np.float64)[:2, :2] * inflation**2
+    info = np.linalg.inv(cov)
+    m2 = np.einsum("ni,ij,nj->n", d, info, d)
+    log_gauss = -0.5 * m2 - np.log(2 * np.pi) - 0.5 * np.log(np.linalg.det(cov))
+    log_out = np.log(outlier_prob / (np.pi * outlier_radius_m**2))
+    return np.logaddexp(np.log1p(-outlier_prob) + log_gauss, log_out)

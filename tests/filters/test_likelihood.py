@@ -1,0 +1,123 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from filters import LikelihoodConfig, VolumeLikelihood, gps_log_likelihood
+from filters.likelihood import cell_poses
+from tests.filters import synth
+
+
+def _random_volume(rng: np.random.Generator, k: int = 16, n: int = 20):
+    grid = synth.tile_grid((3.0, -7.0), n * synth.RES / 2)
+    raw = rng.normal(0, 3, (k, n, n))
+    vol = raw - np.log(np.exp(raw).sum())
+    return grid, vol.astype(np.float32)
+
+
+def test_interpolation_equals_the_volume_at_cell_poses() -> None:
+    rng = np.random.default_rng(0)
+    grid, vol = _random_volume(rng)
+    eps = 1e-3
+    lik = VolumeLikelihood(vol, grid, LikelihoodConfig(outlier_weight=eps))
+    poses = cell_poses(grid, vol.shape[0])
+    got = lik.log_likelihood(poses.reshape(-1, 3)).reshape(vol.shape)
+    want = np.logaddexp(np.log1p(-eps) + vol.astype(np.float64), np.log(eps / vol.size))
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    # the floor only matters far below the peak: high cells are the volume itself
+    high = vol > vol.max() - 3
+    np.testing.assert_allclose(got[high], vol[high], atol=2e-3)
+
+
+def test_interpolation_is_trilinear_and_circular_in_yaw() -> None:
+    rng = np.random.default_rng(1)
+    grid, vol = _random_volume(rng, k=16)
+    lik = VolumeLikelihood(vol, grid, LikelihoodConfig(outlier_weight=1e-12))
+    step = 360.0 / 16
+    xy = grid.pixel_to_world((5.0, 7.0))
+    # between bin 15 (337.5 deg) and bin 0 (0 deg): the average of both, both sides of 360
+    mid = lik.log_likelihood([[xy[0], xy[1], 360.0 - step / 2]])[0]
+    assert mid == pytest.approx(0.5 * (vol[15, 7, 5] + vol[0, 7, 5]), abs=1e-4)
+    for yaw in (10.0, 359.0, 0.0):
+        a = lik.log_likelihood([[xy[0], xy[1], yaw]])[0]
+        b = lik.log_likelihood([[xy[0], xy[1], yaw + 360.0]])[0]
+        c = lik.log_likelihood([[xy[0], xy[1], yaw - 720.0]])[0]
+        assert a == pytest.approx(b, abs=1e-9) and a == pytest.approx(c, abs=1e-9)
+    # halfway between pixel centres in u and v: bilinear average of four cells
+    q = grid.pixel_to_world((5.5, 7.5))
+    got = lik.log_likelihood([[q[0], q[1], 3 * step]])[0]
+    assert got == pytest.approx(float(vol[3, 7:9, 5:7].mean()), abs=1e-4)
+    # linear along the line between two cells
+    for t in (0.25, 0.6):
+        q = grid.pixel_to_world((5.0 + t, 7.0))
+        got = lik.log_likelihood([[q[0], q[1], 0.0]])[0]
+        assert got == pytest.approx((1 - t) * vol[0, 7, 5] + t * vol[0, 7, 6], abs=1e-4)
+
+
+def test_finite_floor_outside_the_tile_and_inputs_untouched() -> None:
+    rng = np.random.default_rng(2)
+    grid, vol = _random_volume(rng)
+    vol[0, 0, 0] = -np.inf
+    before = vol.copy()
+    lik = VolumeLikelihood(vol, grid)
+    far = np.array([[grid.x0 - 50.0, grid.y0, 0.0], [grid.x0 + 1e4, grid.y0 - 1e4, 90.0]])
+    out = lik.log_likelihood(far)
+    assert np.all(out == lik.floor) and np.isfinite(lik.floor)
+    corner = lik.log_likelihood([[grid.x0, grid.y0, 0.0]])
+    assert np.isfinite(corner).all() and corner[0] >= lik.floor
+    np.testing.assert_array_equal(vol, before)
+    # inside the tile nothing falls below the floor
+    inside = lik.log_likelihood(cell_poses(grid, vol.shape[0]).reshape(-1, 3))
+    assert inside.min() >= lik.floor - 1e-9
+
+
+def test_temperature_flattens_and_renormalizes() -> None:
+    rng = np.random.default_rng(3)
+    grid, vol = _random_volume(rng)
+    lik = VolumeLikelihood(vol, grid, LikelihoodConfig(temperature=2.0))
+    t = lik.volume.astype(np.float64)
+    assert np.exp(t).sum() == pytest.approx(1.0, rel=1e-4)
+    np.testing.assert_allclose(t - t.max(), (vol - vol.max()) / 2.0, atol=1e-4)
+
+
+def test_modes_find_the_blobs_with_their_covariances() -> None:
+    grid = synth.tile_grid((0.0, 0.0), 20.0)
+    blobs = [
+        synth.Blob((3.2, -4.1, 350.0), sigma_m=1.2, sigma_deg=6.0, weight=1.0),
+        synth.Blob((-9.0, 8.0, 120.0), sigma_m=0.8, sigma_deg=4.0, weight=0.4),
+    ]
+    vol = synth.blob_volume(grid, 72, blobs, background=1e-4)
+    modes = VolumeLikelihood(vol, grid).modes(k=3, window_m=5.0, window_deg=30.0)
+    assert len(modes) == 3
+    for m, b in zip(modes[:2], blobs, strict=True):
+        assert np.hypot(*(m.pose[:2] - b.pose[:2])) < 0.1
+        assert abs((m.pose[2] - b.pose[2] + 180) % 360 - 180) < 0.5
+        sd = np.sqrt(np.diag(m.covariance))
+        assert sd[0] == pytest.approx(b.sigma_m, rel=0.15)
+        assert sd[1] == pytest.approx(b.sigma_m, rel=0.15)
+        assert sd[2] == pytest.approx(b.sigma_deg, rel=0.15)
+    assert modes[0].log_weight > modes[1].log_weight > modes[2].log_weight
+
+
+def test_samples_follow_the_volume_and_density_matches() -> None:
+    grid = synth.tile_grid((0.0, 0.0), 16.0)
+    vol = synth.blob_volume(grid, 64, [synth.Blob((2.0, 1.0, 45.0), 1.5, 8.0)], 1e-4)
+    lik = VolumeLikelihood(vol, grid)
+    s = lik.sample(20000, np.random.default_rng(4))
+    assert np.mean(s[:, 0]) == pytest.approx(2.0, abs=0.05)
+    assert np.std(s[:, 1]) == pytest.approx(1.5, rel=0.05)
+    dens = lik.sample_log_density(s)
+    assert np.isfinite(dens).all()
+    # density integrates to ~1 over the tile: mean of 1/q under q equals the support volume
+    x0, y0, x1, y1 = grid.extent
+    u = np.random.default_rng(5).uniform([x0, y0, 0], [x1, y1, 360], (200000, 3))
+    integral = np.mean(np.exp(lik.sample_log_density(u))) * (x1 - x0) * (y1 - y0) * 360
+    assert integral == pytest.approx(1.0, rel=0.03)
+
+
+def test_gps_likelihood_is_bounded_for_a_jump() -> None:
+    cov = np.diag([4.0, 4.0])
+    at = gps_log_likelihood([[0.0, 0.0]], [0.0, 0.0], cov)[0]
+    far = gps_log_likelihood([[100.0, 0.0], [1000.0, 0.0]], [0.0, 0.0], cov)
+    assert at > far[0]
+    assert far[0] == pytest.approx(far[1]) and np.isfinite(far).all()

@@ -64,6 +64,7 @@ DATA_ERRORS: tuple[type[BaseException], ...] = (
     MemoryError,
     RuntimeError,  # lz4
     AssertionError,
+    OSError,  # a seek to a damaged offset
 )
 _ENCODING_FAMILY: dict[str, Family] = {"protobuf": "foxglove", "cdr": "ros2"}
 _EXPECTED = {"foxglove": FOXGLOVE_SCHEMAS, "ros2": ROS2_SCHEMAS}

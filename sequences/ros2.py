@@ -142,13 +142,22 @@ class Ros2Decoders:
         key = (role, schema.id)
         fn = self._cache.get(key)
         if fn is None:
-            raw = self._factory.decoder_for("cdr", schema)
+            # The schema text and the cdr bytes come from the file: the vendored rosidl
+            # parser and the dynamic decoder raise many exception types on damaged input
+            # (NameError, TypeError, InvalidSpecification, ...); all of them mean "bad data".
+            try:
+                raw = self._factory.decoder_for("cdr", schema)
+            except Exception as e:
+                raise ValueError(f"cannot parse the ros2msg schema {schema.name!r}: {e}") from e
             if raw is None:
                 raise ValueError(f"schema {schema.name!r} is not a ros2msg schema")
             dec = raw
 
             def fn(data: bytes, _role: str = role) -> ImageMsg | AuxMsg:
-                return _to_neutral(_role, dec(data))
+                try:
+                    return _to_neutral(_role, dec(data))
+                except Exception as e:
+                    raise ValueError(f"cannot decode a {schema.name} message: {e}") from e
 
             self._cache[key] = fn
         return fn

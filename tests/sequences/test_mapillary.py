@@ -1,0 +1,186 @@
+"""Mapillary import from a fixture folder built here from the documented API v4 fields."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from rho_track.cli import main
+from rho_track.errors import LogError
+from rho_track.geo import LocalFrame, between, yaw_error
+from sequences import OdomNoise, import_mapillary, open_log
+from sequences.mapillary import yaw_from_rotation
+
+LAT0, LON0 = 46.4983, 11.3548  # Bolzano
+
+
+def _rvec(heading_deg: float) -> list[float]:
+    """OpenSfM world(ENU) -> camera rotation of a level camera with this compass heading."""
+    h = np.radians(heading_deg)
+    R = np.array([[np.cos(h), -np.sin(h), 0.0], [0.0, 0.0, -1.0], [np.sin(h), np.cos(h), 0.0]])
+    return cv2.Rodrigues(R)[0].ravel().tolist()
+
+
+def _jpeg(path: Path, w: int, h: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    img = np.full((h, w, 3), rng.integers(0, 255, 3), np.uint8)
+    cv2.imwrite(str(path), img)
+
+
+def _record(i: int, seq: str, camera: str, t_ms: int, w: int, h: int) -> dict:
+    lat, lon = LAT0 + 1e-4 * i, LON0 + 2e-4 * i
+    return {
+        "id": f"{seq}{i:03d}",
+        "sequence": seq,
+        "captured_at": t_ms,
+        "geometry": {"type": "Point", "coordinates": [lon + 2e-5, lat - 1e-5]},
+        "computed_geometry": {"type": "Point", "coordinates": [lon, lat]},
+        "compass_angle": 10.0 * i + 3.0,
+        "computed_compass_angle": (350.0 + 10.0 * i) % 360,
+        "computed_rotation": _rvec((350.0 + 10.0 * i) % 360),
+        "altitude": 260.0 + i,
+        "computed_altitude": 258.0 + i,
+        "camera_type": camera,
+        "camera_parameters": [0.8, -0.1, 0.01] if camera == "perspective" else [],
+        "width": w,
+        "height": h,
+    }
+
+
+@pytest.fixture
+def folder(tmp_path: Path) -> Path:
+    d = tmp_path / "mly"
+    d.mkdir()
+    # Sequence "persp": one <id>.json per image, written out of time order.
+    persp = [
+        _record(i, "persp", "perspective", 1_650_000_000_000 + 2000 * i, 64, 48) for i in range(6)
+    ]
+    del persp[2]["computed_geometry"]  # SfM failed for this image
+    for i in [3, 0, 5, 1, 4, 2]:
+        r = persp[i]
+        (d / f"{r['id']}.json").write_text(json.dumps(r))
+        if i != 4:  # image 4's file is missing
+            _jpeg(d / f"{r['id']}.jpg", 64, 48, i)
+    _jpeg(d / "orphan.jpg", 64, 48, 99)  # an image without metadata
+    # Sequence "pano": the API's {"data": [...]} envelope in one file.
+    pano = [
+        _record(i, "pano", "spherical", 1_660_000_000_000 + 1500 * i, 128, 64) for i in range(3)
+    ]
+    del pano[1]["computed_compass_angle"]  # heading from computed_rotation instead
+    pano.append({**_record(3, "pano", "fisheye", 1_660_000_009_000, 128, 64)})
+    pano.append(
+        {
+            **_record(4, "pano", "spherical", 1_660_000_012_000, 128, 64),
+            "geometry": {"type": "Point", "coordinates": [float("nan"), 1.0]},
+        }
+    )
+    for r in pano:
+        _jpeg(d / f"{r['id']}.jpg", 128, 64, 7)
+    (d / "images.json").write_text(json.dumps({"data": pano[::-1]}))
+    return d
+
+
+def test_import_both_layouts(folder: Path, tmp_path: Path) -> None:
+    report = import_mapillary(folder, tmp_path / "out.mcap")
+    outs = {seq: (p, n) for p, seq, n in report.outputs}
+    assert {s: n for s, (_, n) in outs.items()} == {"persp": 5, "pano": 3}
+    assert outs["persp"][0] == tmp_path / "out_persp.mcap"
+    assert report.skipped == {
+        "image file missing": 1,
+        "image file without metadata": 1,
+        "fisheye camera (not supported yet)": 1,
+        "metadata without valid raw geometry (NaN or missing coordinates)": 1,
+    }
+    assert report.notes == {"without computed pose (no ground truth, no odometry)": 1}
+
+    r = open_log(outs["persp"][0])
+    assert r.meta.source == "mapillary" and r.meta.camera_model == "pinhole"
+    assert (r.meta.origin_lat, r.meta.origin_lon) == (LAT0 - 1e-5, LON0 + 2e-5)
+    frames = list(r)
+    ids = [0, 1, 2, 3, 5]
+    assert [f.timestamp_ns for f in frames] == [(1_650_000_000_000 + 2000 * i) * 10**6 for i in ids]
+    enu = LocalFrame(r.meta.origin_lat, r.meta.origin_lon)
+    for f, i in zip(frames, ids, strict=True):
+        assert f.camera.width == 64 and f.camera.K[0, 0] == pytest.approx(0.8 * 64)
+        assert f.camera.D == (-0.1, 0.01, 0.0, 0.0)
+        assert (f.gps.lat, f.gps.lon, f.gps.alt) == (
+            LAT0 + 1e-4 * i - 1e-5,
+            LON0 + 2e-4 * i + 2e-5,
+            260.0 + i,
+        )
+        assert f.extra["image_bytes"] == (folder / f"persp{i:03d}.jpg").read_bytes()
+        if i == 2:
+            assert f.ground_truth is None and f.odom is None
+            continue
+        xy = enu.to_enu_xy(LAT0 + 1e-4 * i, LON0 + 2e-4 * i)
+        np.testing.assert_allclose(
+            f.ground_truth, [xy[0], xy[1], (350.0 + 10 * i) % 360], atol=1e-6
+        )
+    # Noise-free odometry: the same relative motions as ground truth, across the gap too.
+    with_pose = [f for f in frames if f.odom is not None]
+    np.testing.assert_allclose(with_pose[0].odom, [0.0, 0.0, 0.0], atol=1e-9)
+    for a, b in itertools.pairwise(with_pose):
+        np.testing.assert_allclose(
+            between(a.odom, b.odom), between(a.ground_truth, b.ground_truth), atol=1e-6
+        )
+
+    p = open_log(outs["pano"][0])
+    assert p.meta.camera_model == "equirectangular"
+    pf = list(p)
+    assert all(f.camera.model == "equirectangular" and f.camera.K is None for f in pf)
+    assert yaw_error(pf[1].ground_truth[2], 0.0) < 1e-6  # from computed_rotation (350 + 10)
+
+
+def test_odometry_noise_is_seeded_and_documented(folder: Path, tmp_path: Path) -> None:
+    noise = OdomNoise.preset("high", seed=3)
+    a = import_mapillary(folder, tmp_path / "a.mcap", odom_noise=noise).outputs[0][0]
+    b = import_mapillary(folder, tmp_path / "b.mcap", odom_noise=noise).outputs[0][0]
+    fa, fb = list(open_log(a)), list(open_log(b))
+    assert json.loads(open_log(a).meta.extra["odom_noise"]) == {
+        "trans_sigma_m": 0.1,
+        "trans_sigma_frac": 0.05,
+        "yaw_sigma_deg": 1.0,
+        "yaw_sigma_frac": 0.05,
+        "seed": 3,
+    }
+    odo_a = np.array([f.odom for f in fa if f.odom is not None])
+    odo_b = np.array([f.odom for f in fb if f.odom is not None])
+    np.testing.assert_array_equal(odo_a, odo_b)
+    gt = [f.ground_truth for f in fa if f.ground_truth is not None]
+    d_odo = between(odo_a[:-1], odo_a[1:])
+    d_gt = between(np.array(gt[:-1]), np.array(gt[1:]))
+    assert np.abs(d_odo - d_gt).max() > 1e-3  # noise was applied ...
+    assert np.abs(d_odo[:, :2] - d_gt[:, :2]).max() < 5.0  # ... at a plausible scale
+
+
+def test_yaw_from_rotation() -> None:
+    for h in [0.0, 30.0, 135.0, 270.0, 359.0]:
+        assert yaw_error(yaw_from_rotation(_rvec(h)), h) < 1e-9
+
+
+def test_cli_import_and_log_info(folder: Path, tmp_path: Path, capsys) -> None:
+    assert main(["import-mapillary", str(folder), "--out", str(tmp_path / "o.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "wrote" in out and "skipped 1 image(s): image file missing" in out
+    assert main(["log-info", str(tmp_path / "o_pano.mcap"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["frames"] == 3 and info["camera_model"] == "equirectangular"
+    assert info["has_ground_truth"] and info["family"] == "foxglove"
+    lat_lo, lon_lo, lat_hi, lon_hi = info["bbox_latlon"]
+    assert lat_lo == pytest.approx(LAT0 - 1e-5) and lat_hi == pytest.approx(LAT0 + 2e-4 - 1e-5)
+    assert lon_lo == pytest.approx(LON0 + 2e-5) and lon_hi == pytest.approx(LON0 + 4e-4 + 2e-5)
+    assert info["image_size"] == [128, 64]
+
+
+def test_unusable_folder(tmp_path: Path, capsys) -> None:
+    with pytest.raises(LogError, match="no Mapillary image metadata"):
+        import_mapillary(tmp_path, tmp_path / "x.mcap")
+    (tmp_path / "a.json").write_text(json.dumps({"id": "a", "sequence": "s"}))
+    assert main(["import-mapillary", str(tmp_path), "--out", str(tmp_path / "x.mcap")]) == 2
+    assert "no usable images" in capsys.readouterr().err
+    assert not (tmp_path / "x.mcap").exists()

@@ -65,7 +65,7 @@ class SmootherConfig:
     gps_inflation: float = 2.0  # GPS std multiplier
     gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
     no_odometry_inflation: float = 3.0  # noise multiplier of a constant-velocity link
-    anchor_sigma_m: float = 1e4  # the weak frame-0 anchor
+    anchor_sigma: float = 1e4  # the weak frame-0 anchor (m and rad)
     max_iterations: int = 100  # Levenberg-Marquardt
     relative_error_tol: float = 1e-8
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
@@ -195,10 +195,10 @@ def build_graph(
     xyt = to_gtsam_xyt(init)
     for i in range(n):
         values.insert(X(i), gtsam.Pose2(*xyt[i]))
-    s = config.anchor_sigma_m
+    s = config.anchor_sigma
     graph.add(
         gtsam.PriorFactorPose2(
-            X(0), gtsam.Pose2(*xyt[0]), gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, np.pi]))
+            X(0), gtsam.Pose2(*xyt[0]), gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, s]))
         )
     )
     for i, (d, noise) in enumerate(_increments(deltas, config)):
@@ -320,12 +320,12 @@ class OnlineSmoother:
         i = self.num_frames
         guess = np.asarray(initial_pose, np.float64)
         if i == 0:
-            s = c.anchor_sigma_m
+            s = c.anchor_sigma
             self._graph.add(
                 gtsam.PriorFactorPose2(
                     X(0),
                     pose_to_gtsam(guess),
-                    gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, np.pi])),
+                    gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, s])),
                 )
             )
         else:

@@ -28,13 +28,14 @@ from rho_track.geo import wrap_yaw
 from rho_track.osm.raster import RasterGrid
 
 F64 = NDArray[np.float64]
+_BLOCK = 1024  # cells per block of the sampler
 
 
 @dataclass(frozen=True)
 class LikelihoodConfig:
     temperature: float = 1.0  # log-likelihood = log_softmax(volume / temperature)
     outlier_weight: float = 0.01  # eps of the uniform outlier component (sets the floor)
-    sample_nats: float = 20.0  # cells this far below the peak are never sampled
+    mode_nats: float = 10.0  # modes() ignores peaks this far below the highest
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,7 @@ class VolumeLikelihood:
             raise ValueError("volume contains NaN")
         self._vol = np.ascontiguousarray(vol)  # [K,H,W] float32
         self._flat = self._vol.reshape(-1)
-        self._sampler: tuple[NDArray[np.intp], F64, float] | None = None
+        self._sampler: tuple[NDArray[np.float32], F64, float] | None = None
 
     @property
     def volume(self) -> NDArray[np.float32]:
@@ -139,37 +140,49 @@ class VolumeLikelihood:
 
     # ------------------------------------------------------------ sampling
 
-    def _get_sampler(self) -> tuple[NDArray[np.intp], F64, float]:
+    def _get_sampler(self) -> tuple[NDArray[np.float32], F64, float]:
+        """Two-level inverse CDF: blocks of cells by their summed probability, then a
+        cell inside the block (cheaper than one cumulative sum over all cells)."""
         if self._sampler is None:
-            idx = np.flatnonzero(self._flat > self.peak - self.config.sample_nats)
-            w = np.exp(self._flat[idx].astype(np.float64) - self.peak)
-            total = float(w.sum())
-            cdf = np.cumsum(w) / total
+            e = np.exp(self._flat - np.float32(self.peak))  # float32 [K*H*W]
+            pad = (-len(e)) % _BLOCK
+            if pad:
+                e = np.concatenate([e, np.zeros(pad, np.float32)])
+            rows = e.reshape(-1, _BLOCK)
+            cdf = np.cumsum(rows.sum(1, dtype=np.float64))
+            total = float(cdf[-1])
+            cdf /= total
             cdf[-1] = 1.0
-            self._sampler = (idx, cdf, float(np.log(total)) + self.peak)
+            self._sampler = (rows, cdf, float(np.log(total)) + self.peak)
         return self._sampler
 
     def sample(self, n: int, rng: np.random.Generator) -> F64:
         """``n`` poses ``[n x 3]`` drawn from the volume: a cell by its probability, then
         uniformly inside the cell (position and yaw bin)."""
-        idx, cdf, _ = self._get_sampler()
-        cells = idx[np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(idx) - 1)]
+        rows, cdf, _ = self._get_sampler()
+        blocks = np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(cdf) - 1)
+        u = rng.random(n)
+        cells = np.empty(n, np.intp)
+        for s in range(0, n, 1024):  # bounded memory: 1024 x _BLOCK at a time
+            b = blocks[s : s + 1024]
+            c = np.cumsum(rows[b], axis=1, dtype=np.float64)  # [m, _BLOCK]
+            j = np.sum(c <= (u[s : s + 1024] * c[:, -1])[:, None], axis=1)
+            cells[s : s + 1024] = b * _BLOCK + np.minimum(j, _BLOCK - 1)
         _k_n, h_n, w_n = self._vol.shape
         k, rem = np.divmod(cells, h_n * w_n)
-        v, u = np.divmod(rem, w_n)
+        v, u_px = np.divmod(rem, w_n)
         jit = rng.uniform(-0.5, 0.5, (n, 3))
-        xy = self.grid.pixel_to_world(np.column_stack([u + jit[:, 0], v + jit[:, 1]]))
+        xy = self.grid.pixel_to_world(np.column_stack([u_px + jit[:, 0], v + jit[:, 1]]))
         yaw = wrap_yaw((k + jit[:, 2]) * self.yaw_step_deg)
         return np.column_stack([xy, yaw])
 
     def sample_log_density(self, poses: ArrayLike) -> F64:
-        """Log density (per m^2 deg) of ``sample()`` at ``poses`` ``[N x 3]``; -inf where
-        it never samples."""
+        """Log density (per m^2 deg) of ``sample()`` at ``poses`` ``[N x 3]``; -inf
+        outside the tile."""
         p = np.asarray(poses, np.float64).reshape(-1, 3)
         idx, ok = self._cell_index(p)
         _, _, log_total = self._get_sampler()
         val = self._flat[idx].astype(np.float64)
-        ok &= val > self.peak - self.config.sample_nats
         dens = val - log_total - np.log(self.cell_volume)
         return np.where(ok, dens, -np.inf)
 
@@ -196,7 +209,7 @@ class VolumeLikelihood:
                 break
             flat = int(np.argmax(work))
             peak = float(work.reshape(-1)[flat])
-            if peak <= self.peak - self.config.sample_nats:
+            if peak <= self.peak - self.config.mode_nats:
                 break
             kk, vv, uu = (int(i) for i in np.unravel_index(flat, work.shape))
             ks = (kk + koff) % k_n

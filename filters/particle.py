@@ -185,26 +185,25 @@ def dominant_mode(particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0)
     peak of a 10 deg histogram) of the particles there."""
     p = np.asarray(particles, np.float64)
     w = np.exp(normalize_log_weights(log_w))
-    lo = p[:, :2].min(0)
-    cell = np.floor((p[:, :2] - lo) / radius_m).astype(np.intp)
-    ny = int(cell[:, 1].max()) + 1
-    key = cell[:, 0] * ny + cell[:, 1]
-    best = int(np.argmax(np.bincount(key, w)))
-    sel = key == best
-    centre = (w[sel] @ p[sel, :2]) / w[sel].sum()
+    x, y, yaw = (np.ascontiguousarray(p[:, i]) for i in range(3))
+    ix = np.floor((x - x.min()) * (1.0 / radius_m)).astype(np.intp)
+    iy = np.floor((y - y.min()) * (1.0 / radius_m)).astype(np.intp)
+    key = ix * (int(iy.max()) + 1) + iy
+    wm = np.where(key == int(np.argmax(np.bincount(key, w))), w, 0.0)
     for _ in range(3):
-        sel = np.sum((p[:, :2] - centre) ** 2, axis=1) <= radius_m**2
-        centre = (w[sel] @ p[sel, :2]) / w[sel].sum()
-    ps, ws = p[sel], w[sel]
-    hist = np.bincount((wrap_yaw(ps[:, 2]) // 10.0).astype(np.intp) % 36, ws, minlength=36)
+        s = wm.sum()
+        cx, cy = (wm @ x) / s, (wm @ y) / s
+        wm = np.where((x - cx) ** 2 + (y - cy) ** 2 <= radius_m**2, w, 0.0)
+    hist = np.bincount(np.floor(yaw * 0.1).astype(np.intp) % 36, wm, minlength=36)
     smooth = 2 * hist + np.roll(hist, 1) + np.roll(hist, -1)
     peak = (int(np.argmax(smooth)) + 0.5) * 10.0
-    sec = np.abs(yaw_difference(ps[:, 2], peak)) <= 45.0
-    ps, ws = ps[sec], ws[sec]
+    dev = yaw_difference(yaw, peak)
+    ws = np.where(np.abs(dev) <= 45.0, wm, 0.0)
     mass = float(ws.sum())
     wn = ws / mass
-    mean = np.array([wn @ ps[:, 0], wn @ ps[:, 1], _circular_mean(ps[:, 2], wn)])
-    return Estimate(mean, _weighted_cov(ps, wn, mean), mass)
+    mean = np.array([wn @ x, wn @ y, _circular_mean(yaw, wn)])
+    d = np.column_stack([x - mean[0], y - mean[1], dev - float(yaw_difference(mean[2], peak))])
+    return Estimate(mean, (d * wn[:, None]).T @ d, mass)
 
 
 def suggest_tile(

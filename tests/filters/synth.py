@@ -130,3 +130,12 @@ def position_errors(est: F64, truth: F64) -> F64:
 
 def yaw_errors(est: F64, truth: F64) -> F64:
     return np.abs(yaw_difference(est[..., 2], truth[..., 2]))
+
+
+def kidnap(truth: F64, i: int, shift_xy: tuple[float, float], dyaw_deg: float) -> F64:
+    """The same path from frame ``i`` on, moved rigidly: frame ``i`` shifted by
+    ``shift_xy`` and turned by ``dyaw_deg``, the later frames following it."""
+    out = truth.copy()
+    start = truth[i] + np.array([shift_xy[0], shift_xy[1], dyaw_deg])
+    out[i:] = compose(np.broadcast_to(start, truth[i:].shape), between(truth[i], truth[i:]))
+    return out

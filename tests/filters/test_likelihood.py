@@ -88,15 +88,16 @@ def test_modes_find_the_blobs_with_their_covariances() -> None:
     ]
     vol = synth.blob_volume(grid, 72, blobs, background=1e-4)
     modes = VolumeLikelihood(vol, grid).modes(k=3, window_m=5.0, window_deg=30.0)
-    assert len(modes) == 3
-    for m, b in zip(modes[:2], blobs, strict=True):
+    assert len(modes) == 2  # the flat background has no mode within mode_nats of the peak
+    for m, b in zip(modes, blobs, strict=True):
         assert np.hypot(*(m.pose[:2] - b.pose[:2])) < 0.1
         assert abs((m.pose[2] - b.pose[2] + 180) % 360 - 180) < 0.5
         sd = np.sqrt(np.diag(m.covariance))
         assert sd[0] == pytest.approx(b.sigma_m, rel=0.15)
         assert sd[1] == pytest.approx(b.sigma_m, rel=0.15)
         assert sd[2] == pytest.approx(b.sigma_deg, rel=0.15)
-    assert modes[0].log_weight > modes[1].log_weight > modes[2].log_weight
+    assert modes[0].log_weight > modes[1].log_weight
+    assert modes[0].log_weight == pytest.approx(np.log(1 / 1.4), abs=0.02)  # blob mass
 
 
 def test_samples_follow_the_volume_and_density_matches() -> None:

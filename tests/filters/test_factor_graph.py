@@ -1,0 +1,200 @@
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import X
+
+from filters import (
+    Mode,
+    OnlineSmoother,
+    ParticleFilter,
+    VolumeLikelihood,
+    particle_config,
+    smooth_batch,
+    smoother_config,
+    suggest_tile,
+)
+from filters.factor_graph import local_cov_to_world, pose_to_gtsam, world_cov_to_local
+from rho_track.errors import ConfigError
+from tests.filters import synth
+
+MEAS_COV = np.diag([0.3**2, 0.3**2, 2.0**2])
+
+
+def _mode(pose, cov=MEAS_COV, log_weight=0.0) -> Mode:
+    return Mode(np.asarray(pose, np.float64), np.asarray(cov, np.float64), log_weight, 0.0)
+
+
+def _straight(n: int, rng: np.random.Generator):
+    truth = np.column_stack([np.arange(n) * 1.0, np.zeros(n), np.full(n, 90.0)])  # east
+    deltas = synth.drifting_odometry(
+        truth, rng, scale_bias=0.0, yaw_bias_deg=0.0, sd_m=0.02, sd_deg=0.2
+    )
+    return truth, deltas
+
+
+def test_odometry_only_plus_one_prior_is_dead_reckoning() -> None:
+    rng = np.random.default_rng(0)
+    truth = synth.trajectory(60, rng)
+    deltas = synth.drifting_odometry(truth, rng)
+    dr = synth.dead_reckoning(truth[0], deltas)
+    initial = dr + rng.normal(0, [1.0, 1.0, 5.0], dr.shape)  # LM has work to do
+    modes: list[list[Mode]] = [[] for _ in truth]
+    modes[0] = [_mode(truth[0], np.diag([1e-4, 1e-4, 1e-4]))]
+    res = smooth_batch(initial, list(deltas), modes)
+    assert np.max(synth.position_errors(res.poses, dr)) < 1e-5
+    assert np.max(synth.yaw_errors(res.poses, dr)) < 1e-5
+
+
+def test_robust_factor_ignores_one_outlier_on_a_straight_line() -> None:
+    rng = np.random.default_rng(1)
+    truth, deltas = _straight(30, rng)
+    meas = truth + np.column_stack([rng.normal(0, 0.3, (30, 2)), rng.normal(0, 2.0, 30)])
+    meas[15, 1] += 15.0  # one measurement 15 m off to the side
+    modes = [[_mode(m)] for m in meas]
+    initial = synth.dead_reckoning(truth[0], deltas)
+    for kernel in ("huber", "cauchy"):
+        conf = smoother_config(measurement="mode", robust=kernel)
+        res = smooth_batch(initial, list(deltas), modes, config=conf)
+        err = synth.position_errors(res.poses, truth)
+        assert err[15] < 0.3, (kernel, err[15])
+        assert np.max(err) < 0.4
+    plain = smooth_batch(initial, list(deltas), modes, config=smoother_config(robust="none"))
+    assert synth.position_errors(plain.poses, truth)[15] > 0.45  # without it, it is pulled
+
+
+def _multimodal(n: int, rng: np.random.Generator, wrong_fraction: float = 0.3):
+    truth = synth.trajectory(n, rng)
+    deltas = synth.drifting_odometry(truth, rng)
+    modes = []
+    for t in truth:
+        good = _mode(t + np.r_[rng.normal(0, 0.3, 2), rng.normal(0, 2.0)], log_weight=np.log(0.6))
+        ang = rng.uniform(0, 2 * np.pi)
+        r = rng.uniform(8, 30)
+        bad_pose = t + np.r_[r * np.cos(ang), r * np.sin(ang), rng.uniform(-90, 90)]
+        wrong = rng.random() < wrong_fraction
+        bad = _mode(bad_pose, log_weight=np.log(0.8 if wrong else 0.3))
+        modes.append([bad, good] if wrong else [good, bad])
+    return truth, deltas, modes
+
+
+def test_max_mixture_beats_the_single_mode_on_multimodal_volumes() -> None:
+    rng = np.random.default_rng(2)
+    truth, deltas, modes = _multimodal(200, rng)
+    initial = synth.dead_reckoning(truth[0], deltas) + rng.normal(0, [0.5, 0.5, 2.0], truth.shape)
+    initial[0] = truth[0]
+    ate = {}
+    for meas in ("mode", "max_mixture"):
+        res = smooth_batch(initial, list(deltas), modes, config=smoother_config(measurement=meas))
+        ate[meas] = float(np.sqrt(np.mean(synth.position_errors(res.poses, truth) ** 2)))
+        if meas == "max_mixture":
+            good = [1 if ms[0].log_weight > np.log(0.7) else 0 for ms in modes]
+            assert np.mean(np.array(res.selection) == np.array(good)) > 0.97
+    assert ate["max_mixture"] < 0.35
+    assert ate["max_mixture"] < ate["mode"]
+
+
+def test_isam2_matches_batch() -> None:
+    rng = np.random.default_rng(3)
+    truth, deltas, modes = _multimodal(80, rng, wrong_fraction=0.0)
+    initial = synth.dead_reckoning(truth[0], deltas)
+    conf = smoother_config(measurement="mode")
+    batch = smooth_batch(initial, list(deltas), modes, config=conf, covariances=True)
+    online = OnlineSmoother(conf)
+    latest = []
+    for i in range(len(truth)):
+        guess = (
+            initial[i]
+            if i == 0
+            else synth.dead_reckoning(online.estimate()[-1], deltas[i - 1 : i])[-1]
+        )
+        latest.append(online.add_frame(guess, deltas[i - 1] if i else None, modes[i]))
+    final = online.estimate()
+    assert len(final) == len(truth) and online.num_frames == len(truth)
+    assert np.max(synth.position_errors(final, batch.poses)) < 0.02
+    assert np.max(synth.yaw_errors(final, batch.poses)) < 0.1
+    np.testing.assert_allclose(latest[-1], final[-1], atol=1e-9)
+    assert batch.covariances is not None and batch.covariances.shape == (len(truth), 3, 3)
+    sd = np.sqrt(batch.covariances[:, :2, :2].diagonal(axis1=1, axis2=2))
+    assert np.all(sd < 0.3) and np.all(sd > 0.02)  # better than one measurement, not zero
+
+
+def test_covariance_rotation_into_the_gtsam_frame() -> None:
+    cov = np.array([[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 9.0]])
+    rad2 = np.radians(1.0) ** 2
+    # heading east (yaw 90 = theta 0): body x = east
+    np.testing.assert_allclose(
+        world_cov_to_local([0, 0, 90.0], cov), np.diag([4.0, 1.0, 9 * rad2]), atol=1e-12
+    )
+    # heading north (yaw 0 = theta pi/2): body x = north
+    np.testing.assert_allclose(
+        world_cov_to_local([0, 0, 0.0], cov), np.diag([1.0, 4.0, 9 * rad2]), atol=1e-12
+    )
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(3, 3))
+    full = a @ a.T + np.eye(3)
+    pose = [3.0, -2.0, 123.0]
+    np.testing.assert_allclose(
+        local_cov_to_world(pose, world_cov_to_local(pose, full)), full, atol=1e-10
+    )
+    # GTSAM's own marginal of a lone prior, mapped back, is the world covariance
+    g = gtsam.NonlinearFactorGraph()
+    g.add(
+        gtsam.PriorFactorPose2(
+            X(0),
+            pose_to_gtsam(pose),
+            gtsam.noiseModel.Gaussian.Covariance(world_cov_to_local(pose, full)),
+        )
+    )
+    v = gtsam.Values()
+    v.insert(X(0), pose_to_gtsam(pose))
+    marg = gtsam.Marginals(g, v).marginalCovariance(X(0))
+    np.testing.assert_allclose(local_cov_to_world(pose, marg), full, rtol=1e-8)
+    # and the mode's cross-covariance sign survives: a world perturbation along the
+    # covariance's principal axis is cheap in the factor
+    ev, vec = np.linalg.eigh(full)
+    f = g.at(0)
+    for j, scale in ((0, 1.0), (2, 1.0)):
+        d = vec[:, j] * np.sqrt(ev[j]) * scale
+        p2 = np.asarray(pose) + d
+        v2 = gtsam.Values()
+        v2.insert(X(0), pose_to_gtsam(p2))
+        assert f.error(v2) == pytest.approx(0.5, rel=0.02)
+
+
+def test_filter_then_smoother_on_volumes() -> None:
+    """The pipeline on synthetic volumes: filter, top-K modes per frame, batch smoothing
+    initialized from the filter; smoothing does not make it worse, and is better on
+    average."""
+    rng = np.random.default_rng(5)
+    n = 40
+    truth = synth.trajectory(n, rng)
+    deltas = synth.drifting_odometry(truth, rng)
+    gps = truth[:, :2] + rng.normal(0, 5.0, (n, 2))
+    gcov = np.diag([25.0, 25.0])
+    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(6))
+    filtered, modes = [], []
+    for i in range(n):
+        if i == 0:
+            grid = synth.tile_grid(gps[0], 32.0)
+        else:
+            grid = synth.tile_grid(*suggest_tile(pf.predict(deltas[i - 1])))
+        lik = VolumeLikelihood(synth.frame_volume(grid, 64, truth[i], rng, meas_sd_m=0.6), grid)
+        if i == 0:
+            pf.initialize(lik, gps[0], gcov)
+        filtered.append(pf.update(lik, gps[i], gcov).pose)
+        modes.append(lik.modes(3))
+    filtered_arr = np.stack(filtered)
+    res = smooth_batch(filtered_arr, list(deltas), modes, gps=[(g, gcov) for g in gps])
+    e_f = synth.position_errors(filtered_arr, truth)[5:]
+    e_s = synth.position_errors(res.poses, truth)[5:]
+    assert np.mean(e_s) < np.mean(e_f)
+    assert np.max(e_s) < 1.0
+
+
+def test_smoother_config_rejects_bad_values() -> None:
+    with pytest.raises(ConfigError):
+        smoother_config(robust="tukey")
+    with pytest.raises(ConfigError):
+        smoother_config(kernel="huber")

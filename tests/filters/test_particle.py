@@ -1,0 +1,173 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from filters import (
+    Estimate,
+    ParticleFilter,
+    VolumeLikelihood,
+    particle_config,
+    suggest_tile,
+)
+from filters.particle import dominant_mode
+from rho_track.errors import ConfigError
+from tests.filters import synth
+
+K = 64
+GPS_SD = 5.0
+GPS_COV = np.diag([GPS_SD**2, GPS_SD**2])
+
+
+def run_filter(
+    truth: np.ndarray,
+    deltas: np.ndarray,
+    seed: int,
+    gps: np.ndarray | None = None,
+    centre_on_prediction: bool = True,
+    use_gps_likelihood: bool = True,
+    **overrides: object,
+) -> np.ndarray:
+    """Run the filter loop of ``localize``: predict, tile around the prediction (or the
+    GPS fix), volume there, update. Returns the estimates ``[N x 3]``."""
+    rng = np.random.default_rng(seed)
+    pf = ParticleFilter(particle_config("fast", **overrides), np.random.default_rng(seed + 1))
+    out = []
+    for i in range(len(truth)):
+        fix = gps[i] if gps is not None else None
+        if i == 0 or not centre_on_prediction:
+            if i > 0:
+                pf.predict(deltas[i - 1])
+            assert fix is not None
+            grid = synth.tile_grid(fix, 32.0)
+        else:
+            centre, half = suggest_tile(pf.predict(deltas[i - 1]))
+            grid = synth.tile_grid(centre, half)
+        lik = VolumeLikelihood(synth.frame_volume(grid, K, truth[i], rng), grid)
+        if i == 0:
+            pf.initialize(lik, fix, GPS_COV if fix is not None else None)
+        g = (fix, GPS_COV) if (use_gps_likelihood and fix is not None) else (None, None)
+        out.append(pf.update(lik, *g).pose)
+    return np.stack(out)
+
+
+def _sequence(seed: int, n: int = 40):
+    rng = np.random.default_rng(seed)
+    truth = synth.trajectory(n, rng)
+    deltas = synth.drifting_odometry(truth, rng)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (n, 2))
+    return truth, deltas, gps
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_converges_and_beats_dead_reckoning(seed: int) -> None:
+    truth, deltas, gps = _sequence(seed)
+    est = run_filter(truth, deltas, seed, gps)
+    err = synth.position_errors(est, truth)
+    assert np.all(err[5:] < 1.5), err
+    assert np.median(err[5:]) < 0.6
+    assert np.all(synth.yaw_errors(est, truth)[5:] < 4.0)
+    dr = synth.dead_reckoning(truth[0], deltas)
+    assert synth.position_errors(dr, truth)[-1] > 3.0  # the odometry does drift
+
+
+def test_converges_without_gps_from_the_volume_alone() -> None:
+    truth, deltas, gps = _sequence(3)
+    rng = np.random.default_rng(3)
+    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(4))
+    errs = []
+    for i in range(len(truth)):
+        if i == 0:
+            grid = synth.tile_grid(gps[0], 48.0)  # no GPS: a larger first tile around a guess
+        else:
+            centre, half = suggest_tile(pf.predict(deltas[i - 1]))
+            grid = synth.tile_grid(centre, half)
+        lik = VolumeLikelihood(synth.frame_volume(grid, K, truth[i], rng), grid)
+        if i == 0:
+            pf.initialize(lik)
+        errs.append(synth.position_errors(pf.update(lik).pose, truth[i]))
+    assert np.all(np.array(errs[8:]) < 1.5), errs
+
+
+def test_recovers_after_a_kidnapping() -> None:
+    """The camera is teleported 25 m at frame 20; odometry knows nothing. Tiles are
+    centred on GPS there (the per-frame protocol), so the new place is on the tile."""
+    truth, deltas, _ = _sequence(5, n=45)
+    truth = synth.kidnap(truth, 20, (25.0, -10.0), 60.0)
+    rng = np.random.default_rng(6)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
+    est = run_filter(truth, deltas, 5, gps, centre_on_prediction=False, use_gps_likelihood=False)
+    err = synth.position_errors(est, truth)
+    assert np.all(err[5:20] < 1.5)
+    assert np.all(err[22:] < 1.5), err  # found again within 2 frames
+
+
+def test_no_injection_stays_lost_after_a_kidnapping() -> None:
+    """The recovery comes from the injected volume samples (the test above is not vacuous)."""
+    truth, deltas, _ = _sequence(5, n=45)
+    truth = synth.kidnap(truth, 20, (25.0, -10.0), 60.0)
+    rng = np.random.default_rng(6)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
+    est = run_filter(
+        truth,
+        deltas,
+        5,
+        gps,
+        centre_on_prediction=False,
+        use_gps_likelihood=False,
+        inject_fraction=0.0,
+    )
+    assert np.median(synth.position_errors(est, truth)[22:]) > 5.0
+
+
+def test_ignores_a_100m_gps_jump() -> None:
+    """GPS jumps 100 m at frame 15 and stays off; tiles follow the filter's prediction
+    and the GPS stays a weak robust likelihood, so the track does not follow it."""
+    truth, deltas, gps = _sequence(7, n=40)
+    gps[15:] += np.array([100.0, 0.0])
+    est = run_filter(truth, deltas, 7, gps)
+    err = synth.position_errors(est, truth)
+    assert np.all(err[5:] < 1.5), err
+
+
+def test_dominant_mode_and_circular_yaw() -> None:
+    rng = np.random.default_rng(8)
+    a = np.column_stack(
+        [rng.normal(10, 0.5, 600), rng.normal(0, 0.5, 600), rng.normal(0, 3, 600) % 360]
+    )
+    b = np.column_stack(
+        [rng.normal(-20, 0.5, 400), rng.normal(5, 0.5, 400), rng.uniform(0, 360, 400)]
+    )
+    est = dominant_mode(np.vstack([a, b]), np.zeros(1000), radius_m=5.0)
+    assert isinstance(est, Estimate)
+    assert np.hypot(est.pose[0] - 10, est.pose[1]) < 0.1
+    assert min(est.pose[2], 360 - est.pose[2]) < 0.5  # around 0/360, not 180
+    assert est.mass == pytest.approx(0.6, abs=0.01)
+    assert np.sqrt(est.covariance[2, 2]) == pytest.approx(3.0, rel=0.15)
+
+
+def test_suggest_tile_grows_with_uncertainty() -> None:
+    tight = suggest_tile(Estimate(np.array([1.0, 2.0, 0.0]), np.diag([0.25, 0.25, 1.0])))
+    loose = suggest_tile(Estimate(np.array([1.0, 2.0, 0.0]), np.diag([100.0, 1.0, 1.0])))
+    assert tight == ((1.0, 2.0), 16.0)
+    assert loose[1] == pytest.approx(34.0)
+
+
+def test_constant_velocity_without_odometry() -> None:
+    pf = ParticleFilter(particle_config("fast", num_particles=4000), np.random.default_rng(0))
+    pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
+    pf.particles[:, 2] = 90.0  # all heading east
+    pf.predict([2.0, 0.0, 0.0])
+    before = pf.mean().pose
+    pf.predict(None)
+    after = pf.mean().pose
+    assert after[0] - before[0] == pytest.approx(2.0, abs=0.1)
+
+
+def test_config_presets_and_unknown_keys() -> None:
+    assert particle_config("accurate").num_particles == 20000
+    assert particle_config(num_particles=7).num_particles == 7
+    with pytest.raises(ConfigError):
+        particle_config(num_particle=7)
+    with pytest.raises(ConfigError):
+        particle_config("huge")

@@ -119,6 +119,11 @@ class LogReader:
         self._roles = self._check_topics()
         self.meta = self._read_meta()
         self._enu = LocalFrame(self.meta.origin_lat, self.meta.origin_lon)
+        if self.meta.camera_model == "pinhole" and not self.has_role("calibration"):
+            logger.warning(
+                "%s: pinhole log without a calibration topic %s; frames have K=None",
+                self.path, self.topics.calibration,
+            )  # fmt: skip
 
     # ------------------------------------------------------------ opening
 
@@ -385,6 +390,11 @@ class LogReader:
         for what, n in sorted(stats.skipped.items()):
             if n:
                 logger.warning("%s: skipped %d %s message(s)", self.path, n, what)
+        for role, n in sorted(stats.missing.items()):
+            logger.warning(
+                "%s: %d of %d frame(s) have no %s sample within %.2f s",
+                self.path, n, stats.images, role, self.max_gap_ns / 1e9,
+            )  # fmt: skip
         if frames == 0:
             raise self._err("no usable frames")
 

@@ -1,0 +1,40 @@
+"""Synthetic sequences from real OSM: world, renderer, trajectories, noise, datasets.
+
+Stages, one module each: ``world`` (rasters and drawing), ``osm_world`` (the world of an
+OSM extract), ``objects`` (trees, posts, clutter), ``textures``, ``render`` (panoramas with
+depth), ``trajectory`` (road-graph walks), ``noise`` (GPS and odometry), ``sequence``
+(scenes, Frames, logs), ``dataset`` (training datasets). See docs/SYNTHETIC_DATA.md.
+"""
+
+from .dataset import DatasetConfig, SynthDataset, build_dataset
+from .noise import GpsNoise, OdomNoiseModel
+from .osm_world import WorldConfig, build_world
+from .render import Appearance, Panorama, render_panorama, sample_appearance
+from .sequence import SynthConfig, SynthScene, frames, plan_sequence, write_synth_log
+from .trajectory import RoadGraph, Trajectory, TrajectoryConfig, sample_trajectory
+from .world import World, empty_world
+
+__all__ = [
+    "Appearance",
+    "DatasetConfig",
+    "GpsNoise",
+    "OdomNoiseModel",
+    "Panorama",
+    "RoadGraph",
+    "SynthConfig",
+    "SynthDataset",
+    "SynthScene",
+    "Trajectory",
+    "TrajectoryConfig",
+    "World",
+    "WorldConfig",
+    "build_dataset",
+    "build_world",
+    "empty_world",
+    "frames",
+    "plan_sequence",
+    "render_panorama",
+    "sample_appearance",
+    "sample_trajectory",
+    "write_synth_log",
+]

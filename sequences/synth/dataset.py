@@ -1,0 +1,347 @@
+"""Training datasets of synthetic panoramas from one OSM map (issue 4, deliverable 6).
+
+Many sequences from one map, all variations of every frame, a reproducible 8:2
+train/validation split by sequence, and a spatially disjoint held-out region (the
+eastern ``heldout_fraction`` of the road network's x extent; train/val trajectories keep
+``heldout_buffer_m`` away from it, so no map tile of the held-out region is seen in
+training).
+
+Layout of a dataset folder (every array a plain ``.npy``, so ``np.load(mmap_mode="r")``
+reads one sample without loading the rest)::
+
+    dataset.json         format, config, map, variations (order of axis 1 of images),
+                         splits, held-out region, per-sequence records, counts
+    map_canvas.npy       [3, Hm, Wm] uint8 OSM raster of the map (0.5 m/px, DESIGN.md
+                         section 3), grid in dataset.json["map"]["grid"]
+    <split>/             train, val, heldout
+      images.npy         [N, V, H, W, 3] uint8 equirectangular panoramas
+      poses.npy          [N, 3] float64 ground truth (x_m, y_m, yaw_deg), map ENU
+      gps.npy            [N, 2] float64 noisy GPS fix (x_m, y_m)
+      odom.npy           [N, 3] float64 drifting odometry pose ("odom" frame)
+      camera_height.npy  [N] float32 (m)
+      sequence.npy       [N] int32 sequence id;  frame.npy [N] int32 index in it
+      timestamp_ns.npy   [N] int64
+      depth.npy          [N, H, W] float16 range (m, inf = sky), only with store_depth
+
+Load with ``SynthDataset(path)``; ``ds.tile(x, y, 32.0)`` cuts the 64 m x 64 m map tile
+around any point. The build writes into ``<out>.partial`` and renames it when done; an
+interrupted build resumes there (finished sequences are skipped, same bytes).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.lib.format import open_memmap
+from numpy.typing import NDArray
+
+from rho_track.errors import ConfigError
+from rho_track.io_utils import atomic_write_text
+from rho_track.osm.raster import RasterGrid
+
+from .. import variations
+from .sequence import SynthConfig, SynthScene, apply_variation, plan_sequence, render_frame, rng_for
+
+FORMAT = "rho-track-synth-dataset/1"
+SPLITS = ("train", "val", "heldout")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What a dataset holds. Unknown keys raise (``with_overrides``)."""
+
+    sequences: int = 24  # train + val
+    heldout_sequences: int = 6
+    frames_per_sequence: int = 30
+    width: int = 512  # panorama resolution stored (render resolution)
+    height: int = 256
+    variations: tuple[str, ...] = variations.NAMES
+    val_fraction: float = 0.2
+    heldout_fraction: float = 0.2  # of the road network's x extent, on the east side
+    heldout_buffer_m: float = 100.0
+    store_depth: bool = False
+    synth: SynthConfig = field(default_factory=SynthConfig)
+
+    def with_overrides(self, **kw: Any) -> DatasetConfig:
+        names = set(self.__dataclass_fields__)
+        bad = sorted(set(kw) - names)
+        if bad:
+            raise ConfigError(f"unknown dataset config key(s): {', '.join(bad)}")
+        return DatasetConfig(**{**{n: getattr(self, n) for n in names}, **kw})
+
+
+def _config_hash(osm: str, seed: int, cfg: DatasetConfig) -> str:
+    text = json.dumps([osm, seed, asdict(cfg)], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _x_split(scene: SynthScene, cfg: DatasetConfig) -> float:
+    xs = np.concatenate(
+        [m.line[:, 0] for mode in ("drive", "walk") for m in scene.graph(mode).edges]
+    )
+    lo, hi = float(xs.min()), float(xs.max())
+    return hi - cfg.heldout_fraction * (hi - lo)
+
+
+def build_dataset(
+    osm: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    seed: int = 0,
+    config: DatasetConfig | None = None,
+    progress: bool = False,
+) -> Path:
+    """Render a dataset into folder ``out`` (see the module docstring); returns ``out``."""
+    cfg = config or DatasetConfig()
+    for v in cfg.variations:
+        variations.get(v)
+    if cfg.sequences < 2:
+        raise ConfigError("a dataset needs at least 2 train/val sequences")
+    out = Path(out)
+    if out.exists():
+        raise ConfigError(f"{out}: already exists (remove it or choose another folder)")
+    synth = SynthConfig(
+        cfg.width,
+        cfg.height,
+        cfg.synth.max_distance_m,
+        cfg.synth.world,
+        cfg.synth.trajectory,
+        cfg.synth.gps,
+        cfg.synth.odom,
+    )
+    work = out.with_name(out.name + ".partial")
+    key = _config_hash(str(osm), seed, cfg)
+    state_path = work / "progress.json"
+    done: set[int] = set()
+    if state_path.exists():
+        state = json.loads(state_path.read_text())
+        if state.get("key") == key:
+            done = set(state["done"])
+        else:
+            shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+
+    scene = SynthScene.build(osm, seed, synth)
+    x_split = _x_split(scene, cfg)
+    inner = scene.restricted(lambda ln: bool(np.all(ln[:, 0] < x_split - cfg.heldout_buffer_m)))
+    outer = scene.restricted(lambda ln: bool(np.all(ln[:, 0] >= x_split)))
+    n, nh, nf = cfg.sequences, cfg.heldout_sequences, cfg.frames_per_sequence
+    perm = rng_for(seed, 4).permutation(n)
+    n_val = max(1, round(cfg.val_fraction * n))
+    split_of = {int(i): ("val" if k < n_val else "train") for k, i in enumerate(perm)}
+    split_of.update({n + j: "heldout" for j in range(nh)})
+    plans = []
+    for i in range(n + nh):
+        sc = outer if split_of[i] == "heldout" else inner
+        plans.append((sc, plan_sequence(sc, i, nf)))
+
+    rows: dict[str, int] = dict.fromkeys(SPLITS, 0)
+    row_of: dict[int, tuple[str, int]] = {}
+    for i, (_, p) in enumerate(plans):
+        s = split_of[i]
+        row_of[i] = (s, rows[s])
+        rows[s] += p.n_frames
+    nv, hh, ww = len(cfg.variations), cfg.height, cfg.width
+    arrays: dict[str, dict[str, np.ndarray]] = {}
+    for s in SPLITS:
+        d = work / s
+        d.mkdir(exist_ok=True)
+        specs: dict[str, tuple[tuple[int, ...], Any]] = {
+            "images": ((rows[s], nv, hh, ww, 3), np.uint8),
+            "poses": ((rows[s], 3), np.float64),
+            "gps": ((rows[s], 2), np.float64),
+            "odom": ((rows[s], 3), np.float64),
+            "camera_height": ((rows[s],), np.float32),
+            "sequence": ((rows[s],), np.int32),
+            "frame": ((rows[s],), np.int32),
+            "timestamp_ns": ((rows[s],), np.int64),
+        }
+        if cfg.store_depth:
+            specs["depth"] = ((rows[s], hh, ww), np.float16)
+        arrays[s] = {}
+        for name, (shape, dt) in specs.items():
+            f = d / f"{name}.npy"
+            mode = "r+" if f.exists() and done else "w+"
+            arrays[s][name] = open_memmap(f, mode=mode, dtype=dt, shape=shape)
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        todo = sum(p.n_frames for i, (_, p) in enumerate(plans) if i not in done)
+        bar = tqdm(total=todo, unit="frame", desc=f"dataset {out.name}")
+    for i, (sc, p) in enumerate(plans):
+        if i in done:
+            continue
+        s, r0 = row_of[i]
+        a = arrays[s]
+        tr = p.trajectory
+        for k in range(p.n_frames):
+            pano = render_frame(sc, p, k)
+            for j, v in enumerate(cfg.variations):
+                a["images"][r0 + k, j] = (
+                    pano.image if v == "clean" else apply_variation(sc, p, k, v, pano)
+                )
+            if cfg.store_depth:
+                a["depth"][r0 + k] = pano.depth.astype(np.float16)
+            if bar is not None:
+                bar.update(1)
+        sl = slice(r0, r0 + p.n_frames)
+        a["poses"][sl] = tr.poses
+        a["gps"][sl] = tr.poses[:, :2] + p.gps.errors
+        a["odom"][sl] = p.odom.poses
+        a["camera_height"][sl] = tr.camera_height_m
+        a["sequence"][sl] = i
+        a["frame"][sl] = np.arange(p.n_frames)
+        a["timestamp_ns"][sl] = tr.timestamps_ns
+        for arr in a.values():
+            if isinstance(arr, np.memmap):
+                arr.flush()
+        done.add(i)
+        atomic_write_text(state_path, json.dumps({"key": key, "done": sorted(done)}))
+    if bar is not None:
+        bar.close()
+    for s in SPLITS:
+        for arr in arrays[s].values():
+            if isinstance(arr, np.memmap):
+                arr.flush()
+    arrays.clear()
+
+    m = scene.map
+    np.save(work / "map_canvas.npy", m.canvas)
+    g = m.grid
+    seqs = []
+    for i, (_, p) in enumerate(plans):
+        s, r0 = row_of[i]
+        tr = p.trajectory
+        seqs.append(
+            {
+                "id": i,
+                "split": s,
+                "rows": [r0, r0 + p.n_frames],
+                "mode": tr.mode,
+                "speed_mps": tr.speed_mps,
+                "spacing_m": tr.spacing_m,
+                "camera_height_m": tr.camera_height_m,
+                "gps_bias_sigma_m": p.gps.bias_sigma_m,
+                "gps_white_sigma_m": p.gps.white_sigma_m,
+                "odom_scale_error": p.odom.scale_error,
+                "odom_heading_sigma_deg": p.odom.heading_sigma_deg,
+            }
+        )
+    info = {
+        "format": FORMAT,
+        "seed": seed,
+        "osm": str(osm),
+        "config": asdict(cfg),
+        "variations": list(cfg.variations),
+        "image": {
+            "width": ww,
+            "height": hh,
+            "camera_model": "equirectangular",
+            "convention": "column 0 at yaw -180 deg relative to the heading, "
+            "column W/2 along it; row 0 at +90 deg elevation",
+        },
+        "map": {
+            "file": m.path.name,
+            "origin_lat": m.frame.origin_lat,
+            "origin_lon": m.frame.origin_lon,
+            "grid": {
+                "x0": g.x0,
+                "y0": g.y0,
+                "resolution": g.resolution,
+                "width": g.width,
+                "height": g.height,
+            },
+        },
+        "heldout_region": {
+            "x_min": x_split,
+            "buffer_m": cfg.heldout_buffer_m,
+            "train_val_x_max": x_split - cfg.heldout_buffer_m,
+        },
+        "splits": {
+            s: {"frames": rows[s], "sequences": [i for i in range(n + nh) if split_of[i] == s]}
+            for s in SPLITS
+        },
+        "sequences": seqs,
+        "world": {k: int(v) for k, v in sorted(scene.world.stats.items())},
+    }
+    atomic_write_text(work / "dataset.json", json.dumps(info, indent=1, default=str))
+    state_path.unlink()
+    os.replace(work, out)
+    return out
+
+
+@dataclass
+class Split:
+    """Memory-mapped arrays of one split (see the module docstring)."""
+
+    images: NDArray[np.uint8]  # [N, V, H, W, 3]
+    poses: NDArray[np.float64]
+    gps: NDArray[np.float64]
+    odom: NDArray[np.float64]
+    camera_height: NDArray[np.float32]
+    sequence: NDArray[np.int32]
+    frame: NDArray[np.int32]
+    timestamp_ns: NDArray[np.int64]
+    depth: NDArray[np.float16] | None = None
+
+    def __len__(self) -> int:
+        return int(self.poses.shape[0])
+
+
+class SynthDataset:
+    """A dataset folder written by ``build_dataset``, memory-mapped."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        meta = self.root / "dataset.json"
+        if not meta.exists():
+            raise ConfigError(f"{self.root}: not a synthetic dataset (no dataset.json)")
+        self.info: dict[str, Any] = json.loads(meta.read_text())
+        if self.info.get("format") != FORMAT:
+            raise ConfigError(f"{meta}: unknown format {self.info.get('format')!r}")
+        self.variations: tuple[str, ...] = tuple(self.info["variations"])
+        g = self.info["map"]["grid"]
+        self.grid = RasterGrid(g["x0"], g["y0"], g["resolution"], g["width"], g["height"])
+        self.canvas: NDArray[np.uint8] = np.load(self.root / "map_canvas.npy", mmap_mode="r")
+        self._splits: dict[str, Split] = {}
+
+    def split(self, name: str) -> Split:
+        if name not in SPLITS:
+            raise ConfigError(f"unknown split {name!r}; one of {', '.join(SPLITS)}")
+        if name not in self._splits:
+            d = self.root / name
+            arr = {f.stem: np.load(f, mmap_mode="r") for f in sorted(d.glob("*.npy"))}
+            self._splits[name] = Split(**arr)
+        return self._splits[name]
+
+    def image(self, split: str, i: int, variation: str = "clean") -> NDArray[np.uint8]:
+        """Panorama ``[H, W, 3]`` of row ``i`` of ``split`` in ``variation``."""
+        if variation not in self.variations:
+            raise ConfigError(f"variation {variation!r} not in this dataset {self.variations}")
+        return np.asarray(self.split(split).images[i, self.variations.index(variation)])
+
+    def tile(
+        self, x: float, y: float, half_size_m: float = 32.0
+    ) -> tuple[NDArray[np.uint8], RasterGrid]:
+        """The map tile ``[3, N, N]`` (N = 2 half_size / 0.5 m) centred on the canvas pixel
+        nearest (x, y), zero outside the map, and its grid (as ``OsmMap.tile``)."""
+        g = self.grid
+        n = round(2.0 * half_size_m / g.resolution)
+        uc = round((x - g.x0) / g.resolution)
+        vc = round((g.y0 - y) / g.resolution)
+        u0, v0 = uc - n // 2, vc - n // 2
+        out = np.zeros((3, n, n), np.uint8)
+        su0, sv0 = max(u0, 0), max(v0, 0)
+        su1, sv1 = min(u0 + n, g.width), min(v0 + n, g.height)
+        if su1 > su0 and sv1 > sv0:
+            out[:, sv0 - v0 : sv1 - v0, su0 - u0 : su1 - u0] = self.canvas[:, sv0:sv1, su0:su1]
+        tgrid = RasterGrid(g.x0 + u0 * g.resolution, g.y0 - v0 * g.resolution, g.resolution, n, n)
+        return out, tgrid

@@ -1,0 +1,168 @@
+"""Model configurations: one frozen dataclass with defaults, named presets, strict overrides.
+
+Presets (the paper's models and baselines, all in the same code):
+- ``tiny``: RHO (SUM panorama branch + front pinhole branch, POF) small enough to train on
+  2 CPU cores; the shipped checkpoint.
+- ``paper``: RHO with the paper's hyperparameters (ResNet-101-style FPN image encoder,
+  VGG-style U-Net map encoder, latent 128, matching 8, depth 0.5-32 m in 33 bins, 64 m
+  tiles); trained from scratch here (no pretrained weights are available).
+- ``orienternet_90`` / ``orienternet_120``: OrienterNet, one pinhole view (the panorama's
+  front view at 90 / 120 deg FoV), single branch, no fusion; ``tiny``-sized encoders so all
+  baselines share a training budget.
+- ``orienternet_raw360``: OrienterNet fed the raw equirectangular panorama as if it were a
+  pinhole image (no SUM): the whole panorama, resized to the view size, with the intrinsics
+  of a pinhole whose focal length equals the panorama's angular resolution (f = W / 2 pi).
+  The pinhole BEV projection then places column u at azimuth atan((u - cx) / f), within
+  +-72 deg, while it really is at (u - cx) / f radians within +-180 deg: the paper's failing
+  baseline, kept faithful to "OrienterNet on a panorama".
+Ablations are overrides: ``fusion=none|prior_uv|prior_theta|pof`` and ``num_views=3|4|6|9``
+(merge shapes of 120/90/60/40 deg views).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Literal
+
+from ..errors import ConfigError
+
+Fusion = Literal["pof", "none", "prior_uv", "prior_theta"]
+Mode = Literal["rho", "pinhole", "raw360"]
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    name: str = "tiny"
+    mode: Mode = "rho"  # rho: SUM + pinhole branch; pinhole: one view; raw360: raw panorama
+    num_views: int = 3  # SUM split: N views of 360/N deg FoV
+    pinhole_hfov_deg: float = 120.0  # FoV of the single view in mode "pinhole"
+    fusion: Fusion = "pof"  # POF or an ablation (mode rho only)
+    view_width: int = 128  # pinhole view size fed to the image encoder (px)
+    view_height: int = 96
+    encoder: Literal["tiny", "resnet101_fpn"] = "tiny"
+    encoder_channels: tuple[int, ...] = (16, 32, 64)  # tiny CNN widths per stage
+    latent_dim: int = 32  # image / BEV feature width
+    matching_dim: int = 8  # neural map and BEV matching features
+    depth_min_m: float = 0.5
+    depth_max_m: float = 16.0
+    num_depth_bins: int = 33  # log-scale bins
+    bev_resolution_m: float = 0.5  # = map resolution
+    bev_net_layers: int = 2
+    map_embed_dim: int = 8  # per raster channel
+    map_channels: tuple[int, ...] = (16, 32)  # U-Net widths
+    tile_half_size_m: float = 32.0
+    num_rotations_train: int = 64
+    num_rotations_eval: int = 256
+    init_log_temperature: float = math.log(10.0)  # scores * exp(t) before the softmax
+
+    @property
+    def bev_rows(self) -> int:
+        """Forward extent of one view's BEV grid, in cells."""
+        return round(self.depth_max_m / self.bev_resolution_m)
+
+    @property
+    def view_hfov_deg(self) -> float:
+        """Horizontal FoV of each image fed to the encoder."""
+        if self.mode == "rho":
+            return 360.0 / self.num_views
+        if self.mode == "pinhole":
+            return self.pinhole_hfov_deg
+        return 2.0 * math.degrees(math.atan(math.pi))  # raw360: f = W / (2 pi), see above
+
+    @property
+    def tile_size_px(self) -> int:
+        return round(2 * self.tile_half_size_m / self.bev_resolution_m)
+
+    def validate(self) -> ModelConfig:
+        if self.mode not in ("rho", "pinhole", "raw360"):
+            raise ConfigError(f"unknown mode {self.mode!r}")
+        if self.fusion not in ("pof", "none", "prior_uv", "prior_theta"):
+            raise ConfigError(f"unknown fusion {self.fusion!r}")
+        if self.mode == "rho" and self.num_views < 3:
+            raise ConfigError("num_views must be >= 3 (each view's FoV < 180 deg)")
+        if self.num_rotations_train % 4 or self.num_rotations_eval % 4:
+            raise ConfigError("numbers of rotations must be multiples of 4")
+        if not 0 < self.depth_min_m < self.depth_max_m:
+            raise ConfigError("need 0 < depth_min_m < depth_max_m")
+        if self.encoder not in ("tiny", "resnet101_fpn"):
+            raise ConfigError(f"unknown encoder {self.encoder!r}")
+        return self
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "tiny": {},
+    "paper": {
+        "encoder": "resnet101_fpn",
+        "latent_dim": 128,
+        "view_width": 256,
+        "view_height": 192,
+        "depth_max_m": 32.0,
+        "map_channels": (64, 128, 256),
+        "map_embed_dim": 16,
+        "bev_net_layers": 4,
+        "tile_half_size_m": 64.0,
+    },
+    "orienternet_90": {"mode": "pinhole", "pinhole_hfov_deg": 90.0, "fusion": "none"},
+    "orienternet_120": {"mode": "pinhole", "pinhole_hfov_deg": 120.0, "fusion": "none"},
+    "orienternet_raw360": {"mode": "raw360", "fusion": "none", "view_width": 256},
+}
+
+
+def _coerce(field_type: Any, current: Any, text: str) -> Any:
+    if isinstance(current, bool):
+        if text.lower() in ("1", "true", "yes"):
+            return True
+        if text.lower() in ("0", "false", "no"):
+            return False
+        raise ValueError(text)
+    if isinstance(current, int):
+        return int(text)
+    if isinstance(current, float):
+        return float(text)
+    if isinstance(current, tuple):
+        return tuple(int(v) for v in text.split(",") if v)
+    return text
+
+
+def make_config(
+    preset: str = "tiny", overrides: dict[str, Any] | list[str] | None = None
+) -> ModelConfig:
+    """A preset with overrides, given as a dict or as ``key=value`` strings. Unknown
+    presets or keys raise ConfigError."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown model preset {preset!r} (known: {', '.join(PRESETS)})")
+    base = ModelConfig(name=preset, **PRESETS[preset])
+    known = {f.name: f for f in fields(ModelConfig)}
+    items: dict[str, Any] = {}
+    if isinstance(overrides, list):
+        for item in overrides:
+            if "=" not in item:
+                raise ConfigError(f"override {item!r} is not key=value")
+            k, v = item.split("=", 1)
+            if k not in known:
+                raise ConfigError(f"unknown config key {k!r}")
+            try:
+                items[k] = _coerce(known[k].type, getattr(base, k), v)
+            except ValueError:
+                raise ConfigError(f"bad value for {k}: {v!r}") from None
+    elif overrides:
+        items = dict(overrides)
+    for k in items:
+        if k not in known:
+            raise ConfigError(f"unknown config key {k!r}")
+    return dataclasses.replace(base, **items).validate()
+
+
+def config_to_dict(cfg: ModelConfig) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(d: dict[str, Any]) -> ModelConfig:
+    known = {f.name for f in fields(ModelConfig)}
+    unknown = set(d) - known
+    if unknown:
+        raise ConfigError(f"unknown config keys in checkpoint: {sorted(unknown)}")
+    vals: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return ModelConfig(**vals).validate()

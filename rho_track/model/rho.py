@@ -1,0 +1,143 @@
+"""The RHO model: a Pin-Pan two-branch network (and the OrienterNet baselines).
+
+forward(data) with
+    views   [B,N,3,h,w] uint8 RGB (N = num_views for RHO, 1 for the baselines)
+    K       [B,N,3,3]   intrinsics of each view
+    map     [B,3,H,W]   semantic tile raster (or ``f_map`` [B,M,H,W], a cached neural map)
+    log_prior (optional) [B,1|K,H,W] soft log-prior added before the final normalization
+returns
+    log_probs [B,K,H,W] fused log-probability volume (see matching.py for the axes)
+    plus the branch scores, the BEV features and masks, alpha and beta.
+
+Branches share the image encoder, the BEV projection and the BEV net: the panorama branch
+matches the SUM-merged BEV, the pinhole branch the front view's BEV (view 0) alone.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from .bev import BevNet, PolarProjection, merge_views, merged_radius_cells, view_grid_shape
+from .configs import ModelConfig
+from .image_encoder import make_image_encoder, normalize_image
+from .map_encoder import MapEncoder
+from .matching import exhaustive_scores
+from .pof import Fusion, log_softmax_volume
+
+
+class RhoModel(nn.Module):
+    view_yaws: Tensor  # [N] relative yaw of each view (deg, clockwise)
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg.validate()
+        self.image_encoder = make_image_encoder(cfg)
+        self.projection = PolarProjection(cfg)
+        self.bev_net = BevNet(cfg)
+        self.map_encoder = MapEncoder(cfg)
+        self.fusion = Fusion(cfg.fusion)
+        self.log_temperature = nn.Parameter(torch.tensor(float(cfg.init_log_temperature)))
+        self.radius = merged_radius_cells(cfg)
+        self.view_shape = view_grid_shape(cfg)
+        n = cfg.num_views if cfg.mode == "rho" else 1
+        self.register_buffer(
+            "view_yaws",
+            torch.arange(n, dtype=torch.float32) * (360.0 / max(n, 1)),
+            persistent=False,
+        )
+
+    @property
+    def num_views(self) -> int:
+        return int(self.view_yaws.numel())
+
+    def encode_views(self, views: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
+        """``[B,N,3,h,w]``, ``[B,N,3,3]`` -> BEV features ``[B,N,M,rows,cols]``, masks."""
+        b, n = views.shape[:2]
+        img = views.flatten(0, 1)
+        img = normalize_image(img) if img.dtype == torch.uint8 else img
+        feats, depth = self.image_encoder(img)
+        bev, valid = self.projection(feats, depth, K.flatten(0, 1).to(feats.dtype))
+        f_bev = self.bev_net(bev, valid)
+        return f_bev.unflatten(0, (b, n)), valid.unflatten(0, (b, n))
+
+    def forward(self, data: dict[str, Tensor], num_rotations: int | None = None) -> dict[str, Any]:
+        k = num_rotations or (
+            self.cfg.num_rotations_train if self.training else self.cfg.num_rotations_eval
+        )
+        f_bev, valid = self.encode_views(data["views"], data["K"])
+        f_map = data["f_map"] if "f_map" in data else self.map_encoder(data["map"])
+        scale = self.log_temperature.exp()
+        rows, cols = self.view_shape
+        r = self.radius
+        out: dict[str, Any] = {"f_bev": f_bev, "valid_bev": valid, "f_map": f_map}
+        need_pin = self.cfg.mode != "rho" or self.cfg.fusion != "none"
+        if need_pin:
+            s_pin = scale * exhaustive_scores(
+                f_map, f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r
+            )
+            out["scores_pinhole"] = s_pin
+        if self.cfg.mode == "rho":
+            merged, mvalid = merge_views(f_bev, valid, self.view_yaws, r)
+            s_pano = scale * exhaustive_scores(f_map, merged, mvalid, k, (r, r), r)
+            out.update(scores_pano=s_pano, f_bev_merged=merged, valid_bev_merged=mvalid)
+            log_probs = self.fusion(s_pano, out.get("scores_pinhole", s_pano))
+            out.update(alpha=self.fusion.alpha, beta=self.fusion.beta)
+        else:
+            log_probs = log_softmax_volume(out["scores_pinhole"])
+        if "log_prior" in data:
+            log_probs = log_softmax_volume(log_probs + data["log_prior"])
+        out["log_probs"] = log_probs
+        return out
+
+    def loss(self, out: dict[str, Any], gt_uvy: Tensor) -> Tensor:
+        """Mean NLL of the ground-truth poses ``[B,3] (u_px, v_px, yaw_deg)`` in the tile."""
+        return -sample_volume(out["log_probs"], gt_uvy).mean()
+
+
+def sample_volume(vol: Tensor, uvy: Tensor) -> Tensor:
+    """Trilinear interpolation of ``vol [B,K,H,W]`` at ``[B,3] (u, v, yaw_deg)``, circular in
+    yaw, clamped at the tile border. Returns ``[B]``."""
+    b, k, h, w = vol.shape
+    u = uvy[:, 0].clamp(0, w - 1)
+    v = uvy[:, 1].clamp(0, h - 1)
+    kf = torch.remainder(uvy[:, 2], 360.0) * k / 360.0
+    u0, v0, k0 = u.floor(), v.floor(), kf.floor()
+    fu, fv, fk = u - u0, v - v0, kf - k0
+    u0l, v0l, k0l = u0.long(), v0.long(), k0.long() % k
+    u1l, v1l, k1l = (u0l + 1).clamp(max=w - 1), (v0l + 1).clamp(max=h - 1), (k0l + 1) % k
+    idx = torch.arange(b, device=vol.device)
+    acc = torch.zeros(b, dtype=vol.dtype, device=vol.device)
+    for kk, wk in ((k0l, 1 - fk), (k1l, fk)):
+        for vv, wv in ((v0l, 1 - fv), (v1l, fv)):
+            for uu, wu in ((u0l, 1 - fu), (u1l, fu)):
+                acc = acc + wk * wv * wu * vol[idx, kk, vv, uu]
+    return acc
+
+
+def readout(log_probs: Tensor, window: int = 2) -> Tensor:
+    """Pose estimate ``[B,3] (u_px, v_px, yaw_deg)``: the argmax refined by the probability-
+    weighted mean in a ``(2 window + 1)^3`` neighbourhood (circular mean in yaw)."""
+    b, k, h, w = log_probs.shape
+    flat = log_probs.reshape(b, -1).argmax(dim=1)
+    k0, rem = flat // (h * w), flat % (h * w)
+    v0, u0 = rem // w, rem % w
+    off = torch.arange(-window, window + 1, device=log_probs.device)
+    out = []
+    for i in range(b):
+        ks = (k0[i] + off) % k
+        vs = (v0[i] + off).clamp(0, h - 1)
+        us = (u0[i] + off).clamp(0, w - 1)
+        patch = log_probs[i][ks][:, vs][:, :, us]  # (2w+1)^3
+        p = torch.exp(patch - patch.max())
+        p = p / p.sum()
+        uu = (p.sum(dim=(0, 1)) * us.to(p.dtype)).sum()
+        vv = (p.sum(dim=(0, 2)) * vs.to(p.dtype)).sum()
+        ang = (k0[i] + off).to(p.dtype) * (2 * math.pi / k)
+        pk = p.sum(dim=(1, 2))
+        yaw = torch.atan2((pk * torch.sin(ang)).sum(), (pk * torch.cos(ang)).sum())
+        out.append(torch.stack([uu, vv, torch.remainder(torch.rad2deg(yaw), 360.0)]))
+    return torch.stack(out)

@@ -1,0 +1,130 @@
+"""Exhaustive matching against a float64 brute-force reference, rotation equivariance, and
+direct pose scoring."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rho_track.errors import ConfigError
+from rho_track.model.matching import exhaustive_scores, rotated_templates, score_poses
+
+
+def _bilinear(a: np.ndarray, r: float, q: float) -> np.ndarray:
+    """Bilinear sample of a [C,H,W] array at (row r, col q), zero outside."""
+    c, h, w = a.shape
+    r0, q0 = math.floor(r), math.floor(q)
+    out = np.zeros(c)
+    for rr, wr in ((r0, 1 - (r - r0)), (r0 + 1, r - r0)):
+        for qq, wq in ((q0, 1 - (q - q0)), (q0 + 1, q - q0)):
+            if 0 <= rr < h and 0 <= qq < w:
+                out += wr * wq * a[:, rr, qq]
+    return out
+
+
+def _reference(fm, fb, valid, k_rot, rc, rad):
+    """Independent float64 implementation of the definition in matching.py."""
+    b, c, h, w = fm.shape
+    out = np.zeros((b, k_rot, h, w))
+    for bi in range(b):
+        src = np.concatenate([fb[bi] * valid[bi], valid[bi][None].astype(float)])
+        for k in range(k_rot):
+            th = math.radians(k * 360.0 / k_rot)
+            tmpl = np.zeros((c + 1, 2 * rad + 1, 2 * rad + 1))
+            for dv in range(-rad, rad + 1):
+                for du in range(-rad, rad + 1):
+                    right = du * math.cos(th) + dv * math.sin(th)
+                    fwd = du * math.sin(th) - dv * math.cos(th)
+                    tmpl[:, dv + rad, du + rad] = _bilinear(src, rc[0] - fwd, rc[1] + right)
+            padded = np.pad(fm[bi], ((0, 0), (rad, rad), (rad, rad)))
+            for v in range(h):
+                for u in range(w):
+                    win = padded[:, v : v + 2 * rad + 1, u : u + 2 * rad + 1]
+                    out[bi, k, v, u] = (win * tmpl[:c]).sum() / max(tmpl[c].sum(), 1.0)
+    return out
+
+
+@pytest.mark.parametrize("pinhole", [True, False])
+def test_exhaustive_scores_equal_brute_force(pinhole) -> None:
+    g = torch.Generator().manual_seed(0)
+    b, c, h, w, k = 2, 3, 14, 17, 8
+    hb, wb = (5, 9) if pinhole else (9, 9)
+    fm = torch.randn(b, c, h, w, generator=g, dtype=torch.float64)
+    fb = torch.randn(b, c, hb, wb, generator=g, dtype=torch.float64)
+    valid = torch.rand(b, hb, wb, generator=g) > 0.3
+    rc = (hb, wb // 2) if pinhole else (4, 4)
+    rad = 5 if pinhole else 4
+    got = exhaustive_scores(fm, fb, valid, k, None if pinhole else rc, rad).numpy()
+    ref = _reference(fm.numpy(), fb.numpy(), valid.numpy(), k, rc, rad)
+    assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-5
+
+
+def test_float32_matches_float64() -> None:
+    g = torch.Generator().manual_seed(1)
+    fm = torch.randn(1, 8, 40, 40, generator=g, dtype=torch.float64)
+    fb = torch.randn(1, 8, 12, 25, generator=g, dtype=torch.float64)
+    valid = torch.ones(1, 12, 25, dtype=torch.bool)
+    ref = exhaustive_scores(fm, fb, valid, 16)
+    got = exhaustive_scores(fm.float(), fb.float(), valid, 16).double()
+    assert float((got - ref).abs().max() / ref.abs().max()) < 1e-5
+
+
+def test_rotating_the_map_by_90_degrees_shifts_the_volume_by_k_over_4() -> None:
+    g = torch.Generator().manual_seed(2)
+    k = 16
+    fm = torch.randn(1, 4, 24, 24, generator=g, dtype=torch.float64)
+    fb = torch.randn(1, 4, 6, 11, generator=g, dtype=torch.float64)
+    valid = torch.rand(1, 6, 11, generator=g) > 0.2
+    s = exhaustive_scores(fm, fb, valid, k)
+    # the map turned 90 deg clockwise: a camera heading theta now heads theta + 90
+    fm_cw = torch.rot90(fm, -1, dims=(-2, -1))
+    s_cw = exhaustive_scores(fm_cw, fb, valid, k)
+    expected = torch.rot90(torch.roll(s, k // 4, dims=1), -1, dims=(-2, -1))
+    torch.testing.assert_close(s_cw, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_score_poses_equals_the_volume_at_grid_poses() -> None:
+    g = torch.Generator().manual_seed(3)
+    k = 16
+    fm = torch.randn(2, 4, 20, 22, generator=g, dtype=torch.float64)
+    fb = torch.randn(2, 4, 6, 11, generator=g, dtype=torch.float64)
+    valid = torch.rand(2, 6, 11, generator=g) > 0.2
+    vol = exhaustive_scores(fm, fb, valid, k)
+    rng = np.random.default_rng(0)
+    ks, vs, us = rng.integers(0, k, 30), rng.integers(0, 20, 30), rng.integers(0, 22, 30)
+    poses = torch.tensor(np.stack([us, vs, ks * 360.0 / k], -1), dtype=torch.float64)
+    got = score_poses(fm, fb, valid, poses[None].expand(2, -1, -1), chunk=7)
+    ref = vol[:, ks, vs, us]
+    torch.testing.assert_close(got, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_score_poses_is_continuous_between_grid_poses() -> None:
+    g = torch.Generator().manual_seed(4)
+    fm = torch.nn.functional.avg_pool2d(torch.randn(1, 4, 44, 44, generator=g), 5, 1, 2)
+    fb = torch.randn(1, 4, 6, 11, generator=g)
+    valid = torch.ones(1, 6, 11, dtype=torch.bool)
+    u = torch.linspace(10, 11, 11)
+    poses = torch.stack([u, torch.full_like(u, 12.0), torch.full_like(u, 30.0)], -1)[None]
+    s = score_poses(fm, fb, valid, poses)[0]
+    assert float((s[1:] - s[:-1]).abs().max()) < 0.2 * float(s.abs().max() + 1e-6) + 0.05
+
+
+def test_quadrant_templates_are_exact_rotations() -> None:
+    g = torch.Generator().manual_seed(5)
+    fb = torch.randn(1, 3, 6, 11, generator=g)
+    valid = torch.ones(1, 6, 11, dtype=torch.bool)
+    t, _ = rotated_templates(fb, valid, torch.tensor([20.0, 110.0]), (6, 5), 6)
+    torch.testing.assert_close(t[:, 1], torch.rot90(t[:, 0], -1, dims=(-2, -1)), atol=1e-5, rtol=0)
+
+
+def test_bad_rotation_count() -> None:
+    with pytest.raises(ConfigError):
+        exhaustive_scores(
+            torch.zeros(1, 1, 4, 4),
+            torch.zeros(1, 1, 2, 3),
+            torch.ones(1, 2, 3, dtype=torch.bool),
+            6,
+        )

@@ -37,7 +37,7 @@ def _hash01(a: int, b: int, c: int) -> float:
 @njit(cache=True, inline="always")
 def _row(z: float, d: float, cam_z: float, rows_per_deg: float) -> float:
     """Continuous image row of a point at height ``z`` and horizontal distance ``d``."""
-    return (90.0 - math.degrees(math.atan2(z - cam_z, d))) * rows_per_deg
+    return (90.0 - math.degrees(math.atan2(z - cam_z, d))) * rows_per_deg - 0.5
 
 
 @njit(cache=True, parallel=True)
@@ -77,13 +77,13 @@ def render_columns(
     tan_t = np.empty(hi)
     isec_t = np.empty(hi)
     for r in range(hi):
-        e = math.radians(90.0 - r / rows_per_deg)
+        e = math.radians(90.0 - (r + 0.5) / rows_per_deg)
         elev_t[r] = e
-        tan_t[r] = math.tan(e) if r > 0 else 1e30
+        tan_t[r] = math.tan(e)
         isec_t[r] = 1.0 / max(math.cos(e), 1e-6)
     for c in prange(wi):
         filled = np.zeros(hi, np.bool_)
-        az = math.radians(yaw - 180.0 + 360.0 * c / wi)
+        az = math.radians(yaw - 180.0 + 360.0 * (c + 0.5) / wi)
         du = math.sin(az)  # east
         dv = -math.cos(az)  # rows grow southwards
         iu, iv = iu0, iv0

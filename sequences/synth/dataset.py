@@ -245,8 +245,9 @@ def build_dataset(
             "width": ww,
             "height": hh,
             "camera_model": "equirectangular",
-            "convention": "column 0 at yaw -180 deg relative to the heading, "
-            "column W/2 along it; row 0 at +90 deg elevation",
+            "convention": "rho_track.camera: column j centre at azimuth -180 + (j + 0.5) * "
+            "360 / W deg relative to the heading (clockwise), row i centre at elevation "
+            "90 - (i + 0.5) * 180 / H deg",
         },
         "map": {
             "file": m.path.name,

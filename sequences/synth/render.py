@@ -1,13 +1,14 @@
 """Equirectangular panoramas of a 2.5D world, with per-pixel depth (issue 4, deliverable 2).
 
-Image convention (DESIGN.md section 2, and ``sequences.frame.CameraInfo``): a ``W x H``
-equirectangular panorama, pixel centres at integer (column, row):
+Image convention (DESIGN.md section 2, ``sequences.frame.CameraInfo``, and the one
+remap implementation, ``rho_track.camera``): a ``W x H`` equirectangular panorama whose
 
-- column ``c`` looks at compass yaw ``heading - 180 + 360 * c / W`` degrees: column 0 at
-  -180 deg relative to the camera heading, column ``W / 2`` straight along the heading,
-  yaw growing to the right (clockwise);
-- row ``r`` looks at elevation ``90 - 180 * r / H`` degrees: row 0 at +90 deg (zenith),
-  row ``H / 2`` on the horizon.
+- column ``c`` has its centre at compass yaw ``heading - 180 + (c + 0.5) * 360 / W``
+  degrees: column 0 starts at -180 deg relative to the camera heading (behind it), the
+  heading looks through the seam between columns ``W/2 - 1`` and ``W/2``, yaw grows to
+  the right (clockwise);
+- row ``r`` has its centre at elevation ``90 - (r + 0.5) * 180 / H`` degrees: row 0 starts
+  at +90 deg (zenith), the horizon is the seam between rows ``H/2 - 1`` and ``H/2``.
 
 Method: the world is a height map (``World``); for each image column the ray is marched
 front to back through every cell it crosses (an exact grid traversal, so a one-cell post or
@@ -101,10 +102,10 @@ class Panorama:
 
 
 def pixel_directions(width: int, height: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Relative yaw (deg, per column, -180 at column 0) and elevation (deg, per row, +90 at
-    row 0) of pixel centres: the convention of the module docstring."""
-    yaw = -180.0 + 360.0 * np.arange(width) / width
-    elev = 90.0 - 180.0 * np.arange(height) / height
+    """Relative yaw (deg, per column) and elevation (deg, per row) of pixel centres: the
+    convention of the module docstring, ``rho_track.camera.equirect_pixel_to_angles``."""
+    yaw = -180.0 + (np.arange(width) + 0.5) * 360.0 / width
+    elev = 90.0 - (np.arange(height) + 0.5) * 180.0 / height
     return yaw, elev
 
 

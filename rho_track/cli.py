@@ -104,6 +104,49 @@ def _cmd_import_mapillary(args: argparse.Namespace) -> int:
 
 # ---- handlers: synthetic sequences (issue 4) ----
 
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sequences.synth import SynthConfig, write_synth_log
+
+    from .errors import ConfigError
+
+    if args.frames < 1:
+        raise ConfigError(f"--frames must be at least 1, got {args.frames}")
+    if args.width < 16 or args.height < 8:
+        raise ConfigError(f"panorama size {args.width} x {args.height} is too small")
+    cfg = SynthConfig(width=args.width, height=args.height)
+    with tqdm(total=args.frames, unit="frame", desc="synth", delay=1.0) as bar:
+        out = write_synth_log(
+            args.osm, args.out, args.frames, args.seed, args.variation, cfg, bar.update
+        )
+    print(f"wrote {out} ({args.frames} frames, {args.variation}, seed {args.seed})")
+    return 0
+
+
+def _cmd_synth_dataset(args: argparse.Namespace) -> int:
+    from sequences.synth import DatasetConfig, build_dataset
+
+    from .errors import ConfigError
+
+    names = tuple(v for v in args.variations.split(",") if v)
+    if args.frames < 1 or args.sequences < 2 or args.heldout < 0:
+        raise ConfigError("need --frames >= 1, --sequences >= 2 and --heldout >= 0")
+    cfg = DatasetConfig(
+        sequences=args.sequences,
+        heldout_sequences=args.heldout,
+        frames_per_sequence=args.frames,
+        width=args.width,
+        height=args.height,
+        variations=names,
+        store_depth=args.depth,
+    )
+    out = build_dataset(args.osm, args.out, args.seed, cfg, progress=True)
+    print(f"wrote {out} (load it with sequences.synth.SynthDataset)")
+    return 0
+
+
 # ---- handlers: model, training, evaluation (issues 5, 6) ----
 
 # ---- handlers: localize, report (issue 7) ----
@@ -169,6 +212,30 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--camera-height", type=float, default=1.5, help="camera height, m (1.5)")
 
     # ---- parsers: synthetic sequences (issue 4) ----
+    from sequences.variations import NAMES as _VARIATIONS
+
+    sp = add("synth", _cmd_synth, "render a synthetic sequence log from an OSM extract")
+    sp.add_argument("--osm", required=True, help="OSM file or a bundled map name (helsinki)")
+    sp.add_argument("--out", required=True, help="output .mcap")
+    sp.add_argument("--frames", type=int, default=100, help="number of frames (100)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of world, path, noise (0)")
+    sp.add_argument("--variation", choices=_VARIATIONS, default="clean", help="image variation")
+    sp.add_argument("--width", type=int, default=1024, help="panorama width (1024)")
+    sp.add_argument("--height", type=int, default=512, help="panorama height (512)")
+
+    sp = add("synth-dataset", _cmd_synth_dataset, "render a training dataset from an OSM extract")
+    sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
+    sp.add_argument("--out", required=True, help="output folder (must not exist)")
+    sp.add_argument("--sequences", type=int, default=24, help="train + val sequences (24)")
+    sp.add_argument("--heldout", type=int, default=6, help="held-out region sequences (6)")
+    sp.add_argument("--frames", type=int, default=30, help="frames per sequence (30)")
+    sp.add_argument("--seed", type=int, default=0, help="seed (0)")
+    sp.add_argument("--width", type=int, default=512, help="panorama width (512)")
+    sp.add_argument("--height", type=int, default=256, help="panorama height (256)")
+    sp.add_argument(
+        "--variations", default=",".join(_VARIATIONS), help="comma-separated (all eight)"
+    )
+    sp.add_argument("--depth", action="store_true", help="also store depth maps (float16)")
 
     # ---- parsers: model, training, evaluation (issues 5, 6) ----
 

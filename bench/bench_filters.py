@@ -19,6 +19,7 @@ import numpy as np
 from bench._common import machine, median_time
 from filters import (
     Mode,
+    OnlineSmoother,
     ParticleFilter,
     SmootherConfig,
     SmoothResult,
@@ -142,9 +143,20 @@ def bench_smoothing(repeats: int, lengths: list[int]) -> None:
             else:
                 base[meas] = t
             print(
-                f"  {n:>6} frames, {meas:<11}: {t:.3f} s ({res.rounds} LM solves, "
-                f"ATE {ate:.2f} m){ratio}   [goal <= 2 s at 1,000]"
+                f"  {n:>6} frames, {meas:<11}: {t:.3f} s = {t / n * 1e6:.0f} us/frame "
+                f"({res.rounds} LM solves, ATE {ate:.2f} m){ratio}   [goal <= 2 s at 1,000]"
             )
+    truth, deltas, modes, initial = synthetic_modes(1000, np.random.default_rng(1000))
+    online = OnlineSmoother(smoother_config())
+    t0 = time.perf_counter()
+    for i in range(len(truth)):
+        online.add_frame(initial[i], deltas[i - 1] if i else None, modes[i])
+    t = time.perf_counter() - t0
+    ate = float(np.sqrt(np.mean(synth.position_errors(online.estimate(), truth) ** 2)))
+    print(
+        f"  iSAM2 online (max-mixture selection at insertion), 1000 frames: "
+        f"{t / 1000 * 1e3:.2f} ms/frame (ATE {ate:.2f} m)"
+    )
 
 
 def bench_measurement_choice(n: int) -> None:

@@ -21,11 +21,14 @@ best mode; "max_mixture" keeps the top-K modes and, Olson & Agarwal's max-mixtur
 each frame the component (mode) with the highest weighted Gaussian likelihood at the
 current estimate, re-selecting and re-optimizing until the selection is stable (each
 inner solve is built-in factors, so it stays fast). Measured with
-``python -m bench.bench_filters`` on synthetic multi-modal volumes (1,000 frames, the
-top mode wrong in 25 % of frames, a distractor 8-30 m away): position RMSE of
-mode+Huber 1.18 m, mode+Cauchy 0.26 m, max-mixture+Huber 0.22 m, max-mixture+Cauchy
-0.22 m (filter initialization 0.74 m). Default: max-mixture with Huber, best accuracy
-with the convex kernel; "mode" + Cauchy is close and a few times cheaper.
+``python -m bench.bench_filters`` (1,000 frames of synthetic multi-modal volumes, the top
+mode > 3 m off in 22 % of frames, particle-filter initialization at ATE 0.56 m): ATE
+mode + Huber 0.28 m, mode + Cauchy 0.32 m, max-mixture + Huber 0.24 m, max-mixture +
+Cauchy 0.29 m; on 2-mode lists with the top mode wrong in 25 % of frames, mode 0.18 m vs
+max-mixture 0.12 m. Max-mixture costs 2-4 LM solves instead of one (0.3-0.4 s vs 0.1 s
+per 1,000 frames). Default: max-mixture with Huber, the most accurate in both; "mode" is
+the cheaper fallback. (gtsam's hybrid factors would make the selection discrete
+inference; the alternation above keeps to built-in Gaussian factors.)
 """
 
 from __future__ import annotations

@@ -71,7 +71,6 @@ def test_particle_filter_agrees_with_the_grid_filter() -> None:
         worst_deg = max(worst_deg, float(abs(yaw_difference(g.pose[2], p.pose[2]))))
         sd_g, sd_p = np.sqrt(np.diag(g.covariance)), np.sqrt(np.diag(p.covariance))
         np.testing.assert_allclose(sd_p[:2], sd_g[:2], rtol=0.35)
-    print(f"worst {worst_m:.3f} m {worst_deg:.3f} deg")
     assert worst_m < 0.5
     assert worst_deg < 2.0
     assert synth.position_errors(gf.estimate().pose, truth[-1]) < 1.5

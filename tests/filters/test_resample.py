@@ -75,7 +75,7 @@ def test_global_rng_is_not_used() -> None:
     state = np.random.get_state()
     systematic_resample(np.ones(100), np.random.default_rng(0))
     after = np.random.get_state()
-    assert state[1].tolist() == after[1].tolist() and state[2] == after[2]
+    np.testing.assert_equal(after, state)
 
 
 def test_log_weight_helpers() -> None:

@@ -149,6 +149,36 @@ def _cmd_synth_dataset(args: argparse.Namespace) -> int:
 
 # ---- handlers: model, training, evaluation (issues 5, 6) ----
 
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .train import TrainConfig, train
+
+    cfg = TrainConfig(
+        dataset=args.dataset,
+        out=args.out,
+        preset=args.preset,
+        overrides=tuple(args.set or ()),
+        variations=args.variations,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        max_epochs=args.max_epochs,
+        max_time_min=args.max_time_min,
+        max_steps=args.max_steps,
+        patience=args.patience,
+        val_frames=args.val_frames,
+        seed=args.seed,
+        num_workers=args.workers,
+        accelerator=args.accelerator,
+        devices=args.devices,
+        strategy=args.strategy,
+        resume=args.resume,
+        limit_train_batches=args.limit_train_batches,
+    )
+    path = train(cfg)
+    print(f"wrote {path}")
+    return 0
+
+
 # ---- handlers: localize, report (issue 7) ----
 
 
@@ -238,6 +268,28 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--depth", action="store_true", help="also store depth maps (float16)")
 
     # ---- parsers: model, training, evaluation (issues 5, 6) ----
+    sp = add("train", _cmd_train, "train a RHO model (PyTorch Lightning) on a synthetic dataset")
+    sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+    sp.add_argument("--out", default="runs/tiny", help="run folder (checkpoints, logs, model.pt)")
+    sp.add_argument("--preset", default="tiny", help="tiny, paper, orienternet_90/120/raw360")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override")
+    sp.add_argument("--variations", default="all", help="clean, all, or a comma list")
+    sp.add_argument("--batch-size", type=int, default=4)
+    sp.add_argument("--lr", type=float, default=1e-3)
+    sp.add_argument("--max-epochs", type=int, default=30)
+    sp.add_argument("--max-time-min", type=float, default=None, help="stop after this many minutes")
+    sp.add_argument("--max-steps", type=int, default=-1)
+    sp.add_argument("--patience", type=int, default=4, help="early stopping patience (epochs)")
+    sp.add_argument("--val-frames", type=int, default=160, help="validation frames per epoch")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--workers", type=int, default=0, help="data loader workers")
+    sp.add_argument("--accelerator", default="auto", help="auto, cpu, gpu")
+    sp.add_argument("--devices", default="auto", help="auto or a number")
+    sp.add_argument("--strategy", default="auto", help="auto, ddp, ...")
+    sp.add_argument(
+        "--resume", action="store_true", help="continue from <out>/checkpoints/last.ckpt"
+    )
+    sp.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch")
 
     # ---- parsers: localize, report (issue 7) ----
 

@@ -1,0 +1,242 @@
+"""Training (``rho-track train``) with PyTorch Lightning.
+
+Loss: NLL of the ground-truth pose in the fused volume (trilinear, circular in yaw).
+Adam + ReduceLROnPlateau on the validation loss, early stopping on it, best and last
+checkpoints, resume, a progress bar and a CSV log of losses and recalls. Device-agnostic:
+``accelerator="auto"`` picks CUDA when available; several GPUs or nodes go through
+Lightning's DDP strategy (``--devices N --strategy ddp``, or torchrun).
+
+The GPS prior is simulated as OrienterNet does: the tile is centred on the truth plus a
+uniform per-axis offset of at most ``max_offset_m``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint
+from lightning.pytorch.loggers import CSVLogger
+from torch.utils.data import DataLoader
+
+from ._logger import logger
+from .checkpoint import save_checkpoint
+from .data import SampleConfig, SynthSamples
+from .errors import ConfigError
+from .geo import yaw_error
+from .metrics import recall
+from .model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
+from .model.rho import RhoModel, readout
+
+ALL_VARIATIONS = ("clean", "rain", "snow", "fog", "night", "oe", "ue", "mb")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dataset: str
+    out: str = "runs/tiny"
+    preset: str = "tiny"
+    overrides: tuple[str, ...] = ()  # model config key=value
+    variations: str = "all"  # clean | all | a comma-separated list
+    batch_size: int = 4
+    lr: float = 1e-3
+    max_epochs: int = 30
+    max_time_min: float | None = None
+    max_steps: int = -1
+    patience: int = 4  # early stopping on val/loss (epochs)
+    val_frames: int | None = 160  # validation frames per epoch (None: all)
+    max_offset_m: float = 16.0
+    seed: int = 0
+    num_workers: int = 0
+    accelerator: str = "auto"
+    devices: str = "auto"
+    strategy: str = "auto"
+    resume: bool = False
+    limit_train_batches: int | None = None  # smoke tests: batches per epoch
+
+
+def variation_list(spec: str) -> tuple[str, ...]:
+    if spec == "all":
+        return ALL_VARIATIONS
+    names = tuple(v for v in spec.split(",") if v)
+    unknown = [v for v in names if v not in ALL_VARIATIONS]
+    if unknown or not names:
+        raise ConfigError(
+            f"unknown variations {unknown or spec!r} (known: {', '.join(ALL_VARIATIONS)})"
+        )
+    return names
+
+
+def model_inputs(batch: dict[str, Any]) -> dict[str, torch.Tensor]:
+    return {k: batch[k] for k in ("views", "K", "map")}
+
+
+def errors_m_deg(
+    log_probs: torch.Tensor, gt: torch.Tensor, res: float
+) -> tuple[np.ndarray, np.ndarray]:
+    est = readout(log_probs.detach()).cpu().numpy()
+    g = gt.detach().cpu().numpy()
+    pos = np.hypot(est[:, 0] - g[:, 0], est[:, 1] - g[:, 1]) * res
+    return pos, yaw_error(est[:, 2], g[:, 2])
+
+
+class RhoLightning(L.LightningModule):
+    def __init__(self, model_config: dict[str, Any], lr: float = 1e-3) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.model = RhoModel(config_from_dict(model_config))
+        self.lr = lr
+        self._val: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        out = self.model(model_inputs(batch))
+        loss = self.model.loss(out, batch["gt"])
+        self.log("train/loss", loss, prog_bar=True, batch_size=batch["gt"].shape[0])
+        if "alpha" in out:
+            self.log("train/alpha", out["alpha"], batch_size=1)
+            self.log("train/beta", out["beta"], batch_size=1)
+        return loss
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        out = self.model(model_inputs(batch), num_rotations=self.model.cfg.num_rotations_train)
+        loss = self.model.loss(out, batch["gt"])
+        self.log("val/loss", loss, prog_bar=True, batch_size=batch["gt"].shape[0], sync_dist=True)
+        self._val.append(
+            errors_m_deg(out["log_probs"], batch["gt"], self.model.cfg.bev_resolution_m)
+        )
+
+    def on_validation_epoch_end(self) -> None:
+        if not self._val:
+            return
+        pos = np.concatenate([p for p, _ in self._val])
+        yaw = np.concatenate([y for _, y in self._val])
+        self._val.clear()
+        for t, r in zip((1, 3, 5), recall(pos), strict=True):
+            self.log(f"val/PR@{t}m", r)
+        for t, r in zip((1, 3, 5), recall(yaw), strict=True):
+            self.log(f"val/OR@{t}deg", r)
+
+    def configure_optimizers(self) -> Any:
+        opt = torch.optim.Adam(self.parameters(), lr=self.lr)
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=1)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "monitor": "val/loss"}}
+
+
+class _EpochSeed(Callback):
+    """Fresh GPS offsets and variations every epoch, reproducible under the seed."""
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        loader = trainer.train_dataloader
+        ds = getattr(loader, "dataset", None)
+        if isinstance(ds, SynthSamples):
+            ds.set_epoch(trainer.current_epoch)
+
+
+def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], DataLoader[Any]]:
+    vars_ = variation_list(cfg.variations)
+    train = SynthSamples(
+        cfg.dataset, mcfg, SampleConfig("train", vars_, cfg.max_offset_m, cfg.seed)
+    )
+    val = SynthSamples(
+        cfg.dataset,
+        mcfg,
+        SampleConfig("val", vars_, cfg.max_offset_m, cfg.seed + 1, deterministic=True),
+    )
+    if cfg.val_frames is not None and cfg.val_frames < len(val):
+        idx = np.linspace(0, len(val) - 1, cfg.val_frames).round().astype(int)
+        val_set: Any = torch.utils.data.Subset(val, idx.tolist())
+    else:
+        val_set = val
+    g = torch.Generator().manual_seed(cfg.seed)
+    return (
+        DataLoader(
+            train,
+            cfg.batch_size,
+            shuffle=True,
+            num_workers=cfg.num_workers,
+            generator=g,
+            drop_last=True,
+        ),
+        DataLoader(val_set, cfg.batch_size, shuffle=False, num_workers=cfg.num_workers),
+    )
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Train, then export the best weights as ``<out>/model.pt``; returns that path."""
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    mcfg = make_config(cfg.preset, list(cfg.overrides))
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    train_loader, val_loader = make_loaders(cfg, mcfg)
+    module = RhoLightning(config_to_dict(mcfg), cfg.lr)
+    ckpt = ModelCheckpoint(
+        dirpath=out / "checkpoints", monitor="val/loss", save_last=True, filename="best"
+    )
+    trainer = L.Trainer(
+        default_root_dir=str(out),
+        accelerator=cfg.accelerator,
+        devices=cfg.devices if cfg.devices == "auto" else int(cfg.devices),
+        strategy=cfg.strategy,
+        max_epochs=cfg.max_epochs,
+        max_steps=cfg.max_steps,
+        max_time=timedelta(minutes=cfg.max_time_min) if cfg.max_time_min else None,
+        callbacks=[
+            ckpt,
+            EarlyStopping("val/loss", patience=cfg.patience, check_on_train_epoch_end=False),
+            _EpochSeed(),
+        ],
+        limit_train_batches=cfg.limit_train_batches,
+        logger=CSVLogger(str(out), name="logs"),
+        log_every_n_steps=10,
+        deterministic=False,
+        enable_model_summary=False,
+    )
+    resume = out / "checkpoints" / "last.ckpt"
+    t0 = time.time()
+    trainer.fit(
+        module,
+        train_loader,
+        val_loader,
+        ckpt_path=str(resume) if cfg.resume and resume.exists() else None,
+    )
+    minutes = (time.time() - t0) / 60
+    best = ckpt.best_model_path or str(resume)
+    if trainer.global_rank != 0:
+        return out / "model.pt"
+    state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
+    module.load_state_dict(state)
+    info = {
+        "train_config": asdict(cfg),
+        "epochs": trainer.current_epoch,
+        "global_steps": trainer.global_step,
+        "train_minutes": round(minutes, 1),
+        "best_val_loss": float(ckpt.best_model_score)
+        if ckpt.best_model_score is not None
+        else None,
+        "hardware": _hardware(),
+    }
+    path = save_checkpoint(out / "model.pt", module.model, 1.0, info)
+    (out / "train_info.json").write_text(json.dumps(info, indent=2) + "\n")
+    logger.info("exported %s", path)
+    return path
+
+
+def _hardware() -> str:
+    if torch.cuda.is_available():
+        return torch.cuda.get_device_name(0)
+    import platform
+
+    cpu = platform.processor() or "CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu} ({torch.get_num_threads()} threads)"

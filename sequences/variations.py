@@ -217,7 +217,7 @@ class Night:
     def apply(self, image: U8, rng: np.random.Generator, depth: F32 | None = None) -> U8:
         img = _check(image) / 255.0
         h, w = img.shape[:2]
-        level = float(rng.uniform(0.08, 0.15))
+        level = float(rng.uniform(0.12, 0.2))
         img = img**1.2 * level * np.array([0.75, 0.85, 1.15], np.float32)  # Purkinje shift
         d = _depth_or_guess(img.shape, depth)
         sky = ~np.isfinite(d) if depth is not None else np.zeros(d.shape, bool)
@@ -244,7 +244,7 @@ class Night:
         img = img + glow[..., None] * lamp * (0.3 + img * 4.0) + glow[..., None] * lamp * 0.15
         # high-gain sensor noise: shot noise ~ sqrt(signal), read noise
         gain = 1.0 / level
-        sigma = np.sqrt(np.maximum(img, 0.0) / (gain * 400.0) + (0.008) ** 2)
+        sigma = np.sqrt(np.maximum(img, 0.0) / (gain * 1000.0) + 0.004**2)
         img = img + rng.standard_normal(img.shape, dtype=np.float32) * sigma.astype(np.float32)
         return _out(img * 255.0)
 
@@ -287,13 +287,15 @@ def names() -> tuple[str, ...]:
 
 
 def edge_map(image: U8) -> NDArray[np.bool_]:
-    """Canny edges of a contrast-normalized grey image (median-based thresholds), after a
-    small Gaussian blur so sensor noise does not count as structure."""
+    """Canny edges (thresholds 40 / 100) of the grey image after a Gaussian blur (sigma
+    1.5 px, so sensor noise is not structure) and a contrast stretch between its 1st and
+    99th percentiles (so a global change of exposure, as at night, does not change which
+    edges count)."""
     g = cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
     g = np.asarray(cv2.GaussianBlur(g, (0, 0), 1.5), np.float32)
     lo, hi = np.percentile(g, (1, 99))
     g8 = np.clip((g - lo) / max(hi - lo, 1.0) * 255.0, 0, 255).astype(np.uint8)
-    return cv2.Canny(g8, 40, 100) > 0
+    return np.asarray(cv2.Canny(g8, 40, 100) > 0)
 
 
 def edge_overlap(a: U8, b: U8, tolerance_px: int = 2) -> float:

@@ -274,7 +274,7 @@ def bake_albedo_kernel(material, coarse, palette, amplitude, paint_id, seed, out
             m = material[v, u]
             fine = 2.0 * _hash01(u, v, seed) - 1.0
             a = amplitude[m]
-            f = 1.0 + a * (0.8 * coarse[v, u] + 1.0 * fine)
+            f = 1.0 + a * (0.8 * coarse[v, u] + 0.35 * fine)
             if m == paint_id:
                 f = 1.0 + 0.05 * fine
             for ch in range(3):

@@ -129,8 +129,9 @@ def build_dataset(
 
     scene = SynthScene.build(osm, seed, synth)
     x_split = _x_split(scene, cfg)
-    inner = scene.restricted(lambda ln: bool(np.all(ln[:, 0] < x_split - cfg.heldout_buffer_m)))
-    outer = scene.restricted(lambda ln: bool(np.all(ln[:, 0] >= x_split)))
+    x_inner = x_split - cfg.heldout_buffer_m
+    inner = scene.restricted(lambda pts: np.asarray(pts[:, 0] < x_inner))
+    outer = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_split))
     n, nh, nf = cfg.sequences, cfg.heldout_sequences, cfg.frames_per_sequence
     perm = rng_for(seed, 4).permutation(n)
     n_val = max(1, round(cfg.val_fraction * n))

@@ -66,7 +66,7 @@ class SynthScene:
     seed: int
     config: SynthConfig
     graphs: dict[str, RoadGraph] = field(default_factory=dict)
-    keep: Callable[[F64], bool] | None = None
+    keep: Callable[[F64], NDArray[np.bool_]] | None = None
 
     @classmethod
     def build(
@@ -83,8 +83,8 @@ class SynthScene:
             self.graphs[mode] = RoadGraph.from_map(self.map, mode, self.world, self.keep)
         return self.graphs[mode]
 
-    def restricted(self, keep: Callable[[F64], bool]) -> SynthScene:
-        """The same world whose trajectories only use edges with ``keep(line)``."""
+    def restricted(self, keep: Callable[[F64], NDArray[np.bool_]]) -> SynthScene:
+        """The same world whose trajectories stay where ``keep(points)`` holds."""
         return SynthScene(self.map, self.world, self.seed, self.config, {}, keep)
 
 

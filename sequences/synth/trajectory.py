@@ -83,10 +83,11 @@ class RoadGraph:
         m: OsmMap,
         mode: str = "drive",
         world: World | None = None,
-        keep: Callable[[F64], bool] | None = None,
+        keep: Callable[[F64], NDArray[np.bool_]] | None = None,
     ) -> RoadGraph:
-        """The graph of ``mode`` ("drive" | "walk") ways of a map. ``keep(line)`` selects
-        edges (a region, say); with ``world``, blocked edges are dropped."""
+        """The graph of ``mode`` ("drive" | "walk") ways of a map. ``keep(points)`` (a
+        boolean per ``[N x 2]`` point) restricts it to a region, cutting edges at its
+        border; with ``world``, blocked edges are dropped."""
         if mode not in ("drive", "walk"):
             raise ConfigError(f"unknown trajectory mode {mode!r} (drive, walk)")
         classes = DRIVE_CLASSES if mode == "drive" else WALK_CLASSES
@@ -121,15 +122,14 @@ class RoadGraph:
                         vid[tj] = len(verts)
                         verts.append(xy[j])
                     ends.append(vid[tj])
-                length = float(np.hypot(*np.diff(piece, axis=0).T).sum())
                 start = i
-                if length < 0.1 or ends[0] == ends[1]:
+                if ends[0] == ends[1]:
                     continue
-                if keep is not None and not keep(piece):
-                    continue
-                if world is not None and edge_blocked(world, piece):
-                    continue
-                edges.append(Edge(ends[0], ends[1], piece, width, length))
+                for line, a, b in _kept_runs(piece, ends[0], ends[1], keep, verts):
+                    length = float(np.hypot(*np.diff(line, axis=0).T).sum())
+                    if length < 0.1 or (world is not None and edge_blocked(world, line)):
+                        continue
+                    edges.append(Edge(a, b, line, width, length))
         incident: list[list[int]] = [[] for _ in verts]
         for e_id, e in enumerate(edges):
             incident[e.a].append(e_id)
@@ -142,6 +142,37 @@ class RoadGraph:
         for e, c in zip(self.edges, self.component, strict=True):
             out[int(c)] = out.get(int(c), 0.0) + e.length_m
         return out
+
+
+def _kept_runs(
+    piece: F64, a: int, b: int, keep: Callable[[F64], NDArray[np.bool_]] | None, verts: list[F64]
+) -> list[tuple[F64, int, int]]:
+    """The parts of an edge whose points pass ``keep`` (checked every metre): the whole
+    edge, or runs that end at new dead-end vertices (appended to ``verts``)."""
+    if keep is None:
+        return [(piece, a, b)]
+    dense = _resample(piece, 1.0)
+    ok = np.asarray(keep(dense), bool)
+    if ok.all():
+        return [(piece, a, b)]
+    out: list[tuple[F64, int, int]] = []
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    for lo, hi in zip(np.r_[0, breaks + 1], np.r_[breaks, idx.size - 1], strict=True):
+        i0, i1 = int(idx[lo]), int(idx[hi])
+        if i1 - i0 < 1:
+            continue
+        ends = []
+        for i, orig in ((i0, a), (i1, b)):
+            if i in (0, len(dense) - 1):
+                ends.append(orig)
+            else:
+                ends.append(len(verts))
+                verts.append(dense[i])
+        out.append((dense[i0 : i1 + 1], ends[0], ends[1]))
+    return out
 
 
 def _components(n_vertices: int, edges: list[Edge]) -> NDArray[np.int64]:

@@ -65,11 +65,24 @@ class RhoModel(nn.Module):
         return f_bev.unflatten(0, (b, n)), valid.unflatten(0, (b, n))
 
     def forward(self, data: dict[str, Tensor], num_rotations: int | None = None) -> dict[str, Any]:
+        f_bev, valid = self.encode_views(data["views"], data["K"])
+        f_map = data["f_map"] if "f_map" in data else self.map_encoder(data["map"])
+        return self.match(f_bev, valid, f_map, num_rotations, data.get("log_prior"))
+
+    def match(
+        self,
+        f_bev: Tensor,
+        valid: Tensor,
+        f_map: Tensor,
+        num_rotations: int | None = None,
+        log_prior: Tensor | None = None,
+    ) -> dict[str, Any]:
+        """Match encoded views (``encode_views``) against a neural map (``map_encoder``):
+        the two stages are separate so one frame's views can be matched against several
+        tiles (a tile on the GPS fix and one on the filter's prediction, say)."""
         k = num_rotations or (
             self.cfg.num_rotations_train if self.training else self.cfg.num_rotations_eval
         )
-        f_bev, valid = self.encode_views(data["views"], data["K"])
-        f_map = data["f_map"] if "f_map" in data else self.map_encoder(data["map"])
         scale = self.log_temperature.exp()
         rows, cols = self.view_shape
         r = self.radius
@@ -88,8 +101,8 @@ class RhoModel(nn.Module):
             out.update(alpha=self.fusion.alpha, beta=self.fusion.beta)
         else:
             log_probs = log_softmax_volume(out["scores_pinhole"])
-        if "log_prior" in data:
-            log_probs = log_softmax_volume(log_probs + data["log_prior"])
+        if log_prior is not None:
+            log_probs = log_softmax_volume(log_probs + log_prior)
         out["log_probs"] = log_probs
         return out
 

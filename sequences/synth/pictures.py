@@ -74,7 +74,7 @@ def make_pictures(out: Path, seed: int = 0, osm: str = "helsinki") -> list[Path]
     tile = m.tile(float(c[0]), float(c[1]), half)
     rgb = np.ascontiguousarray(colourize(tile.raster, node_radius=1))
     scale = 2
-    rgb = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    rgb = np.asarray(cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST))
 
     def px(xy: NDArray[np.float64]) -> NDArray[np.int32]:
         return np.round(tile.grid.world_to_pixel(xy) * scale).astype(np.int32)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from rho_track.errors import ConfigError
 from rho_track.osm.map import OsmMap, load_map
 
 from .. import variations
@@ -108,7 +109,12 @@ def plan_sequence(scene: SynthScene, index: int, n_frames: int) -> SequencePlan:
     cfg = scene.config
     rng = rng_for(scene.seed, 1, index)
     mode = pick_mode(cfg.trajectory, rng)
-    traj = sample_trajectory(scene.graph(mode), n_frames, rng, cfg.trajectory, mode, scene.world)
+    try:
+        traj = sample_trajectory(
+            scene.graph(mode), n_frames, rng, cfg.trajectory, mode, scene.world
+        )
+    except ConfigError as e:
+        raise ConfigError(f"{scene.map.path}: {e} ({mode} mode)") from None
     app = sample_appearance(rng)
     g = gps_errors(traj.timestamps_ns, cfg.gps, rng)
     o = odometry(traj.poses, cfg.odom, rng)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
+from rho_track._logger import logger
 from rho_track.errors import ConfigError
 from rho_track.geo import wrap_yaw
 from rho_track.osm.map import OsmMap
@@ -235,9 +236,13 @@ def _walk(graph: RoadGraph, length_m: float, cfg: TrajectoryConfig, rng: np.rand
     """A random walk of at least ``length_m``: the polyline ``[K x 2]`` and the surface
     width at each of its points."""
     comp_len = graph.component_lengths()
-    ok = [i for i, c in enumerate(graph.component) if comp_len[int(c)] >= cfg.min_component_m]
-    if not ok:
-        raise ConfigError(f"no connected road network of >= {cfg.min_component_m:.0f} m to walk on")
+    if not comp_len:
+        raise ConfigError("no road or path to put a camera on")
+    need = cfg.min_component_m
+    if max(comp_len.values()) < need:  # a small extract: walk its largest network
+        need = max(comp_len.values())
+        logger.debug("largest road network is %.0f m, below %.0f m", need, cfg.min_component_m)
+    ok = [i for i, c in enumerate(graph.component) if comp_len[int(c)] >= need]
     w = np.array([graph.edges[i].length_m for i in ok])
     e_id = ok[int(rng.choice(len(ok), p=w / w.sum()))]
     e = graph.edges[e_id]

@@ -179,6 +179,49 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _split_list(text: str) -> tuple[str, ...]:
+    from .train import variation_list
+
+    return variation_list(text)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate, write_report
+    from .metrics import markdown_table
+
+    res = evaluate(
+        args.checkpoint,
+        args.dataset,
+        tuple(s for s in args.splits.split(",") if s),
+        _split_list(args.variations),
+        args.max_frames,
+        args.num_rotations,
+    )
+    j, m = write_report(res, Path(args.out))
+    for split, rows in res["results"].items():
+        print(f"{split}:\n{markdown_table(rows)}")
+    print(f"wrote {j} and {m}")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibrate import calibrate
+
+    rep = calibrate(
+        args.checkpoint, args.dataset, args.out, _split_list(args.variations), args.max_frames
+    )
+    b, a = rep["before"], rep["after"]
+    print(f"frames: {rep['frames']} ({', '.join(rep['variations'])})")
+    print("| | temperature | NLL | HDR50 coverage % | HDR90 coverage % |\n|---|---|---|---|---|")
+    for name, r in (("before", b), ("after", a)):
+        print(
+            f"| {name} | {r['temperature']:.3f} | {r['nll']:.3f} | "
+            f"{r['HDR50']:.1f} | {r['HDR90']:.1f} |"
+        )
+    print(f"wrote {rep['checkpoint']}")
+    return 0
+
+
 # ---- handlers: localize, report (issue 7) ----
 
 
@@ -290,6 +333,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue from <out>/checkpoints/last.ckpt"
     )
     sp.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch")
+
+    sp = add("evaluate", _cmd_evaluate, "single-frame recall per variation and split (JSON + MD)")
+    sp.add_argument("--checkpoint", default=None, help="model .pt (default: the shipped one)")
+    sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+    sp.add_argument("--splits", default="val", help="comma list of val, heldout, train")
+    sp.add_argument("--variations", default="clean", help="clean, all, or a comma list")
+    sp.add_argument("--max-frames", type=int, default=None, help="frames per split/variation")
+    sp.add_argument("--num-rotations", type=int, default=None, help="K (default: the config's)")
+    sp.add_argument("--out", required=True, help="output folder")
+
+    sp = add("calibrate", _cmd_calibrate, "fit the volume temperature on validation data")
+    sp.add_argument("--checkpoint", default=None, help="model .pt (default: the shipped one)")
+    sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+    sp.add_argument("--out", default=None, help="calibrated .pt (default: overwrite --checkpoint)")
+    sp.add_argument("--variations", default="clean", help="clean, all, or a comma list")
+    sp.add_argument("--max-frames", type=int, default=120, help="validation frames used")
 
     # ---- parsers: localize, report (issue 7) ----
 

@@ -1,0 +1,109 @@
+"""Training pieces: a CI-sized DDP run (two CPU processes, gloo) whose ranks end with
+identical parameters, and the checkpoint round trip."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import pytest
+import torch
+from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.strategies import DDPStrategy
+from torch.utils.data import DataLoader, Dataset
+
+from rho_track.checkpoint import load_checkpoint, save_checkpoint
+from rho_track.model import RhoModel, make_config
+from rho_track.model.configs import config_to_dict
+from rho_track.train import RhoLightning
+
+SMALL = {
+    "view_width": 48,
+    "view_height": 32,
+    "tile_half_size_m": 8.0,
+    "depth_max_m": 6.0,
+    "num_rotations_train": 8,
+    "num_rotations_eval": 8,
+}
+
+
+class _Random(Dataset[dict[str, Any]]):
+    def __init__(self, cfg, n: int = 8) -> None:
+        self.cfg, self.n = cfg, n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        g = torch.Generator().manual_seed(i)
+        f = 0.5 * 48 / math.tan(math.radians(self.cfg.view_hfov_deg) / 2)
+        s = self.cfg.tile_size_px
+        return {
+            "views": torch.randint(0, 255, (3, 3, 32, 48), generator=g, dtype=torch.uint8),
+            "K": torch.tensor([[f, 0, 23.5], [0, f, 15.5], [0, 0, 1.0]]).expand(3, 3, 3),
+            "map": torch.randint(0, 4, (3, s, s), generator=g),
+            "gt": torch.tensor([s / 2, s / 2, 30.0 * i]),
+        }
+
+
+class _CheckSync(Callback):
+    def __init__(self, out: str) -> None:
+        self.out = out
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        vec = torch.cat([p.detach().flatten() for p in pl_module.parameters()])
+        gathered = trainer.strategy.all_gather(vec)  # [world, P]
+        if trainer.global_rank == 0:
+            moved = float((vec - self.initial).abs().max())
+            spread = float((gathered - gathered[0]).abs().max())
+            Path(self.out).write_text(f"{trainer.world_size} {spread} {moved}")
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.initial = torch.cat([p.detach().flatten().clone() for p in pl_module.parameters()])
+
+
+def test_ddp_two_cpu_processes_agree_on_parameters(tmp_path) -> None:
+    cfg = make_config("tiny", SMALL)
+    module = RhoLightning(config_to_dict(cfg), lr=1e-3)
+    out = tmp_path / "sync.txt"
+    trainer = L.Trainer(
+        accelerator="cpu",
+        devices=2,
+        strategy=DDPStrategy(process_group_backend="gloo", start_method="spawn"),
+        max_steps=3,
+        callbacks=[_CheckSync(str(out))],
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(tmp_path),
+    )
+    # each rank sees different samples (DistributedSampler); gradients are averaged
+    trainer.fit(module, DataLoader(_Random(cfg), batch_size=1))
+    world, spread, moved = out.read_text().split()
+    assert int(world) == 2
+    assert float(moved) > 0.0  # the parameters did change
+    assert float(spread) == 0.0  # and are identical on both ranks
+
+
+def test_checkpoint_round_trip(tmp_path) -> None:
+    torch.manual_seed(0)
+    model = RhoModel(make_config("tiny", SMALL)).eval()
+    path = save_checkpoint(tmp_path / "m.pt", model, temperature=2.5, info={"note": "x"})
+    loaded, blob = load_checkpoint(path)
+    assert blob["temperature"] == 2.5 and blob["info"]["note"] == "x"
+    data = _Random(model.cfg)[0]
+    batch = {k: v[None] for k, v in data.items() if k != "gt"}
+    with torch.no_grad():
+        torch.testing.assert_close(model(batch)["log_probs"], loaded(batch)["log_probs"])
+
+
+def test_bad_checkpoint_is_a_user_error(tmp_path) -> None:
+    from rho_track.errors import RhoTrackError
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(RhoTrackError, match=r"bad\.pt"):
+        load_checkpoint(bad)

@@ -48,9 +48,11 @@ from rho_track.osm.raster import RasterGrid
 
 from .. import variations
 from .sequence import SynthConfig, SynthScene, apply_variation, plan_sequence, render_frame, rng_for
+from .trajectory import MAX_LATERAL_OFFSET_M
 
 FORMAT = "rho-track-synth-dataset/1"
 SPLITS = ("train", "val", "heldout")
+LATERAL_MARGIN_M = MAX_LATERAL_OFFSET_M + 1.0  # offsets from centre lines never cross borders
 
 
 @dataclass(frozen=True)
@@ -129,9 +131,11 @@ def build_dataset(
 
     scene = SynthScene.build(osm, seed, synth)
     x_split = _x_split(scene, cfg)
-    x_inner = x_split - cfg.heldout_buffer_m
+    # centre lines keep LATERAL_MARGIN_M from the borders: offsets never cross them
+    x_inner = x_split - cfg.heldout_buffer_m - LATERAL_MARGIN_M
+    x_outer = x_split + LATERAL_MARGIN_M
     inner = scene.restricted(lambda pts: np.asarray(pts[:, 0] < x_inner))
-    outer = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_split))
+    outer = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_outer))
     n, nh, nf = cfg.sequences, cfg.heldout_sequences, cfg.frames_per_sequence
     perm = rng_for(seed, 4).permutation(n)
     n_val = max(1, round(cfg.val_fraction * n))

@@ -33,6 +33,7 @@ F64 = NDArray[np.float64]
 DRIVE_CLASSES = frozenset({"road", "busway"})
 WALK_CLASSES = frozenset({"road", "busway", "path", "cycleway"})
 NO_DRIVE_HIGHWAYS = frozenset({"pedestrian", "steps", "footway", "track"})
+MAX_LATERAL_OFFSET_M = 6.0  # cameras stay within this of a way's centre line
 T0_NS = 1_700_000_000_000_000_000  # timestamps of synthetic sequences start here
 
 
@@ -305,7 +306,7 @@ def sample_trajectory(
     left = np.stack([-tangent[:, 1], tangent[:, 0]], -1)
     w_here = width[np.clip(np.searchsorted(cum, s) - 1, 0, len(width) - 1)]
     lim = np.where(w_here >= 6.0, w_here / 2 - 1.7, np.minimum(w_here / 2 - 0.5, 1.0))
-    lim = np.maximum(lim, 0.0)
+    lim = np.clip(lim, 0.0, MAX_LATERAL_OFFSET_M)
     off = np.empty(n_frames)
     o = float(rng.uniform(-1.0, 1.0))  # in units of the local limit
     for i in range(n_frames):

@@ -45,6 +45,24 @@ def resolve_map(path_or_name: str | os.PathLike[str]) -> Path:
     raise MapError(f"{p}: no such file (bundled maps: {', '.join(maps)})")
 
 
+def cut_tile(
+    canvas: NDArray[np.uint8], grid: RasterGrid, x: float, y: float, half_size_m: float
+) -> tuple[NDArray[np.uint8], RasterGrid]:
+    """The square ``[C, N, N]`` crop (N = 2 half_size / resolution) of a canvas centred on
+    its pixel nearest (x, y), zero outside the canvas, and the crop's own grid."""
+    g = grid
+    n = round(2.0 * half_size_m / g.resolution)
+    uc = round((x - g.x0) / g.resolution)
+    vc = round((g.y0 - y) / g.resolution)
+    u0, v0 = uc - n // 2, vc - n // 2
+    out = np.zeros((canvas.shape[0], n, n), canvas.dtype)
+    su0, sv0 = max(u0, 0), max(v0, 0)
+    su1, sv1 = min(u0 + n, g.width), min(v0 + n, g.height)
+    if su1 > su0 and sv1 > sv0:
+        out[:, sv0 - v0 : sv1 - v0, su0 - u0 : su1 - u0] = canvas[:, sv0:sv1, su0:su1]
+    return out, RasterGrid(g.x0 + u0 * g.resolution, g.y0 - v0 * g.resolution, g.resolution, n, n)
+
+
 @dataclass(frozen=True)
 class Tile:
     """A square crop of the canvas. ``grid`` places its pixel (0, 0) in the world."""
@@ -86,17 +104,7 @@ class OsmMap:
                 f"{self.path}: tile centre ({x:.1f}, {y:.1f}) m is outside the map "
                 f"(x {xmin:.1f}..{xmax:.1f}, y {ymin:.1f}..{ymax:.1f})"
             )
-        g = self.grid
-        n = round(2.0 * half_size_m / g.resolution)
-        uc = round((x - g.x0) / g.resolution)
-        vc = round((g.y0 - y) / g.resolution)
-        u0, v0 = uc - n // 2, vc - n // 2
-        out = np.zeros((3, n, n), np.uint8)
-        su0, sv0 = max(u0, 0), max(v0, 0)
-        su1, sv1 = min(u0 + n, g.width), min(v0 + n, g.height)
-        if su1 > su0 and sv1 > sv0:
-            out[:, sv0 - v0 : sv1 - v0, su0 - u0 : su1 - u0] = self.canvas[:, sv0:sv1, su0:su1]
-        tgrid = RasterGrid(g.x0 + u0 * g.resolution, g.y0 - v0 * g.resolution, g.resolution, n, n)
+        out, tgrid = cut_tile(self.canvas, self.grid, x, y, half_size_m)
         return Tile(out, tgrid, (float(x), float(y)))
 
 

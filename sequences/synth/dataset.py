@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 
 from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_text
+from rho_track.osm.map import cut_tile
 from rho_track.osm.raster import RasterGrid
 
 from .. import variations
@@ -339,15 +340,4 @@ class SynthDataset:
     ) -> tuple[NDArray[np.uint8], RasterGrid]:
         """The map tile ``[3, N, N]`` (N = 2 half_size / 0.5 m) centred on the canvas pixel
         nearest (x, y), zero outside the map, and its grid (as ``OsmMap.tile``)."""
-        g = self.grid
-        n = round(2.0 * half_size_m / g.resolution)
-        uc = round((x - g.x0) / g.resolution)
-        vc = round((g.y0 - y) / g.resolution)
-        u0, v0 = uc - n // 2, vc - n // 2
-        out = np.zeros((3, n, n), np.uint8)
-        su0, sv0 = max(u0, 0), max(v0, 0)
-        su1, sv1 = min(u0 + n, g.width), min(v0 + n, g.height)
-        if su1 > su0 and sv1 > sv0:
-            out[:, sv0 - v0 : sv1 - v0, su0 - u0 : su1 - u0] = self.canvas[:, sv0:sv1, su0:su1]
-        tgrid = RasterGrid(g.x0 + u0 * g.resolution, g.y0 - v0 * g.resolution, g.resolution, n, n)
-        return out, tgrid
+        return cut_tile(self.canvas, self.grid, x, y, half_size_m)

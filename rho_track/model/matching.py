@@ -138,9 +138,9 @@ def exhaustive_scores(
         # spectra of the chunk: rfft over the T non-zero rows, then an FFT along the rows
         ts = torch.fft.fft(torch.fft.rfft(flipped[:, k0 : k0 + chunk], n=n, dim=-1), n=n, dim=-2)
         for quad, ms in enumerate(maps):
-            prod = ms[:, None, 0] * ts[:, :, 0]  # channel reduction, one channel at a time
-            for ch in range(1, c):
-                prod = prod + ms[:, None, ch] * ts[:, :, ch]
+            # channel reduction as one broadcast product: per-channel slices would each cost
+            # a full-size zero gradient in the backward pass
+            prod = (ms[:, None] * ts).sum(dim=2)
             hq, wq = f_map.shape[-2:] if quad % 2 == 0 else f_map.shape[-1:-3:-1]
             rows = torch.fft.ifft(prod, dim=-2)[..., rad : rad + hq, :]
             corr = torch.fft.irfft(rows, n=n, dim=-1)[..., rad : rad + wq]  # B,kc,hq,wq

@@ -225,6 +225,39 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 # ---- handlers: localize, report (issue 7) ----
 
 
+def _cmd_localize(args: argparse.Namespace) -> int:
+    from .localize import LocalizeConfig, localize_logs
+    from .tracking import TrackingConfig
+
+    cfg = LocalizeConfig(
+        filter=args.filter,
+        smooth=args.smooth,
+        num_rotations=args.rotations,
+        num_particles=args.particles,
+        particles_topic=args.particles_topic,
+        likelihood_topic=args.likelihood_topic,
+        seed=args.seed,
+        tracking=TrackingConfig(adaptive_tile=not args.fixed_tile, initial_xy=args.initial_xy),
+    )
+    results = localize_logs(
+        args.logs, args.osm, args.out, cfg, args.checkpoint, args.workers, progress=True
+    )
+    for r in results:
+        for line in r.lines():
+            print(line)
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .report import recall_table, report
+
+    rep = report(args.results, args.out, osm=args.osm)
+    print(recall_table(rep), end="")
+    print(f"time to localize (frames): {rep['time_to_localize_frames']}")
+    print(f"wrote {Path(args.out) / 'report.json'}, report.md and the PNG plots")
+    return 0
+
+
 # ---------------------------------------------------------------- parser
 
 
@@ -351,6 +384,29 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--max-frames", type=int, default=120, help="validation frames used")
 
     # ---- parsers: localize, report (issue 7) ----
+    sp = add("localize", _cmd_localize, "localize sequence logs on OSM (RHO, filter, smoother)")
+    sp.add_argument("logs", nargs="+", metavar="LOG", help="MCAP sequence logs")
+    sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
+    sp.add_argument("--out", required=True, help="output .mcap (one log) or folder")
+    sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
+    sp.add_argument("--filter", default="particle", choices=["particle", "grid", "none"])
+    sp.add_argument("--smooth", default="gtsam", choices=["gtsam", "none"])
+    sp.add_argument("--workers", type=int, default=1, help="logs localized in parallel (1)")
+    sp.add_argument("--rotations", type=int, default=64, help="yaw bins per volume (64)")
+    sp.add_argument("--particles", type=int, default=5000, help="particle filter size (5000)")
+    sp.add_argument("--particles-topic", type=int, default=0, metavar="N",
+                    help="write N particles per frame to /rho/particles (0: off)")  # fmt: skip
+    sp.add_argument("--likelihood-topic", action="store_true", help="write /rho/likelihood")
+    sp.add_argument("--fixed-tile", action="store_true",
+                    help="filter tiles always of the model's size (no adaptive size)")  # fmt: skip
+    sp.add_argument("--initial-xy", type=_parse_xy, metavar="X,Y",
+                    help="prior position (log ENU metres) for a log without GPS")  # fmt: skip
+    sp.add_argument("--seed", type=int, default=0, help="seed of the filter (0)")
+
+    sp = add("report", _cmd_report, "recall table, report.json and plots of localized logs")
+    sp.add_argument("results", nargs="+", metavar="RESULT", help="logs written by localize")
+    sp.add_argument("--out", required=True, help="output folder")
+    sp.add_argument("--osm", help="map for the plots (default: the one localize used)")
 
     return p
 

@@ -1,0 +1,366 @@
+"""``rho-track localize``: sequence logs in, localized MCAP logs out (DESIGN.md sections 4-6).
+
+``localize(log, osm, out)`` streams one log frame by frame (``rho_track.tracking``: per_frame
+volume on the GPS tile, the filter's volume on the tile around its prediction, one view
+encoding for both), smooths at the end (GTSAM batch, initialized from the filter) and
+writes a new MCAP atomically: the input topics copied through (re-encoded as Foxglove
+protobuf when the input is a ROS 2 log) plus, each with the frame's own timestamp,
+
+    /rho/pose/per_frame, /rho/fix/per_frame    foxglove.PoseInFrame ("map") + LocationFix
+    /rho/pose/filtered,  /rho/fix/filtered     the online filter's estimate
+    /rho/pose/smoothed,  /rho/fix/smoothed     the GTSAM smoother's (unless smooth="none")
+    /rho/particles                             foxglove.PosesInFrame (particles_topic > 0)
+    /rho/likelihood, /rho/likelihood/origin    foxglove.RawImage mono8 of the filter volume's
+                                               position marginal (max = 255) and the world
+                                               pose of its pixel (0, 0) (likelihood_topic)
+    /rho/log                                   foxglove.Log: the run's counts and timings
+
+Fix covariances: per_frame the spread of the volume's position marginal about the
+estimate, filtered the filter's, smoothed unknown; altitude variance 1e4 m^2 (not estimated).
+The ``rho_track.sequence`` metadata keeps the input's and adds ``localize`` (JSON: map,
+checkpoint, settings), which ``rho-track report`` reads.
+
+``localize_logs`` runs several logs, in ``workers`` processes (spawned; torch threads split
+between them), with one progress bar over all frames. Memory does not grow with the length
+of a log except for a few numbers per frame kept for the smoother.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import queue
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.Log_pb2 import Log
+
+from sequences import LogWriter, SequenceMeta, open_log
+from sequences.log_schema import poses_in_frame_msg, raw_image_msg, timestamp_msg
+
+from . import __version__
+from ._logger import logger
+from .checkpoint import load_checkpoint, shipped_checkpoint
+from .errors import ConfigError, RhoTrackError
+from .osm.map import OsmMap, load_map
+from .trackers import make_tracker
+from .tracking import FrameResult, SequenceTracker, TrackingConfig
+from .volumes import VolumeMatcher, position_marginal
+
+Progress = Callable[[int], None]
+TRACKS = ("per_frame", "filtered", "smoothed")
+_FILTERS = ("particle", "grid", "none")
+_SMOOTHERS = ("gtsam", "none")
+_ALT_VAR = 1e4  # m^2: altitude is not estimated
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    filter: str = "particle"  # particle | grid | none
+    smooth: str = "gtsam"  # gtsam | none
+    num_rotations: int = 64  # yaw bins of every volume (multiple of 4)
+    num_particles: int = 5000
+    particles_topic: int = 0  # particles per frame on /rho/particles (0: off)
+    likelihood_topic: bool = False  # /rho/likelihood
+    seed: int = 0  # the filter's Generator
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+    def __post_init__(self) -> None:
+        if self.filter not in _FILTERS:
+            raise ConfigError(f"--filter {self.filter!r} not in {', '.join(_FILTERS)}")
+        if self.smooth not in _SMOOTHERS:
+            raise ConfigError(f"--smooth {self.smooth!r} not in {', '.join(_SMOOTHERS)}")
+        if self.num_rotations <= 0 or self.num_rotations % 4:
+            raise ConfigError(
+                f"num_rotations must be a positive multiple of 4: {self.num_rotations}"
+            )
+        if self.num_particles < 100:
+            raise ConfigError(f"num_particles must be at least 100: {self.num_particles}")
+
+
+@dataclass(frozen=True)
+class LocalizeResult:
+    log: Path
+    path: Path
+    counts: dict[str, int]
+    timings: dict[str, float]  # seconds per stage, wall_s, frames_per_s
+
+    def lines(self) -> list[str]:
+        c, t = self.counts, self.timings
+        return [
+            f"wrote {self.path} ({c.get('frames', 0)} frames, {t['frames_per_s']:.2f} frames/s; "
+            f"per_frame {c.get('per_frame', 0)}, filtered {c.get('filtered', 0)}, "
+            f"smoothed {c.get('smoothed', 0)})"
+        ]
+
+
+def output_paths(logs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str]) -> list[Path]:
+    """OUT.mcap for one log; otherwise OUT is a folder receiving ``<stem>.rho.mcap`` each."""
+    o = Path(out)
+    ins = [Path(p) for p in logs]
+    if o.suffix == ".mcap":
+        if len(ins) != 1:
+            raise ConfigError(f"{o}: several logs need an output folder, not a .mcap file")
+        paths = [o]
+    else:
+        paths = [o / f"{p.name.removesuffix('.mcap')}.rho.mcap" for p in ins]
+    if len(set(paths)) != len(paths):
+        raise ConfigError("two input logs have the same name; their outputs would collide")
+    for i, p in zip(ins, paths, strict=True):
+        if p.resolve() == i.resolve():
+            raise ConfigError(f"{p}: the output would overwrite the input log")
+    return paths
+
+
+def _enu_cov(cov2: np.ndarray | None) -> np.ndarray | None:
+    if cov2 is None:
+        return None
+    c = np.zeros((3, 3))
+    c[:2, :2] = cov2
+    c[2, 2] = _ALT_VAR
+    return c
+
+
+class Localizer:
+    """A loaded checkpoint and maps (cached per ENU origin) for any number of logs."""
+
+    def __init__(
+        self,
+        osm: str | os.PathLike[str],
+        config: LocalizeConfig = LocalizeConfig(),
+        checkpoint: str | os.PathLike[str] | None = None,
+    ) -> None:
+        self.osm = osm
+        self.config = config
+        self.checkpoint = Path(checkpoint) if checkpoint is not None else shipped_checkpoint()
+        model, blob = load_checkpoint(self.checkpoint)
+        self.temperature = float(blob.get("temperature", 1.0))
+        self.matcher = VolumeMatcher(model, self.temperature, config.num_rotations)
+        tc = config.tracking
+        if tc.per_frame_half_size_m is None:
+            tc = dataclasses.replace(tc, per_frame_half_size_m=model.cfg.tile_half_size_m)
+        self.tracking = dataclasses.replace(tc, smooth=config.smooth != "none")
+        self._maps: dict[tuple[float, float], OsmMap] = {}
+
+    def map_for(self, meta: SequenceMeta) -> OsmMap:
+        key = (meta.origin_lat, meta.origin_lon)
+        if key not in self._maps:
+            self._maps[key] = load_map(self.osm, origin=key)
+        return self._maps[key]
+
+    def _settings(self, osm_map: OsmMap) -> dict[str, Any]:
+        c = self.config
+        return {
+            "version": __version__,
+            "osm": str(osm_map.path),
+            "checkpoint": str(self.checkpoint),
+            "temperature": self.temperature,
+            "filter": c.filter,
+            "smooth": c.smooth,
+            "num_rotations": c.num_rotations,
+            "adaptive_tile": self.tracking.adaptive_tile,
+            "per_frame_half_size_m": self.tracking.per_frame_half_size_m,
+        }
+
+    def run(
+        self,
+        log: str | os.PathLike[str],
+        out: str | os.PathLike[str],
+        progress: Progress | None = None,
+    ) -> LocalizeResult:
+        t_start = time.perf_counter()
+        reader = open_log(log)
+        osm_map = self.map_for(reader.meta)
+        c = self.config
+        tracker = None
+        if c.filter != "none":
+            rng = np.random.default_rng(np.random.SeedSequence([c.seed, 7]))
+            tracker = make_tracker(c.filter, rng, c.num_particles)
+        seq = SequenceTracker(osm_map, self.matcher, tracker, self.tracking)
+        enu = osm_map.frame
+        meta = reader.meta
+        settings = self._settings(osm_map)
+        out_meta = dataclasses.replace(meta, extra={**meta.extra, "localize": json.dumps(settings)})
+        last_t = 0
+        with LogWriter(out, out_meta) as w:
+
+            def pose_pair(track: str, t: int, pose: np.ndarray, cov2: np.ndarray | None) -> None:
+                w.write_pose(f"/rho/pose/{track}", t, pose, "map")
+                lat, lon, _ = enu.from_enu(pose[0], pose[1], 0.0)
+                w.write_fix(f"/rho/fix/{track}", t, float(lat), float(lon), 0.0, _enu_cov(cov2))
+
+            frames = iter(reader)
+            while True:
+                try:
+                    frame = next(frames, None)
+                except RhoTrackError as e:  # damage mid-log: keep what was localized
+                    logger.warning(
+                        "%s; localized the %d frame(s) before it", e, seq.counts["frames"]
+                    )
+                    seq.counts["stopped_early"] += 1
+                    break
+                if frame is None:
+                    break
+                t = frame.timestamp_ns
+                last_t = t
+                w.write(frame, image_bytes=frame.extra.get("image_bytes"),
+                        image_format=frame.extra.get("image_format"))  # fmt: skip
+                r = seq.step(frame)
+                self._write_frame(w, pose_pair, t, r, tracker)
+                if progress is not None:
+                    progress(1)
+            stats = reader.stats
+            if stats is not None:
+                seq.counts["undecodable"] += stats.skipped.get("image: does not decode", 0)
+                seq.counts["nan_fix"] += stats.skipped.get("gps: NaN values", 0)
+            if seq.counts["per_frame"] + seq.counts["filtered"] == 0:
+                raise RhoTrackError(
+                    f"{log}: no frame could be localized on {osm_map.path} "
+                    f"({seq.counts['frames']} frames, {seq.counts['off_map']} off the map)"
+                )
+            if self.tracking.smooth:
+                sm = seq.smooth()
+                if sm is not None:
+                    for ts, pose in zip(*sm, strict=True):
+                        pose_pair("smoothed", ts, pose, None)
+            wall = time.perf_counter() - t_start
+            counts = {k: int(v) for k, v in sorted(seq.counts.items())}
+            timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}
+            timings["wall_s"] = round(wall, 3)
+            timings["frames_per_s"] = round(counts.get("frames", 0) / max(wall, 1e-9), 3)
+            summary = {"counts": counts, "timings_s": timings, "settings": settings}
+            log_msg = Log(
+                timestamp=timestamp_msg(last_t),
+                level=Log.INFO,
+                message=json.dumps(summary),
+                name="rho-track localize",
+            )
+            w.write_message("/rho/log", log_msg, last_t)
+        _warn(Path(log), counts)
+        return LocalizeResult(Path(log), Path(out), counts, timings)
+
+    def _write_frame(
+        self, w: LogWriter, pose_pair: Any, t: int, r: FrameResult, tracker: Any
+    ) -> None:
+        c = self.config
+        if r.per_frame is not None:
+            pose_pair("per_frame", t, r.per_frame, r.per_frame_cov)
+        if r.filtered is not None:
+            pose_pair("filtered", t, r.filtered.pose, r.filtered.covariance[:2, :2])
+        if c.particles_topic > 0 and tracker is not None:
+            ps = tracker.sample_poses(c.particles_topic)
+            if ps is not None:
+                w.write_message("/rho/particles", poses_in_frame_msg(t, ps, "map"), t)
+        if c.likelihood_topic and r.volume is not None and r.tile is not None:
+            img = np.round(255.0 * position_marginal(r.volume) / position_marginal(r.volume).max())
+            w.write_message("/rho/likelihood", raw_image_msg(t, img.astype(np.uint8), "mono8"), t)
+            g = r.tile.grid
+            w.write_pose("/rho/likelihood/origin", t, np.array([g.x0, g.y0, 0.0]), "map")
+
+
+_WARNINGS = {
+    "no_gps": "have no GPS fix (per_frame used the filter's tile)",
+    "nan_fix": "had a NaN GPS fix (dropped)",
+    "no_odometry": "have no odometry (constant-velocity prediction)",
+    "off_map": "fall off the map (no volume; the filter only predicted)",
+    "undecodable": "have an image that does not decode (skipped)",
+    "pinhole_without_calibration": "are pinhole images without calibration (no volume)",
+    "no_gps_no_filter": "have neither GPS nor a filter to place a tile (skipped)",
+}
+
+
+def _warn(log: Path, counts: dict[str, int]) -> None:
+    n = counts.get("frames", 0)
+    for key, what in _WARNINGS.items():
+        if counts.get(key):
+            logger.warning("%s: %d of %d frame(s) %s", log, counts[key], n, what)
+
+
+def localize(
+    log: str | os.PathLike[str],
+    osm: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    config: LocalizeConfig = LocalizeConfig(),
+    checkpoint: str | os.PathLike[str] | None = None,
+    progress: Progress | None = None,
+) -> LocalizeResult:
+    """Localize one log (see the module docstring); returns what was written."""
+    return Localizer(osm, config, checkpoint).run(log, out, progress)
+
+
+def _worker(
+    log: str,
+    osm: str,
+    out: str,
+    config: LocalizeConfig,
+    checkpoint: str | None,
+    q: Any,
+    threads: int,
+) -> LocalizeResult:
+    import torch
+
+    torch.set_num_threads(threads)
+    return localize(log, osm, out, config, checkpoint, lambda n: q.put(n))
+
+
+def localize_logs(
+    logs: Sequence[str | os.PathLike[str]],
+    osm: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    config: LocalizeConfig = LocalizeConfig(),
+    checkpoint: str | os.PathLike[str] | None = None,
+    workers: int = 1,
+    progress: bool = True,
+) -> list[LocalizeResult]:
+    """Localize several logs (``output_paths`` names the outputs), ``workers`` at a time.
+    Every log is checked before any work starts; a log that fails later does not stop
+    the others, and its error is raised once they are done."""
+    from tqdm import tqdm
+
+    if workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
+    outs = output_paths(logs, out)
+    total = sum(len(open_log(p, decode_images=False)) for p in logs)
+    ckpt = None if checkpoint is None else str(checkpoint)
+    results: list[LocalizeResult] = []
+    errors: list[RhoTrackError] = []
+    with tqdm(total=total, unit="frame", desc="localize", disable=not progress) as bar:
+        if workers == 1 or len(logs) == 1:
+            loc = Localizer(osm, config, ckpt)
+            for p, o in zip(logs, outs, strict=True):
+                try:
+                    results.append(loc.run(p, o, bar.update))
+                except RhoTrackError as e:
+                    errors.append(e)
+        else:
+            ctx = mp.get_context("spawn")
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            with ctx.Manager() as mgr, ProcessPoolExecutor(workers, mp_context=ctx) as ex:
+                q = mgr.Queue()
+                futs: list[Future[LocalizeResult]] = [
+                    ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q, threads)
+                    for p, o in zip(logs, outs, strict=True)
+                ]
+                while not all(f.done() for f in futs) or not q.empty():
+                    try:
+                        bar.update(q.get(timeout=0.2))
+                    except queue.Empty:
+                        pass
+                for f in futs:
+                    exc = f.exception()
+                    if exc is None:
+                        results.append(f.result())
+                    elif isinstance(exc, RhoTrackError):
+                        errors.append(exc)
+                    else:
+                        raise exc
+    if errors:
+        raise errors[0]
+    return results

@@ -1,0 +1,277 @@
+"""``rho-track report``: metrics and plots of localized logs (DESIGN.md sections 5 and 6).
+
+Reads the MCAP logs ``localize`` wrote: frames are the /camera/image timestamps, truth is
+/ground_truth/pose, tracks are /rho/pose/{per_frame,filtered,smoothed}, joined 1:1 on the
+frame timestamp. A frame a track has no pose for counts as a failure in every recall (PR,
+OR, LatR, LonR) and as "not localized" in time-to-localize; median errors and ATE are over
+the frames the track estimated (``frames_estimated`` says how many). Several logs are
+aggregated frame by frame; time-to-localize is the worst over the sequences (-1 if one
+never stays below 5 m), with each sequence's value in ``per_sequence``.
+
+Writes into DIR: ``report.json`` (DESIGN.md section 6, plus ``per_sequence``, ``counts``,
+``timings_s``), ``report.md`` (the recall table), and PNGs: ``trajectory_<seq>.png``
+(truth, GPS, per_frame, filtered, smoothed over the OSM raster), ``errors_<seq>.png``
+(position and yaw error vs frame) and ``recall.png`` (recall vs threshold).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from mcap.reader import make_reader
+from numpy.typing import NDArray
+
+from sequences import open_log
+from sequences.log_reader import DATA_ERRORS
+from sequences.log_schema import quaternion_to_yaw
+
+from ._logger import logger
+from .errors import LogError, RhoTrackError
+from .geo import LocalFrame
+from .io_utils import atomic_write_text
+from .metrics import markdown_table, pose_errors, summarize, time_to_localize
+from .osm.map import OsmMap, load_map
+from .osm.render import write_png
+from .plots import COLOURS, Series, line_chart, side_by_side, stack, trajectory_plot
+
+F64 = NDArray[np.float64]
+TRACKS = ("per_frame", "filtered", "smoothed")
+KEYS = ["PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg"]
+
+
+@dataclass
+class ResultLog:
+    """One localized log: per frame (in time order) truth and each track, NaN = none."""
+
+    path: Path
+    name: str
+    timestamps_ns: NDArray[np.int64]
+    truth: F64  # [N x 3]
+    tracks: dict[str, F64]  # track -> [N x 3]
+    gps_xy: F64  # [M x 2] every fix, in the log's ENU frame
+    settings: dict[str, Any] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)  # the /rho/log record
+    origin: tuple[float, float] = (0.0, 0.0)
+
+
+def _pose(data: bytes) -> F64:
+    m = PoseInFrame.FromString(data)
+    q = m.pose.orientation
+    return np.array([m.pose.position.x, m.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+
+
+def read_result(path: str | os.PathLike[str]) -> ResultLog:
+    """The frames, truth, GPS and tracks of a log written by ``localize``."""
+    p = Path(path)
+    meta = open_log(p, decode_images=False).meta  # checks it is a sequence log
+    frame_t: list[int] = []
+    poses: dict[str, dict[int, F64]] = {k: {} for k in ("truth", *TRACKS)}
+    topic_of = {"/ground_truth/pose": "truth", **{f"/rho/pose/{k}": k for k in TRACKS}}
+    fixes: list[tuple[float, float]] = []
+    summary: dict[str, Any] = {}
+    try:
+        with open(p, "rb") as f:
+            for _, ch, msg in make_reader(f).iter_messages(log_time_order=True):
+                if ch.topic == "/camera/image":
+                    frame_t.append(msg.log_time)
+                elif ch.topic in topic_of:
+                    poses[topic_of[ch.topic]][msg.log_time] = _pose(msg.data)
+                elif ch.topic == "/gps":
+                    fx = LocationFix.FromString(msg.data)
+                    fixes.append((fx.latitude, fx.longitude))
+                elif ch.topic == "/rho/log":
+                    summary = json.loads(Log.FromString(msg.data).message)
+    except DATA_ERRORS as e:
+        raise LogError(f"{p}: unreadable result log ({type(e).__name__}: {e})") from None
+    if not any(poses[k] for k in TRACKS):
+        raise LogError(f"{p}: no /rho/pose/* topics (run rho-track localize on it first)")
+    t = np.array(sorted(set(frame_t)), np.int64)
+    nan = np.full(3, np.nan)
+
+    def column(d: dict[int, F64]) -> F64:
+        return np.array([d.get(int(ti), nan) for ti in t]).reshape(-1, 3)
+
+    enu = LocalFrame(meta.origin_lat, meta.origin_lon)
+    gps = np.asarray(enu.to_enu_xy(*np.array(fixes).T)) if fixes else np.zeros((0, 2))
+    settings = json.loads(meta.extra.get("localize", "{}"))
+    return ResultLog(
+        p, meta.name or p.name.removesuffix(".mcap"), t, column(poses["truth"]),
+        {k: column(poses[k]) for k in TRACKS if poses[k]}, gps.reshape(-1, 2), settings,
+        summary, (meta.origin_lat, meta.origin_lon),
+    )  # fmt: skip
+
+
+def track_summary(est: F64, gt: F64) -> dict[str, Any]:
+    """The recall row of one track (missing poses = failures; medians over estimates)."""
+    s = summarize(est, gt)
+    ok = np.all(np.isfinite(est), axis=1)
+    if ok.any():
+        inner = summarize(est[ok], gt[ok])
+        for k in ("median_position_error_m", "median_yaw_error_deg", "ate_m"):
+            s[k] = inner[k]
+    s["frames_estimated"] = int(ok.sum())
+    return s
+
+
+def _ttl(est: F64, gt: F64) -> int:
+    return time_to_localize(pose_errors(est, gt)["position_m"])
+
+
+def build_report(results: Sequence[ResultLog]) -> dict[str, Any]:
+    """report.json's content (DESIGN.md section 6 plus per_sequence, counts, timings)."""
+    with_gt = [r for r in results if np.isfinite(r.truth).all(axis=1).any()]
+    if not with_gt:
+        raise LogError(f"{results[0].path}: no /ground_truth/pose, nothing to evaluate")
+    for r in results:
+        if r not in with_gt:
+            logger.warning("%s: no ground truth; left out of the metrics", r.path)
+    tracks = [k for k in TRACKS if any(k in r.tracks for r in with_gt)]
+    nan = np.full(3, np.nan)
+    rep: dict[str, Any] = {"sequences": [r.name for r in with_gt]}
+    per_seq: dict[str, Any] = {}
+    gts, ests = [], {k: [] for k in tracks}  # type: ignore[var-annotated]
+    for r in with_gt:
+        ok = np.isfinite(r.truth).all(axis=1)
+        gt = r.truth[ok]
+        gts.append(gt)
+        entry: dict[str, Any] = {"frames": int(ok.sum()), "time_to_localize_frames": {}}
+        for k in tracks:
+            est = r.tracks.get(k, np.tile(nan, (len(r.truth), 1)))[ok]
+            ests[k].append(est)
+            entry[k] = track_summary(est, gt)
+            entry["time_to_localize_frames"][k] = _ttl(est, gt)
+        per_seq[r.name] = entry
+    gt_all = np.concatenate(gts)
+    rep["frames"] = len(gt_all)
+    for k in tracks:
+        rep[k] = track_summary(np.concatenate(ests[k]), gt_all)
+    ttl = {}
+    for k in tracks:
+        vals = [e["time_to_localize_frames"][k] for e in per_seq.values()]
+        ttl[k] = -1 if min(vals) < 0 else max(vals)
+    rep["time_to_localize_frames"] = ttl
+    rep["per_sequence"] = per_seq
+    rep["counts"] = {r.name: r.summary.get("counts", {}) for r in with_gt}
+    rep["timings_s"] = {r.name: r.summary.get("timings_s", {}) for r in with_gt}
+    return rep
+
+
+def recall_table(rep: dict[str, Any]) -> str:
+    """The Markdown recall table (one row per track) with median error and ATE."""
+    rows = {k: rep[k] for k in TRACKS if k in rep}
+    return markdown_table(rows, [*KEYS, "median_position_error_m", "ate_m"])
+
+
+def _markdown(rep: dict[str, Any], pngs: list[str]) -> str:
+    ttl = rep["time_to_localize_frames"]
+    lines = [
+        "# rho-track report",
+        "",
+        f"Sequences: {', '.join(rep['sequences'])} ({rep['frames']} frames with ground truth).",
+        "Recall in % (error strictly below the threshold; a frame without an estimate is a "
+        "failure); median position error and ATE (RMSE, no alignment) in metres.",
+        "",
+        recall_table(rep),
+        "Time to localize (first frame after which the position error stays below 5 m; "
+        "-1: never): " + ", ".join(f"{k} {v}" for k, v in ttl.items()) + ".",
+        "",
+    ]
+    if len(rep["per_sequence"]) > 1:
+        lines += ["## Per sequence", ""]
+        for name, e in rep["per_sequence"].items():
+            rows = {k: e[k] for k in TRACKS if k in e}
+            lines += [f"### {name}", "", markdown_table(rows, [*KEYS, "ate_m"])]
+    lines += ["## Plots", ""] + [f"![{p}]({p})" for p in pngs] + [""]
+    return "\n".join(lines)
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def _plots(results: Sequence[ResultLog], out: Path, osm: str | None) -> list[str]:
+    maps: dict[tuple[str, tuple[float, float]], OsmMap | None] = {}
+    names: list[str] = []
+    for r in results:
+        src = osm or r.settings.get("osm")
+        m = None
+        if src:
+            key = (str(src), r.origin)
+            if key not in maps:
+                try:
+                    maps[key] = load_map(src, origin=r.origin)
+                except RhoTrackError as e:
+                    logger.warning("%s; trajectories are drawn without the map", e)
+                    maps[key] = None
+            m = maps[key]
+        tracks = {"truth": r.truth[:, :2], "gps": r.gps_xy}
+        tracks.update({k: v[:, :2] for k, v in r.tracks.items()})
+        img = trajectory_plot(m.canvas if m else None, m.grid if m else None, tracks, r.name)
+        fn = f"trajectory_{_safe(r.name)}.png"
+        write_png(out / fn, img)
+        names.append(fn)
+        idx = np.arange(len(r.timestamps_ns), dtype=np.float64)
+        pos, yaw = {}, {}
+        for k, v in r.tracks.items():
+            err = pose_errors(v, r.truth)
+            pos[k] = Series(idx, err["position_m"], COLOURS[k])
+            yaw[k] = Series(idx, err["yaw_deg"], COLOURS[k])
+        img = stack([
+            line_chart(pos, f"{r.name}: position error", "frame", "m", (0.0, 20.0)),
+            line_chart(yaw, f"{r.name}: yaw error", "frame", "deg", (0.0, 30.0)),
+        ])  # fmt: skip
+        fn = f"errors_{_safe(r.name)}.png"
+        write_png(out / fn, img)
+        names.append(fn)
+    return names
+
+
+def _recall_plot(results: Sequence[ResultLog], out: Path) -> str:
+    curves_p, curves_o = {}, {}
+    th = np.linspace(0.0, 10.0, 101)
+    for k in TRACKS:
+        errs = [pose_errors(r.tracks[k], r.truth) for r in results if k in r.tracks]
+        if not errs:
+            continue
+        p = np.concatenate([e["position_m"] for e in errs])
+        o = np.concatenate([e["yaw_deg"] for e in errs])
+        curves_p[k] = Series(th, np.array([100 * np.mean(p < t) for t in th]), COLOURS[k])
+        curves_o[k] = Series(th, np.array([100 * np.mean(o < t) for t in th]), COLOURS[k])
+    img = side_by_side([
+        line_chart(curves_p, "position recall", "threshold (m)", "%", (0, 100), (600, 400)),
+        line_chart(curves_o, "orientation recall", "threshold (deg)", "%", (0, 100), (600, 400)),
+    ])  # fmt: skip
+    write_png(out / "recall.png", img)
+    return "recall.png"
+
+
+def report(
+    logs: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    osm: str | None = None,
+    plots: bool = True,
+) -> dict[str, Any]:
+    """Write report.json, report.md and the plots of ``logs`` into ``out``; returns the
+    report dict. ``osm`` overrides the map recorded by ``localize`` (for the plots)."""
+    results = [read_result(p) for p in logs]
+    names = [r.name for r in results]
+    for r in results:  # unique names
+        if names.count(r.name) > 1:
+            r.name = f"{r.name}-{r.path.name.removesuffix('.mcap')}"
+    rep = build_report(results)
+    o = Path(out)
+    o.mkdir(parents=True, exist_ok=True)
+    pngs = [*_plots(results, o, osm), _recall_plot(results, o)] if plots else []
+    atomic_write_text(o / "report.json", json.dumps(rep, indent=2) + "\n")
+    atomic_write_text(o / "report.md", _markdown(rep, pngs))
+    return rep

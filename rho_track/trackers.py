@@ -1,0 +1,215 @@
+"""The online estimators ``localize`` drives, behind one small interface.
+
+- ``particle``: ``filters.ParticleFilter`` as it is (the default).
+- ``grid``: ``filters.GridFilter`` on a window that follows the estimate. The exact
+  histogram filter needs a bounded region; here it is a square of ``window_half_m`` around
+  the current estimate on a lattice fixed in the world, re-centred (an exact integer-cell
+  shift of the belief, new cells at the belief's minimum) whenever the estimate moves more
+  than a quarter of the window from its centre. It costs O(K H W) per frame (~1M cells),
+  so it is the reference, not the fast path.
+
+Both take the odometry increment (None: constant velocity) and return an ``Estimate``
+(pose ``[3] (x_m, y_m, yaw_deg)`` and its ``[3 x 3]`` covariance).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from filters import (
+    Estimate,
+    GridFilter,
+    GridFilterConfig,
+    ParticleFilter,
+    VolumeLikelihood,
+    particle_config,
+    systematic_resample,
+)
+from filters.motion import scaled_noise
+
+from .osm.raster import RasterGrid
+
+F64 = NDArray[np.float64]
+
+
+class Tracker(Protocol):
+    @property
+    def initialized(self) -> bool: ...
+
+    def initialize(
+        self,
+        likelihood: VolumeLikelihood | None,
+        gps_xy: ArrayLike | None,
+        gps_cov: ArrayLike | None,
+    ) -> None: ...
+
+    def predict(self, delta: ArrayLike | None) -> Estimate: ...
+
+    def update(
+        self,
+        likelihood: VolumeLikelihood | None,
+        gps_xy: ArrayLike | None,
+        gps_cov: ArrayLike | None,
+    ) -> Estimate: ...
+
+    def sample_poses(self, n: int) -> F64 | None: ...
+
+
+class ParticleTracker:
+    """``filters.ParticleFilter`` (preset ``default``)."""
+
+    def __init__(self, rng: np.random.Generator, num_particles: int = 5000) -> None:
+        self.pf = ParticleFilter(particle_config(num_particles=num_particles), rng)
+
+    @property
+    def initialized(self) -> bool:
+        return self.pf.initialized
+
+    def initialize(
+        self,
+        likelihood: VolumeLikelihood | None,
+        gps_xy: ArrayLike | None,
+        gps_cov: ArrayLike | None,
+    ) -> None:
+        self.pf.initialize(likelihood, gps_xy, gps_cov)
+
+    def predict(self, delta: ArrayLike | None) -> Estimate:
+        return self.pf.predict(delta)
+
+    def update(
+        self,
+        likelihood: VolumeLikelihood | None,
+        gps_xy: ArrayLike | None,
+        gps_cov: ArrayLike | None,
+    ) -> Estimate:
+        return self.pf.update(likelihood, gps_xy, gps_cov)
+
+    def sample_poses(self, n: int) -> F64 | None:
+        """``n`` particles drawn by weight (systematic), for the /rho/particles topic."""
+        if not self.pf.initialized:
+            return None
+        w = np.exp(self.pf.log_weights)
+        idx = systematic_resample(w, self.pf.rng)
+        step = max(1, len(idx) // n)
+        return np.asarray(self.pf.particles[idx[::step][:n]])
+
+
+def _window(centre: ArrayLike, half_m: float, res: float) -> RasterGrid:
+    """A square region on the world lattice of spacing ``res`` around ``centre``."""
+    c = np.asarray(centre, np.float64)
+    n = round(2 * half_m / res)
+    x0 = (np.round(c[0] / res) - n // 2) * res
+    y0 = (np.round(c[1] / res) + n // 2) * res
+    return RasterGrid(float(x0), float(y0), res, n, n)
+
+
+class GridTracker:
+    """``filters.GridFilter`` on a window following the estimate (module docstring)."""
+
+    def __init__(
+        self,
+        window_half_m: float = 32.0,
+        resolution_m: float = 0.5,
+        num_yaw_bins: int = 64,
+        no_odometry_inflation: float = 3.0,
+    ) -> None:
+        self.half = window_half_m
+        self.res = resolution_m
+        self.cfg = GridFilterConfig(num_yaw_bins=num_yaw_bins)
+        self.no_odometry_inflation = no_odometry_inflation
+        self.gf: GridFilter | None = None
+        self._last_delta: F64 | None = None
+        self._rng = np.random.default_rng(0)
+
+    @property
+    def initialized(self) -> bool:
+        return self.gf is not None
+
+    def initialize(
+        self,
+        likelihood: VolumeLikelihood | None,
+        gps_xy: ArrayLike | None,
+        gps_cov: ArrayLike | None,
+    ) -> None:
+        if gps_xy is not None:
+            centre = np.asarray(gps_xy, np.float64)
+        else:
+            assert likelihood is not None, "the grid filter needs a GPS fix or a volume"
+            g = likelihood.grid
+            centre = g.pixel_to_world(((g.width - 1) / 2, (g.height - 1) / 2))
+        self.gf = GridFilter(_window(centre, self.half, self.res), self.cfg)
+        self.gf.initialize(gps_xy, gps_cov)
+
+    def _recentre(self, est: Estimate) -> None:
+        assert self.gf is not None
+        old = self.gf.region
+        cx, cy = old.pixel_to_world(((old.width - 1) / 2, (old.height - 1) / 2))
+        if max(abs(est.pose[0] - cx), abs(est.pose[1] - cy)) < self.half / 4:
+            return
+        new = _window(est.pose[:2], self.half, self.res)
+        du = round((new.x0 - old.x0) / self.res)
+        dv = round((old.y0 - new.y0) / self.res)
+        lb = self.gf.log_belief
+        out = np.full_like(lb, float(lb.min()))
+        h, w = lb.shape[1:]
+        su0, sv0 = max(du, 0), max(dv, 0)
+        su1, sv1 = min(du + new.width, w), min(dv + new.height, h)
+        if su1 > su0 and sv1 > sv0:
+            out[:, sv0 - dv : sv1 - dv, su0 - du : su1 - du] = lb[:, sv0:sv1, su0:su1]
+        gf = GridFilter(new, self.cfg)
+        gf.log_belief = out - (out.max() + np.log(np.exp(out - out.max()).sum()))
+        self.gf = gf
+
+    def predict(self, delta: ArrayLike | None) -> Estimate:
+        assert self.gf is not None
+        if delta is None:
+            d = self._last_delta if self._last_delta is not None else np.zeros(3)
+            cfg = self.gf.config
+            self.gf.config = GridFilterConfig(
+                cfg.num_yaw_bins,
+                odometry=scaled_noise(self.cfg.odometry, self.no_odometry_inflation),
+            )
+            self.gf.predict(d)
+            self.gf.config = cfg
+        else:
+            d = np.asarray(delta, np.float64)
+            self._last_delta = d
+            self.gf.predict(d)
+        return self.gf.estimate()
+
+    def update(
+        self,
+        likelihood: VolumeLikelihood | None,
+        gps_xy: ArrayLike | None,
+        gps_cov: ArrayLike | None,
+    ) -> Estimate:
+        assert self.gf is not None
+        est = self.gf.update(likelihood, gps_xy, gps_cov)
+        self._recentre(est)
+        return est
+
+    def sample_poses(self, n: int) -> F64 | None:
+        """``n`` cell poses drawn from the belief, for the /rho/particles topic."""
+        if self.gf is None:
+            return None
+        lb = self.gf.log_belief
+        p = np.exp(lb.reshape(-1) - lb.max())
+        idx = self._rng.choice(p.size, n, p=p / p.sum())
+        k, v, u = np.unravel_index(idx, lb.shape)
+        xy = self.gf.region.pixel_to_world(np.column_stack([u, v]).astype(np.float64))
+        return np.column_stack([xy, k * (360.0 / lb.shape[0])])
+
+
+def make_tracker(kind: str, rng: np.random.Generator, num_particles: int = 5000) -> Tracker:
+    """``particle`` or ``grid``."""
+    if kind == "particle":
+        return ParticleTracker(rng, num_particles)
+    if kind == "grid":
+        return GridTracker()
+    raise ValueError(f"unknown filter {kind!r}")
+
+
+__all__ = ["GridTracker", "ParticleTracker", "Tracker", "make_tracker"]

@@ -1,0 +1,126 @@
+"""Per-frame RHO volumes for ``localize``: encode a frame's views once, match them against
+any number of map tiles.
+
+A volume is the calibrated log-probability ``[K, H, W]`` float32 of the contract in
+docs/ARCHITECTURE.md: ``log_softmax(log_probs / temperature)`` over the whole tile, entry
+``(k, v, u)`` = the camera at tile pixel ``(u, v)`` with compass yaw ``k * 360 / K``.
+
+Cameras: an equirectangular panorama gives the model's SUM views (``views_from_panorama``);
+a pinhole frame (undistorted first when it has distortion) gives one view. A RHO checkpoint
+(two branches) matches a pinhole-only frame with its pinhole branch alone: the front-view
+BEV against the map, ``log_softmax`` of its scores, i.e. the single-branch OrienterNet-style
+model inside RHO; a pinhole or raw360 checkpoint always matches its single view.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor
+
+from sequences.frame import Frame
+
+from .camera import undistort_pinhole
+from .model.inputs import views_from_panorama, views_from_pinhole
+from .model.matching import exhaustive_scores
+from .model.pof import log_softmax_volume
+from .model.rho import RhoModel, readout
+from .osm.map import Tile
+from .osm.raster import RasterGrid
+
+F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class EncodedFrame:
+    """A frame's BEV features, computed once and matched against several tiles."""
+
+    f_bev: Tensor  # [1,N,M,rows,cols]
+    valid: Tensor  # [1,N,rows,cols] bool
+    pinhole_only: bool  # a pinhole frame matched by a RHO checkpoint's pinhole branch
+
+
+class VolumeMatcher:
+    """The model side of ``localize``: ``encode(frame)`` then ``volume(encoded, tile)``."""
+
+    def __init__(self, model: RhoModel, temperature: float = 1.0, num_rotations: int = 64):
+        self.model = model.eval()
+        self.cfg = model.cfg
+        self.temperature = float(temperature)
+        self.num_rotations = int(num_rotations)
+
+    def encode(self, frame: Frame) -> EncodedFrame | None:
+        """Views of the frame through the image encoder, BEV projection and BEV net; None
+        for a pinhole frame without intrinsics (it cannot be projected)."""
+        img = frame.image
+        assert img is not None, "localize reads frames with decoded images"
+        cam = frame.camera
+        if cam.model == "equirectangular":
+            views, K = views_from_panorama(img, self.cfg)
+            pinhole_only = False
+        else:
+            if cam.K is None:
+                return None
+            k = np.asarray(cam.K, np.float64)
+            if cam.D and any(abs(d) > 0 for d in cam.D):
+                h, w = img.shape[:2]
+                hfov = math.degrees(2 * math.atan(w / (2 * k[0, 0])))
+                img, k = undistort_pinhole(img, k, cam.D, (w, h), hfov)
+            views, K = views_from_pinhole(img, k, self.cfg)
+            pinhole_only = self.cfg.mode == "rho"
+        with torch.inference_mode():
+            f_bev, valid = self.model.encode_views(views[None], K[None])
+        return EncodedFrame(f_bev, valid, pinhole_only)
+
+    def _log_probs(self, enc: EncodedFrame, f_map: Tensor) -> Tensor:
+        m = self.model
+        if enc.pinhole_only:
+            rows, cols = m.view_shape
+            s = m.log_temperature.exp() * exhaustive_scores(
+                f_map, enc.f_bev[:, 0], enc.valid[:, 0], self.num_rotations, (rows, cols // 2),
+                m.radius,
+            )  # fmt: skip
+            return log_softmax_volume(s)
+        return m.match(enc.f_bev, enc.valid, f_map, num_rotations=self.num_rotations)["log_probs"]
+
+    def volume(self, enc: EncodedFrame, tile: Tile) -> F32:
+        """The calibrated volume ``[K, H, W]`` of the encoded frame on ``tile``."""
+        raster = torch.from_numpy(tile.raster.astype(np.int64))[None]  # 1,3,H,W
+        with torch.inference_mode():
+            lp = self._log_probs(enc, self.model.map_encoder(raster))
+            lp = log_softmax_volume(lp / self.temperature)
+        return np.ascontiguousarray(lp[0].numpy(), dtype=np.float32)
+
+
+def readout_pose(volume: F32, grid: RasterGrid) -> F64:
+    """The sub-cell pose ``[3] (x_m, y_m, yaw_deg)`` of a volume (``model.readout``)."""
+    uvy = readout(torch.from_numpy(volume)[None])[0].numpy().astype(np.float64)
+    xy = grid.pixel_to_world(uvy[:2])
+    return np.array([xy[0], xy[1], uvy[2] % 360.0])
+
+
+def position_marginal(volume: F32) -> F64:
+    """``[H, W]`` probability of each position (the volume summed over yaw), sums to 1."""
+    v = volume.astype(np.float64)
+    m = float(v.max())
+    p = np.exp(v - m).sum(axis=0)
+    return np.asarray(p / p.sum())
+
+
+def position_covariance(volume: F32, grid: RasterGrid, centre: F64) -> F64:
+    """``[2 x 2]`` second moment (m^2) of the position marginal about ``centre`` ``[2]``:
+    how far the volume's mass spreads from the estimate (multimodal volumes give a large
+    one, which is honest for a single-frame fix)."""
+    p = position_marginal(volume)
+    h, w = p.shape
+    xs = grid.x0 + np.arange(w) * grid.resolution - centre[0]
+    ys = grid.y0 - np.arange(h) * grid.resolution - centre[1]
+    pu, pv = p.sum(0), p.sum(1)
+    cxy = float(ys @ p @ xs)
+    cov = np.array([[pu @ xs**2, cxy], [cxy, pv @ ys**2]])
+    return cov + np.eye(2) * grid.resolution**2 / 12

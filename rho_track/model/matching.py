@@ -104,6 +104,17 @@ def _rot(x: Tensor, k: int) -> Tensor:
     return torch.rot90(x, k, dims=(-2, -1)) if k % 4 else x
 
 
+def fft_size(h: int, w: int, radius: int) -> int:
+    """FFT size of the correlation of an H x W map with templates of radius R."""
+    return _fft_size(max(max(h, w) + radius, 2 * radius + 1))
+
+
+def map_spectra(f_map: Tensor, n: int) -> list[Tensor]:
+    """Real spectra ``4 x [B,C,n,n//2+1]`` of the map rotated by 0, 90, 180, 270 deg
+    (anticlockwise): computed once per tile, shared by every template set matched on it."""
+    return [torch.fft.rfft2(_rot(f_map, quad), s=(n, n)) for quad in range(4)]
+
+
 def exhaustive_scores(
     f_map: Tensor,
     f_bev: Tensor,
@@ -111,9 +122,11 @@ def exhaustive_scores(
     num_rotations: int,
     camera_rc: tuple[int, int] | None = None,
     template_radius: int | None = None,
+    spectra: list[Tensor] | None = None,
 ) -> Tensor:
     """Scores ``[B,K,H,W]`` of every camera position (map pixel) and K yaws; see the module
-    docstring for the exact definition. ``num_rotations`` must be divisible by 4."""
+    docstring for the exact definition. ``num_rotations`` must be divisible by 4.
+    ``spectra``: ``map_spectra(f_map, fft_size(H, W, R))``, when already computed."""
     if num_rotations % 4 or num_rotations <= 0:
         raise ConfigError(f"num_rotations must be a positive multiple of 4, got {num_rotations}")
     b, c, h, w = f_map.shape
@@ -123,13 +136,14 @@ def exhaustive_scores(
     kq = num_rotations // 4
     angles = torch.arange(kq, device=f_map.device, dtype=f_map.dtype) * (360.0 / num_rotations)
     tmpl, weight = rotated_templates(f_bev, valid_bev, angles, rc, rad)  # B,Kq,C,T,T; B,Kq,T,T
-    t = 2 * rad + 1
-    n = _fft_size(max(max(h, w) + rad, t))
+    n = fft_size(h, w, rad)
     nf = n // 2 + 1
     # Correlation with T == convolution with the flipped template: no conjugate needed, and
     # with the map at the origin of an n x n zero canvas the camera-at-(v, u) score lands
     # at (v + R, u + R), without wrap-around as long as n >= H + R.
-    maps = [torch.fft.rfft2(_rot(f_map, quad), s=(n, n)) for quad in range(4)]  # B,C,n,nf
+    maps = spectra if spectra is not None else map_spectra(f_map, n)  # 4 x B,C,n,nf
+    if maps[0].shape[-2] != n:
+        raise ConfigError(f"map spectra of size {maps[0].shape[-2]} given, {n} needed")
     flipped = torch.flip(tmpl, dims=(-2, -1))
     # templates in chunks whose spectra (~16 MB) stay in cache while the 4 quadrants use them
     chunk = max(1, int(16e6 // (b * c * n * nf * 8)))

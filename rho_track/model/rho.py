@@ -25,7 +25,7 @@ from .bev import BevNet, PolarProjection, merge_views, merged_radius_cells, view
 from .configs import ModelConfig
 from .image_encoder import make_image_encoder, normalize_image
 from .map_encoder import MapEncoder
-from .matching import exhaustive_scores
+from .matching import exhaustive_scores, fft_size, map_spectra
 from .pof import Fusion, log_softmax_volume
 
 
@@ -88,14 +88,16 @@ class RhoModel(nn.Module):
         r = self.radius
         out: dict[str, Any] = {"f_bev": f_bev, "valid_bev": valid, "f_map": f_map}
         need_pin = self.cfg.mode != "rho" or self.cfg.fusion != "none"
+        # both branches use the same template radius: one set of map spectra serves both
+        spectra = map_spectra(f_map, fft_size(f_map.shape[-2], f_map.shape[-1], r))
         if need_pin:
             s_pin = scale * exhaustive_scores(
-                f_map, f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r
+                f_map, f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r, spectra
             )
             out["scores_pinhole"] = s_pin
         if self.cfg.mode == "rho":
             merged, mvalid = merge_views(f_bev, valid, self.view_yaws, r)
-            s_pano = scale * exhaustive_scores(f_map, merged, mvalid, k, (r, r), r)
+            s_pano = scale * exhaustive_scores(f_map, merged, mvalid, k, (r, r), r, spectra)
             out.update(scores_pano=s_pano, f_bev_merged=merged, valid_bev_merged=mvalid)
             log_probs = self.fusion(s_pano, out.get("scores_pinhole", s_pano))
             out.update(alpha=self.fusion.alpha, beta=self.fusion.beta)

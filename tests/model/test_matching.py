@@ -128,3 +128,18 @@ def test_bad_rotation_count() -> None:
             torch.ones(1, 2, 3, dtype=torch.bool),
             6,
         )
+
+
+def test_precomputed_map_spectra_give_the_same_scores() -> None:
+    from rho_track.model.matching import fft_size, map_spectra
+
+    g = torch.Generator().manual_seed(6)
+    fm = torch.randn(1, 4, 30, 30, generator=g)
+    fb = torch.randn(1, 4, 6, 11, generator=g)
+    valid = torch.ones(1, 6, 11, dtype=torch.bool)
+    spectra = map_spectra(fm, fft_size(30, 30, 6))
+    torch.testing.assert_close(
+        exhaustive_scores(fm, fb, valid, 8, spectra=spectra), exhaustive_scores(fm, fb, valid, 8)
+    )
+    with pytest.raises(ConfigError, match="spectra"):
+        exhaustive_scores(fm, fb, valid, 8, spectra=map_spectra(fm, 64))

@@ -32,13 +32,39 @@ def _parse_xy(text: str) -> tuple[float, float]:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
-    from .osm.summary import format_summary
+    from tqdm import tqdm
 
-    summary = run_demo(Path(args.out))
-    print(format_summary(summary))
-    print(f"parse + rasterize: {summary['timings_s']['parse_and_rasterize']:.2f} s")
-    print(f"wrote {summary['outputs']['map_png']} and {Path(args.out) / 'summary.json'}")
+    from .demo import DemoConfig, fresh_dir, run_demo
+    from .metrics import markdown_table
+
+    out = Path(args.out) if args.out else fresh_dir("rho-demo")
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in bars:
+            for b in bars.values():
+                b.close()
+            bars[stage] = tqdm(total=total, unit="frame", desc=stage)
+        bars[stage].update(done - bars[stage].n)
+
+    cfg = DemoConfig(frames=args.frames)
+    try:
+        s = run_demo(out, cfg, args.checkpoint, progress)
+    finally:
+        for b in bars.values():
+            b.close()
+    seq, t, o, rep = s["sequence"], s["timings_s"], s["outputs"], s["report"]
+    print(f"sequence: {seq['name']} ({rep['frames']} frames, {seq['mode']}, "
+          f"{seq['length_m']} m, held-out region x >= {seq['heldout_x_min_m']} m)")  # fmt: skip
+    rows = {k: rep[k] for k in ("per_frame", "filtered", "smoothed") if k in rep}
+    keys = ["PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg", "ate_m"]
+    print(markdown_table(rows, keys), end="")
+    print(f"time to localize (frames): {rep['time_to_localize_frames']}")
+    print(f"time: render {t['render']:.1f} s, localize {t['localize']:.1f} s "
+          f"({t['localize_frames_per_s']:.2f} frames/s), report {t['report']:.1f} s, "
+          f"total {t['total']:.1f} s")  # fmt: skip
+    print(f"wrote {o['folder']}/: report.md, report.json, {', '.join(o['plots'])}, "
+          f"sequence.mcap (input), result.mcap (localized), demo.json")  # fmt: skip
     return 0
 
 
@@ -237,6 +263,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         particles_topic=args.particles_topic,
         likelihood_topic=args.likelihood_topic,
         seed=args.seed,
+        threads=args.threads,
         tracking=TrackingConfig(adaptive_tile=not args.fixed_tile, initial_xy=args.initial_xy),
     )
     results = localize_logs(
@@ -277,7 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
         return sp
 
     sp = add("demo", _cmd_demo, "run the main job on the bundled defaults")
-    sp.add_argument("--out", default="rho-demo", help="output folder (default: ./rho-demo)")
+    sp.add_argument(
+        "--out", help="output folder (default: ./rho-demo, or rho-demo-2, ... if it is taken)"
+    )
+    sp.add_argument("--frames", type=int, default=150, help="frames of the sequence (150)")
+    sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
 
     sp = add("map-info", _cmd_map_info, "bounds, origin and class counts of an OSM extract")
     sp.add_argument("map", help="OSM file (.osm, .osm.pbf, .osm.bz2) or a bundled map name")
@@ -402,6 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--initial-xy", type=_parse_xy, metavar="X,Y",
                     help="prior position (log ENU metres) for a log without GPS")  # fmt: skip
     sp.add_argument("--seed", type=int, default=0, help="seed of the filter (0)")
+    sp.add_argument("--threads", type=int, default=1, help="torch threads per worker (1)")
 
     sp = add("report", _cmd_report, "recall table, report.json and plots of localized logs")
     sp.add_argument("results", nargs="+", metavar="RESULT", help="logs written by localize")

@@ -1,30 +1,137 @@
 """The main job on bundled defaults: ``rho-track demo``.
 
-Today: parse the bundled Helsinki extract, rasterize it, write the map picture and a
-summary. Later stages (synthetic sequence, RHO model, filters, report) extend it.
+1. Render a seeded synthetic sequence (``DemoConfig``: 150 frames, 512 x 256 panoramas, the
+   synthetic-sequences GPS and odometry noise) from the bundled Helsinki map, inside the
+   held-out region the training dataset keeps out of training (the eastern 20 % of the road
+   network, ``sequences.synth.dataset``), and write it as an MCAP log.
+2. Localize it with the shipped checkpoint: per-frame RHO volumes, the particle filter,
+   GTSAM smoothing (``rho_track.localize``).
+3. Report: report.json, report.md, PNG plots (``rho_track.report``).
+Everything lands in one folder, with ``demo.json`` (settings, timings, outputs).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .io_utils import atomic_write_text
-from .osm import DEFAULT_MAP, load_map
-from .osm.render import colourize, with_legend, write_png
-from .osm.summary import map_summary
+from .localize import LocalizeConfig, Localizer
+from .osm import DEFAULT_MAP
+from .report import report
+
+Progress = Callable[[str, int, int], None]  # stage, done, total
 
 
-def run_demo(out_dir: Path, map_name: str = DEFAULT_MAP) -> dict[str, Any]:
-    """Run the demo into ``out_dir``; returns the summary that was written there."""
+@dataclass(frozen=True)
+class DemoConfig:
+    map: str = DEFAULT_MAP
+    frames: int = 150
+    seed: int = 0  # the training dataset's world seed
+    sequence: int = 100  # sequence index: beyond the dataset's, a trajectory never rendered
+    width: int = 512  # panorama size (the training dataset's)
+    height: int = 256
+    variation: str = "clean"
+
+
+def fresh_dir(base: str | os.PathLike[str] = "rho-demo") -> Path:
+    """``base`` if it does not exist (or is empty), else ``base-2``, ``base-3``, ..."""
+    b = Path(base)
+    cand, i = b, 1
+    while cand.exists() and any(cand.iterdir()):
+        i += 1
+        cand = b.with_name(f"{b.name}-{i}")
+    return cand
+
+
+def render_sequence(
+    path: Path, config: DemoConfig, progress: Progress | None = None
+) -> tuple[Path, dict[str, Any]]:
+    """Render the demo sequence into the log ``path``; returns it and what was rendered."""
+    from sequences import LogWriter
+    from sequences.synth import SynthConfig, SynthScene, frames, plan_sequence
+    from sequences.synth.dataset import DatasetConfig, _x_split
+    from sequences.synth.sequence import sequence_meta
+
+    scene = SynthScene.build(config.map, config.seed, SynthConfig(config.width, config.height))
+    x_min = _x_split(scene, DatasetConfig())
+    held = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_min))
+    plan = plan_sequence(held, config.sequence, config.frames)
+    name = f"demo-{config.map}-s{config.seed}-q{config.sequence}-{config.variation}"
+    meta = sequence_meta(held, plan, config.variation, name)
+    with LogWriter(path, meta) as w:
+        for i, f in enumerate(frames(held, plan, config.variation)):
+            w.write(f)
+            if progress is not None:
+                progress("render", i + 1, plan.n_frames)
+    tr = plan.trajectory
+    info = {
+        "name": name,
+        "mode": tr.mode,
+        "speed_mps": round(float(tr.speed_mps), 2),
+        "length_m": round(float(np.hypot(*np.diff(tr.poses[:, :2], axis=0).T).sum()), 1),
+        "heldout_x_min_m": round(float(x_min), 1),
+        "gps_outliers": int(plan.gps.outlier.sum()),
+    }
+    return path, info
+
+
+def run_demo(
+    out_dir: str | os.PathLike[str],
+    config: DemoConfig = DemoConfig(),
+    checkpoint: str | os.PathLike[str] | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Run the demo into ``out_dir``; returns the summary written to ``demo.json``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    m = load_map(map_name)
-    t_load = time.perf_counter() - t0
-    png = write_png(out_dir / "map.png", with_legend(colourize(m.canvas, node_radius=1), m.canvas))
-    summary = map_summary(m)
-    summary["timings_s"] = {"parse_and_rasterize": round(t_load, 3)}
-    summary["outputs"] = {"map_png": str(png)}
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    log, info = render_sequence(out / "sequence.mcap", config, progress)
+    t1 = time.perf_counter()
+    loc = Localizer(config.map, LocalizeConfig(), checkpoint)
+    n = config.frames
+
+    done = 0
+
+    def step(k: int) -> None:
+        nonlocal done
+        done += k
+        if progress is not None:
+            progress("localize", done, n)
+
+    res = loc.run(log, out / "result.mcap", step)
+    t2 = time.perf_counter()
+    rep = report([res.path], out)
+    t3 = time.perf_counter()
+    summary = {
+        "config": asdict(config),
+        "checkpoint": str(loc.checkpoint),
+        "sequence": info,
+        "counts": res.counts,
+        "timings_s": {
+            "render": round(t1 - t0, 2),
+            "localize": round(t2 - t1, 2),
+            "localize_frames_per_s": res.timings["frames_per_s"],
+            "report": round(t3 - t2, 2),
+            "total": round(t3 - t0, 2),
+        },
+        "outputs": {
+            "folder": str(out),
+            "sequence_log": str(log),
+            "result_log": str(res.path),
+            "report_json": str(out / "report.json"),
+            "report_md": str(out / "report.md"),
+            "plots": sorted(p.name for p in out.glob("*.png")),
+        },
+        "report": {k: rep[k] for k in ("frames", "per_frame", "filtered", "smoothed") if k in rep}
+        | {"time_to_localize_frames": rep["time_to_localize_frames"]},
+    }
+    atomic_write_text(out / "demo.json", json.dumps(summary, indent=2) + "\n")
     return summary

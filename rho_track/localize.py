@@ -20,8 +20,11 @@ estimate, filtered the filter's, smoothed unknown; altitude variance 1e4 m^2 (no
 The ``rho_track.sequence`` metadata keeps the input's and adds ``localize`` (JSON: map,
 checkpoint, settings), which ``rho-track report`` reads.
 
-``localize_logs`` runs several logs, in ``workers`` processes (spawned; torch threads split
-between them), with one progress bar over all frames. Memory does not grow with the length
+``localize_logs`` runs several logs, in ``workers`` processes (spawned), with one progress
+bar over all frames. Torch threads: ``threads`` per process, 1 by default, measured on the
+2-core machine (bench/README.md): the tiny model's small convolutions and FFTs gain little
+from a second thread, and lose badly when anything else is running (threads waiting for
+each other at every op); use ``workers`` to use more cores. Memory does not grow with the length
 of a log except for a few numbers per frame kept for the smoother.
 """
 
@@ -40,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
 from sequences import LogWriter, SequenceMeta, open_log
@@ -70,6 +74,7 @@ class LocalizeConfig:
     particles_topic: int = 0  # particles per frame on /rho/particles (0: off)
     likelihood_topic: bool = False  # /rho/likelihood
     seed: int = 0  # the filter's Generator
+    threads: int = 1  # torch threads per process (0: torch's default); see the docstring
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def __post_init__(self) -> None:
@@ -81,6 +86,8 @@ class LocalizeConfig:
             raise ConfigError(
                 f"num_rotations must be a positive multiple of 4: {self.num_rotations}"
             )
+        if self.threads < 0:
+            raise ConfigError(f"threads must be >= 0: {self.threads}")
         if self.num_particles < 100:
             raise ConfigError(f"num_particles must be at least 100: {self.num_particles}")
 
@@ -140,6 +147,8 @@ class Localizer:
         self.osm = osm
         self.config = config
         self.checkpoint = Path(checkpoint) if checkpoint is not None else shipped_checkpoint()
+        if config.threads > 0:
+            torch.set_num_threads(config.threads)
         model, blob = load_checkpoint(self.checkpoint)
         self.temperature = float(blob.get("temperature", 1.0))
         self.matcher = VolumeMatcher(model, self.temperature, config.num_rotations)
@@ -220,7 +229,7 @@ class Localizer:
             if stats is not None:
                 seq.counts["undecodable"] += stats.skipped.get("image: does not decode", 0)
                 seq.counts["nan_fix"] += stats.skipped.get("gps: NaN values", 0)
-            if seq.counts["per_frame"] + seq.counts["filtered"] == 0:
+            if seq.counts["with_volume"] == 0:
                 raise RhoTrackError(
                     f"{log}: no frame could be localized on {osm_map.path} "
                     f"({seq.counts['frames']} frames, {seq.counts['off_map']} off the map)"
@@ -302,11 +311,7 @@ def _worker(
     config: LocalizeConfig,
     checkpoint: str | None,
     q: Any,
-    threads: int,
 ) -> LocalizeResult:
-    import torch
-
-    torch.set_num_threads(threads)
     return localize(log, osm, out, config, checkpoint, lambda n: q.put(n))
 
 
@@ -327,13 +332,16 @@ def localize_logs(
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
     outs = output_paths(logs, out)
-    total = sum(len(open_log(p, decode_images=False)) for p in logs)
+    metas = [open_log(p, decode_images=False) for p in logs]
+    total = sum(len(r) for r in metas)
     ckpt = None if checkpoint is None else str(checkpoint)
+    loc = Localizer(osm, config, ckpt)  # checks the checkpoint and the map before any work
+    for r in metas:
+        loc.map_for(r.meta)
     results: list[LocalizeResult] = []
     errors: list[RhoTrackError] = []
-    with tqdm(total=total, unit="frame", desc="localize", disable=not progress) as bar:
+    with tqdm(total=total, unit="frame", desc="localize", disable=not progress, delay=0.5) as bar:
         if workers == 1 or len(logs) == 1:
-            loc = Localizer(osm, config, ckpt)
             for p, o in zip(logs, outs, strict=True):
                 try:
                     results.append(loc.run(p, o, bar.update))
@@ -341,11 +349,10 @@ def localize_logs(
                     errors.append(e)
         else:
             ctx = mp.get_context("spawn")
-            threads = max(1, (os.cpu_count() or 1) // workers)
             with ctx.Manager() as mgr, ProcessPoolExecutor(workers, mp_context=ctx) as ex:
                 q = mgr.Queue()
                 futs: list[Future[LocalizeResult]] = [
-                    ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q, threads)
+                    ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q)
                     for p, o in zip(logs, outs, strict=True)
                 ]
                 while not all(f.done() for f in futs) or not q.empty():

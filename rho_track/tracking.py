@@ -12,8 +12,8 @@ Per frame (``SequenceTracker.step``):
    the model's tile size). Before the filter starts: the GPS tile, or without GPS a search
    tile of ``search_half_size_m`` around the prior position.
 4. per_frame tile: the model's tile size on the frame's own GPS fix (the single-image
-   protocol); without GPS, the filter's tile. When both tiles coincide the matching is
-   shared; the views are encoded once per frame either way.
+   protocol); without GPS (or with a fix off the map), the filter's tile. When both tiles
+   coincide the matching is shared; the views are encoded once per frame either way.
 5. A tile whose centre is off the map, or that holds no map data, gives no volume: the
    frame is counted, the filter only predicts (and takes the GPS fix).
 6. The filter updates with the volume (and the weak robust GPS term); the frame's
@@ -165,6 +165,7 @@ class SequenceTracker:
         pf_tile = None
         if gps is not None:
             pf_tile = self._tile(gps[0][0], gps[0][1], self.per_frame_half_m)
+            self.counts["gps_off_map"] += pf_tile is None
         f_tile = None
         if tr is not None:
             if prediction is not None:
@@ -235,6 +236,7 @@ class SequenceTracker:
         )
         self.timings["modes_s"] += time.perf_counter() - t5
         self.counts["frames"] += 1
+        self.counts["with_volume"] += meas_vol is not None
         self.counts["per_frame"] += out.per_frame is not None
         self.counts["filtered"] += out.filtered is not None
         return out

@@ -1,0 +1,179 @@
+"""``rho_track.localize`` on a short rendered held-out sequence with the shipped checkpoint:
+output topics, the no-GPS / no-odometry / GPS-jump / off-map / NaN-fix / undecodable paths,
+the grid and no-filter paths, several logs in worker processes."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from mcap.reader import make_reader
+
+from rho_track.geo import LocalFrame
+from rho_track.localize import LocalizeConfig, LocalizeResult, localize, localize_logs
+from rho_track.report import read_result
+from rho_track.tracking import TrackingConfig
+from sequences import Frame, LogWriter, open_log
+from sequences.log_schema import location_fix_msg
+
+from .conftest import FRAMES, rewrite, shift_gps, truth
+
+TOPICS = [f"/rho/{k}/{t}" for t in ("per_frame", "filtered", "smoothed") for k in ("pose", "fix")]
+
+
+def topic_times(path: Path) -> dict[str, list[int]]:
+    out: dict[str, list[int]] = {}
+    with open(path, "rb") as f:
+        for _, ch, msg in make_reader(f).iter_messages(log_time_order=True):
+            out.setdefault(ch.topic, []).append(msg.log_time)
+    return out
+
+
+def errors(res: LocalizeResult, track: str) -> np.ndarray:
+    r = read_result(res.path)
+    d = r.tracks[track][:, :2] - r.truth[:, :2]
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+def test_output_topics_join_frames_one_to_one(localized: LocalizeResult, seq_log: Path) -> None:
+    times = topic_times(localized.path)
+    frames = times["/camera/image"]
+    assert len(frames) == FRAMES
+    for t in TOPICS:
+        assert times[t] == frames, t
+    for t in ("/gps", "/odom", "/ground_truth/pose"):  # input topics copied through
+        assert times[t] == topic_times(seq_log)[t]
+    assert len(times["/rho/log"]) == 1
+    assert localized.counts["frames"] == FRAMES
+    assert localized.counts["per_frame"] == localized.counts["filtered"] == FRAMES
+    assert localized.counts["smoothed"] == FRAMES
+
+
+def test_fixes_are_the_poses_in_wgs84(localized: LocalizeResult) -> None:
+    meta = open_log(localized.path, decode_images=False).meta
+    enu = LocalFrame(meta.origin_lat, meta.origin_lon)
+    r = read_result(localized.path)
+    with open(localized.path, "rb") as f:
+        fixes = [
+            LocationFix.FromString(m.data)
+            for _, _, m in make_reader(f).iter_messages(topics=["/rho/fix/filtered"])
+        ]
+    xy = enu.to_enu_xy(
+        np.array([x.latitude for x in fixes]), np.array([x.longitude for x in fixes])
+    )
+    np.testing.assert_allclose(xy, r.tracks["filtered"][:, :2], atol=1e-3)
+    cov = np.array(fixes[0].position_covariance).reshape(3, 3)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def _strip(**fields: object):
+    def edit(f: Frame) -> Frame:
+        return dataclasses.replace(f, **fields)
+
+    return edit
+
+
+def test_no_gps_initializes_from_a_search_tile(
+    seq_log: Path, checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    log = rewrite(seq_log, tmp_path / "nogps.mcap", _strip(gps=None))
+    start = truth(seq_log)[0, :2] + np.array([6.0, -4.0])  # a rough prior, 7 m off
+    cfg = LocalizeConfig(tracking=TrackingConfig(initial_xy=(float(start[0]), float(start[1]))))
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
+    assert res.counts["no_gps"] == FRAMES
+    assert res.counts["filtered"] == res.counts["per_frame"] == FRAMES
+    assert any("no GPS fix" in m for m in caplog.messages)
+    # without GPS, per_frame is read on the filter's tile: its poses lie on those tiles
+    assert np.all(np.isfinite(errors(res, "smoothed")))
+
+
+def test_no_odometry_uses_constant_velocity(
+    seq_log: Path, checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    log = rewrite(seq_log, tmp_path / "noodom.mcap", _strip(odom=None))
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        res = localize(log, "helsinki", tmp_path / "out.mcap", LocalizeConfig(), checkpoint)
+    assert res.counts["no_odometry"] == FRAMES
+    assert res.counts["filtered"] == res.counts["smoothed"] == FRAMES
+    assert any("no odometry" in m for m in caplog.messages)
+
+
+def test_gps_jump_of_100m_leaves_the_filter_on_track(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    meta = open_log(seq_log, decode_images=False).meta
+    assert math.isclose(meta.origin_lat, 60.1716313, abs_tol=1e-6)  # the edit's ENU frame
+    half = FRAMES // 2
+    log = rewrite(seq_log, tmp_path / "jump.mcap", shift_gps(half, 100.0))
+    res = localize(log, "helsinki", tmp_path / "out.mcap", LocalizeConfig(), checkpoint)
+    pf, filt = errors(res, "per_frame")[half:], errors(res, "filtered")[half:]
+    assert np.median(pf) > 50.0  # the per-frame tiles follow the jumped GPS
+    assert np.median(filt) < 0.2 * np.median(pf)  # the filter's tiles follow its prediction
+
+
+def test_frames_off_the_map_nan_fixes_and_bad_images_are_counted(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    far = shift_gps(0, 5000.0)
+
+    def edit(f: Frame) -> Frame:
+        return far(f) if f.index in (5, 6, 7) else f
+
+    def raw(f: Frame, w: LogWriter) -> bool:
+        if f.index in (2, 3):  # a NaN fix instead of the frame's fix
+            t = f.timestamp_ns
+            w.write_message("/gps", location_fix_msg(t, math.nan, math.nan, 0.0), t)
+            w.write(dataclasses.replace(f, gps=None), image_bytes=f.extra["image_bytes"])
+            return True
+        if f.index == 9:
+            w.write(f, image_bytes=b"\xff\xd8 not a jpeg")
+            return True
+        return False
+
+    log = rewrite(seq_log, tmp_path / "bad.mcap", edit, raw)
+    res = localize(log, "helsinki", tmp_path / "out.mcap", LocalizeConfig(), checkpoint)
+    c = res.counts
+    assert c["frames"] == FRAMES - 1
+    assert c["undecodable"] == 1
+    assert c["nan_fix"] == 2
+    assert c["gps_off_map"] == 3
+    assert c["filtered"] == c["per_frame"] == FRAMES - 1  # off-map fixes: the filter's tile
+
+
+@pytest.mark.parametrize("kind", ["grid", "none"])
+def test_grid_filter_and_no_filter(
+    kind: str, seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    short = rewrite(seq_log, tmp_path / "short.mcap", lambda f: f)
+    cfg = LocalizeConfig(filter=kind)
+    res = localize(short, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
+    times = topic_times(res.path)
+    assert len(times["/rho/pose/per_frame"]) == FRAMES
+    assert len(times["/rho/pose/smoothed"]) == FRAMES
+    assert ("/rho/pose/filtered" in times) == (kind != "none")
+
+
+def test_several_logs_in_two_workers_with_particles_and_likelihood(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    def first(n: int):
+        def raw(f: Frame, w: LogWriter) -> bool:
+            return f.index >= n  # drop the rest
+
+        return raw
+
+    a = rewrite(seq_log, tmp_path / "a.mcap", lambda f: f, first(4))
+    b = rewrite(seq_log, tmp_path / "b.mcap", lambda f: f, first(5))
+    cfg = LocalizeConfig(particles_topic=50, likelihood_topic=True, smooth="none")
+    res = localize_logs([a, b], "helsinki", tmp_path / "out", cfg, checkpoint, workers=2)
+    assert sorted(r.path.name for r in res) == ["a.rho.mcap", "b.rho.mcap"]
+    for r, n in zip(sorted(res, key=lambda r: r.path.name), (4, 5), strict=True):
+        times = topic_times(r.path)
+        assert len(times["/rho/particles"]) == len(times["/rho/likelihood"]) == n
+        assert "/rho/pose/smoothed" not in times

@@ -1,0 +1,67 @@
+"""``rho-track report`` and the end-to-end chain localize -> report (shipped checkpoint)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rho_track.localize import LocalizeResult
+from rho_track.metrics import time_to_localize
+from rho_track.report import build_report, read_result, report, track_summary
+
+KEYS = {"PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg", "median_position_error_m",
+        "ate_m"}  # fmt: skip
+
+
+def test_report_json_has_the_design_shape(localized: LocalizeResult, tmp_path: Path) -> None:
+    rep = report([localized.path], tmp_path)
+    on_disk = json.loads((tmp_path / "report.json").read_text())
+    assert on_disk == json.loads(json.dumps(rep))
+    assert on_disk["frames"] == 16 and len(on_disk["sequences"]) == 1
+    for track in ("per_frame", "filtered", "smoothed"):
+        assert KEYS <= set(on_disk[track]), track
+        assert all(isinstance(on_disk[track][k], float) for k in KEYS)
+    assert set(on_disk["time_to_localize_frames"]) == {"per_frame", "filtered", "smoothed"}
+    md = (tmp_path / "report.md").read_text()
+    assert "| smoothed |" in md and "PR@5m" in md
+    for png in ("recall.png", *(p.name for p in tmp_path.glob("trajectory_*.png"))):
+        img = cv2.imread(str(tmp_path / png))
+        assert img is not None and img.shape[0] > 200 and img.shape[1] > 200
+    assert len(list(tmp_path.glob("*.png"))) == 3
+
+
+def test_smoothed_is_at_least_per_frame_on_pr5(localized: LocalizeResult) -> None:
+    rep = build_report([read_result(localized.path)])
+    assert rep["smoothed"]["PR@5m"] >= rep["per_frame"]["PR@5m"]
+
+
+def test_metrics_agree_with_the_errors_computed_by_hand(localized: LocalizeResult) -> None:
+    r = read_result(localized.path)
+    rep = build_report([r])
+    est, gt = r.tracks["filtered"], r.truth
+    err = np.hypot(*(est[:, :2] - gt[:, :2]).T)
+    assert rep["filtered"]["PR@3m"] == 100.0 * np.mean(err < 3.0)
+    assert np.isclose(rep["filtered"]["ate_m"], np.sqrt(np.mean(err**2)))
+    assert rep["time_to_localize_frames"]["filtered"] == time_to_localize(err)
+
+
+def test_missing_poses_count_as_failures() -> None:
+    gt = np.zeros((4, 3))
+    est = np.zeros((4, 3))
+    est[1] = np.nan
+    s = track_summary(est, gt)
+    assert s["PR@1m"] == 75.0 and s["frames_estimated"] == 3
+    assert s["median_position_error_m"] == 0.0
+
+
+def test_two_logs_are_aggregated_frame_by_frame(localized: LocalizeResult, tmp_path: Path) -> None:
+    r1, r2 = read_result(localized.path), read_result(localized.path)
+    r2.name = "copy"
+    one, two = build_report([r1]), build_report([r1, r2])
+    assert two["frames"] == 2 * one["frames"]
+    assert two["sequences"] == [r1.name, "copy"]
+    for k in KEYS:
+        assert np.isclose(two["filtered"][k], one["filtered"][k])

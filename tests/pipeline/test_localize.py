@@ -177,3 +177,43 @@ def test_several_logs_in_two_workers_with_particles_and_likelihood(
         times = topic_times(r.path)
         assert len(times["/rho/particles"]) == len(times["/rho/likelihood"]) == n
         assert "/rho/pose/smoothed" not in times
+
+
+def test_ros2_input_is_localized_into_a_foxglove_log(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    from tests.sequences.log_fixtures import write_ros2_log
+
+    reader = open_log(seq_log)
+    frames = [f for f in reader if f.index < 5]
+    ros = write_ros2_log(
+        tmp_path / "ros.mcap", frames, reader.meta, [f.extra["image_bytes"] for f in frames]
+    )
+    assert open_log(ros).family == "ros2"
+    res = localize(ros, "helsinki", tmp_path / "out.mcap", LocalizeConfig(), checkpoint)
+    out = open_log(res.path, decode_images=False)
+    assert out.family == "foxglove" and len(out) == 5
+    assert len(topic_times(res.path)["/rho/pose/filtered"]) == 5
+    np.testing.assert_allclose(
+        read_result(res.path).truth, np.stack([f.ground_truth for f in frames]), atol=1e-9
+    )
+
+
+def test_pinhole_log_uses_the_pinhole_branch(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    from rho_track.camera import pinhole_from_equirect
+    from sequences import CameraInfo
+
+    reader = open_log(seq_log)
+    meta = dataclasses.replace(reader.meta, camera_model="pinhole")
+    with LogWriter(tmp_path / "pin.mcap", meta) as w:
+        for f in reader:
+            if f.index >= 6:
+                break
+            assert f.image is not None
+            view, K = pinhole_from_equirect(f.image, (256, 192), 90.0, 0.0)
+            w.write(dataclasses.replace(f, image=view, camera=CameraInfo("pinhole", 256, 192, K)))
+    res = localize(tmp_path / "pin.mcap", "helsinki", tmp_path / "out.mcap", checkpoint=checkpoint)
+    assert res.counts["per_frame"] == res.counts["filtered"] == 6
+    assert "pinhole_without_calibration" not in res.counts

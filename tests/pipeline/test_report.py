@@ -7,9 +7,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
+from rho_track.errors import LogError
 from rho_track.localize import LocalizeResult
 from rho_track.metrics import time_to_localize
+from rho_track.plots import Series, line_chart, trajectory_plot
 from rho_track.report import build_report, read_result, report, track_summary
 
 KEYS = {"PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg", "median_position_error_m",
@@ -65,3 +68,23 @@ def test_two_logs_are_aggregated_frame_by_frame(localized: LocalizeResult, tmp_p
     assert two["sequences"] == [r1.name, "copy"]
     for k in KEYS:
         assert np.isclose(two["filtered"][k], one["filtered"][k])
+
+
+def test_logs_without_ground_truth_cannot_be_evaluated(localized: LocalizeResult) -> None:
+    r = read_result(localized.path)
+    r.truth[:] = np.nan
+    with pytest.raises(LogError, match="no /ground_truth/pose"):
+        build_report([r])
+
+
+def test_plots_without_a_map_and_with_gaps() -> None:
+    xy = np.column_stack([np.linspace(0, 100, 20), np.linspace(0, 40, 20)])
+    gappy = xy.copy()
+    gappy[5:8] = np.nan
+    img = trajectory_plot(None, None, {"truth": xy, "filtered": gappy, "gps": xy + 3}, "t")
+    assert img.ndim == 3 and img.shape[2] == 3 and max(img.shape[:2]) >= 1000
+    assert (img != 255).any(axis=2).mean() > 0.005  # something was drawn
+    chart = line_chart(
+        {"filtered": Series(np.arange(20.0), gappy[:, 0], (0, 0, 255))}, "c", "x", "y"
+    )
+    assert chart.shape == (360, 900, 3)

@@ -134,7 +134,8 @@ def trajectory_plot(
     _text(out, title, (8, 26), 0.6)
     if items:
         _legend(out, items, 8, 48)
-    bar_m = float(10 ** np.floor(np.log10(span / 4)))
+    mag = float(10 ** np.floor(np.log10(span / 4)))
+    bar_m = max(m * mag for m in (1, 2, 5) if m * mag <= span / 4)
     bar_px = int(bar_m * sx)
     y0 = h + 40 - 16
     cv2.line(out, (w - 16 - bar_px, y0), (w - 16, y0), (0, 0, 0), 3)

@@ -177,8 +177,11 @@ def _cmd_synth_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .train import TrainConfig, train
+    from .train import TrainConfig, export_run, train
 
+    if args.export_only:
+        print(f"wrote {export_run(args.out)}")
+        return 0
     cfg = TrainConfig(
         dataset=args.dataset,
         out=args.out,
@@ -397,6 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue from <out>/checkpoints/last.ckpt"
     )
     sp.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch")
+    sp.add_argument(
+        "--export-only", action="store_true", help="only export <out>'s best checkpoint to model.pt"
+    )
 
     sp = add("evaluate", _cmd_evaluate, "single-frame recall per variation and split (JSON + MD)")
     sp.add_argument("--checkpoint", default=None, help="model .pt (default: the shipped one)")

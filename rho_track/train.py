@@ -31,6 +31,7 @@ from .checkpoint import save_checkpoint
 from .data import SampleConfig, SynthSamples
 from .errors import ConfigError
 from .geo import yaw_error
+from .io_utils import atomic_write_text
 from .metrics import recall
 from .model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
 from .model.rho import RhoModel, readout
@@ -207,23 +208,45 @@ def train(cfg: TrainConfig) -> Path:
         ckpt_path=str(resume) if cfg.resume and resume.exists() else None,
     )
     minutes = (time.time() - t0) / 60
-    best = ckpt.best_model_path or str(resume)
     if trainer.global_rank != 0:
         return out / "model.pt"
-    state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
-    module.load_state_dict(state)
-    info = {
-        "train_config": asdict(cfg),
-        "epochs": trainer.current_epoch,
-        "global_steps": trainer.global_step,
-        "train_minutes": round(minutes, 1),
-        "best_val_loss": float(ckpt.best_model_score)
-        if ckpt.best_model_score is not None
+    return export_run(
+        out,
+        {
+            "train_config": asdict(cfg),
+            "epochs": trainer.current_epoch,
+            "global_steps": trainer.global_step,
+            "train_minutes": round(minutes, 1),
+        },
+    )
+
+
+def export_run(out: str | Path, info: dict[str, Any] | None = None) -> Path:
+    """Export the best checkpoint of a run folder (or its last one, if no validation has
+    run) as ``<out>/model.pt``; an interrupted run can be exported the same way."""
+    out = Path(out)
+    ckpts = out / "checkpoints"
+    best = ckpts / "best.ckpt" if (ckpts / "best.ckpt").exists() else ckpts / "last.ckpt"
+    if not best.exists():
+        raise ConfigError(f"{out}: no checkpoints/best.ckpt or last.ckpt to export")
+    blob = torch.load(best, map_location="cpu", weights_only=False)
+    module = RhoLightning(**blob["hyper_parameters"])
+    module.load_state_dict(blob["state_dict"])
+    cb: dict[str, Any] = next(
+        (v for k, v in blob.get("callbacks", {}).items() if "ModelCheckpoint" in k), {}
+    )
+    full = {
+        **(info or {}),
+        "exported_from": best.name,
+        "checkpoint_epoch": blob.get("epoch"),
+        "checkpoint_step": blob.get("global_step"),
+        "best_val_loss": float(cb["best_model_score"])
+        if cb.get("best_model_score") is not None
         else None,
         "hardware": _hardware(),
     }
-    path = save_checkpoint(out / "model.pt", module.model, 1.0, info)
-    (out / "train_info.json").write_text(json.dumps(info, indent=2) + "\n")
+    path = save_checkpoint(out / "model.pt", module.model, 1.0, full)
+    atomic_write_text(out / "train_info.json", json.dumps(full, indent=2, default=str) + "\n")
     logger.info("exported %s", path)
     return path
 

@@ -18,6 +18,20 @@ Per frame (``SequenceTracker.step``):
    frame is counted, the filter only predicts (and takes the GPS fix).
 6. The filter updates with the volume (and the weak robust GPS term); the frame's
    measurement for the smoother is its filter volume's top modes (else the per_frame one's).
+7. Relocalization: the filter's tiles follow its own prediction, so once it is lost (a wrong
+   lock, e.g. a 180 deg flip on a symmetric street) no volume can bring it back, and the
+   GPS term, robust to outliers, gives up beyond ~45 m. When ``relocalize_after``
+   consecutive fresh fixes are farther than ``relocalize_gate_m`` from the prediction, the
+   filter restarts from the GPS fix and the frame's GPS-tile volume. A GPS offset that
+   lasts longer than that is followed (the filter cannot tell it from being lost); shorter
+   jumps and outliers are ignored.
+8. Likelihood tempering: the filter uses ``log_softmax(volume / 3)``. A calibrated volume is
+   right for one frame, but consecutive frames err together (same street, same map gaps),
+   so multiplying them as independent evidence is overconfident. Measured on held-out
+   sequences 101-103 (80 frames each, not the demo's), shipped checkpoint, filtered PR@5m /
+   OR@5deg / ATE: T=1 96.7 / 98.8 / 2.0 m, T=3 100 / 99.2 / 1.7 m, T=5 98.8 / 97.1 / 2.3 m;
+   with the preliminary epoch-2 checkpoint the filter lost track at T=1 (ATE 77 m without
+   relocalization, 17.5 m with it) but not at T=3 (2.1 m).
 
 ``finish()`` runs GTSAM batch smoothing (``filters.smooth_batch``) over the frames from
 the first estimate on, initialized from the filter (per_frame, then dead reckoning, where
@@ -60,6 +74,9 @@ class TrackingConfig:
     num_modes: int = 3  # smoother measurement components per frame
     smooth: bool = True
     smooth_gps: bool = True  # robust GPS factors in the smoother
+    likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (8.)
+    relocalize_after: int = 10  # fresh fixes far from the filter before it restarts (0: never)
+    relocalize_gate_m: float = 50.0  # "far"
 
 
 @dataclass
@@ -95,6 +112,7 @@ class SequenceTracker:
     records: list[_Record] = field(default_factory=list)
     _prev_odom: F64 | None = None
     _last_fix_t: int | None = None
+    _far: int = 0  # consecutive fresh fixes far from the filter's prediction
 
     # ------------------------------------------------------------ inputs
 
@@ -212,9 +230,22 @@ class SequenceTracker:
         # filter
         lik = None
         meas_vol, meas_tile = (f_vol, f_tile) if f_vol is not None else (pf_vol, pf_tile)
+        lcfg = LikelihoodConfig(temperature=c.likelihood_temperature)
         if f_vol is not None and f_tile is not None:
-            lik = VolumeLikelihood(f_vol, f_tile.grid, LikelihoodConfig())
+            lik = VolumeLikelihood(f_vol, f_tile.grid, lcfg)
         g_xy, g_cov = fresh_gps if fresh_gps is not None else (None, None)
+        if tr is not None and prediction is not None and fresh_gps is not None:
+            far = float(np.hypot(*(prediction.pose[:2] - fresh_gps[0]))) > c.relocalize_gate_m
+            self._far = self._far + 1 if far else 0
+            if c.relocalize_after and self._far >= c.relocalize_after and pf_vol is not None:
+                assert pf_tile is not None
+                lik = VolumeLikelihood(pf_vol, pf_tile.grid, lcfg)
+                meas_vol, meas_tile = pf_vol, pf_tile
+                tr.initialize(lik, *fresh_gps)
+                self.counts["relocalized"] += 1
+                logger.warning("frame %d: filter %d frames away from GPS, restarted from the "
+                               "GPS tile", frame.index, self._far)  # fmt: skip
+                self._far = 0
         if tr is not None:
             if not tr.initialized and (lik is not None or gps is not None):
                 tr.initialize(lik, gps[0] if gps else None, gps[1] if gps else None)

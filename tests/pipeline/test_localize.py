@@ -217,3 +217,14 @@ def test_pinhole_log_uses_the_pinhole_branch(
     res = localize(tmp_path / "pin.mcap", "helsinki", tmp_path / "out.mcap", checkpoint=checkpoint)
     assert res.counts["per_frame"] == res.counts["filtered"] == 6
     assert "pinhole_without_calibration" not in res.counts
+
+
+def test_a_filter_far_from_gps_for_long_restarts_from_the_gps_tile(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    log = rewrite(seq_log, tmp_path / "jump.mcap", shift_gps(4, 80.0))
+    cfg = LocalizeConfig(tracking=TrackingConfig(relocalize_after=3))
+    res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
+    assert res.counts["relocalized"] >= 1
+    err = errors(res, "filtered")
+    assert np.median(err[-4:]) > 40.0  # it followed the offset GPS, as documented

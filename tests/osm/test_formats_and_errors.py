@@ -117,3 +117,15 @@ def test_map_info_json(capsys) -> None:
     s = json.loads(capsys.readouterr().out)
     assert s["elements"]["building ways"] == 9 and s["elements"]["highway ways"] == 8
     assert s["pixels"]["areas"]["building"] > 0
+
+
+def test_atomic_outputs_get_the_usual_file_mode(tmp_path) -> None:
+    import os
+
+    from rho_track.io_utils import atomic_write_text
+
+    p = atomic_write_text(tmp_path / "x.txt", "hi")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert p.read_text() == "hi" and (p.stat().st_mode & 0o777) == (0o666 & ~mask)
+    assert [f.name for f in tmp_path.iterdir()] == ["x.txt"]

@@ -28,12 +28,13 @@ Per frame (``SequenceTracker.step``):
 8. Likelihood tempering: the filter uses ``log_softmax(volume / 3)``. A calibrated volume is
    right for one frame, but consecutive frames err together (same street, same map gaps),
    so multiplying them as independent evidence is overconfident. Measured on held-out
-   sequences 101-103 (80 frames each, not the demo's), shipped checkpoint, filtered PR@5m /
-   OR@5deg / ATE: T=1 96.7 / 98.8 / 2.0 m, T=3 100 / 99.2 / 1.7 m, T=5 98.8 / 97.1 / 2.3 m;
-   with the preliminary epoch-2 checkpoint the filter lost track at T=1 (ATE 77 m without
-   relocalization, 17.5 m with it) but not at T=3 (2.1 m).
+   sequences 101-103 (80 frames each, not the demo's), the final training export before its
+   calibration (T = 1), filtered PR@5m / OR@5deg / ATE: T=1 96.7 / 98.8 / 2.0 m, T=3
+   100 / 99.2 / 1.7 m, T=5 98.8 / 97.1 / 2.3 m; with the preliminary epoch-2 checkpoint the
+   filter lost track at T=1 (ATE 77 m without relocalization, 17.5 m with it) but not at
+   T=3 (2.1 m).
 
-``finish()`` runs GTSAM batch smoothing (``filters.smooth_batch``) over the frames from
+``smooth()`` runs GTSAM batch smoothing (``filters.smooth_batch``) over the frames from
 the first estimate on, initialized from the filter (per_frame, then dead reckoning, where
 it has no estimate). Memory per frame kept for it: a few modes and a GPS fix.
 """

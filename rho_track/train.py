@@ -26,6 +26,8 @@ from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
 from torch.utils.data import DataLoader
 
+from sequences.variations import NAMES as VARIATION_NAMES
+
 from ._logger import logger
 from .checkpoint import save_checkpoint
 from .data import SampleConfig, SynthSamples
@@ -36,7 +38,7 @@ from .metrics import recall
 from .model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
 from .model.rho import RhoModel, readout
 
-ALL_VARIATIONS = ("clean", "rain", "snow", "fog", "night", "oe", "ue", "mb")
+ALL_VARIATIONS: tuple[str, ...] = tuple(VARIATION_NAMES)  # the one list, sequences.variations
 
 
 @dataclass(frozen=True)

@@ -107,3 +107,28 @@ def test_bad_checkpoint_is_a_user_error(tmp_path) -> None:
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(RhoTrackError, match=r"bad\.pt"):
         load_checkpoint(bad)
+
+
+def test_training_overfits_a_fixed_batch_to_near_zero_nll() -> None:
+    """Four frames (distinct maps and headings) memorized in 100 Adam steps (10 of warm-up):
+    the NLL of the true pose falls from chance (log of the volume size) to below one nat."""
+    torch.manual_seed(0)
+    cfg = make_config("tiny", SMALL)
+    model = RhoModel(cfg)
+    data = _Random(cfg, 4)
+    batch = torch.utils.data.default_collate([data[i] for i in range(4)])
+    inputs = {k: batch[k] for k in ("views", "K", "map")}
+    opt = torch.optim.Adam(model.parameters(), lr=3e-2)
+    warmup = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: min(1.0, 0.1 * (i + 1)))
+    losses = []
+    for _ in range(100):
+        loss = model.loss(model(inputs), batch["gt"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        warmup.step()
+        losses.append(loss.item())
+    chance = math.log(cfg.num_rotations_train * cfg.tile_size_px**2)
+    assert losses[0] == pytest.approx(chance, abs=1.0)  # starts near uniform
+    assert losses[1] < losses[0]  # one step already decreases it
+    assert losses[-1] < 1.0  # near zero: most of the mass on the true cell

@@ -217,7 +217,31 @@ def _main_rows(runs: Path, names: list[tuple[str, str, str]]) -> list[str]:
     return lines
 
 
-def report(study: Study) -> str:
+def budget_table(runs_dirs: list[Path]) -> list[str]:
+    """Rows trained in several studies of different budgets: recall against steps."""
+    lines = [
+        "| row | steps | PR@1/3/5 m | OR@1/3/5 deg | val loss (best) | train min |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in ROWS:
+        found = []
+        for runs in runs_dirs:
+            r, info = _load(runs, row.name), _info(runs, row.name)
+            if r is not None:
+                found.append((info.get("global_steps", 0), r["clean"], info))
+        if len(found) < 2:
+            continue
+        for steps, c, info in sorted(found, key=lambda f: f[0]):
+            loss = info.get("best_val_loss")
+            loss_text = f"{loss:.2f}" if loss is not None else "?"
+            lines.append(
+                f"| {row.label} | {steps} | {_fmt(c, PR)} | {_fmt(c, OR)} | {loss_text} "
+                f"| {info.get('train_minutes', '?')} |"
+            )
+    return lines
+
+
+def report(study: Study, also: list[Path] | None = None) -> str:
     runs = study.runs
     by = {r.name: r for r in ROWS}
     first = _info(runs, "rho_clean")
@@ -296,7 +320,30 @@ def report(study: Study) -> str:
         ]
     else:
         lines.append("not run")
+    if also:
+        lines += [
+            "",
+            "## Recall against the training budget",
+            "",
+            "Train clean, evaluate clean; the same rows trained from scratch with other "
+            "`--steps` (same validation cadence of "
+            f"{study.steps // study.epochs} steps, same seed).",
+            "",
+            *budget_table([runs, *also]),
+        ]
     return "\n".join(lines) + "\n"
+
+
+NOTES_MARKER = "<!-- notes: written by hand, kept when the tables are regenerated -->"
+
+
+def write_report(study: Study, out: str, also: list[Path] | None = None) -> None:
+    """The tables, followed by the hand-written notes of an existing file (if any)."""
+    text = report(study, also)
+    old = Path(out).read_text() if Path(out).exists() else ""
+    if NOTES_MARKER in old:
+        text += "\n" + NOTES_MARKER + old.split(NOTES_MARKER, 1)[1]
+    atomic_write_text(out, text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -314,6 +361,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default="", help="comma list of row names")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument(
+        "--also-runs",
+        action="append",
+        default=[],
+        help="runs folder of a study of another budget (report: recall against steps)",
+    )
     ap.add_argument("--out", default="docs/PAPER_FINDINGS.md")
     a = ap.parse_args(argv)
     if not Path(a.dataset, "dataset.json").exists():
@@ -341,8 +394,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(f.result(), flush=True)
                 except RuntimeError as e:
                     print(f"error: {e}", file=sys.stderr, flush=True)
-                atomic_write_text(a.out, report(study))
-    atomic_write_text(a.out, report(study))
+                write_report(study, a.out, [Path(p) for p in a.also_runs])
+    write_report(study, a.out, [Path(p) for p in a.also_runs])
     print(f"wrote {a.out}")
     return 0
 

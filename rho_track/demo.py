@@ -57,11 +57,11 @@ def render_sequence(
     """Render the demo sequence into the log ``path``; returns it and what was rendered."""
     from sequences import LogWriter
     from sequences.synth import SynthConfig, SynthScene, frames, plan_sequence
-    from sequences.synth.dataset import DatasetConfig, _x_split
+    from sequences.synth.dataset import DatasetConfig, heldout_x_min
     from sequences.synth.sequence import sequence_meta
 
     scene = SynthScene.build(config.map, config.seed, SynthConfig(config.width, config.height))
-    x_min = _x_split(scene, DatasetConfig())
+    x_min = heldout_x_min(scene, DatasetConfig())
     held = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_min))
     plan = plan_sequence(held, config.sequence, config.frames)
     name = f"demo-{config.map}-s{config.seed}-q{config.sequence}-{config.variation}"

@@ -85,7 +85,10 @@ def _config_hash(osm: str, seed: int, cfg: DatasetConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _x_split(scene: SynthScene, cfg: DatasetConfig) -> float:
+def heldout_x_min(scene: SynthScene, cfg: DatasetConfig) -> float:
+    """East coordinate (m) where the held-out region starts: the easternmost
+    ``heldout_fraction`` of the road graph's extent. Training and validation stay
+    ``heldout_buffer_m`` west of it; the demo renders east of it."""
     xs = np.concatenate(
         [m.line[:, 0] for mode in ("drive", "walk") for m in scene.graph(mode).edges]
     )
@@ -131,7 +134,7 @@ def build_dataset(
     work.mkdir(parents=True, exist_ok=True)
 
     scene = SynthScene.build(osm, seed, synth)
-    x_split = _x_split(scene, cfg)
+    x_split = heldout_x_min(scene, cfg)
     # centre lines keep LATERAL_MARGIN_M from the borders: offsets never cross them
     x_inner = x_split - cfg.heldout_buffer_m - LATERAL_MARGIN_M
     x_outer = x_split + LATERAL_MARGIN_M

@@ -190,6 +190,11 @@ def _info(runs: Path, name: str) -> dict[str, Any]:
     return json.loads(p.read_text()) if p.exists() else {}
 
 
+def _loss(info: dict[str, Any]) -> str:
+    loss = info.get("best_val_loss")
+    return f"{loss:.2f}" if loss is not None else "?"
+
+
 def _fmt(m: dict[str, float], keys: tuple[str, ...]) -> str:
     return " / ".join(f"{m[k]:.2f}" for k in keys)
 
@@ -200,19 +205,19 @@ OR = ("OR@1deg", "OR@3deg", "OR@5deg")
 
 def _main_rows(runs: Path, names: list[tuple[str, str, str]]) -> list[str]:
     lines = [
-        "| row | ours: PR@1/3/5 m | ours: OR@1/3/5 deg | train min | paper: PR \\| OR |",
-        "|---|---|---|---|---|",
+        "| row | ours: PR@1/3/5 m | ours: OR@1/3/5 deg | val NLL | train min | paper: PR \\| OR |",
+        "|---|---|---|---|---|---|",
     ]
     for name, label, paper_key in names:
         r = _load(runs, name)
         info = _info(runs, name)
         if r is None:
-            lines.append(f"| {label} | not run | | | {PAPER.get(paper_key, '')} |")
+            lines.append(f"| {label} | not run | | | | {PAPER.get(paper_key, '')} |")
             continue
         c = r["clean"]
         lines.append(
-            f"| {label} | {_fmt(c, PR)} | {_fmt(c, OR)} | {info.get('train_minutes', '?')} "
-            f"| {PAPER.get(paper_key, '')} |"
+            f"| {label} | {_fmt(c, PR)} | {_fmt(c, OR)} | {_loss(info)} "
+            f"| {info.get('train_minutes', '?')} | {PAPER.get(paper_key, '')} |"
         )
     return lines
 
@@ -220,7 +225,7 @@ def _main_rows(runs: Path, names: list[tuple[str, str, str]]) -> list[str]:
 def budget_table(runs_dirs: list[Path]) -> list[str]:
     """Rows trained in several studies of different budgets: recall against steps."""
     lines = [
-        "| row | steps | PR@1/3/5 m | OR@1/3/5 deg | val loss (best) | train min |",
+        "| row | steps | PR@1/3/5 m | OR@1/3/5 deg | val NLL | train min |",
         "|---|---|---|---|---|---|",
     ]
     for row in ROWS:
@@ -232,10 +237,8 @@ def budget_table(runs_dirs: list[Path]) -> list[str]:
         if len(found) < 2:
             continue
         for steps, c, info in sorted(found, key=lambda f: f[0]):
-            loss = info.get("best_val_loss")
-            loss_text = f"{loss:.2f}" if loss is not None else "?"
             lines.append(
-                f"| {row.label} | {steps} | {_fmt(c, PR)} | {_fmt(c, OR)} | {loss_text} "
+                f"| {row.label} | {steps} | {_fmt(c, PR)} | {_fmt(c, OR)} | {_loss(info)} "
                 f"| {info.get('train_minutes', '?')} |"
             )
     return lines
@@ -263,7 +266,12 @@ def report(study: Study, also: list[Path] | None = None) -> str:
         "`helsinki_synth_v1` (docs/MODEL_CARD.md). Hardware: "
         f"{hw}, two rows at a time, one thread each. Recall in %; the paper's numbers "
         "(DESIGN.md section 7) are on CV-RHO / Washington and a far larger budget, so only the "
-        "*ordering* of the rows is comparable, not the values.",
+        "*ordering* of the rows is comparable, not the values. `val NLL`: the best "
+        f"validation loss of the run (nats, {study.val_frames} validation frames at K = 64; "
+        "chance is ln(64 x 128 x 128) = 13.86). With "
+        f"{study.eval_frames} frames a recall near 30 % has a binomial standard error of "
+        f"{100 * (0.3 * 0.7 / study.eval_frames) ** 0.5:.1f} points: differences below ~10 "
+        "points are within noise.",
         "",
         "Produced by",
         "",

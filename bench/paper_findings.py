@@ -317,7 +317,13 @@ def report(study: Study, also: list[Path] | None = None) -> str:
             "| train all: PR@1/3/5 m | OR@1/3/5 deg |",
             "|---|---|---|---|---|",
         ]
-        for v in (*ALL_VARIATIONS, "average degradation"):
+        noisy = [v for v in ALL_VARIATIONS if v != "clean"]
+        for t in tables.values():
+            if t is not None and all(v in t for v in noisy):
+                t["mean of the noisy variations"] = {
+                    k: sum(t[v][k] for v in noisy) / len(noisy) for k in (*PR, *OR)
+                }
+        for v in (*ALL_VARIATIONS, "mean of the noisy variations", "average degradation"):
             cells = []
             for t in tables.values():
                 cells += [_fmt(t[v], PR), _fmt(t[v], OR)] if t and v in t else ["not run", ""]

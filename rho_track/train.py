@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from datetime import timedelta
 from pathlib import Path
@@ -132,6 +133,26 @@ class RhoLightning(L.LightningModule):
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "monitor": "val/loss"}}
 
 
+class EpochShuffle(torch.utils.data.Sampler[int]):
+    """A fresh permutation every epoch, a pure function of (seed, epoch): a run resumed at
+    epoch e replays exactly the order an uninterrupted run has there (a seeded
+    ``shuffle=True`` loader restarts its generator and repeats epoch 0's order). Lightning
+    calls ``set_epoch`` at the start of every epoch."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        self.n, self.seed, self.epoch = n, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self) -> Iterator[int]:
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        return iter(torch.randperm(self.n, generator=g).tolist())
+
+
 class _EpochSeed(Callback):
     """Fresh GPS offsets and variations every epoch, reproducible under the seed."""
 
@@ -157,14 +178,12 @@ def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], 
         val_set: Any = torch.utils.data.Subset(val, idx.tolist())
     else:
         val_set = val
-    g = torch.Generator().manual_seed(cfg.seed)
     return (
         DataLoader(
             train,
             cfg.batch_size,
-            shuffle=True,
+            sampler=EpochShuffle(len(train), cfg.seed),
             num_workers=cfg.num_workers,
-            generator=g,
             drop_last=True,
         ),
         DataLoader(val_set, cfg.batch_size, shuffle=False, num_workers=cfg.num_workers),

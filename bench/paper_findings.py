@@ -45,7 +45,7 @@ ROWS = (
     Row("rho_clean", "RHO (SUM 3 x 120 deg + front pinhole, POF)", "tiny", eval_all=True),
     Row("orienternet_120", "OrienterNet, 120 deg pinhole", "orienternet_120"),
     Row("rho_all", "RHO trained on all variations", "tiny", train_variations="all", eval_all=True),
-    Row("fusion_none", "RHO, no fusion (sum of the two volumes)", "tiny", ("fusion=none",)),
+    Row("fusion_none", "RHO, no fusion (panorama branch alone)", "tiny", ("fusion=none",)),
     Row("orienternet_90", "OrienterNet, 90 deg pinhole", "orienternet_90"),
     Row("orienternet_raw360", "OrienterNet, raw 360 deg panorama", "orienternet_raw360"),
     Row("fusion_prior_theta", "RHO, Prior_theta fusion", "tiny", ("fusion=prior_theta",)),
@@ -249,16 +249,18 @@ def report(study: Study, also: list[Path] | None = None) -> str:
     by = {r.name: r for r in ROWS}
     first = _info(runs, "rho_clean")
     hw = first.get("hardware", "?")
-    meta = json.loads(Path(study.dataset, "dataset.json").read_text())
-    n_train = int(meta["splits"]["train"]["frames"])
-    epochs = study.steps * study.batch_size / n_train
+    meta_path = Path(study.dataset, "dataset.json")
+    samples = study.steps * study.batch_size
+    passes = ""
+    if meta_path.exists():  # absent when the tables are rebuilt from copied runs
+        n_train = int(json.loads(meta_path.read_text())["splits"]["train"]["frames"])
+        passes = f", {samples / n_train:.2f} passes over the {n_train} training frames"
     lines = [
         "# The paper's findings, reproduced on our synthetic data",
         "",
         "Every row is one `rho-track train` run of the **same budget** — "
         f"{study.steps} optimizer steps of batch {study.batch_size} "
-        f"(= {study.steps * study.batch_size} samples, {epochs:.2f} passes over the {n_train} "
-        f"training frames), Adam lr {study.lr}, seed {study.seed}, "
+        f"(= {samples} samples{passes}), Adam lr {study.lr}, seed {study.seed}, "
         "validation-best checkpoint — followed by `rho-track evaluate` on the validation split "
         f"(K = 256 rotations; {study.eval_frames} clean frames per row, "
         f"{study.eval_frames_variations} frames per variation in the robustness table; the "
@@ -293,7 +295,7 @@ def report(study: Study, also: list[Path] | None = None) -> str:
     lines += _main_rows(
         runs,
         [
-            ("fusion_none", "no fusion", "fusion_none"),
+            ("fusion_none", "no fusion (panorama branch alone)", "fusion_none"),
             ("fusion_prior_uv", "Prior_uv", "fusion_prior_uv"),
             ("fusion_prior_theta", "Prior_theta", "fusion_prior_theta"),
             ("rho_clean", "POF (RHO)", "fusion_pof"),
@@ -383,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", default="docs/PAPER_FINDINGS.md")
     a = ap.parse_args(argv)
-    if not Path(a.dataset, "dataset.json").exists():
+    if not a.report_only and not Path(a.dataset, "dataset.json").exists():
         print(f"error: {a.dataset}: not a synth-dataset folder (no dataset.json)", file=sys.stderr)
         return 2
     study = Study(

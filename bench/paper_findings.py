@@ -266,7 +266,7 @@ def report(study: Study, also: list[Path] | None = None) -> str:
         f"{study.eval_frames_variations} frames per variation in the robustness table; the "
         "GPS-prior offsets are the same frames and offsets for every model). Data: "
         "`helsinki_synth_v1` (docs/MODEL_CARD.md). Hardware: "
-        f"{hw}, two rows at a time, one thread each. Recall in %; the paper's numbers "
+        f"{hw}; rows run in parallel, one thread each. Recall in %; the paper's numbers "
         "(DESIGN.md section 7) are on CV-RHO / Washington and a far larger budget, so only the "
         "*ordering* of the rows is comparable, not the values. `val NLL`: the best "
         f"validation loss of the run (nats, {study.val_frames} validation frames at K = 64; "

@@ -26,8 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from rho_track.io_utils import atomic_write_text
-
-ALL_VARIATIONS = ("clean", "rain", "snow", "fog", "night", "oe", "ue", "mb")
+from sequences.variations import NAMES as ALL_VARIATIONS
 
 
 @dataclass(frozen=True)
@@ -244,6 +243,36 @@ def budget_table(runs_dirs: list[Path]) -> list[str]:
     return lines
 
 
+# the clean-evaluation tables: (title, [(row, label or None for the row's, paper key or None)])
+SECTIONS: tuple[tuple[str, tuple[tuple[str, str | None, str | None], ...]], ...] = (
+    (
+        "Approaches",
+        tuple(
+            (n, None, None)
+            for n in ("orienternet_90", "orienternet_120", "orienternet_raw360", "rho_clean")
+        ),
+    ),
+    (
+        "Fusion ablation",
+        (
+            ("fusion_none", "no fusion (panorama branch alone)", None),
+            ("fusion_prior_uv", "Prior_uv", None),
+            ("fusion_prior_theta", "Prior_theta", None),
+            ("rho_clean", "POF (RHO)", "fusion_pof"),
+        ),
+    ),
+    (
+        "Merge shapes of the SUM panorama branch",
+        (
+            ("views_9", "9 x 40 deg", None),
+            ("views_6", "6 x 60 deg", None),
+            ("views_4", "4 x 90 deg", None),
+            ("rho_clean", "3 x 120 deg (RHO)", "views_3"),
+        ),
+    ),
+)
+
+
 def report(study: Study, also: list[Path] | None = None) -> str:
     runs = study.runs
     by = {r.name: r for r in ROWS}
@@ -280,37 +309,10 @@ def report(study: Study, also: list[Path] | None = None) -> str:
         "```",
         f"python -m bench.paper_findings --dataset DATASET --runs RUNS --steps {study.steps}",
         "```",
-        "",
-        "## Approaches (train clean, evaluate clean)",
-        "",
     ]
-    lines += _main_rows(
-        runs,
-        [
-            (n, by[n].label, n)
-            for n in ("orienternet_90", "orienternet_120", "orienternet_raw360", "rho_clean")
-        ],
-    )
-    lines += ["", "## Fusion ablation (train clean, evaluate clean)", ""]
-    lines += _main_rows(
-        runs,
-        [
-            ("fusion_none", "no fusion (panorama branch alone)", "fusion_none"),
-            ("fusion_prior_uv", "Prior_uv", "fusion_prior_uv"),
-            ("fusion_prior_theta", "Prior_theta", "fusion_prior_theta"),
-            ("rho_clean", "POF (RHO)", "fusion_pof"),
-        ],
-    )
-    lines += ["", "## Merge shapes of the SUM panorama branch (train clean, evaluate clean)", ""]
-    lines += _main_rows(
-        runs,
-        [
-            ("views_9", "9 x 40 deg", "views_9"),
-            ("views_6", "6 x 60 deg", "views_6"),
-            ("views_4", "4 x 90 deg", "views_4"),
-            ("rho_clean", "3 x 120 deg (RHO)", "views_3"),
-        ],
-    )
+    for title, entries in SECTIONS:
+        rows = [(n, label or by[n].label, key or n) for n, label, key in entries]
+        lines += ["", f"## {title} (train clean, evaluate clean)", "", *_main_rows(runs, rows)]
     lines += ["", "## Robustness (evaluate each variation)", ""]
     tables = {n: _load(runs, n, "eval_all") for n in ("rho_clean", "rho_all")}
     if any(t is not None for t in tables.values()):

@@ -54,6 +54,7 @@ GpsFix2 = tuple[ArrayLike, ArrayLike]  # (xy [2] ENU metres, covariance [2 x 2] 
 _DEG = np.pi / 180.0
 _MEASUREMENTS = ("mode", "max_mixture")
 _KERNELS = ("huber", "cauchy", "none")
+_OPTIMIZERS = ("gnc", "lm")
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,16 @@ class SmootherConfig:
     min_sigma_deg: float = 1.0  # floor on a mode's yaw std
     gps_inflation: float = 2.0  # GPS std multiplier
     gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
-    no_odometry_inflation: float = 3.0  # noise multiplier of a constant-velocity link
+    no_odometry_inflation: float = 3.0  # noise multiplier of a link with no motion at all
+    optimizer: str = "gnc"  # "gnc" (GncLMOptimizer, TLS) | "lm" (robust kernels)
+    gnc_inlier_probability: float = 0.997  # TLS: beyond this chi-square quantile, dropped
+    # links without odometry: the filter's velocity increment, loosely
+    velocity: OdometryNoise = field(
+        default_factory=lambda: OdometryNoise(
+            sigma_scale=0.3, sigma_xy_m=0.5, sigma_yaw_deg=3.0, sigma_yaw_per_m_deg=1.0,
+            sigma_turn_scale=0.5,
+        )
+    )  # fmt: skip
     anchor_sigma: float = 1e4  # the weak frame-0 anchor (m and rad)
     max_iterations: int = 100  # Levenberg-Marquardt
     relative_error_tol: float = 1e-8
@@ -78,6 +88,8 @@ class SmootherConfig:
             raise ConfigError(f"smoother measurement {self.measurement!r} not in {_MEASUREMENTS}")
         if self.robust not in _KERNELS:
             raise ConfigError(f"smoother robust kernel {self.robust!r} not in {_KERNELS}")
+        if self.optimizer not in _OPTIMIZERS:
+            raise ConfigError(f"smoother optimizer {self.optimizer!r} not in {_OPTIMIZERS}")
 
 
 def smoother_config(**overrides: object) -> SmootherConfig:
@@ -146,35 +158,52 @@ def odometry_factor(i: int, delta: ArrayLike, noise: OdometryNoise) -> gtsam.Bet
     return gtsam.BetweenFactorPose2(X(i), X(i + 1), increment_to_gtsam(delta), _noise(cov, None))
 
 
-def mode_factor(i: int, mode: Mode, config: SmootherConfig) -> gtsam.PriorFactorPose2:
-    """A robust prior on X(i) at a volume mode."""
+def _robust(config: SmootherConfig, robust: bool | None) -> bool:
+    """Kernels on measurements: with the LM optimizer (GNC weighs plain Gaussians)."""
+    return config.optimizer == "lm" if robust is None else robust
+
+
+def mode_factor(
+    i: int, mode: Mode, config: SmootherConfig, robust: bool | None = None
+) -> gtsam.PriorFactorPose2:
+    """A prior on X(i) at a volume mode (robust kernel unless GNC weighs it)."""
     cov = world_cov_to_local(mode.pose, _floored(mode.covariance, config))
-    kern = _kernel(config.robust, config.robust_k)
+    kern = _kernel(config.robust, config.robust_k) if _robust(config, robust) else None
     return gtsam.PriorFactorPose2(X(i), pose_to_gtsam(mode.pose), _noise(cov, kern))
 
 
-def gps_factor(i: int, fix: GpsFix2, config: SmootherConfig) -> gtsam.PoseTranslationPrior2D:
-    """A robust world-frame translation prior on X(i) at a GPS fix."""
+def gps_factor(
+    i: int, fix: GpsFix2, config: SmootherConfig, robust: bool | None = None
+) -> gtsam.PoseTranslationPrior2D:
+    """A world-frame translation prior on X(i) at a GPS fix (Huber unless GNC weighs it)."""
     xy, cov = fix
     c = np.asarray(cov, np.float64)[:2, :2] * config.gps_inflation**2
-    kern = _kernel("huber", config.gps_robust_k)
+    kern = _kernel("huber", config.gps_robust_k) if _robust(config, robust) else None
     return gtsam.PoseTranslationPrior2D(
         X(i), gtsam.Point2(*np.asarray(xy, np.float64)), _noise(c, kern)
     )
 
 
 def _increments(
-    deltas: Sequence[ArrayLike | None], config: SmootherConfig
+    deltas: Sequence[ArrayLike | None],
+    config: SmootherConfig,
+    motions: Sequence[ArrayLike | None] | None = None,
 ) -> list[tuple[F64, OdometryNoise]]:
-    """Each link's increment and noise; a missing one repeats the last (constant velocity)."""
+    """Each link's increment and noise: the odometry; without it the filter's velocity
+    increment (``motions``) under the loose ``velocity`` noise; without either the last
+    increment under inflated noise."""
     out = []
     last = np.zeros(3)
-    for d in deltas:
-        if d is None:
-            out.append((last, scaled_noise(config.odometry, config.no_odometry_inflation)))
-        else:
+    for i, d in enumerate(deltas):
+        m = motions[i] if motions is not None else None
+        if d is not None:
             last = np.asarray(d, np.float64)
             out.append((last, config.odometry))
+        elif m is not None:
+            last = np.asarray(m, np.float64)
+            out.append((last, config.velocity))
+        else:
+            out.append((last, scaled_noise(config.odometry, config.no_odometry_inflation)))
     return out
 
 
@@ -185,10 +214,13 @@ def build_graph(
     gps: Sequence[GpsFix2 | None] | None = None,
     config: SmootherConfig = SmootherConfig(),
     selection: Sequence[int] | None = None,
+    motions: Sequence[ArrayLike | None] | None = None,
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """The factor graph and initial values of a sequence of N frames: ``initial`` poses
     ``[N x 3]``, N-1 increments, per frame a list of modes (best first, may be empty) of
-    which ``selection[i]`` (default 0) is used, optional per-frame GPS fixes."""
+    which ``selection[i]`` (default 0) is used, optional per-frame GPS fixes, and for
+    links without odometry an optional motion increment (``_increments``). Factor order:
+    the anchor, the N-1 motion links (the known inliers of GNC), then the measurements."""
     init = np.asarray(initial, np.float64).reshape(-1, 3)
     n = len(init)
     if len(deltas) != n - 1 or len(modes) != n:
@@ -204,7 +236,7 @@ def build_graph(
             X(0), gtsam.Pose2(*xyt[0]), gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, s]))
         )
     )
-    for i, (d, noise) in enumerate(_increments(deltas, config)):
+    for i, (d, noise) in enumerate(_increments(deltas, config, motions)):
         graph.add(odometry_factor(i, d, noise))
     for i, ms in enumerate(modes):
         if ms:
@@ -257,7 +289,18 @@ def _optimize(
     params.setMaxIterations(config.max_iterations)
     params.setRelativeErrorTol(config.relative_error_tol)
     params.setAbsoluteErrorTol(0.0)
-    return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    if config.optimizer == "lm":
+        return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    # GNC with the truncated least squares loss: the anchor and the motion links (the
+    # first N factors, build_graph) are known inliers; a measurement whose whitened
+    # residual stays beyond the chi-square quantile gets weight 0 (a 40-frame GPS jump).
+    n = values.size()
+    gnc = gtsam.GncLMParams(params)
+    gnc.setLossType(gtsam.GncLossType.TLS)
+    gnc.setKnownInliers(list(range(n)))
+    opt = gtsam.GncLMOptimizer(graph, values, gnc)
+    opt.setInlierCostThresholdsAtProbability(config.gnc_inlier_probability)
+    return opt.optimize()
 
 
 def smooth_batch(
@@ -267,11 +310,12 @@ def smooth_batch(
     gps: Sequence[GpsFix2 | None] | None = None,
     config: SmootherConfig = SmootherConfig(),
     covariances: bool = False,
+    motions: Sequence[ArrayLike | None] | None = None,
 ) -> SmoothResult:
     """Offline batch Levenberg-Marquardt over the whole sequence, initialized from
     ``initial`` (the filter's estimates). See ``build_graph`` for the inputs."""
     sel = [0] * len(modes)
-    graph, values = build_graph(initial, deltas, modes, gps, config, sel)
+    graph, values = build_graph(initial, deltas, modes, gps, config, sel, motions)
     result = _optimize(graph, values, config)
     rounds = 1
     if config.measurement == "max_mixture":
@@ -280,7 +324,7 @@ def smooth_batch(
             if new == sel:
                 break
             sel = new
-            graph, _ = build_graph(initial, deltas, modes, gps, config, sel)
+            graph, _ = build_graph(initial, deltas, modes, gps, config, sel, motions)
             result = _optimize(graph, result, config)
             rounds += 1
     covs = None
@@ -344,9 +388,9 @@ class OnlineSmoother:
                 if c.measurement == "max_mixture"
                 else 0
             )
-            self._graph.add(mode_factor(i, modes[j], c))
+            self._graph.add(mode_factor(i, modes[j], c, robust=True))
         if gps is not None and np.all(np.isfinite(np.asarray(gps[0], np.float64))):
-            self._graph.add(gps_factor(i, gps, c))
+            self._graph.add(gps_factor(i, gps, c, robust=True))
         self._values.insert(X(i), pose_to_gtsam(guess))
         self.isam.update(self._graph, self._values)
         self._graph.resize(0)

@@ -145,8 +145,11 @@ class GridFilter:
         """Multiply by the volume's likelihood at every cell and the optional GPS term."""
         k, h, w = self.log_belief.shape
         lb = self.log_belief
+        self.log_ml: float | None = None  # log marginal likelihood (unnormalized score)
         if likelihood is not None:
             lb = lb + likelihood.log_likelihood(self._poses).reshape(k, h, w)
+            m = float(lb.max())
+            self.log_ml = m + float(np.log(np.exp(lb - m).sum())) + likelihood.offset
         if gps_xy is not None and gps_cov is not None:
             c = self.config
             g = gps_log_likelihood(

@@ -54,13 +54,19 @@ def _logsumexp(a: NDArray[np.floating]) -> float:
 
 
 class VolumeLikelihood:
-    """log p(image | pose) from one frame's volume ``[K, H, W]`` on its tile ``grid``."""
+    """log p(image | pose) from one frame's volume ``[K, H, W]`` on its tile ``grid``.
+
+    ``log_evidence`` (``rho_track.volumes.VolumeMatcher.scored_volume``) is the
+    log-normalizer the volume was divided by; with it, ``log_score`` is comparable between
+    tiles (the filter's and the GPS fix's), which is how hypotheses on different tiles
+    are weighed against each other (``ParticleFilter.log_ml``)."""
 
     def __init__(
         self,
         volume: ArrayLike,
         grid: RasterGrid,
         config: LikelihoodConfig = LikelihoodConfig(),
+        log_evidence: float = 0.0,
     ) -> None:
         vol = np.asarray(volume, np.float32)
         if vol.ndim != 3 or vol.shape[1:] != (grid.height, grid.width):
@@ -78,9 +84,13 @@ class VolumeLikelihood:
         self._log_inlier = float(np.log1p(-config.outlier_weight))
         lo = np.float32(self.floor - 50.0)  # -inf cells become finite, far below the floor
         vol = np.maximum(vol, lo)  # a copy: the caller's volume is never touched
+        lse = 0.0
         if config.temperature != 1.0:
             vol = vol / np.float32(config.temperature)
-            vol -= np.float32(_logsumexp(vol))
+            lse = _logsumexp(vol)
+            vol -= np.float32(lse)
+        # log_likelihood + offset = the tempered unnormalized score (volume + log_evidence) / T
+        self.offset = float(log_evidence) / config.temperature + lse
         self.peak = float(vol.max())
         if not np.isfinite(self.peak):
             raise ValueError("volume contains NaN")
@@ -98,7 +108,18 @@ class VolumeLikelihood:
         """Size of one cell in m^2 * deg."""
         return self.grid.resolution**2 * self.yaw_step_deg
 
+    @property
+    def peak_score(self) -> float:
+        """The highest unnormalized (tempered) score on the tile: ``peak + offset``."""
+        return self.peak + self.offset
+
     # ------------------------------------------------------------ evaluation
+
+    def log_score(self, poses: ArrayLike) -> F64:
+        """``log_likelihood + offset``: the unnormalized score of the frame at ``poses``,
+        comparable between volumes of one frame on different tiles (the per-tile
+        normalization removed; ``log_evidence`` of the constructor)."""
+        return self.log_likelihood(poses) + self.offset
 
     def log_likelihood(self, poses: ArrayLike) -> F64:
         """``[N]`` log-likelihood at world poses ``[N x 3] (x_m, y_m, yaw_deg)``."""

@@ -91,3 +91,86 @@ def scaled_noise(noise: OdometryNoise, factor: float) -> OdometryNoise:
         noise.sigma_yaw_per_m_deg * factor,
         noise.sigma_turn_scale * factor,
     )
+
+
+# ---------------------------------------------------------------- without odometry
+
+
+@dataclass(frozen=True)
+class VelocityNoise:
+    """Constant-velocity motion for frames without odometry (Mapillary, dashcams).
+
+    Each hypothesis carries a speed ``v`` (m/s, forward along its heading, >= 0) and a
+    turn rate ``w`` (deg/s, clockwise). Over ``dt`` seconds:
+
+        forward = v dt + n_f,  left = n_l,  dyaw = w dt + n_y
+        v' = |v exp(n_r) + n_a|  (at most max_speed),
+             n_r ~ N(0, sigma_speed_rel^2 dt),  n_a ~ N(0, sigma_speed_abs^2 dt)
+        w' = w exp(-dt / tau) + n_w,          n_w ~ N(0, sigma_turn^2 (1 - exp(-2 dt / tau)))
+
+    a speed that changes by a few percent per second (a random walk in log-speed, plus a
+    small absolute part so a stopped camera can start) and a mean-reverting
+    (Ornstein-Uhlenbeck) turn rate; it covers pedestrians and urban cars, at a few frames
+    per second or one frame every few seconds (Mapillary). ``n_f``, ``n_l``, ``n_y`` keep the
+    sampled paths from collapsing. Measured on a 16-frame held-out walk (1 m/s, one frame
+    per 3.8 s): an absolute random walk of 1.5 m/s^2 dt lost the speed every frame (a
+    quarter of the particles piled at 0 m/s, the track fell 10-15 m behind)."""
+
+    sigma_speed_rel: float = 0.1  # log-speed random walk, per sqrt(s)
+    sigma_speed_abs_mps: float = 0.2  # absolute speed random walk, m/s per sqrt(s)
+    max_speed_mps: float = 30.0
+    init_max_speed_mps: float = 15.0  # initial speeds ~ U(0, this) without a hint
+    sigma_turn_dps: float = 20.0  # stationary std of the turn rate
+    turn_tau_s: float = 2.0  # its correlation time
+    sigma_forward_m: float = 0.3  # per step, plus sigma_forward_rel * |v dt|
+    sigma_forward_rel: float = 0.1
+    sigma_left_m: float = 0.3
+    sigma_yaw_deg: float = 2.0
+
+
+def propagate_velocity(
+    poses: ArrayLike,
+    velocity: ArrayLike,
+    dt_s: float,
+    noise: VelocityNoise,
+    rng: np.random.Generator,
+) -> tuple[F64, F64]:
+    """Poses ``[N x 3]`` and velocities ``[N x 2] (speed_mps, turn_dps)`` after ``dt_s``
+    (``VelocityNoise``); returns new arrays."""
+    p = np.asarray(poses, np.float64)
+    vel = np.asarray(velocity, np.float64)
+    n = len(p)
+    dt = max(float(dt_s), 0.0)
+    z = rng.standard_normal((5, n))
+    step = vel[:, 0] * dt
+    inc = np.empty((n, 3))
+    inc[:, 0] = step + (noise.sigma_forward_m + noise.sigma_forward_rel * step) * z[0]
+    inc[:, 1] = noise.sigma_left_m * z[1]
+    inc[:, 2] = vel[:, 1] * dt + noise.sigma_yaw_deg * z[2]
+    out_v = np.empty_like(vel)
+    sq = np.sqrt(dt)
+    z6 = rng.standard_normal(n)
+    speed = (
+        vel[:, 0] * np.exp(noise.sigma_speed_rel * sq * z[3]) + noise.sigma_speed_abs_mps * sq * z6
+    )
+    out_v[:, 0] = np.minimum(np.abs(speed), noise.max_speed_mps)
+    a = np.exp(-dt / noise.turn_tau_s)
+    out_v[:, 1] = vel[:, 1] * a + noise.sigma_turn_dps * np.sqrt(1.0 - a * a) * z[4]
+    return compose(p, inc), out_v
+
+
+def initial_velocities(
+    n: int,
+    noise: VelocityNoise,
+    rng: np.random.Generator,
+    speed_hint_mps: float | None = None,
+) -> F64:
+    """``[n x 2]`` initial (speed, turn rate): speeds uniform up to ``init_max_speed_mps``,
+    half of them around ``speed_hint_mps`` (e.g. from GPS displacement) when given."""
+    v = rng.uniform(0.0, noise.init_max_speed_mps, n)
+    if speed_hint_mps is not None and np.isfinite(speed_hint_mps):
+        m = n // 2
+        sd = max(1.0, 0.3 * float(speed_hint_mps))
+        v[:m] = np.abs(rng.normal(float(speed_hint_mps), sd, m))
+    w = rng.normal(0.0, noise.sigma_turn_dps * 0.25, n)
+    return np.column_stack([np.minimum(v, noise.max_speed_mps), w])

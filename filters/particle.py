@@ -7,14 +7,29 @@ prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
 - init: the GPS prior (its covariance, uniform yaw) mixed with samples drawn from the
   first volume; importance weights ``prior / proposal`` keep the mixture exact, so the
   first update multiplies the prior by the volume once;
-- predict: each particle moves by its own noisy copy of the increment
-  (``filters.motion``: scale error + heading noise); without odometry, by the last
-  increment with inflated noise (constant velocity);
+  The GPS prior's std is floored at ``init_gps_sigma_m`` (15 m): a real fix can be
+  biased by 5-10 m for minutes, and a prior as narrow as its reported covariance keeps the
+  particles off the true pose (slow lock);
+- predict: each particle moves by its own noisy copy of the odometry increment
+  (``filters.motion``: scale error + heading noise); without odometry, by its own speed
+  and turn rate (``filters.motion.VelocityNoise``: every particle carries a velocity,
+  a random walk that the volumes select, initialized from the GPS displacement when the
+  caller gives it). With odometry the velocities follow the increments, so a log whose
+  odometry drops out goes on at the right speed. Each particle also carries a scale
+  factor of the odometry (VO and wheel odometry err by a scale that lasts the whole
+  sequence, which independent per-step noise cannot model): the volumes select it, so the
+  track does not fall behind or run ahead of the camera along the road;
 - update: log-domain weights, likelihood from the volume (trilinear, robust floor) and,
-  optionally, a weak robust GPS term; systematic resampling when the effective sample
-  size falls below a fraction of N;
-- recovery: before each update a few percent of the particles are replaced by samples
-  of the current volume (at the mean weight), so a wrong lock is left within frames;
+  optionally, a weak robust GPS term (the caller gates fixes first: ``gps_nis``);
+  systematic resampling when the effective sample size falls below a fraction of N;
+- recovery (augmented MCL, Thrun et al., Probabilistic Robotics 8.3.5): short- and
+  long-term averages of how well the particles explain the volume (the mean likelihood
+  relative to a uniform volume); ``1 - fast / slow`` of the particles (at least
+  ``inject_fraction``, at most ``inject_max``) are replaced by volume samples before the
+  update, so a filter that stops explaining the images re-seeds from them;
+- evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
+  unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
+  tiles differ (the relocalization test of ``rho_track.tracking``);
 - estimate: the dominant mode's weighted mean (circular yaw mean) and covariance.
 """
 
@@ -26,11 +41,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rho_track.errors import ConfigError
-from rho_track.geo import wrap_yaw, yaw_difference
+from rho_track.geo import compose, wrap_yaw, yaw_difference
 
 from ._config import with_overrides
 from .likelihood import VolumeLikelihood, gps_log_likelihood
-from .motion import OdometryNoise, propagate, scaled_noise
+from .motion import (
+    OdometryNoise,
+    VelocityNoise,
+    initial_velocities,
+    propagate_velocity,
+    sample_increments,
+)
 
 F64 = NDArray[np.float64]
 
@@ -40,13 +61,19 @@ class ParticleFilterConfig:
     num_particles: int = 5000
     init_volume_fraction: float = 0.5  # share of the initial particles drawn from the volume
     resample_ess_fraction: float = 0.5  # resample when ESS < this * N
-    inject_fraction: float = 0.03  # share replaced by volume samples before each update
+    inject_fraction: float = 0.01  # least share replaced by volume samples per update
+    inject_max: float = 0.3  # most share (augmented MCL)
+    aug_alpha_slow: float = 0.05  # long-term average rate of the volume fit
+    aug_alpha_fast: float = 0.5  # short-term average rate
+    init_gps_sigma_m: float = 15.0  # floor on the initial GPS prior's std
     mode_radius_m: float = 5.0  # radius of the dominant mode's cluster
     gps_inflation: float = 2.0  # GPS std multiplier: a weak likelihood
     gps_outlier_prob: float = 0.05  # mass of the GPS outlier component
     gps_outlier_radius_m: float = 200.0  # extent of the GPS outlier component
-    no_odometry_inflation: float = 3.0  # noise std multiplier of the constant-velocity step
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
+    velocity: VelocityNoise = field(default_factory=VelocityNoise)  # without odometry
+    odometry_scale_sigma: float = 0.05  # prior std of each particle's odometry scale factor
+    odometry_scale_walk: float = 0.002  # its random walk per increment
 
 
 PRESETS: dict[str, ParticleFilterConfig] = {
@@ -220,6 +247,22 @@ def suggest_tile(
     return (float(estimate.pose[0]), float(estimate.pose[1])), half
 
 
+def gps_nis(estimate: Estimate, fix_xy: ArrayLike, fix_cov: ArrayLike) -> float:
+    """Normalized innovation squared of a GPS fix against a prediction:
+    ``d^T (P + R)^-1 d`` with ``P`` the prediction's position covariance and ``R`` the
+    fix's; chi-square with 2 degrees of freedom when both are honest (13.8 at 0.999)."""
+    d = np.asarray(fix_xy, np.float64)[:2] - estimate.pose[:2]
+    s = estimate.covariance[:2, :2] + np.asarray(fix_cov, np.float64)[:2, :2]
+    return float(d @ np.linalg.solve(s, d))
+
+
+def _logsumexp(a: F64) -> float:
+    m = float(np.max(a))
+    if not np.isfinite(m):
+        return m
+    return m + float(np.log(np.sum(np.exp(a - m))))
+
+
 # ---------------------------------------------------------------- stateful wrapper
 
 
@@ -230,9 +273,15 @@ class ParticleFilter:
         self.config = config
         self.rng = rng
         self.particles: F64 = np.zeros((0, 3))  # [N x 3] (x_m, y_m, yaw_deg)
+        self.velocity: F64 = np.zeros((0, 2))  # [N x 2] (speed_mps, turn_dps)
+        self.scale: F64 = np.ones(0)  # [N] each particle's odometry scale factor
         self.log_weights: F64 = np.zeros(0)  # [N], normalized
         self.resampled = False  # whether the last update resampled
-        self._last_delta: F64 | None = None
+        self.log_ml: float | None = None  # log marginal likelihood of the last update
+        self.injected = 0  # particles replaced by volume samples in the last update
+        self._w_slow: float | None = None
+        self._w_fast: float | None = None
+        self._velocity_from_hint = False
 
     @property
     def initialized(self) -> bool:
@@ -243,31 +292,78 @@ class ParticleFilter:
         likelihood: VolumeLikelihood | None = None,
         gps_xy: ArrayLike | None = None,
         gps_cov: ArrayLike | None = None,
+        speed_hint_mps: float | None = None,
     ) -> None:
         """Draw the prior; the first frame's volume is applied by ``update`` afterwards."""
+        c = self.config
+        cov = None
+        if gps_xy is not None:
+            cov = np.asarray(gps_cov, np.float64)[:2, :2]
+            ev, vec = np.linalg.eigh(0.5 * (cov + cov.T))
+            cov = (vec * np.maximum(ev, c.init_gps_sigma_m**2)) @ vec.T
         self.particles, self.log_weights = initial_particles(
-            self.config.num_particles,
-            self.rng,
-            likelihood,
-            gps_xy,
-            gps_cov,
-            self.config.init_volume_fraction,
+            c.num_particles, self.rng, likelihood, gps_xy, cov, c.init_volume_fraction
         )
-        self._last_delta = None
+        n = len(self.particles)
+        self.velocity = initial_velocities(n, c.velocity, self.rng, speed_hint_mps)
+        self.scale = 1.0 + c.odometry_scale_sigma * self.rng.standard_normal(n)
+        self._velocity_from_hint = speed_hint_mps is not None
+        self._w_slow = self._w_fast = None
+        self.log_ml = None
 
-    def predict(self, delta: ArrayLike | None) -> Estimate:
+    def predict(
+        self,
+        delta: ArrayLike | None,
+        dt_s: float | None = None,
+        speed: tuple[float, float] | None = None,
+    ) -> Estimate:
         """Move the particles by the odometry increment ``[3] (forward_m, left_m,
-        dyaw_deg)``; ``None`` repeats the last one with inflated noise. Returns the
+        dyaw_deg)``, or without it (``None``) by each particle's velocity over ``dt_s``
+        seconds (1 s when unknown). ``speed`` ``(mean_mps, sd_mps)``, a speed measured
+        from GPS displacement, is a soft measurement on the particles' speeds (without
+        odometry; the first one also re-draws half of the speeds around it). Returns the
         prediction (dominant mode), where the next tile should be centred."""
-        noise = self.config.odometry
+        c = self.config
+        dt = float(dt_s) if dt_s is not None and dt_s > 0 else 1.0
         if delta is None:
-            d = self._last_delta if self._last_delta is not None else np.zeros(3)
-            noise = scaled_noise(noise, self.config.no_odometry_inflation)
+            if speed is not None and not self._velocity_from_hint:
+                n = len(self.particles)
+                hinted = initial_velocities(n, c.velocity, self.rng, speed[0])
+                half = n // 2
+                pick = self.rng.choice(n, half, replace=False)
+                self.velocity = self.velocity.copy()
+                self.velocity[pick, 0] = hinted[:half, 0]
+                self._velocity_from_hint = True
+            if speed is not None:
+                z = (self.velocity[:, 0] - speed[0]) / max(speed[1], 1e-3)
+                self.log_weights = normalize_log_weights(self.log_weights - 0.5 * z * z)
+            self.particles, self.velocity = propagate_velocity(
+                self.particles, self.velocity, dt, c.velocity, self.rng
+            )
         else:
             d = np.asarray(delta, np.float64)
-            self._last_delta = d
-        self.particles = propagate(self.particles, d, noise, self.rng)
+            n = len(self.particles)
+            inc = sample_increments(d, n, c.odometry, self.rng)
+            self.scale = self.scale + c.odometry_scale_walk * self.rng.standard_normal(n)
+            inc[:, :2] *= self.scale[:, None]
+            self.particles = compose(self.particles, inc)
+            self.velocity = np.column_stack([np.hypot(inc[:, 0], inc[:, 1]) / dt, inc[:, 2] / dt])
         return self.estimate()
+
+    def _inject_rate(self, likelihood: VolumeLikelihood, ll: F64) -> float:
+        """Augmented MCL: update the averages of the volume fit, return the share to inject."""
+        c = self.config
+        lml = _logsumexp(self.log_weights + ll)
+        self.log_ml = lml + likelihood.offset
+        n_cells = likelihood.volume.size
+        w_avg = float(np.exp(min(lml + np.log(n_cells), 700.0)))  # 1 = as good as uniform
+        if self._w_slow is None or self._w_fast is None:
+            self._w_slow = self._w_fast = w_avg
+        else:
+            self._w_slow += c.aug_alpha_slow * (w_avg - self._w_slow)
+            self._w_fast += c.aug_alpha_fast * (w_avg - self._w_fast)
+        rate = 1.0 - self._w_fast / max(self._w_slow, 1e-300)
+        return float(np.clip(rate, c.inject_fraction, c.inject_max))
 
     def update(
         self,
@@ -280,15 +376,26 @@ class ParticleFilter:
         c = self.config
         n = len(self.particles)
         log_w = self.log_weights
+        self.injected = 0
+        self.log_ml = None
         if likelihood is not None:
-            m = round(c.inject_fraction * n)
+            ll = likelihood.log_likelihood(self.particles)
+            m = round(self._inject_rate(likelihood, ll) * n)
             if m:
                 idx = self.rng.choice(n, m, replace=False)
                 self.particles = self.particles.copy()
                 self.particles[idx] = likelihood.sample(m, self.rng)
+                self.velocity = self.velocity.copy()
+                donors = self.rng.integers(0, n, m)
+                self.velocity[idx] = self.velocity[donors]
+                self.scale = self.scale.copy()
+                self.scale[idx] = self.scale[donors]
                 log_w = log_w.copy()
                 log_w[idx] = -np.log(n)
-            log_w = log_w + likelihood.log_likelihood(self.particles)
+                ll = ll.copy()
+                ll[idx] = likelihood.log_likelihood(self.particles[idx])
+                self.injected = m
+            log_w = log_w + ll
         if gps_xy is not None and gps_cov is not None:
             log_w = log_w + gps_log_likelihood(
                 self.particles[:, :2],
@@ -303,6 +410,8 @@ class ParticleFilter:
         if self.resampled:
             idx = systematic_resample(np.exp(self.log_weights), self.rng)
             self.particles = self.particles[idx]
+            self.velocity = self.velocity[idx]
+            self.scale = self.scale[idx]
             self.log_weights = np.full(n, -np.log(n))
         return self.estimate()
 
@@ -313,3 +422,8 @@ class ParticleFilter:
     def mean(self) -> Estimate:
         """The weighted mean of all particles (for unimodal posteriors)."""
         return posterior_mean(self.particles, self.log_weights)
+
+    def mean_velocity(self) -> F64:
+        """The weighted mean ``[2] (speed_mps, turn_dps)`` of the particles."""
+        w = np.exp(self.log_weights)
+        return np.asarray(w @ self.velocity)

@@ -54,7 +54,7 @@ from ._logger import logger
 from .checkpoint import load_checkpoint, shipped_checkpoint
 from .errors import ConfigError, RhoTrackError
 from .osm.map import OsmMap, load_map
-from .trackers import make_tracker
+from .trackers import Tracker, make_tracker
 from .tracking import FrameResult, SequenceTracker, TrackingConfig
 from .volumes import VolumeMatcher, position_marginal
 
@@ -192,7 +192,17 @@ class Localizer:
         if c.filter != "none":
             rng = np.random.default_rng(np.random.SeedSequence([c.seed, 7]))
             tracker = make_tracker(c.filter, rng, c.num_particles)
-        seq = SequenceTracker(osm_map, self.matcher, tracker, self.tracking)
+        spawn = None
+        if c.filter != "none":
+            spawn_rng = np.random.default_rng(np.random.SeedSequence([c.seed, 8]))
+
+            def spawn() -> Tracker:
+                return make_tracker(c.filter, spawn_rng, c.num_particles)
+
+        seq = SequenceTracker(
+            osm_map, self.matcher, tracker, self.tracking, spawn,
+            np.random.default_rng(np.random.SeedSequence([c.seed, 9])),
+        )  # fmt: skip
         enu = osm_map.frame
         meta = reader.meta
         settings = self._settings(osm_map)
@@ -222,7 +232,7 @@ class Localizer:
                 w.write(frame, image_bytes=frame.extra.get("image_bytes"),
                         image_format=frame.extra.get("image_format"))  # fmt: skip
                 r = seq.step(frame)
-                self._write_frame(w, pose_pair, t, r, tracker)
+                self._write_frame(w, pose_pair, t, r, seq.tracker)
                 if progress is not None:
                     progress(1)
             stats = reader.stats

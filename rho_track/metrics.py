@@ -75,12 +75,16 @@ def time_to_localize(position_errors: ArrayLike, threshold_m: float = 5.0) -> in
     return last + 1 if last + 1 < err.size else -1
 
 
+def _cell(v: Any) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
 def markdown_table(rows: dict[str, dict[str, Any]], keys: list[str] | None = None) -> str:
     """A Markdown table: one row per entry of ``rows``, columns ``keys``."""
     keys = keys or ["PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg"]
     head = "| | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys) + "\n"
     body = "".join(
-        f"| {name} | " + " | ".join(f"{r.get(k, float('nan')):.2f}" for k in keys) + " |\n"
+        f"| {name} | " + " | ".join(_cell(r.get(k, float("nan"))) for k in keys) + " |\n"
         for name, r in rows.items()
     )
     return head + body

@@ -2,11 +2,14 @@
 
 Reads the MCAP logs ``localize`` wrote: frames are the /camera/image timestamps, truth is
 /ground_truth/pose, tracks are /rho/pose/{per_frame,filtered,smoothed}, joined 1:1 on the
-frame timestamp. A frame a track has no pose for counts as a failure in every recall (PR,
-OR, LatR, LonR) and as "not localized" in time-to-localize; median errors and ATE are over
-the frames the track estimated (``frames_estimated`` says how many). Several logs are
-aggregated frame by frame; time-to-localize is the worst over the sequences (-1 if one
-never stays below 5 m), with each sequence's value in ``per_sequence``.
+frame timestamp, plus ``gps``: each frame's /gps fix (the latest at or before it, at most
+1 s old) as a position-only track, so a user sees what the localizer gains over raw GPS
+(its orientation entries are null). A frame a track has no pose for counts as a failure
+in every recall (PR, OR, LatR, LonR) and as "not localized" in time-to-localize; median
+errors and ATE are over the frames the track estimated (``frames_estimated`` says how
+many). Several logs are aggregated frame by frame; time-to-localize is the worst over the
+sequences (-1 if one never stays below 5 m), with each sequence's value in
+``per_sequence``.
 
 Writes into DIR: ``report.json`` (DESIGN.md section 6, plus ``per_sequence``, ``counts``,
 ``timings_s``), ``report.md`` (the recall table), and PNGs: ``trajectory_<seq>.png``
@@ -46,6 +49,9 @@ from .plots import COLOURS, Series, line_chart, side_by_side, stack, trajectory_
 
 F64 = NDArray[np.float64]
 TRACKS = ("per_frame", "filtered", "smoothed")
+GPS_TRACK = "gps"  # the raw fixes as a track (position only): what the localizer gains
+REPORT_TRACKS = (*TRACKS, GPS_TRACK)
+_GPS_MAX_AGE_NS = 1_000_000_000  # a frame's fix: the latest at or before it, this recent
 KEYS = ["PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg"]
 
 
@@ -57,7 +63,7 @@ class ResultLog:
     name: str
     timestamps_ns: NDArray[np.int64]
     truth: F64  # [N x 3]
-    tracks: dict[str, F64]  # track -> [N x 3]
+    tracks: dict[str, F64]  # track -> [N x 3]; "gps": the frame's fix, yaw NaN
     gps_xy: F64  # [M x 2] every fix, in the log's ENU frame
     settings: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)  # the /rho/log record
@@ -78,6 +84,7 @@ def read_result(path: str | os.PathLike[str]) -> ResultLog:
     poses: dict[str, dict[int, F64]] = {k: {} for k in ("truth", *TRACKS)}
     topic_of = {"/ground_truth/pose": "truth", **{f"/rho/pose/{k}": k for k in TRACKS}}
     fixes: list[tuple[float, float]] = []
+    fix_t: list[int] = []
     summary: dict[str, Any] = {}
     try:
         with open(p, "rb") as f:
@@ -89,6 +96,7 @@ def read_result(path: str | os.PathLike[str]) -> ResultLog:
                 elif ch.topic == "/gps":
                     fx = LocationFix.FromString(msg.data)
                     fixes.append((fx.latitude, fx.longitude))
+                    fix_t.append(msg.log_time)
                 elif ch.topic == "/rho/log":
                     summary = json.loads(Log.FromString(msg.data).message)
     except DATA_ERRORS as e:
@@ -104,21 +112,41 @@ def read_result(path: str | os.PathLike[str]) -> ResultLog:
     enu = LocalFrame(meta.origin_lat, meta.origin_lon)
     gps = np.asarray(enu.to_enu_xy(*np.array(fixes).T)) if fixes else np.zeros((0, 2))
     settings = json.loads(meta.extra.get("localize", "{}"))
+    tracks = {k: column(poses[k]) for k in TRACKS if poses[k]}
+    tracks[GPS_TRACK] = _gps_track(t, np.asarray(fix_t, np.int64), gps.reshape(-1, 2))
     return ResultLog(
         p, meta.name or p.name.removesuffix(".mcap"), t, column(poses["truth"]),
-        {k: column(poses[k]) for k in TRACKS if poses[k]}, gps.reshape(-1, 2), settings,
-        summary, (meta.origin_lat, meta.origin_lon),
+        tracks, gps.reshape(-1, 2), settings, summary, (meta.origin_lat, meta.origin_lon),
     )  # fmt: skip
 
 
-def track_summary(est: F64, gt: F64) -> dict[str, Any]:
-    """The recall row of one track (missing poses = failures; medians over estimates)."""
+def _gps_track(frame_t: NDArray[np.int64], fix_t: NDArray[np.int64], fix_xy: F64) -> F64:
+    """Per frame ``[N x 3]``: the latest fix at or before the frame (at most 1 s old),
+    yaw NaN; NaN without one."""
+    out = np.full((len(frame_t), 3), np.nan)
+    if not len(fix_t):
+        return out
+    order = np.argsort(fix_t, kind="stable")
+    ft, fxy = fix_t[order], fix_xy[order]
+    j = np.searchsorted(ft, frame_t, side="right") - 1
+    ok = (j >= 0) & (frame_t - ft[np.maximum(j, 0)] <= _GPS_MAX_AGE_NS)
+    out[ok, :2] = fxy[j[ok]]
+    return out
+
+
+def track_summary(est: F64, gt: F64, position_only: bool = False) -> dict[str, Any]:
+    """The recall row of one track (missing poses = failures; medians over estimates).
+    ``position_only`` (the GPS row): the orientation entries are None."""
     s = summarize(est, gt)
-    ok = np.all(np.isfinite(est), axis=1)
+    ok = np.all(np.isfinite(est[:, :2] if position_only else est), axis=1)
     if ok.any():
         inner = summarize(est[ok], gt[ok])
         for k in ("median_position_error_m", "median_yaw_error_deg", "ate_m"):
             s[k] = inner[k]
+    if position_only:
+        for k in list(s):
+            if k.startswith("OR@") or k == "median_yaw_error_deg":
+                s[k] = None
     s["frames_estimated"] = int(ok.sum())
     return s
 
@@ -135,7 +163,7 @@ def build_report(results: Sequence[ResultLog]) -> dict[str, Any]:
     for r in results:
         if r not in with_gt:
             logger.warning("%s: no ground truth; left out of the metrics", r.path)
-    tracks = [k for k in TRACKS if any(k in r.tracks for r in with_gt)]
+    tracks = [k for k in REPORT_TRACKS if any(k in r.tracks for r in with_gt)]
     nan = np.full(3, np.nan)
     rep: dict[str, Any] = {"sequences": [r.name for r in with_gt]}
     per_seq: dict[str, Any] = {}
@@ -148,13 +176,13 @@ def build_report(results: Sequence[ResultLog]) -> dict[str, Any]:
         for k in tracks:
             est = r.tracks.get(k, np.tile(nan, (len(r.truth), 1)))[ok]
             ests[k].append(est)
-            entry[k] = track_summary(est, gt)
+            entry[k] = track_summary(est, gt, k == GPS_TRACK)
             entry["time_to_localize_frames"][k] = _ttl(est, gt)
         per_seq[r.name] = entry
     gt_all = np.concatenate(gts)
     rep["frames"] = len(gt_all)
     for k in tracks:
-        rep[k] = track_summary(np.concatenate(ests[k]), gt_all)
+        rep[k] = track_summary(np.concatenate(ests[k]), gt_all, k == GPS_TRACK)
     ttl = {}
     for k in tracks:
         vals = [e["time_to_localize_frames"][k] for e in per_seq.values()]
@@ -168,7 +196,7 @@ def build_report(results: Sequence[ResultLog]) -> dict[str, Any]:
 
 def recall_table(rep: dict[str, Any]) -> str:
     """The Markdown recall table (one row per track) with median error and ATE."""
-    rows = {k: rep[k] for k in TRACKS if k in rep}
+    rows = {k: rep[k] for k in REPORT_TRACKS if k in rep}
     return markdown_table(rows, [*KEYS, "median_position_error_m", "ate_m"])
 
 
@@ -189,7 +217,7 @@ def _markdown(rep: dict[str, Any], pngs: list[str]) -> str:
     if len(rep["per_sequence"]) > 1:
         lines += ["## Per sequence", ""]
         for name, e in rep["per_sequence"].items():
-            rows = {k: e[k] for k in TRACKS if k in e}
+            rows = {k: e[k] for k in REPORT_TRACKS if k in e}
             lines += [f"### {name}", "", markdown_table(rows, [*KEYS, "ate_m"])]
     lines += ["## Plots", ""] + [f"![{p}]({p})" for p in pngs] + [""]
     return "\n".join(lines)
@@ -215,7 +243,7 @@ def _plots(results: Sequence[ResultLog], out: Path, osm: str | None) -> list[str
                     maps[key] = None
             m = maps[key]
         tracks = {"truth": r.truth[:, :2], "gps": r.gps_xy}
-        tracks.update({k: v[:, :2] for k, v in r.tracks.items()})
+        tracks.update({k: v[:, :2] for k, v in r.tracks.items() if k != GPS_TRACK})
         img = trajectory_plot(m.canvas if m else None, m.grid if m else None, tracks, r.name)
         fn = f"trajectory_{_safe(r.name)}.png"
         write_png(out / fn, img)
@@ -225,7 +253,8 @@ def _plots(results: Sequence[ResultLog], out: Path, osm: str | None) -> list[str
         for k, v in r.tracks.items():
             err = pose_errors(v, r.truth)
             pos[k] = Series(idx, err["position_m"], COLOURS[k])
-            yaw[k] = Series(idx, err["yaw_deg"], COLOURS[k])
+            if k != GPS_TRACK:
+                yaw[k] = Series(idx, err["yaw_deg"], COLOURS[k])
         img = stack([
             line_chart(pos, f"{r.name}: position error", "frame", "m", (0.0, 20.0)),
             line_chart(yaw, f"{r.name}: yaw error", "frame", "deg", (0.0, 30.0)),
@@ -239,14 +268,15 @@ def _plots(results: Sequence[ResultLog], out: Path, osm: str | None) -> list[str
 def _recall_plot(results: Sequence[ResultLog], out: Path) -> str:
     curves_p, curves_o = {}, {}
     th = np.linspace(0.0, 10.0, 101)
-    for k in TRACKS:
+    for k in REPORT_TRACKS:
         errs = [pose_errors(r.tracks[k], r.truth) for r in results if k in r.tracks]
         if not errs:
             continue
         p = np.concatenate([e["position_m"] for e in errs])
         o = np.concatenate([e["yaw_deg"] for e in errs])
         curves_p[k] = Series(th, np.array([100 * np.mean(p < t) for t in th]), COLOURS[k])
-        curves_o[k] = Series(th, np.array([100 * np.mean(o < t) for t in th]), COLOURS[k])
+        if k != GPS_TRACK:
+            curves_o[k] = Series(th, np.array([100 * np.mean(o < t) for t in th]), COLOURS[k])
     img = side_by_side([
         line_chart(curves_p, "position recall", "threshold (m)", "%", (0, 100), (600, 400)),
         line_chart(curves_o, "orientation recall", "threshold (deg)", "%", (0, 100), (600, 400)),

@@ -8,8 +8,12 @@
   than a quarter of the window from its centre. It costs O(K H W) per frame (~1M cells),
   so it is the reference, not the fast path.
 
-Both take the odometry increment (None: constant velocity) and return an ``Estimate``
-(pose ``[3] (x_m, y_m, yaw_deg)`` and its ``[3 x 3]`` covariance).
+Both take the odometry increment, or None and the time step (constant velocity: the
+particle filter's per-particle velocities; the grid filter's increment between its last
+two estimates, scaled to the time step, with inflated noise), and return an ``Estimate``
+(pose ``[3] (x_m, y_m, yaw_deg)`` and its ``[3 x 3]`` covariance). ``log_ml`` is the log
+marginal likelihood of the last update on the volume's unnormalized score (None when the
+update had no volume): two trackers on different tiles are compared through it.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from filters import (
 )
 from filters.motion import scaled_noise
 
+from .geo import between
 from .osm.raster import RasterGrid
 
 F64 = NDArray[np.float64]
@@ -44,9 +49,20 @@ class Tracker(Protocol):
         likelihood: VolumeLikelihood | None,
         gps_xy: ArrayLike | None,
         gps_cov: ArrayLike | None,
+        speed_hint_mps: float | None = None,
     ) -> None: ...
 
-    def predict(self, delta: ArrayLike | None) -> Estimate: ...
+    def predict(
+        self,
+        delta: ArrayLike | None,
+        dt_s: float | None = None,
+        speed: tuple[float, float] | None = None,
+    ) -> Estimate: ...
+
+    @property
+    def log_ml(self) -> float | None: ...
+
+    def velocity_increment(self, dt_s: float) -> F64: ...
 
     def update(
         self,
@@ -73,11 +89,26 @@ class ParticleTracker:
         likelihood: VolumeLikelihood | None,
         gps_xy: ArrayLike | None,
         gps_cov: ArrayLike | None,
+        speed_hint_mps: float | None = None,
     ) -> None:
-        self.pf.initialize(likelihood, gps_xy, gps_cov)
+        self.pf.initialize(likelihood, gps_xy, gps_cov, speed_hint_mps)
 
-    def predict(self, delta: ArrayLike | None) -> Estimate:
-        return self.pf.predict(delta)
+    def predict(
+        self,
+        delta: ArrayLike | None,
+        dt_s: float | None = None,
+        speed: tuple[float, float] | None = None,
+    ) -> Estimate:
+        return self.pf.predict(delta, dt_s, speed)
+
+    @property
+    def log_ml(self) -> float | None:
+        return self.pf.log_ml
+
+    def velocity_increment(self, dt_s: float) -> F64:
+        """``[3]`` the increment of the particles' mean velocity over ``dt_s``."""
+        v, w = self.pf.mean_velocity()
+        return np.array([v * dt_s, 0.0, w * dt_s])
 
     def update(
         self,
@@ -121,8 +152,10 @@ class GridTracker:
         self.cfg = GridFilterConfig(num_yaw_bins=num_yaw_bins)
         self.no_odometry_inflation = no_odometry_inflation
         self.gf: GridFilter | None = None
-        self._last_delta: F64 | None = None
         self._rng = np.random.default_rng(0)
+        self._history: list[tuple[F64, float]] = []  # the last two (estimate pose, dt_s)
+        self._log_ml: float | None = None
+        self._pending_dt = 1.0
 
     @property
     def initialized(self) -> bool:
@@ -133,7 +166,9 @@ class GridTracker:
         likelihood: VolumeLikelihood | None,
         gps_xy: ArrayLike | None,
         gps_cov: ArrayLike | None,
+        speed_hint_mps: float | None = None,
     ) -> None:
+        self._history = []
         if gps_xy is not None:
             centre = np.asarray(gps_xy, np.float64)
         else:
@@ -163,22 +198,37 @@ class GridTracker:
         gf.log_belief = out - (out.max() + np.log(np.exp(out - out.max()).sum()))
         self.gf = gf
 
-    def predict(self, delta: ArrayLike | None) -> Estimate:
+    def velocity_increment(self, dt_s: float) -> F64:
+        """``[3]`` the increment between the last two estimates, scaled to ``dt_s``."""
+        if len(self._history) < 2:
+            return np.zeros(3)
+        (p0, _), (p1, dt1) = self._history[-2:]
+        return np.asarray(between(p0, p1) * (dt_s / max(dt1, 1e-3)))
+
+    def predict(
+        self,
+        delta: ArrayLike | None,
+        dt_s: float | None = None,
+        speed: tuple[float, float] | None = None,
+    ) -> Estimate:
         assert self.gf is not None
+        dt = float(dt_s) if dt_s is not None and dt_s > 0 else 1.0
         if delta is None:
-            d = self._last_delta if self._last_delta is not None else np.zeros(3)
             cfg = self.gf.config
             self.gf.config = GridFilterConfig(
                 cfg.num_yaw_bins,
                 odometry=scaled_noise(self.cfg.odometry, self.no_odometry_inflation),
             )
-            self.gf.predict(d)
+            self.gf.predict(self.velocity_increment(dt))
             self.gf.config = cfg
         else:
-            d = np.asarray(delta, np.float64)
-            self._last_delta = d
-            self.gf.predict(d)
+            self.gf.predict(np.asarray(delta, np.float64))
+        self._pending_dt = dt
         return self.gf.estimate()
+
+    @property
+    def log_ml(self) -> float | None:
+        return self._log_ml
 
     def update(
         self,
@@ -188,6 +238,8 @@ class GridTracker:
     ) -> Estimate:
         assert self.gf is not None
         est = self.gf.update(likelihood, gps_xy, gps_cov)
+        self._log_ml = self.gf.log_ml
+        self._history = [*self._history[-1:], (est.pose.copy(), self._pending_dt)]
         self._recentre(est)
         return est
 

@@ -4,35 +4,54 @@ Per frame (``SequenceTracker.step``):
 
 1. GPS: a fix is used when it is finite with a usable covariance (else the configured
    default sigma); a fix already used by the previous frame (GPS slower than the camera)
-   is not applied to the filter twice.
-2. Odometry: the increment ``between(odom[i-1], odom[i])``; None (constant velocity in
-   the filter and the smoother) when either pose is missing.
-3. Filter tile: centred on the filter's prediction, half-size from its uncertainty
-   (``filters.suggest_tile``, rounded up to ``tile_step_m``; ``adaptive_tile=False`` keeps
-   the model's tile size). Before the filter starts: the GPS tile, or without GPS a search
-   tile of ``search_half_size_m`` around the prior position.
+   is not applied to the filter twice. Gate: a fresh fix whose normalized innovation
+   against the prediction (``filters.particle.gps_nis``: prediction covariance plus the
+   fix's) exceeds ``gps_gate_chi2`` (chi-square, 2 dof, 0.999) does not touch the filter
+   and is not given to the smoother (counted ``gps_gated``).
+2. Motion: the odometry increment ``between(odom[i-1], odom[i])``; without it, the
+   filter's constant-velocity model over the frame interval (``filters.motion.
+   VelocityNoise``, speeds seeded from the displacement of consecutive fixes), and for the
+   smoother the filter's mean velocity over the interval (``_Record.motion``).
+3. Filter tile: around the filter's prediction, half-size from its uncertainty
+   (``filters.suggest_tile``) plus ``tile_jitter_m``, rounded up to ``tile_step_m``
+   (``adaptive_tile=False`` keeps the model's tile size), its centre moved by a seeded
+   uniform offset of up to ``tile_jitter_m`` per axis (7.). Before the filter starts: the
+   GPS tile, or without GPS a search tile of ``search_half_size_m`` around the prior.
 4. per_frame tile: the model's tile size on the frame's own GPS fix (the single-image
    protocol); without GPS (or with a fix off the map), the filter's tile. When both tiles
    coincide the matching is shared; the views are encoded once per frame either way.
 5. A tile whose centre is off the map, or that holds no map data, gives no volume: the
    frame is counted, the filter only predicts (and takes the GPS fix).
-6. The filter updates with the volume (and the weak robust GPS term); the frame's
-   measurement for the smoother is its filter volume's top modes (else the per_frame one's).
-7. Relocalization: the filter's tiles follow its own prediction, so once it is lost (a wrong
-   lock, e.g. a 180 deg flip on a symmetric street) no volume can bring it back, and the
-   GPS term, robust to outliers, gives up beyond ~45 m. When ``relocalize_after``
-   consecutive fresh fixes are farther than ``relocalize_gate_m`` from the prediction, the
-   filter restarts from the GPS fix and the frame's GPS-tile volume. A GPS offset that
-   lasts longer than that is followed (the filter cannot tell it from being lost); shorter
-   jumps and outliers are ignored.
-8. Likelihood tempering: the filter uses ``log_softmax(volume / 3)``. A calibrated volume is
+6. The filter updates with the volume (and the weak robust GPS term when the gate passed
+   the fix); the smoother's measurement is the filter volume's top modes plus the GPS
+   tile's when it is another tile, their weights on one scale (the volumes'
+   log-evidence), so a lost filter does not leave the smoother with only its own modes.
+7. Tile-centre bias: the shipped model prefers poses near the tile centre (measured on
+   held-out frames: with the tile centred 4 m behind the camera the tempered likelihood
+   preferred the point 4 m behind over the truth in 72 % of frames; centred 10 m to the
+   side, 38 %; centred on the truth, 27 %). A tile centred on the filter's prediction
+   therefore confirms the prediction, and a track that fell behind (odometry scale error,
+   a GPS-biased start) stayed behind: the "one-frame lag" of short sequences. The jittered
+   centre makes that pull random, independent of the filter's state; the per-particle
+   odometry scale (``filters.particle``) removes the drift that fed it.
+8. Relocalization by image evidence: the filter's tiles follow its own prediction, so a
+   lost filter (kidnapped, a wrong lock) sees no volume of the true place. When
+   ``relocalize_after`` fresh fixes in a row fail the gate, a second filter starts from the
+   GPS tile's volume and the fix and runs beside the first on its own tiles; after
+   ``relocalize_frames`` frames it replaces the first only if its summed log marginal
+   likelihood on the volumes' unnormalized scores (comparable between tiles) is higher by
+   ``relocalize_margin_nats``. A faulty GPS therefore never moves the filter: its
+   hypothesis loses on the images, and the gate keeps its fixes out.
+9. Likelihood tempering: the filter uses ``log_softmax(volume / 3)``. A calibrated volume is
    right for one frame, but consecutive frames err together (same street, same map gaps),
    so multiplying them as independent evidence is overconfident. Measured on held-out
    sequences 101-103 (80 frames each, not the demo's), the final training export before its
    calibration (T = 1), filtered PR@5m / OR@5deg / ATE: T=1 96.7 / 98.8 / 2.0 m, T=3
    100 / 99.2 / 1.7 m, T=5 98.8 / 97.1 / 2.3 m; with the preliminary epoch-2 checkpoint the
    filter lost track at T=1 (ATE 77 m without relocalization, 17.5 m with it) but not at
-   T=3 (2.1 m).
+   T=3 (2.1 m). Revisited with this file's changes (shipped checkpoint, the 30-frame
+   Helsinki walk ``synth --seed 0``): T=1 filtered PR@5m 13.3 (the filter locks onto
+   wrong peaks), T=3 70.0; T stays 3.
 
 ``smooth()`` runs GTSAM batch smoothing (``filters.smooth_batch``) over the frames from
 the first estimate on, initialized from the filter (per_frame, then dead reckoning, where
@@ -41,14 +60,17 @@ it has no estimate). Memory per frame kept for it: a few modes and a GPS fix.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from filters import Estimate, LikelihoodConfig, Mode, VolumeLikelihood, smooth_batch, suggest_tile
+from filters.particle import gps_nis
 from sequences.frame import Frame
 
 from ._logger import logger
@@ -69,15 +91,21 @@ class TrackingConfig:
     min_half_size_m: float = 16.0
     max_half_size_m: float = 64.0
     tile_step_m: float = 8.0  # filter tile half-sizes are multiples of this
+    tile_jitter_m: float = 8.0  # filter tile centre: prediction + U(-j, j) per axis (7.)
     search_half_size_m: float = 64.0  # the first tiles without GPS
     default_gps_sigma_m: float = 10.0  # for fixes without a usable covariance
     initial_xy: tuple[float, float] | None = None  # prior position without GPS (ENU m)
-    num_modes: int = 3  # smoother measurement components per frame
+    num_modes: int = 3  # smoother measurement components per frame (filter tile)
+    num_gps_tile_modes: int = 2  # more from the GPS tile when it is another tile
     smooth: bool = True
-    smooth_gps: bool = True  # robust GPS factors in the smoother
+    smooth_gps: bool = True  # GPS factors in the smoother (the fixes the gate passed)
     likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (8.)
-    relocalize_after: int = 10  # fresh fixes far from the filter before it restarts (0: never)
-    relocalize_gate_m: float = 50.0  # "far"
+    gps_gate_chi2: float = 13.8  # NIS gate of a fix against the prediction (chi2, 2 dof, 0.999)
+    relocalize_after: int = 3  # gated-out fixes in a row before the GPS hypothesis is tried
+    relocalize_frames: int = 6  # frames the two hypotheses are compared over
+    relocalize_margin_nats: float = 3.0  # the GPS hypothesis must win by this much (0: never)
+    speed_hint_max_mps: float = 40.0  # GPS displacements faster than this are no hint
+    speed_window: int = 6  # fixes the GPS speed is measured over (without odometry)
 
 
 @dataclass
@@ -96,10 +124,21 @@ class _Record:
     """Per-frame inputs of the smoother."""
 
     timestamp_ns: int
-    delta: F64 | None  # from the previous frame
+    delta: F64 | None  # odometry from the previous frame
+    motion: F64 | None  # without odometry: the filter's velocity over the same interval
     modes: list[Mode]
     gps: tuple[F64, F64] | None
     initial: F64 | None
+
+
+@dataclass
+class _Hypothesis:
+    """A second filter started on the GPS tile while the fixes disagree with the first."""
+
+    tracker: Tracker
+    frames: int = 0
+    log_ml: float = 0.0  # its summed log marginal likelihood
+    main_log_ml: float = 0.0  # the main filter's over the same frames
 
 
 @dataclass
@@ -108,12 +147,17 @@ class SequenceTracker:
     matcher: VolumeMatcher
     tracker: Tracker | None  # None: per_frame only
     config: TrackingConfig = field(default_factory=TrackingConfig)
+    spawn: Callable[[], Tracker] | None = None  # a fresh tracker, for the GPS hypothesis
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     counts: Counter[str] = field(default_factory=Counter)
     timings: dict[str, float] = field(default_factory=lambda: defaultdict(float))  # s per stage
     records: list[_Record] = field(default_factory=list)
     _prev_odom: F64 | None = None
+    _prev_t: int | None = None
     _last_fix_t: int | None = None
-    _far: int = 0  # consecutive fresh fixes far from the filter's prediction
+    _fixes: list[tuple[int, F64, float]] = field(default_factory=list)  # (t_ns, xy, sd_m)
+    _gated: int = 0  # consecutive fresh fixes the gate rejected
+    _hyp: _Hypothesis | None = None
 
     # ------------------------------------------------------------ inputs
 
@@ -144,6 +188,26 @@ class SequenceTracker:
         self._prev_odom = odom
         return d
 
+    def _gps_speed(self, t: int, fix: tuple[F64, F64] | None) -> tuple[float, float] | None:
+        """Speed ``(mean_mps, sd_mps)`` from the displacement over the last
+        ``speed_window`` fresh fixes (a straight-line fit; the slowly varying GPS bias
+        cancels), its sd from the fixes' std over the time span; None with fewer than 2."""
+        if fix is not None:
+            sd = float(np.sqrt(max(np.linalg.eigvalsh(fix[1]).max(), 0.0)))
+            self._fixes = [*self._fixes, (t, fix[0], sd)][-self.config.speed_window :]
+        if len(self._fixes) < 2 or fix is None:
+            return None
+        ts = np.array([f[0] for f in self._fixes], np.float64) * 1e-9
+        xy = np.stack([f[1] for f in self._fixes])
+        span = float(ts[-1] - ts[0])
+        if span <= 0:
+            return None
+        tc = ts - ts.mean()
+        vel = (tc @ (xy - xy.mean(0))) / float(tc @ tc)
+        v = float(np.hypot(*vel))
+        sd = max(0.2, np.sqrt(2.0) * float(np.mean([f[2] for f in self._fixes])) / span)
+        return (v, sd) if v <= self.config.speed_hint_max_mps else None
+
     def _tile(self, x: float, y: float, half: float) -> Tile | None:
         try:
             t = self.osm.tile(x, y, half)
@@ -163,7 +227,21 @@ class SequenceTracker:
         _, half = suggest_tile(
             est, min_half_size_m=c.min_half_size_m, max_half_size_m=c.max_half_size_m
         )
+        half += c.tile_jitter_m
         return float(min(np.ceil(half / c.tile_step_m) * c.tile_step_m, c.max_half_size_m))
+
+    def _tile_around(self, est: Estimate) -> Tile | None:
+        """The filter's tile: around the prediction, its centre jittered (7. in the module
+        docstring: the model favours the tile centre, so a tile centred on the prediction
+        would make each volume confirm the prediction)."""
+        j = self.config.tile_jitter_m
+        off = self.rng.uniform(-j, j, 2) if j > 0 else np.zeros(2)
+        return self._tile(est.pose[0] + off[0], est.pose[1] + off[1], self._half(est))
+
+    def _likelihood(self, enc: EncodedFrame, tile: Tile) -> tuple[F32, VolumeLikelihood]:
+        vol, log_ev = self.matcher.scored_volume(enc, tile)
+        lcfg = LikelihoodConfig(temperature=self.config.likelihood_temperature)
+        return vol, VolumeLikelihood(vol, tile.grid, lcfg, log_ev)
 
     # ------------------------------------------------------------ one frame
 
@@ -172,14 +250,30 @@ class SequenceTracker:
         t0 = time.perf_counter()
         gps = self._gps(frame)
         delta = self._delta(frame)
+        t = frame.timestamp_ns
+        dt = (t - self._prev_t) * 1e-9 if self._prev_t is not None and t > self._prev_t else None
+        self._prev_t = t
         fresh_gps = gps if gps is not None and frame.gps is not None else None
         if fresh_gps is not None and frame.gps is not None:
             if self._last_fix_t == frame.gps.timestamp_ns:
                 fresh_gps = None
                 self.counts["gps_reused"] += 1
             self._last_fix_t = frame.gps.timestamp_ns
+        gps_t = frame.gps.timestamp_ns if frame.gps is not None else t
+        speed = self._gps_speed(gps_t, fresh_gps) if delta is None else None
         tr = self.tracker
-        prediction = tr.predict(delta) if tr is not None and tr.initialized else None
+        prediction = None
+        if tr is not None and tr.initialized:
+            prediction = tr.predict(delta, dt, speed)
+        # the gate: a fix that the prediction cannot explain does not touch the filter
+        use_gps = fresh_gps
+        if prediction is not None and fresh_gps is not None:
+            if gps_nis(prediction, *fresh_gps) > c.gps_gate_chi2:
+                use_gps = None
+                self._gated += 1
+                self.counts["gps_gated"] += 1
+            else:
+                self._gated = 0
         # tiles
         pf_tile = None
         if gps is not None:
@@ -188,7 +282,7 @@ class SequenceTracker:
         f_tile = None
         if tr is not None:
             if prediction is not None:
-                f_tile = self._tile(prediction.pose[0], prediction.pose[1], self._half(prediction))
+                f_tile = self._tile_around(prediction)
             elif pf_tile is not None:
                 f_tile = pf_tile
             else:
@@ -215,63 +309,132 @@ class SequenceTracker:
         self.timings["encode_s"] += t2 - t1
         out = FrameResult()
         f_vol = pf_vol = None
+        lik = pf_lik = None
         if enc is not None and f_tile is not None:
-            f_vol = self.matcher.volume(enc, f_tile)
+            f_vol, lik = self._likelihood(enc, f_tile)
         t3 = time.perf_counter()
         self.timings["match_filter_s"] += t3 - t2
         if enc is not None and pf_tile is not None:
-            pf_vol = f_vol if pf_tile is f_tile else self.matcher.volume(enc, pf_tile)
+            if pf_tile is f_tile:
+                pf_vol, pf_lik = f_vol, lik
+            else:
+                pf_vol, pf_lik = self._likelihood(enc, pf_tile)
         elif f_vol is not None:
-            pf_vol, pf_tile = f_vol, f_tile
+            pf_vol, pf_tile, pf_lik = f_vol, f_tile, lik
         t4 = time.perf_counter()
         self.timings["match_per_frame_s"] += t4 - t3
         if pf_vol is not None and pf_tile is not None:
             out.per_frame = readout_pose(pf_vol, pf_tile.grid)
             out.per_frame_cov = position_covariance(pf_vol, pf_tile.grid, out.per_frame[:2])
         # filter
-        lik = None
-        meas_vol, meas_tile = (f_vol, f_tile) if f_vol is not None else (pf_vol, pf_tile)
-        lcfg = LikelihoodConfig(temperature=c.likelihood_temperature)
-        if f_vol is not None and f_tile is not None:
-            lik = VolumeLikelihood(f_vol, f_tile.grid, lcfg)
-        g_xy, g_cov = fresh_gps if fresh_gps is not None else (None, None)
-        if tr is not None and prediction is not None and fresh_gps is not None:
-            far = float(np.hypot(*(prediction.pose[:2] - fresh_gps[0]))) > c.relocalize_gate_m
-            self._far = self._far + 1 if far else 0
-            if c.relocalize_after and self._far >= c.relocalize_after and pf_vol is not None:
-                assert pf_tile is not None
-                lik = VolumeLikelihood(pf_vol, pf_tile.grid, lcfg)
-                meas_vol, meas_tile = pf_vol, pf_tile
-                tr.initialize(lik, *fresh_gps)
-                self.counts["relocalized"] += 1
-                logger.warning("frame %d: filter %d frames away from GPS, restarted from the "
-                               "GPS tile", frame.index, self._far)  # fmt: skip
-                self._far = 0
+        g_xy, g_cov = use_gps if use_gps is not None else (None, None)
         if tr is not None:
             if not tr.initialized and (lik is not None or gps is not None):
                 tr.initialize(lik, gps[0] if gps else None, gps[1] if gps else None)
+                g_xy, g_cov = gps if gps is not None else (None, None)
             if tr.initialized:
                 out.filtered = tr.update(lik, g_xy, g_cov)
             elif prediction is not None:
                 out.filtered = prediction
+            out.filtered = self._hypothesis(
+                enc, delta, dt, speed, fresh_gps, pf_tile, pf_lik, out.filtered
+            )
         out.volume, out.tile = f_vol, f_tile
         t5 = time.perf_counter()
         self.timings["filter_s"] += t5 - t4
         # smoother inputs
         modes: list[Mode] = []
-        if c.smooth and meas_vol is not None and meas_tile is not None:
-            ml = lik if lik is not None else VolumeLikelihood(meas_vol, meas_tile.grid)
-            modes = ml.modes(c.num_modes)
+        if c.smooth:
+            modes = self._modes(lik if lik is not None else pf_lik, pf_lik)
+        motion = None
+        if delta is None and tr is not None and tr.initialized and dt is not None:
+            motion = tr.velocity_increment(dt)
         initial = out.filtered.pose if out.filtered is not None else out.per_frame
         self.records.append(
-            _Record(frame.timestamp_ns, delta, modes, gps if c.smooth_gps else None, initial)
+            _Record(t, delta, motion, modes, use_gps if c.smooth_gps else None, initial)
         )
         self.timings["modes_s"] += time.perf_counter() - t5
         self.counts["frames"] += 1
-        self.counts["with_volume"] += meas_vol is not None
+        self.counts["with_volume"] += (f_vol is not None) or (pf_vol is not None)
         self.counts["per_frame"] += out.per_frame is not None
         self.counts["filtered"] += out.filtered is not None
         return out
+
+    def _modes(self, lik: VolumeLikelihood | None, gps_lik: VolumeLikelihood | None) -> list[Mode]:
+        """The filter tile's top modes and, when the GPS tile is another tile, the GPS
+        tile's, their weights put on one scale (``VolumeLikelihood.offset``), best first."""
+        c = self.config
+        out: list[Mode] = []
+        for lk, k in ((lik, c.num_modes), (gps_lik, c.num_gps_tile_modes)):
+            if lk is None or k <= 0 or (lk is lik and out):
+                continue
+            out += [
+                dataclasses.replace(m, log_weight=m.log_weight + lk.offset) for m in lk.modes(k)
+            ]
+            if gps_lik is lik:
+                break
+        out.sort(key=lambda m: -m.log_weight)
+        return out
+
+    def _hypothesis(
+        self,
+        enc: EncodedFrame | None,
+        delta: F64 | None,
+        dt: float | None,
+        speed: tuple[float, float] | None,
+        fix: tuple[F64, F64] | None,
+        gps_tile: Tile | None,
+        gps_lik: VolumeLikelihood | None,
+        est: Estimate | None,
+    ) -> Estimate | None:
+        """Relocalization by image evidence. When ``relocalize_after`` fixes in a row fail
+        the gate, a second filter starts from the GPS tile's volume and the fix; both run
+        for ``relocalize_frames`` frames (the second on tiles around its own prediction),
+        and the second replaces the first only if its summed log marginal likelihood
+        (unnormalized scores, so the two tiles compare) is higher by
+        ``relocalize_margin_nats``. A fix that passes the gate ends the test."""
+        c = self.config
+        tr = self.tracker
+        if tr is None or self.spawn is None or c.relocalize_margin_nats <= 0:
+            return est
+        h = self._hyp
+        if h is not None and (self._gated == 0 or enc is None):
+            self._hyp = None  # the GPS agrees again (or no image): nothing to decide
+            return est
+        if h is None:
+            if self._gated < c.relocalize_after or gps_lik is None or fix is None:
+                return est
+            if gps_tile is None or tr.log_ml is None:
+                return est
+            new = self.spawn()
+            new.initialize(gps_lik, fix[0], fix[1], speed[0] if speed is not None else None)
+            new.update(gps_lik, fix[0], fix[1])
+            self._hyp = _Hypothesis(new)
+            self.counts["gps_hypotheses"] += 1
+            return est
+        assert enc is not None
+        pred = h.tracker.predict(delta, dt, speed)
+        tile = self._tile_around(pred)
+        lk = self._likelihood(enc, tile)[1] if tile is not None else None
+        h.tracker.update(lk, None, None)
+        if lk is None or h.tracker.log_ml is None or tr.log_ml is None:
+            return est
+        h.frames += 1
+        h.log_ml += h.tracker.log_ml
+        h.main_log_ml += tr.log_ml
+        if h.frames < c.relocalize_frames:
+            return est
+        self._hyp = None
+        if h.log_ml - h.main_log_ml < c.relocalize_margin_nats:
+            self.counts["gps_hypotheses_rejected"] += 1
+            self._gated = 0  # test again only after relocalize_after more rejected fixes
+            return est
+        self.tracker = h.tracker
+        self._gated = 0
+        self.counts["relocalized"] += 1
+        logger.warning("relocalized on the GPS tile (image evidence %+.1f nats over %d frames)",
+                       h.log_ml - h.main_log_ml, h.frames)  # fmt: skip
+        return h.tracker.update(None, fix[0], fix[1]) if fix is not None else est
 
     # ------------------------------------------------------------ smoothing
 
@@ -291,11 +454,16 @@ class SequenceTracker:
                 p = np.asarray(r.initial, np.float64)
             else:
                 assert prev is not None
-                p = compose(prev, r.delta if r.delta is not None else np.zeros(3))
+                d = r.delta if r.delta is not None else r.motion
+                p = compose(prev, d if d is not None else np.zeros(3))
             init.append(p)
             prev = p
         deltas = [r.delta for r in recs[1:]]
-        res = smooth_batch(np.stack(init), deltas, [r.modes for r in recs], [r.gps for r in recs])
+        motions = [r.motion for r in recs[1:]]
+        res = smooth_batch(
+            np.stack(init), deltas, [r.modes for r in recs], [r.gps for r in recs],
+            motions=motions,
+        )  # fmt: skip
         self.timings["smooth_s"] += time.perf_counter() - t0
         self.counts["smoothed"] = len(recs)
         return [r.timestamp_ns for r in recs], res.poses

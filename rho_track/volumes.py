@@ -77,7 +77,9 @@ class VolumeMatcher:
             f_bev, valid = self.model.encode_views(views[None], K[None])
         return EncodedFrame(f_bev, valid, pinhole_only)
 
-    def _log_probs(self, enc: EncodedFrame, f_map: Tensor) -> Tensor:
+    def _log_probs(self, enc: EncodedFrame, f_map: Tensor) -> tuple[Tensor, Tensor]:
+        """The fused log-probability volume and the main branch's raw scores (the
+        panorama branch of a RHO model, else the single branch), both ``[1,K,H,W]``."""
         m = self.model
         if enc.pinhole_only:
             rows, cols = m.view_shape
@@ -85,16 +87,28 @@ class VolumeMatcher:
                 f_map, enc.f_bev[:, 0], enc.valid[:, 0], self.num_rotations, (rows, cols // 2),
                 m.radius,
             )  # fmt: skip
-            return log_softmax_volume(s)
-        return m.match(enc.f_bev, enc.valid, f_map, num_rotations=self.num_rotations)["log_probs"]
+            return log_softmax_volume(s), s
+        out = m.match(enc.f_bev, enc.valid, f_map, num_rotations=self.num_rotations)
+        raw = out["scores_pano"] if "scores_pano" in out else out["scores_pinhole"]
+        return out["log_probs"], raw
 
     def volume(self, enc: EncodedFrame, tile: Tile) -> F32:
         """The calibrated volume ``[K, H, W]`` of the encoded frame on ``tile``."""
+        return self.scored_volume(enc, tile)[0]
+
+    def scored_volume(self, enc: EncodedFrame, tile: Tile) -> tuple[F32, float]:
+        """The calibrated volume ``[K, H, W]`` and its log-evidence: the log-sum-exp over
+        the tile of the main branch's raw scores (divided by the temperature), so that
+        ``volume + log_evidence`` is (exactly for one branch, approximately for a fused
+        volume) the unnormalized log-score of each pose. Unlike the volume, which is
+        normalized per tile, that score does not depend on where the tile is: volumes of
+        one frame on different tiles are compared through it (``filters.TileEvidence``)."""
         raster = torch.from_numpy(tile.raster.astype(np.int64))[None]  # 1,3,H,W
         with torch.inference_mode():
-            lp = self._log_probs(enc, self.model.map_encoder(raster))
+            lp, raw = self._log_probs(enc, self.model.map_encoder(raster))
             lp = log_softmax_volume(lp / self.temperature)
-        return np.ascontiguousarray(lp[0].numpy(), dtype=np.float32)
+            log_ev = float(torch.logsumexp((raw / self.temperature).reshape(-1), 0))
+        return np.ascontiguousarray(lp[0].numpy(), dtype=np.float32), log_ev
 
 
 def readout_pose(volume: F32, grid: RasterGrid) -> F64:

@@ -54,14 +54,39 @@ def test_robust_factor_ignores_one_outlier_on_a_straight_line() -> None:
     meas[15, 1] += 15.0  # one measurement 15 m off to the side
     modes = [[_mode(m)] for m in meas]
     initial = synth.dead_reckoning(truth[0], deltas)
-    for kernel in ("huber", "cauchy"):
-        conf = smoother_config(measurement="mode", robust=kernel)
+    for kernel, optimizer in (("huber", "lm"), ("cauchy", "lm"), ("none", "gnc")):
+        conf = smoother_config(measurement="mode", robust=kernel, optimizer=optimizer)
         res = smooth_batch(initial, list(deltas), modes, config=conf)
         err = synth.position_errors(res.poses, truth)
         assert err[15] < 0.3, (kernel, err[15])
         assert np.max(err) < 0.4
-    plain = smooth_batch(initial, list(deltas), modes, config=smoother_config(robust="none"))
+    plain = smooth_batch(
+        initial, list(deltas), modes, config=smoother_config(robust="none", optimizer="lm")
+    )
     assert synth.position_errors(plain.poses, truth)[15] > 0.45  # without it, it is pulled
+
+
+def test_gnc_smoother_ignores_a_40_frame_gps_jump() -> None:
+    """Frames 30-69 of 100 have GPS fixes 100 m east; weak, noisy volume modes everywhere.
+    GNC (TLS, motion links as known inliers) lets go of the jumped fixes; Huber's pull on
+    an outlier never fades, so LM + Huber drags the jumped stretch (and frames around it)."""
+    rng = np.random.default_rng(3)
+    n = 100
+    truth = synth.trajectory(n, rng)
+    deltas = synth.drifting_odometry(truth, rng)
+    meas = truth + np.column_stack([rng.normal(0, 1.0, (n, 2)), rng.normal(0, 3.0, n)])
+    modes = [[_mode(m, np.diag([4.0, 4.0, 25.0]))] for m in meas]
+    gps = truth[:, :2] + rng.normal(0, 3.0, (n, 2))
+    gps[30:70, 0] += 100.0
+    fixes = [(g, np.eye(2) * 9.0) for g in gps]
+    initial = synth.dead_reckoning(truth[0], deltas)
+    gnc = smooth_batch(initial, list(deltas), modes, fixes, smoother_config(optimizer="gnc"))
+    huber = smooth_batch(initial, list(deltas), modes, fixes, smoother_config(optimizer="lm"))
+    e_gnc = synth.position_errors(gnc.poses, truth)
+    e_huber = synth.position_errors(huber.poses, truth)
+    assert np.max(e_gnc) < 3.0, np.max(e_gnc)
+    assert np.median(e_gnc[30:70]) < 1.5
+    assert np.median(e_huber[30:70]) > 2 * np.median(e_gnc[30:70])
 
 
 def _multimodal(n: int, rng: np.random.Generator, wrong_fraction: float = 0.3):
@@ -99,7 +124,7 @@ def test_isam2_matches_batch() -> None:
     rng = np.random.default_rng(3)
     truth, deltas, modes = _multimodal(80, rng, wrong_fraction=0.0)
     initial = synth.dead_reckoning(truth[0], deltas)
-    conf = smoother_config(measurement="mode")
+    conf = smoother_config(measurement="mode", optimizer="lm")  # iSAM2 uses the kernels
     batch = smooth_batch(initial, list(deltas), modes, config=conf, covariances=True)
     online = OnlineSmoother(conf)
     latest = []

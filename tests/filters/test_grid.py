@@ -55,7 +55,15 @@ def test_particle_filter_agrees_with_the_grid_filter() -> None:
     liks = [VolumeLikelihood(v, region) for v in vols]
     gf = GridFilter(region, GridFilterConfig(num_yaw_bins=K))
     pf = ParticleFilter(
-        particle_config(num_particles=30000, inject_fraction=0.0), np.random.default_rng(12)
+        particle_config(
+            num_particles=30000,
+            inject_fraction=0.0,
+            inject_max=0.0,
+            init_gps_sigma_m=0.0,
+            odometry_scale_sigma=0.0,
+            odometry_scale_walk=0.0,
+        ),
+        np.random.default_rng(12),
     )
     gf.initialize(gps0, gps_cov)
     pf.initialize(liks[0], gps0, gps_cov)

@@ -116,8 +116,24 @@ def test_no_injection_stays_lost_after_a_kidnapping() -> None:
         centre_on_prediction=False,
         use_gps_likelihood=False,
         inject_fraction=0.0,
+        inject_max=0.0,
     )
     assert np.median(synth.position_errors(est, truth)[22:]) > 5.0
+
+
+def test_augmented_mcl_alone_recovers_from_a_kidnapping() -> None:
+    """No fixed injection at all: the drop of the short-term volume fit below the long-term
+    one (augmented MCL) re-seeds the filter from the volumes within a few frames."""
+    truth, deltas, _ = _sequence(5, n=45)
+    truth = synth.kidnap(truth, 20, (25.0, -10.0), 60.0)
+    rng = np.random.default_rng(6)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
+    est = run_filter(
+        truth, deltas, 5, gps, centre_on_prediction=False, use_gps_likelihood=False,
+        inject_fraction=0.0,
+    )  # fmt: skip
+    err = synth.position_errors(est, truth)
+    assert np.all(err[25:] < 2.0), err[20:]
 
 
 def test_ignores_a_100m_gps_jump() -> None:

@@ -102,6 +102,11 @@ def test_no_odometry_uses_constant_velocity(
     assert res.counts["no_odometry"] == FRAMES
     assert res.counts["filtered"] == res.counts["smoothed"] == FRAMES
     assert any("no odometry" in m for m in caplog.messages)
+    # the velocity model follows the camera: the filter is no worse than its own frames
+    # (before it, a log without /odom left the particles at the first frame)
+    pr5 = {k: 100 * np.mean(errors(res, k) < 5.0) for k in ("per_frame", "filtered")}
+    assert pr5["filtered"] >= pr5["per_frame"] - 100 / FRAMES, pr5
+    assert np.median(errors(res, "filtered")) < 5.0
 
 
 def test_gps_jump_of_100m_leaves_the_filter_on_track(
@@ -219,12 +224,15 @@ def test_pinhole_log_uses_the_pinhole_branch(
     assert "pinhole_without_calibration" not in res.counts
 
 
-def test_a_filter_far_from_gps_for_long_restarts_from_the_gps_tile(
+def test_a_lasting_gps_offset_is_tested_on_the_images_and_rejected(
     seq_log: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """GPS 80 m off from frame 4 on: the gate rejects the fixes, the GPS tile's hypothesis
+    runs beside the filter and loses on image evidence; the filter stays on the camera."""
     log = rewrite(seq_log, tmp_path / "jump.mcap", shift_gps(4, 80.0))
-    cfg = LocalizeConfig(tracking=TrackingConfig(relocalize_after=3))
+    cfg = LocalizeConfig(tracking=TrackingConfig(relocalize_after=2, relocalize_frames=4))
     res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
-    assert res.counts["relocalized"] >= 1
-    err = errors(res, "filtered")
-    assert np.median(err[-4:]) > 40.0  # it followed the offset GPS, as documented
+    assert res.counts["gps_gated"] >= FRAMES - 6
+    assert res.counts["gps_hypotheses"] >= 1
+    assert res.counts.get("relocalized", 0) == 0
+    assert np.median(errors(res, "filtered")[4:]) < 10.0

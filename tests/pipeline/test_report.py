@@ -14,6 +14,7 @@ from rho_track.localize import LocalizeResult
 from rho_track.metrics import time_to_localize
 from rho_track.plots import Series, line_chart, trajectory_plot
 from rho_track.report import build_report, read_result, report, track_summary
+from sequences import open_log
 
 KEYS = {"PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg", "median_position_error_m",
         "ate_m"}  # fmt: skip
@@ -27,9 +28,18 @@ def test_report_json_has_the_design_shape(localized: LocalizeResult, tmp_path: P
     for track in ("per_frame", "filtered", "smoothed"):
         assert KEYS <= set(on_disk[track]), track
         assert all(isinstance(on_disk[track][k], float) for k in KEYS)
-    assert set(on_disk["time_to_localize_frames"]) == {"per_frame", "filtered", "smoothed"}
+    ttl = on_disk["time_to_localize_frames"]
+    assert set(ttl) == {"per_frame", "filtered", "smoothed", "gps"}
+    # the raw-GPS row: the recall of the fixes themselves, computed here by hand
+    fixes = {f.timestamp_ns: f.gps.xy for f in open_log(localized.log, decode_images=False)}
+    res = read_result(localized.path)
+    gxy = np.array([fixes[int(t)] for t in res.timestamps_ns])
+    err = np.hypot(*(gxy - res.truth[:, :2]).T)
+    for x in (1, 3, 5):
+        assert on_disk["gps"][f"PR@{x}m"] == pytest.approx(100 * np.mean(err < x))
+    assert on_disk["gps"]["OR@5deg"] is None  # a fix has no heading
     md = (tmp_path / "report.md").read_text()
-    assert "| smoothed |" in md and "PR@5m" in md
+    assert "| smoothed |" in md and "| gps |" in md and "PR@5m" in md
     for png in ("recall.png", *(p.name for p in tmp_path.glob("trajectory_*.png"))):
         img = cv2.imread(str(tmp_path / png))
         assert img is not None and img.shape[0] > 200 and img.shape[1] > 200

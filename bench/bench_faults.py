@@ -1,0 +1,309 @@
+"""Fault benchmark of the sequential layer (issue 11): per_frame / filtered / smoothed / GPS
+recall on rendered sequences under the faults real sequences have.
+
+One trajectory per region is rendered once (512 x 256 panoramas, the training size) from a
+bundled map: the Helsinki held-out region (east of ``heldout_x_min``, never in training)
+and ``bavaria_small`` (a map the model never saw). Each case edits that log's sensors, or
+renders a variation of its images, and is localized with the shipped checkpoint and the
+default ``localize`` settings:
+
+    clean        the synthetic GPS (drifting 5-10 m bias, white noise, rare outliers) and VO
+    no_odom      the same log without /odom
+    gps_jump     fixes of frames [40, 80) moved 100 m east or west (into the map)
+    gps_dropout  no fix on frames [40, 70)
+    gps_drift    an extra bias growing linearly to 20 m (north-east) over frames [30, 90)
+    odom_scale   odometry with +10 % scale error and 0.5 deg/frame heading drift
+    kidnap       at frame 60 the camera jumps to a pose ~150 m away (on this trajectory or
+                 another of the scene); odometry sees one ordinary step, GPS is honest
+    night, motion_blur   the image variations (sequences.variations), sensors as clean
+
+Per case and track: PR@1m, PR@5m, OR@5deg, time to localize (frames), PR@5m from the fault
+on (``after``), and for the GPS faults the largest displacement of the filtered track
+toward the faulty GPS (``toward_gps_m``); for the kidnapping the frames until the filtered
+error is back below 5 m; for clean, the lag check (median filtered / smoothed error against
+the same, previous and next frame's truth).
+
+    .venv/bin/python -m bench.bench_faults --region helsinki --out runs/faults_helsinki.json
+    .venv/bin/python -m bench.bench_faults --region bavaria_small --out runs/faults_bavaria.json
+    .venv/bin/python -m bench.bench_faults --table runs/faults_*.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rho_track.geo import between, compose
+from rho_track.io_utils import atomic_write_text
+from rho_track.localize import LocalizeConfig, Localizer
+from rho_track.metrics import pose_errors, summarize, time_to_localize
+from rho_track.report import read_result
+from sequences import LogWriter
+from sequences.frame import CameraInfo, Frame, GpsFix
+from sequences.synth import SynthConfig, SynthScene, plan_sequence
+from sequences.synth.dataset import DatasetConfig, heldout_x_min
+from sequences.synth.sequence import SequencePlan, apply_variation, render_frame, sequence_meta
+
+CASES = (
+    "clean", "no_odom", "gps_jump", "gps_dropout", "gps_drift", "odom_scale", "kidnap",
+    "night", "motion_blur",
+)  # fmt: skip
+FAULT_START = {"gps_jump": 40, "gps_dropout": 40, "gps_drift": 30, "kidnap": 60}
+TRACKS = ("per_frame", "filtered", "smoothed", "gps")
+KIDNAP_AT, KIDNAP_M = 60, 150.0
+
+
+def _scene(region: str) -> SynthScene:
+    scene = SynthScene.build(region, 0, SynthConfig(512, 256))
+    if region == "helsinki":
+        x_min = heldout_x_min(scene, DatasetConfig())
+        scene = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_min))
+    return scene
+
+
+def _moved_fix(scene: SynthScene, fix: GpsFix, dxy: np.ndarray) -> GpsFix:
+    xy = np.asarray(fix.xy) + dxy
+    lat, lon, alt = scene.map.frame.from_enu(xy[0], xy[1], 0.0)
+    return dataclasses.replace(
+        fix, lat=float(lat), lon=float(lon), alt=float(alt), xy=(float(xy[0]), float(xy[1]))
+    )
+
+
+def _frame(scene: SynthScene, plan: SequencePlan, k: int, variation: str = "clean") -> Frame:
+    """Frame ``k`` of the plan, as ``sequences.synth.frames`` renders it."""
+    pano = render_frame(scene, plan, k)
+    img = pano.image if variation == "clean" else apply_variation(scene, plan, k, variation, pano)
+    cam = CameraInfo("equirectangular", scene.config.width, scene.config.height)
+    t = int(plan.trajectory.timestamps_ns[k])
+    gxy = plan.trajectory.poses[k, :2] + plan.gps.errors[k]
+    lat, lon, alt = scene.map.frame.from_enu(gxy[0], gxy[1], 0.0)
+    fix = GpsFix(t, float(lat), float(lon), float(alt), (float(gxy[0]), float(gxy[1])),
+                 plan.gps.covariance_enu.copy())  # fmt: skip
+    return Frame(k, t, img, cam, fix, plan.odom.poses[k].copy(), plan.trajectory.poses[k].copy())
+
+
+def _kidnap_frames(scene: SynthScene, plans: list[SequencePlan], n: int) -> list[Frame]:
+    """Frames [0, KIDNAP_AT) of the first plan, then frames of the plan (this one or
+    another of the scene) starting at the pose nearest to KIDNAP_M from frame KIDNAP_AT-1,
+    re-timed to follow on, with one ordinary odometry step across the jump."""
+    a = plans[0]
+    here = a.trajectory.poses[KIDNAP_AT - 1, :2]
+    best: tuple[float, int, int] | None = None  # (|dist - KIDNAP_M|, plan, frame)
+    for p_i, p in enumerate(plans):
+        last = len(p.trajectory.poses) - (n - KIDNAP_AT)
+        first = KIDNAP_AT + 20 if p_i == 0 else 0
+        for j in range(first, last):
+            d = abs(float(np.hypot(*(p.trajectory.poses[j, :2] - here))) - KIDNAP_M)
+            if best is None or d < best[0]:
+                best = (d, p_i, j)
+    if best is None or best[0] > 30.0:
+        raise SystemExit("no pose of the planned trajectories is ~150 m from the kidnap point")
+    b, j = plans[best[1]], best[2]
+    odom_a, odom_b = a.odom.poses, b.odom.poses
+    jump = compose(odom_a[KIDNAP_AT - 1], between(odom_a[KIDNAP_AT - 2], odom_a[KIDNAP_AT - 1]))
+    odom_after = compose(jump, between(odom_b[j], odom_b))  # re-anchored after the jump
+    ts_a, ts_b = a.trajectory.timestamps_ns, b.trajectory.timestamps_ns
+    shift = int(ts_b[j]) - int(ts_a[KIDNAP_AT - 1] + (ts_a[KIDNAP_AT - 1] - ts_a[KIDNAP_AT - 2]))
+    out: list[Frame] = [_frame(scene, a, k) for k in range(KIDNAP_AT)]
+    for k in range(KIDNAP_AT, n):
+        i = j + k - KIDNAP_AT
+        f = _frame(scene, b, i)
+        t = int(ts_b[i]) - shift
+        gps = dataclasses.replace(f.gps, timestamp_ns=t) if f.gps is not None else None
+        out.append(dataclasses.replace(f, index=k, timestamp_ns=t, gps=gps, odom=odom_after[i]))
+    return out
+
+
+def jump_direction(scene: SynthScene, plan: SequencePlan) -> np.ndarray:
+    """East or west, whichever points into the map from the trajectory (the Helsinki
+    held-out region is the map's eastern edge)."""
+    x0, _, x1, _ = scene.map.grid.extent
+    x = float(np.mean(plan.trajectory.poses[:, 0]))
+    return np.array([1.0, 0.0]) if x1 - x > x - x0 else np.array([-1.0, 0.0])
+
+
+def case_frames(scene: SynthScene, plans: list[SequencePlan], case: str, n: int) -> Iterator[Frame]:
+    plan = plans[0]
+    if case == "kidnap":
+        yield from _kidnap_frames(scene, plans, n)
+        return
+    variation = case if case in ("night", "motion_blur") else "clean"
+    odom = plan.odom.poses
+    if case == "odom_scale":
+        inc = between(plan.trajectory.poses[:-1], plan.trajectory.poses[1:])
+        inc[:, :2] *= 1.10
+        inc[:, 2] += 0.5
+        odom = np.zeros_like(plan.trajectory.poses)
+        for k in range(1, len(odom)):
+            odom[k] = compose(odom[k - 1], inc[k - 1])
+    for k in range(n):
+        f = _frame(scene, plan, k, variation)
+        gps = f.gps
+        if gps is not None and case == "gps_jump" and 40 <= k < 80:
+            gps = _moved_fix(scene, gps, 100.0 * jump_direction(scene, plan))
+        elif case == "gps_dropout" and 40 <= k < 70:
+            gps = None
+        elif gps is not None and case == "gps_drift" and k >= 30:
+            ramp = min((k - 30) / 60.0, 1.0) * 20.0
+            gps = _moved_fix(scene, gps, ramp * np.array([np.sqrt(0.5), np.sqrt(0.5)]))
+        od = None if case == "no_odom" else odom[k].copy()
+        yield dataclasses.replace(f, gps=gps, odom=od)
+
+
+def _gps_track(path: Path, truth: np.ndarray) -> np.ndarray:
+    """The fix of each frame as a track (NaN without one; yaw unknown)."""
+    from sequences import open_log
+
+    out = np.full((len(truth), 3), np.nan)
+    for k, f in enumerate(open_log(path, decode_images=False)):
+        if f.gps is not None and f.gps.timestamp_ns == f.timestamp_ns:
+            out[k, :2] = f.gps.xy
+    return out
+
+
+def evaluate_case(log: Path, result: Path, case: str, jump: np.ndarray) -> dict[str, Any]:
+    r = read_result(result)
+    gt = r.truth
+    tracks = {k: r.tracks[k] for k in ("per_frame", "filtered", "smoothed") if k in r.tracks}
+    tracks["gps"] = _gps_track(log, gt)
+    start = FAULT_START.get(case, 0)
+    row: dict[str, Any] = {}
+    for k, est in tracks.items():
+        s = summarize(est, gt)
+        err = pose_errors(est, gt)["position_m"]
+        after = summarize(est[start:], gt[start:])
+        row[k] = {
+            "PR@1m": s["PR@1m"], "PR@5m": s["PR@5m"],
+            "OR@5deg": s["OR@5deg"] if k != "gps" else None,
+            "ttl": time_to_localize(err), "PR@5m_after": after["PR@5m"],
+        }  # fmt: skip
+    f = tracks["filtered"]
+    if case == "gps_jump":
+        d = (f[40:80, :2] - gt[40:80, :2]) @ jump  # the jump is 100 m along ``jump``
+        row["toward_gps_m"] = float(np.nanmax(d))
+    if case == "gps_drift":
+        dirn = np.array([np.sqrt(0.5), np.sqrt(0.5)])
+        row["toward_gps_m"] = float(np.nanmax((f[30:, :2] - gt[30:, :2]) @ dirn))
+    if case == "kidnap":
+        err = pose_errors(f, gt)["position_m"][KIDNAP_AT:]
+        ok = np.nonzero(err < 5.0)[0]
+        row["kidnap_recovery_frames"] = int(ok[0]) if ok.size else -1
+    if case == "clean":
+        lag = {}
+        for k in ("filtered", "smoothed"):
+            e = tracks[k][1:-1, :2]
+            lag[k] = {
+                name: float(np.nanmedian(np.hypot(*(e - g).T)))
+                for name, g in (("same", gt[1:-1, :2]), ("prev", gt[:-2, :2]), ("next", gt[2:, :2]))
+            }
+        row["lag"] = lag
+    row["counts"] = r.summary.get("counts", {})
+    row["frames_per_s"] = r.summary.get("timings_s", {}).get("frames_per_s")
+    return row
+
+
+def run_region(
+    region: str, n: int, sequence: int, cases: list[str], progress: Callable[[str], None]
+) -> dict[str, Any]:
+    scene = _scene(region)
+    plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(4)]  # kidnap targets
+    plan = plans[0]
+    jump = jump_direction(scene, plan)
+    loc = Localizer(region, LocalizeConfig())
+    out: dict[str, Any] = {
+        "region": region, "frames": n, "sequence": sequence, "mode": plan.trajectory.mode,
+        "speed_mps": float(plan.trajectory.speed_mps), "cases": {},
+    }  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in cases:
+            t0 = time.perf_counter()
+            log = Path(tmp) / f"{case}.mcap"
+            meta = sequence_meta(scene, plan, case, f"faults-{region}-{case}")
+            with LogWriter(log, meta) as w:
+                for f in case_frames(scene, plans, case, n):
+                    w.write(f)
+            res = Path(tmp) / f"{case}.rho.mcap"
+            loc.run(log, res)
+            out["cases"][case] = evaluate_case(log, res, case, jump)
+            progress(f"{region} {case}: {time.perf_counter() - t0:.0f} s")
+    return out
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.1f}" if isinstance(v, float) else str(v)
+
+
+def table(results: list[dict[str, Any]]) -> str:
+    lines = [
+        "| region | case | track | PR@1m | PR@5m | OR@5deg | time to localize "
+        "| PR@5m from the fault on |",
+        "|---|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    notes = []
+    for res in results:
+        for case, row in res["cases"].items():
+            for k in TRACKS:
+                t = row[k]
+                after = _fmt(t["PR@5m_after"]) if case in FAULT_START else "-"
+                lines.append(
+                    f"| {res['region']} | {case} | {k} | {_fmt(t['PR@1m'])} | {_fmt(t['PR@5m'])} "
+                    f"| {_fmt(t['OR@5deg'])} | {t['ttl']} | {after} |"
+                )
+            if "toward_gps_m" in row:
+                notes.append(f"- {res['region']} {case}: the filtered track moved at most "
+                             f"{row['toward_gps_m']:.1f} m toward the faulty GPS")  # fmt: skip
+            if "kidnap_recovery_frames" in row:
+                notes.append(f"- {res['region']} kidnap: filtered back within 5 m "
+                             f"{row['kidnap_recovery_frames']} frames after the jump")  # fmt: skip
+            if "lag" in row:
+                for k, v in row["lag"].items():
+                    notes.append(f"- {res['region']} clean, {k} median error against the same / "
+                                 f"previous / next frame's truth: {v['same']:.2f} / "
+                                 f"{v['prev']:.2f} / {v['next']:.2f} m")  # fmt: skip
+            if row.get("frames_per_s"):
+                notes.append(
+                    f"- {res['region']} {case}: localize {row['frames_per_s']:.2f} frames/s"
+                )
+    return "\n".join([*lines, "", *notes])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--region", default="helsinki")
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--sequence", type=int, default=100)
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--table", nargs="+", type=Path, help="print the table of result files")
+    a = ap.parse_args(argv)
+    if a.table:
+        print(table([json.loads(p.read_text()) for p in a.table]))
+        return 0
+    cases = a.cases.split(",")
+    bad = sorted(set(cases) - set(CASES))
+    if bad:
+        print(f"unknown case(s) {', '.join(bad)} (known: {', '.join(CASES)})", file=sys.stderr)
+        return 2
+    res = run_region(a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True))
+    res["machine"] = f"{platform.processor() or platform.machine()}, {platform.python_version()}"
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(a.out, json.dumps(res, indent=1))
+    print(table([res]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

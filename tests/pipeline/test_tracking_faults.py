@@ -1,0 +1,233 @@
+"""The sequential layer under faults, on synthetic volumes with a known truth.
+
+``rho_track.tracking.SequenceTracker`` runs as ``localize`` runs it (tiles, the GPS gate,
+the GPS-tile hypothesis, the particle filter), with a stand-in for the model: each frame's
+unnormalized log-score over poses is a blob at the truth (its centre jittered per frame,
+the same on every tile of that frame) over a floor, optionally with a pull toward the
+tile centre like the one the shipped model has (docs/ARCHITECTURE.md, "tile-centre
+bias"). Volumes are that score log-normalized per tile, and the log-evidence is its
+log-sum-exp, exactly the contract of ``VolumeMatcher.scored_volume``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from filters import particle_config
+from rho_track.geo import between, yaw_difference
+from rho_track.osm.map import Tile
+from rho_track.trackers import ParticleTracker, make_tracker
+from rho_track.tracking import SequenceTracker, TrackingConfig
+from sequences.frame import CameraInfo, Frame, GpsFix
+from tests.filters import synth
+
+K = 32
+DT_NS = 500_000_000  # 2 frames/s
+GPS_SD = 4.0
+
+
+class FakeMap:
+    """Every tile holds map data; the tile lattice of ``OsmMap.tile``."""
+
+    path = "fake"
+
+    def tile(self, x: float, y: float, half: float) -> Tile:
+        g = synth.tile_grid((x, y), half)
+        return Tile(np.ones((3, g.height, g.width), np.uint8), g, (float(x), float(y)))
+
+
+@dataclass
+class FakeMatcher:
+    """A volume per (frame, tile): blob at the frame's truth + floor (+ tile-centre pull)."""
+
+    centre_pull: float = 0.0  # nats per (8 m)^2 / 2 toward the tile centre
+    blob_sd_m: float = 1.0
+    blob_sd_deg: float = 8.0
+    meas_sd_m: float = 0.3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.cfg = SimpleNamespace(tile_half_size_m=32.0)
+
+    def encode(self, frame: Frame) -> Any:
+        rng = np.random.default_rng([self.seed, frame.index])
+        gt = np.asarray(frame.ground_truth, np.float64)
+        return np.array([*(gt[:2] + rng.normal(0, self.meas_sd_m, 2)), gt[2]])
+
+    def scored_volume(self, enc: Any, tile: Tile) -> tuple[np.ndarray, float]:
+        g = tile.grid
+        xs = g.x0 + np.arange(g.width) * g.resolution
+        ys = g.y0 - np.arange(g.height) * g.resolution
+        yaws = np.arange(K) * 360.0 / K
+        gx = -0.5 * ((xs - enc[0]) / self.blob_sd_m) ** 2
+        gy = -0.5 * ((ys - enc[1]) / self.blob_sd_m) ** 2
+        gk = -0.5 * (yaw_difference(yaws, enc[2]) / self.blob_sd_deg) ** 2
+        score = np.logaddexp(gk[:, None, None] + gy[None, :, None] + gx[None, None, :] + 15.0, 0.0)
+        cx, cy = tile.center_xy
+        pull = ((xs - cx) ** 2)[None, None, :] + ((ys - cy) ** 2)[None, :, None]
+        score = score - self.centre_pull * 0.5 * pull / 64.0
+        m = float(score.max())
+        lse = m + float(np.log(np.exp(score - m).sum()))
+        return (score - lse).astype(np.float32), lse
+
+
+def _frames(
+    truth: np.ndarray,
+    odom_inc: np.ndarray | None,
+    gps: np.ndarray,
+    gps_ok: np.ndarray | None = None,
+) -> list[Frame]:
+    cam = CameraInfo("equirectangular", 64, 32)
+    odom = None
+    if odom_inc is not None:
+        odom = synth.dead_reckoning(np.zeros(3), odom_inc)
+    out = []
+    for k in range(len(truth)):
+        t = 1_000_000_000 + k * DT_NS
+        fix = None
+        if gps_ok is None or gps_ok[k]:
+            xy = (float(gps[k, 0]), float(gps[k, 1]))
+            fix = GpsFix(t, 0.0, 0.0, 0.0, xy, np.diag([GPS_SD**2, GPS_SD**2, 25.0]))
+        od = None if odom is None else odom[k].copy()
+        out.append(Frame(k, t, None, cam, fix, od, truth[k].copy()))
+    return out
+
+
+def _tracker(rng: np.random.Generator, **pf: Any) -> ParticleTracker:
+    tr = ParticleTracker(rng, 2000)
+    tr.pf.config = particle_config(num_particles=2000, **pf)
+    return tr
+
+
+def _run(
+    frames: list[Frame], matcher: FakeMatcher, seed: int = 0, pf: dict | None = None, **cfg: Any
+) -> dict:
+    rng = np.random.default_rng(seed)
+    spawn_rng = np.random.default_rng(seed + 100)
+    conf = TrackingConfig(per_frame_half_size_m=32.0, smooth=False, **cfg)
+    seq = SequenceTracker(
+        FakeMap(), matcher, _tracker(rng, **(pf or {})), conf,  # type: ignore[arg-type]
+        lambda: _tracker(spawn_rng, **(pf or {})), np.random.default_rng(seed + 7),
+    )  # fmt: skip
+    filt, single = [], []
+    for f in frames:
+        r = seq.step(f)
+        filt.append(r.filtered.pose if r.filtered is not None else np.full(3, np.nan))
+        single.append(r.per_frame if r.per_frame is not None else np.full(3, np.nan))
+    return {"filtered": np.stack(filt), "per_frame": np.stack(single), "counts": seq.counts}
+
+
+def _scene(seed: int, n: int = 60, step_m: float = 1.5):
+    rng = np.random.default_rng(seed)
+    truth = synth.trajectory(n, rng, step_m=step_m, turn_sd_deg=2.0)
+    inc = synth.drifting_odometry(truth, rng)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (n, 2))
+    return truth, inc, gps
+
+
+def _pr5(est: np.ndarray, truth: np.ndarray) -> float:
+    return float(100 * np.mean(synth.position_errors(est, truth) < 5.0))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_no_odometry_follows_the_camera(seed: int) -> None:
+    truth, _, gps = _scene(seed)
+    res = _run(_frames(truth, None, gps), FakeMatcher(seed=seed), seed)
+    err = synth.position_errors(res["filtered"], truth)
+    assert res["counts"]["no_odometry"] == len(truth)
+    assert np.median(err[10:]) < 1.0, err
+    assert _pr5(res["filtered"], truth) >= _pr5(res["per_frame"], truth) - 1
+
+
+def test_gps_jump_is_gated_and_the_gps_hypothesis_loses() -> None:
+    truth, inc, gps = _scene(2)
+    gps = gps.copy()
+    gps[20:46, 0] += 100.0  # 26 frames 100 m east
+    res = _run(_frames(truth, inc, gps), FakeMatcher(seed=2), 2)
+    f = res["filtered"]
+    toward = (f[20:46, 0] - truth[20:46, 0]).max()
+    assert toward < 10.0, toward
+    assert _pr5(f[20:], truth[20:]) >= 90.0
+    assert res["counts"]["gps_gated"] >= 20
+    assert res["counts"]["gps_hypotheses"] >= 1
+    assert res["counts"].get("relocalized", 0) == 0
+
+
+def test_gps_dropout_keeps_the_track() -> None:
+    truth, inc, gps = _scene(3)
+    ok = np.ones(len(truth), bool)
+    ok[20:45] = False
+    res = _run(_frames(truth, inc, gps, ok), FakeMatcher(seed=3), 3)
+    assert _pr5(res["filtered"][20:], truth[20:]) >= 95.0
+
+
+def test_kidnapping_recovers_within_ten_frames() -> None:
+    """At frame 30 the camera is 150 m away (odometry sees an ordinary step, GPS is honest):
+    the filter's tiles no longer hold the camera, the gate rejects the fixes, the GPS tile's
+    hypothesis explains the images and takes over."""
+    truth, _, _ = _scene(4)
+    truth = synth.kidnap(truth, 30, (150.0, 0.0), 0.0)
+    rng = np.random.default_rng(44)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
+    inc = synth.drifting_odometry(truth, rng)
+    inc[29] = inc[28]  # the odometry does not see the jump
+    res = _run(_frames(truth, inc, gps), FakeMatcher(seed=4), 4)
+    err = synth.position_errors(res["filtered"], truth)
+    assert np.all(err[20:30] < 5.0)
+    back = int(np.nonzero(err[30:] < 5.0)[0][0])
+    assert back <= 10, err[30:]
+    assert np.all(err[30 + back :] < 5.0)
+    assert res["counts"]["relocalized"] == 1
+
+
+def _lag(est: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    e = est[1:-1, :2]
+    return {
+        name: float(np.median(np.hypot(*(e - g).T)))
+        for name, g in (
+            ("same", truth[1:-1, :2]),
+            ("prev", truth[:-2, :2]),
+            ("next", truth[2:, :2]),
+        )
+    }
+
+
+def test_no_along_track_lag_with_a_tile_centre_pull_and_odometry_scale_error() -> None:
+    """The regression of the one-frame lag: a model that favours the tile centre, odometry
+    8 % short. Tiles centred on the prediction with a scale-free odometry model (the code
+    before this test, reproduced by its config) lag behind the camera; jittered tiles and
+    the per-particle odometry scale do not."""
+    rng = np.random.default_rng(5)
+    truth = synth.trajectory(60, rng, step_m=2.5, turn_sd_deg=1.0)
+    inc = between(truth[:-1], truth[1:])
+    inc[:, :2] *= 0.92
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (60, 2))
+    frames = _frames(truth, inc, gps)
+    matcher = FakeMatcher(centre_pull=1.0, blob_sd_m=3.0, seed=5)
+    scale_free = {"odometry_scale_sigma": 0.0, "odometry_scale_walk": 0.0}
+    old = _run(frames, matcher, 5, pf=scale_free, tile_jitter_m=0.0)
+    new = _run(frames, matcher, 5)
+    lag_old, lag_new = (
+        _lag(old["filtered"][20:], truth[20:]),
+        _lag(new["filtered"][20:], truth[20:]),
+    )
+    assert lag_old["prev"] < lag_old["same"], lag_old  # the old behaviour lags
+    assert lag_new["same"] < min(lag_new["prev"], lag_new["next"]), lag_new
+
+
+def test_tile_jitter_keeps_tiles_around_the_prediction() -> None:
+    truth, inc, gps = _scene(6, n=10)
+    seq = SequenceTracker(
+        FakeMap(), FakeMatcher(), make_tracker("particle", np.random.default_rng(0), 1000),  # type: ignore[arg-type]
+        TrackingConfig(per_frame_half_size_m=32.0, smooth=False), None,
+        np.random.default_rng(1),
+    )  # fmt: skip
+    for f in _frames(truth, inc, gps):
+        r = seq.step(f)
+        assert r.tile is not None and r.filtered is not None
+        assert r.tile.grid.contains(r.filtered.pose[:2])

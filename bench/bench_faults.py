@@ -79,6 +79,10 @@ def _moved_fix(scene: SynthScene, fix: GpsFix, dxy: np.ndarray) -> GpsFix:
     )
 
 
+class CaseError(Exception):
+    """A case that cannot be built on this region (reported, the others go on)."""
+
+
 def _frame(scene: SynthScene, plan: SequencePlan, k: int, variation: str = "clean") -> Frame:
     """Frame ``k`` of the plan, as ``sequences.synth.frames`` renders it."""
     pano = render_frame(scene, plan, k)
@@ -106,8 +110,8 @@ def _kidnap_frames(scene: SynthScene, plans: list[SequencePlan], n: int) -> list
             d = abs(float(np.hypot(*(p.trajectory.poses[j, :2] - here))) - KIDNAP_M)
             if best is None or d < best[0]:
                 best = (d, p_i, j)
-    if best is None or best[0] > 30.0:
-        raise SystemExit("no pose of the planned trajectories is ~150 m from the kidnap point")
+    if best is None or best[0] > 50.0:
+        raise CaseError("no pose of the planned trajectories is 100-200 m from the kidnap point")
     b, j = plans[best[1]], best[2]
     odom_a, odom_b = a.odom.poses, b.odom.poses
     jump = compose(odom_a[KIDNAP_AT - 1], between(odom_a[KIDNAP_AT - 2], odom_a[KIDNAP_AT - 1]))
@@ -213,10 +217,16 @@ def evaluate_case(log: Path, result: Path, case: str, jump: np.ndarray) -> dict[
 
 
 def run_region(
-    region: str, n: int, sequence: int, cases: list[str], progress: Callable[[str], None]
+    region: str,
+    n: int,
+    sequence: int,
+    cases: list[str],
+    progress: Callable[[str], None],
+    save: Callable[[dict[str, Any]], None] = lambda r: None,
 ) -> dict[str, Any]:
+    """Every case on one region; ``save`` gets the results after each case."""
     scene = _scene(region)
-    plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(4)]  # kidnap targets
+    plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(8)]  # kidnap targets
     plan = plans[0]
     jump = jump_direction(scene, plan)
     loc = Localizer(region, LocalizeConfig())
@@ -229,13 +239,19 @@ def run_region(
             t0 = time.perf_counter()
             log = Path(tmp) / f"{case}.mcap"
             meta = sequence_meta(scene, plan, case, f"faults-{region}-{case}")
-            with LogWriter(log, meta) as w:
-                for f in case_frames(scene, plans, case, n):
-                    w.write(f)
+            try:
+                with LogWriter(log, meta) as w:
+                    for f in case_frames(scene, plans, case, n):
+                        w.write(f)
+            except CaseError as e:
+                out.setdefault("skipped", {})[case] = str(e)
+                progress(f"{region} {case}: skipped ({e})")
+                continue
             res = Path(tmp) / f"{case}.rho.mcap"
             loc.run(log, res)
             out["cases"][case] = evaluate_case(log, res, case, jump)
             progress(f"{region} {case}: {time.perf_counter() - t0:.0f} s")
+            save(out)
     return out
 
 
@@ -296,11 +312,15 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"unknown case(s) {', '.join(bad)} (known: {', '.join(CASES)})", file=sys.stderr)
         return 2
-    res = run_region(a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True))
-    res["machine"] = f"{platform.processor() or platform.machine()}, {platform.python_version()}"
-    if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(a.out, json.dumps(res, indent=1))
+    machine = f"{platform.processor() or platform.machine()}, {platform.python_version()}"
+
+    def save(r: dict[str, Any]) -> None:
+        if a.out:
+            a.out.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(a.out, json.dumps({**r, "machine": machine}, indent=1))
+
+    res = run_region(a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True), save)
+    save(res)
     print(table([res]))
     return 0
 

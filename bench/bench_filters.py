@@ -205,13 +205,60 @@ def bench_measurement_choice(n: int) -> None:
     )
     print(f"  particle filter (initialization): ATE {ate(f):.2f} m")
     for meas in ("mode", "max_mixture"):
-        for kern in ("huber", "cauchy"):
-            conf = smoother_config(measurement=meas, robust=kern)
+        for opt, kern in (("lm", "huber"), ("lm", "cauchy"), ("gnc", "none")):
+            conf = smoother_config(measurement=meas, robust=kern, optimizer=opt)
             t, res = _timed_smooth(f, list(deltas), modes, [(g, gcov) for g in gps], conf, 3)
+            name = "GNC-TLS" if opt == "gnc" else f"LM {kern}"
             print(
-                f"  {meas:<11} + {kern:<6}: ATE {ate(res.poses):.2f} m, "
-                f"{t:.3f} s ({res.rounds} LM solves)"
+                f"  {meas:<11} + {name:<10}: ATE {ate(res.poses):.2f} m, "
+                f"{t:.3f} s ({res.rounds} solves)"
             )
+
+
+def bench_smoother_faults(n: int) -> None:
+    """The smoother under a 40-frame GPS jump, and without odometry (issue 11)."""
+    rng = np.random.default_rng(7)
+    truth = synth.trajectory(n, rng)
+    deltas = synth.drifting_odometry(truth, rng)
+    gps = truth[:, :2] + rng.normal(0, 3.0, (n, 2))
+    j0 = n // 3
+    gps[j0 : j0 + 40, 0] += 100.0
+    gcov = np.diag([9.0, 9.0])
+    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(8))
+    filtered, modes, motions = [], [], []
+    for i in range(n):
+        if i == 0:
+            grid = synth.tile_grid(truth[0, :2], 24.0)
+        else:
+            grid = synth.tile_grid(*suggest_tile(pf.predict(None, 1.0), max_half_size_m=24.0))
+            v, w = pf.mean_velocity()
+            motions.append(np.array([v, 0.0, w]))
+        vol = synth.frame_volume(grid, 64, truth[i], rng, meas_sd_m=0.5, sigma_m=2.0)
+        lik = VolumeLikelihood(vol, grid)
+        if i == 0:
+            pf.initialize(lik, truth[0, :2], gcov)
+        filtered.append(pf.update(lik).pose)
+        modes.append(lik.modes(3))
+    f = np.stack(filtered)
+
+    def ate(p: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(synth.position_errors(p, truth) ** 2)))
+
+    fixes = [(g, gcov) for g in gps]
+    print(f"\nsmoother faults, {n} frames (filter on synthetic volumes, ATE {ate(f):.2f} m):")
+    print(f"  GPS 100 m off on frames {j0}-{j0 + 39}, with odometry:")
+    for opt, kern in (("lm", "huber"), ("lm", "cauchy"), ("gnc", "none")):
+        conf = smoother_config(robust=kern, optimizer=opt)
+        t, res = _timed_smooth(f, list(deltas), modes, fixes, conf, 3)
+        e = synth.position_errors(res.poses, truth)
+        name = "GNC-TLS" if opt == "gnc" else f"LM + {kern}"
+        print(f"    {name:<12}: ATE {ate(res.poses):.2f} m, max error in the jump "
+              f"{e[j0 : j0 + 40].max():.2f} m, {t:.3f} s")  # fmt: skip
+    print("  without odometry (no GPS), links between frames:")
+    none = [None] * (n - 1)
+    for name, mot in (("zero increment, inflated noise", None), ("filter velocity", motions)):
+        res = smooth_batch(f, none, modes, None, smoother_config(), motions=mot)
+        print(f"    {name:<31}: ATE {ate(res.poses):.2f} m")
 
 
 def main() -> None:
@@ -224,6 +271,7 @@ def main() -> None:
     bench_particle_step(args.repeats, 256)
     bench_smoothing(args.repeats, [1000] if args.quick else [1000, 10_000])
     bench_measurement_choice(300 if args.quick else 1000)
+    bench_smoother_faults(300)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,89 @@
+"""The constant-velocity motion model, the GPS gate and the unnormalized volume score."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from filters import Estimate, LikelihoodConfig, VolumeLikelihood
+from filters.motion import VelocityNoise, initial_velocities, propagate_velocity
+from filters.particle import gps_nis
+from rho_track.geo import compose
+from tests.filters import synth
+
+QUIET = VelocityNoise(
+    sigma_speed_rel=0.0, sigma_speed_abs_mps=0.0, sigma_turn_dps=0.0, sigma_forward_m=0.0,
+    sigma_forward_rel=0.0, sigma_left_m=0.0, sigma_yaw_deg=0.0,
+)  # fmt: skip
+
+
+def test_noise_free_velocity_step_is_the_exact_arc_increment() -> None:
+    poses = np.array([[0.0, 0.0, 90.0], [5.0, -3.0, 200.0]])
+    vel = np.array([[2.0, 10.0], [0.5, -4.0]])  # m/s, deg/s
+    out, v2 = propagate_velocity(poses, vel, 1.5, QUIET, np.random.default_rng(0))
+    expect = compose(poses, np.column_stack([vel[:, 0] * 1.5, np.zeros(2), vel[:, 1] * 1.5]))
+    np.testing.assert_allclose(out, expect, atol=1e-12)
+    np.testing.assert_allclose(v2[:, 0], vel[:, 0])
+    # the turn rate relaxes toward 0 with the correlation time
+    np.testing.assert_allclose(v2[:, 1], vel[:, 1] * np.exp(-1.5 / QUIET.turn_tau_s))
+
+
+def test_speed_noise_is_relative_and_never_negative() -> None:
+    rng = np.random.default_rng(1)
+    noise = VelocityNoise()
+    n = 20000
+    poses = np.zeros((n, 3))
+    for v0 in (1.0, 10.0):
+        vel = np.column_stack([np.full(n, v0), np.zeros(n)])
+        _, v = propagate_velocity(poses, vel, 4.0, noise, rng)
+        assert np.all(v[:, 0] >= 0)
+        sd = float(np.std(v[:, 0]))
+        # log-speed sd 0.1/sqrt(s) over 4 s (0.2 relative) plus 0.2 m/s per sqrt(s) (0.4)
+        expect = np.hypot(v0 * 0.2, 0.4)
+        assert abs(sd - expect) < 0.15 * expect, (v0, sd, expect)
+
+
+def test_initial_speeds_follow_the_hint() -> None:
+    v = initial_velocities(10000, VelocityNoise(), np.random.default_rng(2), speed_hint_mps=8.0)
+    near = np.abs(v[:, 0] - 8.0) < 2.5
+    assert 0.5 < near.mean() < 0.75  # half around the hint, 1/3 of the uniform half too
+    assert np.all(v[:, 0] >= 0) and np.all(v[:, 0] <= VelocityNoise().max_speed_mps)
+    v0 = initial_velocities(10000, VelocityNoise(), np.random.default_rng(2))
+    assert abs(float(np.mean(np.abs(v0[:, 0] - 8.0) < 2.5)) - 5.0 / 15.0) < 0.03
+
+
+def test_gps_nis_is_chi_square_for_honest_fixes() -> None:
+    rng = np.random.default_rng(3)
+    p_cov = np.diag([4.0, 1.0, 25.0])
+    r_cov = np.diag([9.0, 9.0])
+    est = Estimate(np.array([10.0, 20.0, 0.0]), p_cov)
+    d = rng.multivariate_normal([0, 0], p_cov[:2, :2] + r_cov, 20000)
+    nis = np.array([gps_nis(est, est.pose[:2] + x, r_cov) for x in d[:2000]])
+    assert abs(nis.mean() - 2.0) < 0.15  # chi-square with 2 dof
+    assert abs(np.mean(nis > 13.8) - 0.001) < 0.003
+    assert gps_nis(est, est.pose[:2] + np.array([100.0, 0.0]), r_cov) > 500  # a 100 m jump
+
+
+def test_unnormalized_score_agrees_between_overlapping_tiles() -> None:
+    """One score function on two tiles: per-tile volumes differ by their normalizers, the
+    scores (volume + log-evidence, tempered) agree at common poses."""
+    truth = np.array([3.0, -2.0, 40.0])
+    out = []
+    for centre in ((0.0, 0.0), (9.0, 5.0)):
+        g = synth.tile_grid(centre, 16.0)
+        xs = g.x0 + np.arange(g.width) * g.resolution
+        ys = g.y0 - np.arange(g.height) * g.resolution
+        score = np.broadcast_to(
+            -0.5
+            * ((xs[None, None, :] - truth[0]) ** 2 + (ys[None, :, None] - truth[1]) ** 2)
+            / 64.0,
+            (16, g.height, g.width),
+        )
+        lse = float(np.log(np.exp(score).sum()))
+        for temperature in (1.0, 3.0):
+            lik = VolumeLikelihood(score - lse, g, LikelihoodConfig(temperature), lse)
+            out.append((temperature, lik))
+    poses = np.array([[3.0, -2.0, 40.0], [1.0, 1.0, 90.0], [5.0, 0.0, 10.0]])
+    for t in (1.0, 3.0):
+        a, b = (lk for tt, lk in out if tt == t)
+        np.testing.assert_allclose(a.log_score(poses), b.log_score(poses), atol=1e-3)
+        assert not np.allclose(a.log_likelihood(poses), b.log_likelihood(poses), atol=0.1)

@@ -141,7 +141,7 @@ def case_frames(scene: SynthScene, plans: list[SequencePlan], case: str, n: int)
     if case == "kidnap":
         yield from _kidnap_frames(scene, plans, n)
         return
-    variation = case if case in ("night", "motion_blur") else "clean"
+    variation = {"night": "night", "motion_blur": "mb"}.get(case, "clean")
     odom = plan.odom.poses
     if case == "odom_scale":
         inc = between(plan.trajectory.poses[:-1], plan.trajectory.poses[1:])

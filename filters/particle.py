@@ -370,9 +370,12 @@ class ParticleFilter:
         likelihood: VolumeLikelihood | None = None,
         gps_xy: ArrayLike | None = None,
         gps_cov: ArrayLike | None = None,
+        proposal: VolumeLikelihood | None = None,
     ) -> Estimate:
         """Weight by the volume (after injecting volume samples) and the optional weak
-        GPS fix; resample when the ESS is low. Returns the estimate."""
+        GPS fix; resample when the ESS is low. ``proposal``, another volume of the same
+        frame (the GPS tile's), provides half of the injected samples; they are weighed
+        by ``likelihood`` like all others. Returns the estimate."""
         c = self.config
         n = len(self.particles)
         log_w = self.log_weights
@@ -384,7 +387,11 @@ class ParticleFilter:
             if m:
                 idx = self.rng.choice(n, m, replace=False)
                 self.particles = self.particles.copy()
-                self.particles[idx] = likelihood.sample(m, self.rng)
+                k = m // 2 if proposal is not None else 0
+                self.particles[idx[k:]] = likelihood.sample(m - k, self.rng)
+                if k:
+                    assert proposal is not None
+                    self.particles[idx[:k]] = proposal.sample(k, self.rng)
                 self.velocity = self.velocity.copy()
                 donors = self.rng.integers(0, n, m)
                 self.velocity[idx] = self.velocity[donors]

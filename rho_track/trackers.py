@@ -69,6 +69,7 @@ class Tracker(Protocol):
         likelihood: VolumeLikelihood | None,
         gps_xy: ArrayLike | None,
         gps_cov: ArrayLike | None,
+        proposal: VolumeLikelihood | None = None,
     ) -> Estimate: ...
 
     def sample_poses(self, n: int) -> F64 | None: ...
@@ -115,8 +116,9 @@ class ParticleTracker:
         likelihood: VolumeLikelihood | None,
         gps_xy: ArrayLike | None,
         gps_cov: ArrayLike | None,
+        proposal: VolumeLikelihood | None = None,
     ) -> Estimate:
-        return self.pf.update(likelihood, gps_xy, gps_cov)
+        return self.pf.update(likelihood, gps_xy, gps_cov, proposal)
 
     def sample_poses(self, n: int) -> F64 | None:
         """``n`` particles drawn by weight (systematic), for the /rho/particles topic."""
@@ -235,8 +237,9 @@ class GridTracker:
         likelihood: VolumeLikelihood | None,
         gps_xy: ArrayLike | None,
         gps_cov: ArrayLike | None,
+        proposal: VolumeLikelihood | None = None,
     ) -> Estimate:
-        assert self.gf is not None
+        assert self.gf is not None  # exact filter: nothing to inject, proposal unused
         est = self.gf.update(likelihood, gps_xy, gps_cov)
         self._log_ml = self.gf.log_ml
         self._history = [*self._history[-1:], (est.pose.copy(), self._pending_dt)]

@@ -99,13 +99,15 @@ class TrackingConfig:
     num_gps_tile_modes: int = 2  # more from the GPS tile when it is another tile
     smooth: bool = True
     smooth_gps: bool = True  # GPS factors in the smoother (the fixes the gate passed)
-    likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (8.)
+    likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (9.)
+    likelihood_temperature_no_odometry: float = 2.0  # on frames without odometry (9.)
     gps_gate_chi2: float = 13.8  # NIS gate of a fix against the prediction (chi2, 2 dof, 0.999)
     relocalize_after: int = 3  # gated-out fixes in a row before the GPS hypothesis is tried
     relocalize_frames: int = 6  # frames the two hypotheses are compared over
     relocalize_margin_nats: float = 3.0  # the GPS hypothesis must win by this much (0: never)
     speed_hint_max_mps: float = 40.0  # GPS displacements faster than this are no hint
     speed_window: int = 6  # fixes the GPS speed is measured over (without odometry)
+    inject_from_gps_tile: bool = True  # half the filter's recovery samples from the GPS tile
 
 
 @dataclass
@@ -158,6 +160,7 @@ class SequenceTracker:
     _fixes: list[tuple[int, F64, float]] = field(default_factory=list)  # (t_ns, xy, sd_m)
     _gated: int = 0  # consecutive fresh fixes the gate rejected
     _hyp: _Hypothesis | None = None
+    _temperature: float = 3.0  # the current frame's likelihood temperature
 
     # ------------------------------------------------------------ inputs
 
@@ -240,7 +243,7 @@ class SequenceTracker:
 
     def _likelihood(self, enc: EncodedFrame, tile: Tile) -> tuple[F32, VolumeLikelihood]:
         vol, log_ev = self.matcher.scored_volume(enc, tile)
-        lcfg = LikelihoodConfig(temperature=self.config.likelihood_temperature)
+        lcfg = LikelihoodConfig(temperature=self._temperature)
         return vol, VolumeLikelihood(vol, tile.grid, lcfg, log_ev)
 
     # ------------------------------------------------------------ one frame
@@ -253,6 +256,10 @@ class SequenceTracker:
         t = frame.timestamp_ns
         dt = (t - self._prev_t) * 1e-9 if self._prev_t is not None and t > self._prev_t else None
         self._prev_t = t
+        has_odom = frame.odom is not None and bool(np.all(np.isfinite(frame.odom)))
+        self._temperature = (
+            c.likelihood_temperature if has_odom else c.likelihood_temperature_no_odometry
+        )
         fresh_gps = gps if gps is not None and frame.gps is not None else None
         if fresh_gps is not None and frame.gps is not None:
             if self._last_fix_t == frame.gps.timestamp_ns:
@@ -333,7 +340,8 @@ class SequenceTracker:
                 tr.initialize(lik, gps[0] if gps else None, gps[1] if gps else None)
                 g_xy, g_cov = gps if gps is not None else (None, None)
             if tr.initialized:
-                out.filtered = tr.update(lik, g_xy, g_cov)
+                other = pf_lik if pf_lik is not lik and c.inject_from_gps_tile else None
+                out.filtered = tr.update(lik, g_xy, g_cov, other)
             elif prediction is not None:
                 out.filtered = prediction
             out.filtered = self._hypothesis(

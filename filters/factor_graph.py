@@ -69,7 +69,7 @@ class SmootherConfig:
     gps_inflation: float = 2.0  # GPS std multiplier
     gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
     no_odometry_inflation: float = 3.0  # noise multiplier of a link with no motion at all
-    optimizer: str = "gnc"  # "gnc" (GncLMOptimizer, TLS) | "lm" (robust kernels)
+    optimizer: str = "lm"  # "lm" (robust kernels) | "gnc" (GncLMOptimizer, TLS); docstring
     gnc_inlier_probability: float = 0.997  # TLS: beyond this chi-square quantile, dropped
     # links without odometry: the filter's velocity increment, loosely
     velocity: OdometryNoise = field(

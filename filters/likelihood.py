@@ -19,6 +19,7 @@ smoother), ``sample()`` draws poses from the volume (filter init and recovery).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,6 +70,8 @@ class VolumeLikelihood:
         log_evidence: float = 0.0,
     ) -> None:
         vol = np.asarray(volume, np.float32)
+        self._source = vol  # the volume as given (``with_temperature``)
+        self.log_evidence = float(log_evidence)
         if vol.ndim != 3 or vol.shape[1:] != (grid.height, grid.width):
             raise ValueError(f"volume {vol.shape} does not match the tile grid {grid}")
         if vol.shape[1] < 2 or vol.shape[2] < 2:
@@ -107,6 +110,13 @@ class VolumeLikelihood:
     def cell_volume(self) -> float:
         """Size of one cell in m^2 * deg."""
         return self.grid.resolution**2 * self.yaw_step_deg
+
+    def with_temperature(self, temperature: float) -> VolumeLikelihood:
+        """The same volume under another temperature (same tile, floor, evidence)."""
+        if temperature == self.config.temperature:
+            return self
+        cfg = dataclasses.replace(self.config, temperature=temperature)
+        return VolumeLikelihood(self._source, self.grid, cfg, self.log_evidence)
 
     @property
     def peak_score(self) -> float:

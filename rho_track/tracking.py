@@ -23,9 +23,12 @@ Per frame (``SequenceTracker.step``):
 5. A tile whose centre is off the map, or that holds no map data, gives no volume: the
    frame is counted, the filter only predicts (and takes the GPS fix).
 6. The filter updates with the volume (and the weak robust GPS term when the gate passed
-   the fix); the smoother's measurement is the filter volume's top modes plus the GPS
-   tile's when it is another tile, their weights on one scale (the volumes'
-   log-evidence), so a lost filter does not leave the smoother with only its own modes.
+   the fix); the smoother's measurement is the filter volume's top modes plus, on frames
+   whose fix failed the gate (the filter may be lost), the GPS tile's, their weights on
+   one scale (the volumes' log-evidence), so a lost filter does not leave the smoother
+   with only its own modes. (On every frame, the GPS tile's modes made the smoothed track
+   worse: on the 16-frame test sequence, smoothed errors 7.5 -> 3.5 m instead of 3.9 ->
+   0.9 m, since that tile's centre pull drags its modes toward the biased fix.)
 7. Tile-centre bias: the shipped model prefers poses near the tile centre (measured on
    held-out frames: with the tile centred 4 m behind the camera the tempered likelihood
    preferred the point 4 m behind over the truth in 72 % of frames; centred 10 m to the
@@ -101,6 +104,7 @@ class TrackingConfig:
     smooth_gps: bool = True  # GPS factors in the smoother (the fixes the gate passed)
     likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (9.)
     likelihood_temperature_no_odometry: float = 2.0  # on frames without odometry (9.)
+    smoother_temperature: float = 3.0  # of the volumes the smoother's modes come from
     gps_gate_chi2: float = 13.8  # NIS gate of a fix against the prediction (chi2, 2 dof, 0.999)
     relocalize_after: int = 3  # gated-out fixes in a row before the GPS hypothesis is tried
     relocalize_frames: int = 6  # frames the two hypotheses are compared over
@@ -353,7 +357,10 @@ class SequenceTracker:
         # smoother inputs
         modes: list[Mode] = []
         if c.smooth:
-            modes = self._modes(lik if lik is not None else pf_lik, pf_lik)
+            # the GPS tile's modes only where the fix disagrees with the filter (it may be
+            # lost); elsewhere they add nothing but that tile's centre pull toward the fix
+            gated = fresh_gps is not None and use_gps is None
+            modes = self._modes(lik if lik is not None else pf_lik, pf_lik if gated else None)
         motion = None
         if delta is None and tr is not None and tr.initialized and dt is not None:
             motion = tr.velocity_increment(dt)
@@ -376,8 +383,9 @@ class SequenceTracker:
         for lk, k in ((lik, c.num_modes), (gps_lik, c.num_gps_tile_modes)):
             if lk is None or k <= 0 or (lk is lik and out):
                 continue
+            ls = lk.with_temperature(c.smoother_temperature)
             out += [
-                dataclasses.replace(m, log_weight=m.log_weight + lk.offset) for m in lk.modes(k)
+                dataclasses.replace(m, log_weight=m.log_weight + ls.offset) for m in ls.modes(k)
             ]
             if gps_lik is lik:
                 break

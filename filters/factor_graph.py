@@ -29,6 +29,27 @@ max-mixture 0.12 m. Max-mixture costs 2-4 LM solves instead of one (0.3-0.4 s vs
 per 1,000 frames). Default: max-mixture with Huber, the most accurate in both; "mode" is
 the cheaper fallback. (gtsam's hybrid factors would make the selection discrete
 inference; the alternation above keeps to built-in Gaussian factors.)
+
+Outliers (issue 11), ``optimizer``: "lm" keeps the kernels above; "gnc" runs GTSAM 4.3's
+``GncLMOptimizer`` with the truncated-least-squares loss on plain Gaussian measurement
+factors, the anchor and the motion links as known inliers. On synthetic graphs with a
+40-frame 100 m GPS jump (``python -m bench.bench_filters``) GNC lets go of the jumped fixes
+(max error in the jump 0.61 m vs 1.09 m Huber, 1.27 m Cauchy). On the shipped model's
+volumes (120-frame held-out sequences of Helsinki and bavaria_small, smoothing the same
+filter records, PR@1m) they are even: Helsinki 33.3 LM vs 38.3 GNC, bavaria 70.8 vs 69.2,
+and LM is ahead on the 16-frame test sequence; in ``localize`` the GPS gate
+(``rho_track.tracking``) keeps faulty fixes out before the smoother sees them, so LM +
+Huber, one solve cheaper, stays the default. On those sequences the smoother without GPS
+factors was better than with them at inflation 2 (PR@1m 81.7 vs 70.8, 36.7 vs 33.3): the
+synthetic GPS bias is correlated over ~30 s (8 frames), so treating each fix as independent
+counts it 8 times; ``gps_inflation`` 5 (about 2 x sqrt(8)) keeps GPS as a weak anchor.
+
+Links without odometry: the filter's velocity increment over the frame interval
+(``motions``) under the loose ``velocity`` noise. Measured on 300 synthetic frames without
+odometry: ATE 0.29 m, against 40.9 m with zero increments (the constant-velocity link of
+before, which tied every frame to its predecessor's position). ``gtsam.
+ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
+a planar BetweenFactorPose2 built from the filter's speed and turn rate already carries.
 """
 
 from __future__ import annotations
@@ -66,7 +87,7 @@ class SmootherConfig:
     max_mixture_iterations: int = 6  # re-selections at most
     min_sigma_m: float = 0.25  # floor on a mode's position std
     min_sigma_deg: float = 1.0  # floor on a mode's yaw std
-    gps_inflation: float = 2.0  # GPS std multiplier
+    gps_inflation: float = 5.0  # GPS std multiplier (correlated bias: module docstring)
     gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
     no_odometry_inflation: float = 3.0  # noise multiplier of a link with no motion at all
     optimizer: str = "lm"  # "lm" (robust kernels) | "gnc" (GncLMOptimizer, TLS); docstring

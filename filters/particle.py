@@ -59,7 +59,7 @@ F64 = NDArray[np.float64]
 @dataclass(frozen=True)
 class ParticleFilterConfig:
     num_particles: int = 5000
-    init_volume_fraction: float = 0.8  # share of the initial particles drawn from the volume
+    init_volume_fraction: float = 0.5  # share of the initial particles drawn from the volume
     resample_ess_fraction: float = 0.5  # resample when ESS < this * N
     inject_fraction: float = 0.01  # least share replaced by volume samples per update
     inject_max: float = 0.3  # most share (augmented MCL)

@@ -195,14 +195,17 @@ class SequenceTracker:
         self._prev_odom = odom
         return d
 
-    def _gps_speed(self, t: int, fix: tuple[F64, F64] | None) -> tuple[float, float] | None:
-        """Speed ``(mean_mps, sd_mps)`` from the displacement over the last
-        ``speed_window`` fresh fixes (a straight-line fit; the slowly varying GPS bias
-        cancels), its sd from the fixes' std over the time span; None with fewer than 2."""
-        if fix is not None:
-            sd = float(np.sqrt(max(np.linalg.eigvalsh(fix[1]).max(), 0.0)))
-            self._fixes = [*self._fixes, (t, fix[0], sd)][-self.config.speed_window :]
-        if len(self._fixes) < 2 or fix is None:
+    def _accept_fix(self, t: int, fix: tuple[F64, F64]) -> None:
+        """Keep a fix the gate passed, for the GPS speed (``speed_window`` of them)."""
+        sd = float(np.sqrt(max(np.linalg.eigvalsh(fix[1]).max(), 0.0)))
+        self._fixes = [*self._fixes, (t, fix[0], sd)][-self.config.speed_window :]
+
+    def _gps_speed(self) -> tuple[float, float] | None:
+        """Speed ``(mean_mps, sd_mps)`` from the displacement over the last accepted fixes
+        (a straight-line fit; the slowly varying GPS bias cancels), its sd from the fixes'
+        std over the time span; None with fewer than 2. Fixes the gate rejected never
+        count, so a GPS jump is no speed."""
+        if len(self._fixes) < 2:
             return None
         ts = np.array([f[0] for f in self._fixes], np.float64) * 1e-9
         xy = np.stack([f[1] for f in self._fixes])
@@ -270,8 +273,7 @@ class SequenceTracker:
                 fresh_gps = None
                 self.counts["gps_reused"] += 1
             self._last_fix_t = frame.gps.timestamp_ns
-        gps_t = frame.gps.timestamp_ns if frame.gps is not None else t
-        speed = self._gps_speed(gps_t, fresh_gps) if delta is None else None
+        speed = self._gps_speed() if delta is None else None
         tr = self.tracker
         prediction = None
         if tr is not None and tr.initialized:
@@ -285,6 +287,8 @@ class SequenceTracker:
                 self.counts["gps_gated"] += 1
             else:
                 self._gated = 0
+        if use_gps is not None and frame.gps is not None:
+            self._accept_fix(frame.gps.timestamp_ns, use_gps)
         # tiles
         pf_tile = None
         if gps is not None:
@@ -362,6 +366,7 @@ class SequenceTracker:
             gated = fresh_gps is not None and use_gps is None
             modes = self._modes(lik if lik is not None else pf_lik, pf_lik if gated else None)
         motion = None
+        tr = self.tracker  # the GPS hypothesis may have replaced it
         if delta is None and tr is not None and tr.initialized and dt is not None:
             motion = tr.velocity_increment(dt)
         initial = out.filtered.pose if out.filtered is not None else out.per_frame

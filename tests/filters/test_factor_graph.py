@@ -80,8 +80,12 @@ def test_gnc_smoother_ignores_a_40_frame_gps_jump() -> None:
     gps[30:70, 0] += 100.0
     fixes = [(g, np.eye(2) * 9.0) for g in gps]
     initial = synth.dead_reckoning(truth[0], deltas)
-    gnc = smooth_batch(initial, list(deltas), modes, fixes, smoother_config(optimizer="gnc"))
-    huber = smooth_batch(initial, list(deltas), modes, fixes, smoother_config(optimizer="lm"))
+    gnc = smooth_batch(
+        initial, list(deltas), modes, fixes, smoother_config(optimizer="gnc", gps_inflation=2.0)
+    )
+    huber = smooth_batch(
+        initial, list(deltas), modes, fixes, smoother_config(optimizer="lm", gps_inflation=2.0)
+    )
     e_gnc = synth.position_errors(gnc.poses, truth)
     e_huber = synth.position_errors(huber.poses, truth)
     assert np.max(e_gnc) < 3.0, np.max(e_gnc)

@@ -231,3 +231,15 @@ def test_tile_jitter_keeps_tiles_around_the_prediction() -> None:
         r = seq.step(f)
         assert r.tile is not None and r.filtered is not None
         assert r.tile.grid.contains(r.filtered.pose[:2])
+
+
+def test_gps_jump_without_odometry_is_no_speed_and_no_pull() -> None:
+    """Without odometry the GPS displacement sets the speed: a jumped fix must neither move
+    the track nor count as a 100 m/frame speed (only fixes the gate passed are used)."""
+    truth, _, gps = _scene(7)
+    gps = gps.copy()
+    gps[25:45, 0] += 100.0
+    res = _run(_frames(truth, None, gps), FakeMatcher(seed=7), 7)
+    f = res["filtered"]
+    assert (f[25:45, 0] - truth[25:45, 0]).max() < 10.0
+    assert _pr5(f[25:], truth[25:]) >= 90.0

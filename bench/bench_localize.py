@@ -1,5 +1,6 @@
 """Benchmark: ``localize`` end to end (frames/s) on a rendered held-out sequence, the
-adaptive filter tile against a fixed full tile, and torch threads.
+adaptive filter tile (with and without the centre jitter of ``rho_track.tracking``)
+against a fixed full tile, and torch threads.
 
     .venv/bin/python -m bench.bench_localize [--frames 60] [--repeats 3] [--threads 1,2]
         [--memory 30,120]
@@ -84,9 +85,11 @@ def main() -> None:
             return
         configs = {}
         for th in (int(t) for t in args.threads.split(",")):
-            for adaptive in (True, False):
-                name = f"{'adaptive' if adaptive else 'fixed 32 m'} tile, {th} thread(s)"
-                cfg = LocalizeConfig(threads=th, tracking=TrackingConfig(adaptive_tile=adaptive))
+            for adaptive, jitter in ((True, 8.0), (True, 0.0), (False, 8.0)):
+                tile = "adaptive" if adaptive else "fixed 32 m"
+                name = f"{tile} tile{'' if jitter else ' without jitter'}, {th} thread(s)"
+                tc = TrackingConfig(adaptive_tile=adaptive, tile_jitter_m=jitter)
+                cfg = LocalizeConfig(threads=th, tracking=tc)
                 configs[name] = Localizer("helsinki", cfg, args.checkpoint)
         part = truncated(log, Path(tmp) / "bench.mcap", args.frames)
         fps: dict[str, list[float]] = {n: [] for n in configs}

@@ -33,8 +33,9 @@ inference; the alternation above keeps to built-in Gaussian factors.)
 Outliers (issue 11), ``optimizer``: "lm" keeps the kernels above; "gnc" runs GTSAM 4.3's
 ``GncLMOptimizer`` with the truncated-least-squares loss on plain Gaussian measurement
 factors, the anchor and the motion links as known inliers. On synthetic graphs with a
-40-frame 100 m GPS jump (``python -m bench.bench_filters``) GNC lets go of the jumped fixes
-(max error in the jump 0.61 m vs 1.09 m Huber, 1.27 m Cauchy). On the shipped model's
+40-frame 100 m GPS jump (``python -m bench.bench_filters --quick``) GNC lets go of the
+jumped fixes: max error in the jump 0.60 m vs 0.79 m Huber, 0.87 m Cauchy (1.09 / 1.27 m at
+the former GPS inflation of 2), at 2x the time. On the shipped model's
 volumes (120-frame held-out sequences of Helsinki and bavaria_small, smoothing the same
 filter records, PR@1m) they are even: Helsinki 33.3 LM vs 38.3 GNC, bavaria 70.8 vs 69.2,
 and LM is ahead on the 16-frame test sequence; in ``localize`` the GPS gate
@@ -46,7 +47,7 @@ counts it 8 times; ``gps_inflation`` 5 (about 2 x sqrt(8)) keeps GPS as a weak a
 
 Links without odometry: the filter's velocity increment over the frame interval
 (``motions``) under the loose ``velocity`` noise. Measured on 300 synthetic frames without
-odometry: ATE 0.29 m, against 40.9 m with zero increments (the constant-velocity link of
+odometry: ATE 0.29 m, against 20.1 m with zero increments (the constant-velocity link of
 before, which tied every frame to its predecessor's position). ``gtsam.
 ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
 a planar BetweenFactorPose2 built from the filter's speed and turn rate already carries.
@@ -205,19 +206,26 @@ def gps_factor(
     )
 
 
+_BREAK = OdometryNoise(0.0, 1e3, 1e3, 0.0, 0.0)  # a link that ties nothing
+
+
 def _increments(
     deltas: Sequence[ArrayLike | None],
     config: SmootherConfig,
     motions: Sequence[ArrayLike | None] | None = None,
+    breaks: Sequence[bool] | None = None,
 ) -> list[tuple[F64, OdometryNoise]]:
     """Each link's increment and noise: the odometry; without it the filter's velocity
     increment (``motions``) under the loose ``velocity`` noise; without either the last
-    increment under inflated noise."""
+    increment under inflated noise; a ``breaks`` link (the filter was relocalized there:
+    the camera's past and present do not join) ties nothing (1 km std)."""
     out = []
     last = np.zeros(3)
     for i, d in enumerate(deltas):
         m = motions[i] if motions is not None else None
-        if d is not None:
+        if breaks is not None and breaks[i]:
+            out.append((np.zeros(3), _BREAK))
+        elif d is not None:
             last = np.asarray(d, np.float64)
             out.append((last, config.odometry))
         elif m is not None:
@@ -236,6 +244,7 @@ def build_graph(
     config: SmootherConfig = SmootherConfig(),
     selection: Sequence[int] | None = None,
     motions: Sequence[ArrayLike | None] | None = None,
+    breaks: Sequence[bool] | None = None,
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """The factor graph and initial values of a sequence of N frames: ``initial`` poses
     ``[N x 3]``, N-1 increments, per frame a list of modes (best first, may be empty) of
@@ -257,7 +266,7 @@ def build_graph(
             X(0), gtsam.Pose2(*xyt[0]), gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, s]))
         )
     )
-    for i, (d, noise) in enumerate(_increments(deltas, config, motions)):
+    for i, (d, noise) in enumerate(_increments(deltas, config, motions, breaks)):
         graph.add(odometry_factor(i, d, noise))
     for i, ms in enumerate(modes):
         if ms:
@@ -332,11 +341,12 @@ def smooth_batch(
     config: SmootherConfig = SmootherConfig(),
     covariances: bool = False,
     motions: Sequence[ArrayLike | None] | None = None,
+    breaks: Sequence[bool] | None = None,
 ) -> SmoothResult:
     """Offline batch Levenberg-Marquardt over the whole sequence, initialized from
     ``initial`` (the filter's estimates). See ``build_graph`` for the inputs."""
     sel = [0] * len(modes)
-    graph, values = build_graph(initial, deltas, modes, gps, config, sel, motions)
+    graph, values = build_graph(initial, deltas, modes, gps, config, sel, motions, breaks)
     result = _optimize(graph, values, config)
     rounds = 1
     if config.measurement == "max_mixture":
@@ -345,7 +355,7 @@ def smooth_batch(
             if new == sel:
                 break
             sel = new
-            graph, _ = build_graph(initial, deltas, modes, gps, config, sel, motions)
+            graph, _ = build_graph(initial, deltas, modes, gps, config, sel, motions, breaks)
             result = _optimize(graph, result, config)
             rounds += 1
     covs = None

@@ -135,6 +135,8 @@ class _Record:
     modes: list[Mode]
     gps: tuple[F64, F64] | None
     initial: F64 | None
+    per_frame: F64 | None = None
+    break_before: bool = False  # the filter was relocalized: no motion link into this frame
 
 
 @dataclass
@@ -145,6 +147,8 @@ class _Hypothesis:
     frames: int = 0
     log_ml: float = 0.0  # its summed log marginal likelihood
     main_log_ml: float = 0.0  # the main filter's over the same frames
+    start: int = 0  # record index of the first rejected fix of the streak
+    poses: dict[int, F64] = field(default_factory=dict)  # record index -> its estimate
 
 
 @dataclass
@@ -371,7 +375,15 @@ class SequenceTracker:
             motion = tr.velocity_increment(dt)
         initial = out.filtered.pose if out.filtered is not None else out.per_frame
         self.records.append(
-            _Record(t, delta, motion, modes, use_gps if c.smooth_gps else None, initial)
+            _Record(
+                t,
+                delta,
+                motion,
+                modes,
+                use_gps if c.smooth_gps else None,
+                initial,
+                out.per_frame,
+            )
         )
         self.timings["modes_s"] += time.perf_counter() - t5
         self.counts["frames"] += 1
@@ -429,15 +441,17 @@ class SequenceTracker:
                 return est
             new = self.spawn()
             new.initialize(gps_lik, fix[0], fix[1], speed[0] if speed is not None else None)
-            new.update(gps_lik, fix[0], fix[1])
-            self._hyp = _Hypothesis(new)
+            first = new.update(gps_lik, fix[0], fix[1])
+            cur = len(self.records)
+            self._hyp = _Hypothesis(new, start=max(cur - self._gated + 1, 0))
+            self._hyp.poses[cur] = first.pose.copy()
             self.counts["gps_hypotheses"] += 1
             return est
         assert enc is not None
         pred = h.tracker.predict(delta, dt, speed)
         tile = self._tile_around(pred)
         lk = self._likelihood(enc, tile)[1] if tile is not None else None
-        h.tracker.update(lk, None, None)
+        h.poses[len(self.records)] = h.tracker.update(lk, None, None).pose.copy()
         if lk is None or h.tracker.log_ml is None or tr.log_ml is None:
             return est
         h.frames += 1
@@ -453,6 +467,15 @@ class SequenceTracker:
         self.tracker = h.tracker
         self._gated = 0
         self.counts["relocalized"] += 1
+        # the smoother: no motion link across the jump, the test frames started from the
+        # new filter's estimates (the streak before it from its per-frame poses)
+        for i in range(h.start, len(self.records)):
+            r = self.records[i]
+            p = h.poses.get(i, r.per_frame)
+            if p is not None:
+                r.initial = p
+        if h.start < len(self.records):
+            self.records[h.start].break_before = True
         logger.warning("relocalized on the GPS tile (image evidence %+.1f nats over %d frames)",
                        h.log_ml - h.main_log_ml, h.frames)  # fmt: skip
         return h.tracker.update(None, fix[0], fix[1]) if fix is not None else est
@@ -473,6 +496,8 @@ class SequenceTracker:
         for r in recs:
             if r.initial is not None:
                 p = np.asarray(r.initial, np.float64)
+            elif r.break_before and r.per_frame is not None:
+                p = np.asarray(r.per_frame, np.float64)
             else:
                 assert prev is not None
                 d = r.delta if r.delta is not None else r.motion
@@ -483,7 +508,7 @@ class SequenceTracker:
         motions = [r.motion for r in recs[1:]]
         res = smooth_batch(
             np.stack(init), deltas, [r.modes for r in recs], [r.gps for r in recs],
-            motions=motions,
+            motions=motions, breaks=[r.break_before for r in recs[1:]],
         )  # fmt: skip
         self.timings["smooth_s"] += time.perf_counter() - t0
         self.counts["smoothed"] = len(recs)

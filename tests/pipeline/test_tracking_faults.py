@@ -109,7 +109,7 @@ def _run(
 ) -> dict:
     rng = np.random.default_rng(seed)
     spawn_rng = np.random.default_rng(seed + 100)
-    conf = TrackingConfig(per_frame_half_size_m=32.0, smooth=False, **cfg)
+    conf = TrackingConfig(**{"per_frame_half_size_m": 32.0, "smooth": False, **cfg})
     seq = SequenceTracker(
         FakeMap(), matcher, _tracker(rng, **(pf or {})), conf,  # type: ignore[arg-type]
         lambda: _tracker(spawn_rng, **(pf or {})), np.random.default_rng(seed + 7),
@@ -119,7 +119,12 @@ def _run(
         r = seq.step(f)
         filt.append(r.filtered.pose if r.filtered is not None else np.full(3, np.nan))
         single.append(r.per_frame if r.per_frame is not None else np.full(3, np.nan))
-    return {"filtered": np.stack(filt), "per_frame": np.stack(single), "counts": seq.counts}
+    out = {"filtered": np.stack(filt), "per_frame": np.stack(single), "counts": seq.counts}
+    if conf.smooth:
+        sm = seq.smooth()
+        assert sm is not None and len(sm[1]) == len(frames)
+        out["smoothed"] = sm[1]
+    return out
 
 
 def _scene(seed: int, n: int = 60, step_m: float = 1.5):
@@ -176,13 +181,17 @@ def test_kidnapping_recovers_within_ten_frames() -> None:
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
     inc = synth.drifting_odometry(truth, rng)
     inc[29] = inc[28]  # the odometry does not see the jump
-    res = _run(_frames(truth, inc, gps), FakeMatcher(seed=4), 4)
+    res = _run(_frames(truth, inc, gps), FakeMatcher(seed=4), 4, smooth=True)
     err = synth.position_errors(res["filtered"], truth)
     assert np.all(err[20:30] < 5.0)
     back = int(np.nonzero(err[30:] < 5.0)[0][0])
     assert back <= 10, err[30:]
     assert np.all(err[30 + back :] < 5.0)
     assert res["counts"]["relocalized"] == 1
+    # the smoother breaks the motion chain where the filter was relocalized: both sides
+    # of the jump are smoothed onto the camera, the frames of the test included
+    e_s = synth.position_errors(res["smoothed"], truth)
+    assert np.all(e_s[:30] < 3.0) and np.all(e_s[34:] < 3.0), e_s
 
 
 def _lag(est: np.ndarray, truth: np.ndarray) -> dict[str, float]:

@@ -106,7 +106,9 @@ def test_no_odometry_uses_constant_velocity(
     # (before it, a log without /odom left the particles at the first frame)
     pr5 = {k: 100 * np.mean(errors(res, k) < 5.0) for k in ("per_frame", "filtered")}
     assert pr5["filtered"] >= pr5["per_frame"] - 100 / FRAMES, pr5
-    assert np.median(errors(res, "filtered")) < 5.0
+    gt = truth(seq_log)
+    assert np.hypot(*(gt[-1, :2] - gt[0, :2])) > 40.0  # the camera drove away from frame 0
+    assert np.max(errors(res, "filtered")[-4:]) < 10.0  # and the filter came along
 
 
 def test_gps_jump_of_100m_leaves_the_filter_on_track(

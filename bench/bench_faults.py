@@ -49,10 +49,10 @@ from rho_track.localize import LocalizeConfig, Localizer
 from rho_track.metrics import pose_errors, summarize, time_to_localize
 from rho_track.report import read_result
 from sequences import LogWriter
-from sequences.frame import CameraInfo, Frame, GpsFix
+from sequences.frame import Frame, GpsFix
 from sequences.synth import SynthConfig, SynthScene, plan_sequence
 from sequences.synth.dataset import DatasetConfig, heldout_x_min
-from sequences.synth.sequence import SequencePlan, apply_variation, render_frame, sequence_meta
+from sequences.synth.sequence import SequencePlan, make_frame, sequence_meta
 
 CASES = (
     "clean", "no_odom", "gps_jump", "gps_dropout", "gps_drift", "odom_scale", "kidnap",
@@ -83,19 +83,6 @@ class CaseError(Exception):
     """A case that cannot be built on this region (reported, the others go on)."""
 
 
-def _frame(scene: SynthScene, plan: SequencePlan, k: int, variation: str = "clean") -> Frame:
-    """Frame ``k`` of the plan, as ``sequences.synth.frames`` renders it."""
-    pano = render_frame(scene, plan, k)
-    img = pano.image if variation == "clean" else apply_variation(scene, plan, k, variation, pano)
-    cam = CameraInfo("equirectangular", scene.config.width, scene.config.height)
-    t = int(plan.trajectory.timestamps_ns[k])
-    gxy = plan.trajectory.poses[k, :2] + plan.gps.errors[k]
-    lat, lon, alt = scene.map.frame.from_enu(gxy[0], gxy[1], 0.0)
-    fix = GpsFix(t, float(lat), float(lon), float(alt), (float(gxy[0]), float(gxy[1])),
-                 plan.gps.covariance_enu.copy())  # fmt: skip
-    return Frame(k, t, img, cam, fix, plan.odom.poses[k].copy(), plan.trajectory.poses[k].copy())
-
-
 def _kidnap_frames(scene: SynthScene, plans: list[SequencePlan], n: int) -> list[Frame]:
     """Frames [0, KIDNAP_AT) of the first plan, then frames of the plan (this one or
     another of the scene) starting at the pose nearest to KIDNAP_M from frame KIDNAP_AT-1,
@@ -118,10 +105,10 @@ def _kidnap_frames(scene: SynthScene, plans: list[SequencePlan], n: int) -> list
     odom_after = compose(jump, between(odom_b[j], odom_b))  # re-anchored after the jump
     ts_a, ts_b = a.trajectory.timestamps_ns, b.trajectory.timestamps_ns
     shift = int(ts_b[j]) - int(ts_a[KIDNAP_AT - 1] + (ts_a[KIDNAP_AT - 1] - ts_a[KIDNAP_AT - 2]))
-    out: list[Frame] = [_frame(scene, a, k) for k in range(KIDNAP_AT)]
+    out: list[Frame] = [make_frame(scene, a, k) for k in range(KIDNAP_AT)]
     for k in range(KIDNAP_AT, n):
         i = j + k - KIDNAP_AT
-        f = _frame(scene, b, i)
+        f = make_frame(scene, b, i)
         t = int(ts_b[i]) - shift
         gps = dataclasses.replace(f.gps, timestamp_ns=t) if f.gps is not None else None
         out.append(dataclasses.replace(f, index=k, timestamp_ns=t, gps=gps, odom=odom_after[i]))
@@ -151,7 +138,7 @@ def case_frames(scene: SynthScene, plans: list[SequencePlan], case: str, n: int)
         for k in range(1, len(odom)):
             odom[k] = compose(odom[k - 1], inc[k - 1])
     for k in range(n):
-        f = _frame(scene, plan, k, variation)
+        f = make_frame(scene, plan, k, variation)
         gps = f.gps
         if gps is not None and case == "gps_jump" and 40 <= k < 80:
             gps = _moved_fix(scene, gps, 100.0 * jump_direction(scene, plan))
@@ -164,22 +151,10 @@ def case_frames(scene: SynthScene, plans: list[SequencePlan], case: str, n: int)
         yield dataclasses.replace(f, gps=gps, odom=od)
 
 
-def _gps_track(path: Path, truth: np.ndarray) -> np.ndarray:
-    """The fix of each frame as a track (NaN without one; yaw unknown)."""
-    from sequences import open_log
-
-    out = np.full((len(truth), 3), np.nan)
-    for k, f in enumerate(open_log(path, decode_images=False)):
-        if f.gps is not None and f.gps.timestamp_ns == f.timestamp_ns:
-            out[k, :2] = f.gps.xy
-    return out
-
-
-def evaluate_case(log: Path, result: Path, case: str, jump: np.ndarray) -> dict[str, Any]:
+def evaluate_case(result: Path, case: str, jump: np.ndarray) -> dict[str, Any]:
     r = read_result(result)
     gt = r.truth
-    tracks = {k: r.tracks[k] for k in ("per_frame", "filtered", "smoothed") if k in r.tracks}
-    tracks["gps"] = _gps_track(log, gt)
+    tracks = {k: r.tracks[k] for k in TRACKS if k in r.tracks}  # "gps": report's fix track
     start = FAULT_START.get(case, 0)
     row: dict[str, Any] = {}
     for k, est in tracks.items():
@@ -249,7 +224,7 @@ def run_region(
                 continue
             res = Path(tmp) / f"{case}.rho.mcap"
             loc.run(log, res)
-            out["cases"][case] = evaluate_case(log, res, case, jump)
+            out["cases"][case] = evaluate_case(res, case, jump)
             progress(f"{region} {case}: {time.perf_counter() - t0:.0f} s")
             save(out)
     return out

@@ -49,8 +49,11 @@ class Mode:
     peak_log_prob: float  # the volume's value at the peak cell
 
 
-def _logsumexp(a: NDArray[np.floating]) -> float:
+def logsumexp(a: NDArray[np.floating]) -> float:
+    """``log(sum(exp(a)))`` in float64; ``-inf`` (or NaN) when the maximum is not finite."""
     m = float(np.max(a))
+    if not np.isfinite(m):
+        return m
     return m + float(np.log(np.sum(np.exp(a - m, dtype=np.float64))))
 
 
@@ -90,7 +93,7 @@ class VolumeLikelihood:
         lse = 0.0
         if config.temperature != 1.0:
             vol = vol / np.float32(config.temperature)
-            lse = _logsumexp(vol)
+            lse = logsumexp(vol)
             vol -= np.float32(lse)
         # log_likelihood + offset = the tempered unnormalized score (volume + log_evidence) / T
         self.offset = float(log_evidence) / config.temperature + lse
@@ -274,7 +277,7 @@ class VolumeLikelihood:
             cov[1, 2] = cov[2, 1] = float(np.einsum("kvu,k,v->", prob, cd, cy))
             cov += np.diag([res**2 / 12, res**2 / 12, self.yaw_step_deg**2 / 12])
             pose = np.array([mean[0], mean[1], float(wrap_yaw(kk * self.yaw_step_deg + mean[2]))])
-            out.append(Mode(pose, cov, _logsumexp(sub), peak))
+            out.append(Mode(pose, cov, logsumexp(sub), peak))
             work[np.ix_(ks, vs, us)] = -np.inf
         out.sort(key=lambda m: -m.log_weight)
         return out[:k]

@@ -44,7 +44,7 @@ from rho_track.errors import ConfigError
 from rho_track.geo import compose, wrap_yaw, yaw_difference
 
 from ._config import with_overrides
-from .likelihood import VolumeLikelihood, gps_log_likelihood
+from .likelihood import VolumeLikelihood, gps_log_likelihood, logsumexp
 from .motion import (
     OdometryNoise,
     VelocityNoise,
@@ -256,13 +256,6 @@ def gps_nis(estimate: Estimate, fix_xy: ArrayLike, fix_cov: ArrayLike) -> float:
     return float(d @ np.linalg.solve(s, d))
 
 
-def _logsumexp(a: F64) -> float:
-    m = float(np.max(a))
-    if not np.isfinite(m):
-        return m
-    return m + float(np.log(np.sum(np.exp(a - m))))
-
-
 # ---------------------------------------------------------------- stateful wrapper
 
 
@@ -353,7 +346,7 @@ class ParticleFilter:
     def _inject_rate(self, likelihood: VolumeLikelihood, ll: F64) -> float:
         """Augmented MCL: update the averages of the volume fit, return the share to inject."""
         c = self.config
-        lml = _logsumexp(self.log_weights + ll)
+        lml = logsumexp(self.log_weights + ll)
         self.log_ml = lml + likelihood.offset
         n_cells = likelihood.volume.size
         w_avg = float(np.exp(min(lml + np.log(n_cells), 700.0)))  # 1 = as good as uniform

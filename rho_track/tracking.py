@@ -267,7 +267,7 @@ class SequenceTracker:
         t = frame.timestamp_ns
         dt = (t - self._prev_t) * 1e-9 if self._prev_t is not None and t > self._prev_t else None
         self._prev_t = t
-        has_odom = frame.odom is not None and bool(np.all(np.isfinite(frame.odom)))
+        has_odom = self._prev_odom is not None  # _delta kept this frame's usable odometry
         self._temperature = (
             c.likelihood_temperature if has_odom else c.likelihood_temperature_no_odometry
         )
@@ -387,7 +387,7 @@ class SequenceTracker:
         )
         self.timings["modes_s"] += time.perf_counter() - t5
         self.counts["frames"] += 1
-        self.counts["with_volume"] += (f_vol is not None) or (pf_vol is not None)
+        self.counts["with_volume"] += pf_vol is not None  # set whenever any volume is
         self.counts["per_frame"] += out.per_frame is not None
         self.counts["filtered"] += out.filtered is not None
         return out
@@ -396,16 +396,17 @@ class SequenceTracker:
         """The filter tile's top modes and, when the GPS tile is another tile, the GPS
         tile's, their weights put on one scale (``VolumeLikelihood.offset``), best first."""
         c = self.config
+        sources = [(lik, c.num_modes)]
+        if gps_lik is not lik:
+            sources.append((gps_lik, c.num_gps_tile_modes))
         out: list[Mode] = []
-        for lk, k in ((lik, c.num_modes), (gps_lik, c.num_gps_tile_modes)):
-            if lk is None or k <= 0 or (lk is lik and out):
+        for lk, k in sources:
+            if lk is None or k <= 0:
                 continue
             ls = lk.with_temperature(c.smoother_temperature)
             out += [
                 dataclasses.replace(m, log_weight=m.log_weight + ls.offset) for m in ls.modes(k)
             ]
-            if gps_lik is lik:
-                break
         out.sort(key=lambda m: -m.log_weight)
         return out
 

@@ -175,39 +175,41 @@ def sequence_meta(scene: SynthScene, plan: SequencePlan, variation: str, name: s
     )
 
 
-def frames(scene: SynthScene, plan: SequencePlan, variation: str = "clean") -> Iterator[Frame]:
-    """Render the Frames of a plan (panorama, GPS fix, odometry, ground truth)."""
-    variations.get(variation)  # fail early on an unknown name
+def make_frame(scene: SynthScene, plan: SequencePlan, k: int, variation: str = "clean") -> Frame:
+    """Frame ``k`` of a plan (panorama in ``variation``, GPS fix, odometry, ground truth)."""
     cfg = scene.config
     cam = CameraInfo("equirectangular", cfg.width, cfg.height)
     tr = plan.trajectory
-    fr = scene.map.frame
+    pano = render_frame(scene, plan, k)
+    img = pano.image if variation == "clean" else apply_variation(scene, plan, k, variation, pano)
+    t = int(tr.timestamps_ns[k])
+    gxy = tr.poses[k, :2] + plan.gps.errors[k]
+    lat, lon, alt = scene.map.frame.from_enu(gxy[0], gxy[1], 0.0)
+    fix = GpsFix(
+        t,
+        float(lat),
+        float(lon),
+        float(alt),
+        (float(gxy[0]), float(gxy[1])),
+        plan.gps.covariance_enu.copy(),
+    )
+    return Frame(
+        index=k,
+        timestamp_ns=t,
+        image=img,
+        camera=cam,
+        gps=fix,
+        odom=plan.odom.poses[k].copy(),
+        ground_truth=tr.poses[k].copy(),
+        extra={"gps_outlier": bool(plan.gps.outlier[k])},
+    )
+
+
+def frames(scene: SynthScene, plan: SequencePlan, variation: str = "clean") -> Iterator[Frame]:
+    """Render the Frames of a plan (panorama, GPS fix, odometry, ground truth)."""
+    variations.get(variation)  # fail early on an unknown name
     for k in range(plan.n_frames):
-        pano = render_frame(scene, plan, k)
-        img = (
-            pano.image if variation == "clean" else apply_variation(scene, plan, k, variation, pano)
-        )
-        t = int(tr.timestamps_ns[k])
-        gxy = tr.poses[k, :2] + plan.gps.errors[k]
-        lat, lon, alt = fr.from_enu(gxy[0], gxy[1], 0.0)
-        fix = GpsFix(
-            t,
-            float(lat),
-            float(lon),
-            float(alt),
-            (float(gxy[0]), float(gxy[1])),
-            plan.gps.covariance_enu.copy(),
-        )
-        yield Frame(
-            index=k,
-            timestamp_ns=t,
-            image=img,
-            camera=cam,
-            gps=fix,
-            odom=plan.odom.poses[k].copy(),
-            ground_truth=tr.poses[k].copy(),
-            extra={"gps_outlier": bool(plan.gps.outlier[k])},
-        )
+        yield make_frame(scene, plan, k, variation)
 
 
 def write_synth_log(

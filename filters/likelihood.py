@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rho_track.geo import wrap_yaw
+from rho_track.geo import wrap_yaw, yaw_difference
 from rho_track.osm.raster import RasterGrid
 
 F64 = NDArray[np.float64]
@@ -126,6 +126,13 @@ class VolumeLikelihood:
         """The highest unnormalized (tempered) score on the tile: ``peak + offset``."""
         return self.peak + self.offset
 
+    @property
+    def uniform_log_ml(self) -> float:
+        """The log marginal likelihood of a uniform guess over the tile's cells on the
+        unnormalized score (log-mean-exp of ``log_score`` over the cells): what a filter
+        that has no view of the map (its tile off the map) is credited with."""
+        return self.offset + logsumexp(self._vol) - float(np.log(self._vol.size))
+
     # ------------------------------------------------------------ evaluation
 
     def log_score(self, poses: ArrayLike) -> F64:
@@ -222,19 +229,38 @@ class VolumeLikelihood:
 
     # ------------------------------------------------------------ modes
 
-    def modes(self, k: int = 3, window_m: float = 4.0, window_deg: float = 30.0) -> list[Mode]:
+    def modes(
+        self,
+        k: int = 3,
+        window_m: float = 4.0,
+        window_deg: float = 30.0,
+        near: tuple[ArrayLike, float, float] | None = None,
+    ) -> list[Mode]:
         """The ``k`` heaviest modes (by probability mass), best first. Candidates (2k) are
         found greedily: each is the peak of what is left after suppressing the windows
         (+-window_m, +-window_deg) of the candidates before it, if it is a local maximum of
         the volume; its pose
         and covariance are the moments of the volume's probability in its window (minus
         the window's minimum, so a flat background does not inflate them), plus the
-        quantization variance of a cell."""
+        quantization variance of a cell. ``near = (pose, radius_m, radius_deg)`` keeps to
+        the peaks within that distance of ``pose`` (the volume's local evidence around an
+        estimate); none when the region is off the tile."""
         k_n, h_n, w_n = self._vol.shape
         res = self.grid.resolution
         wp = max(1, round(window_m / res))
         wk = min(max(1, round(window_deg / self.yaw_step_deg)), (k_n - 1) // 2)
         work = self._vol.copy()
+        top = self.peak
+        if near is not None:
+            p = np.asarray(near[0], np.float64)
+            v, u = np.mgrid[0:h_n, 0:w_n]
+            xy = self.grid.pixel_to_world(np.stack([u, v], -1))
+            work[:, np.hypot(xy[..., 0] - p[0], xy[..., 1] - p[1]) > near[1]] = -np.inf
+            d_deg = np.abs(yaw_difference(np.arange(k_n) * self.yaw_step_deg, p[2]))
+            work[d_deg > near[2]] = -np.inf
+            top = float(work.max())
+            if not np.isfinite(top):
+                return []
         out: list[Mode] = []
         koff = np.arange(-wk, wk + 1)
         one = np.arange(-1, 2)
@@ -243,18 +269,18 @@ class VolumeLikelihood:
                 break
             flat = int(np.argmax(work))
             peak = float(work.reshape(-1)[flat])
-            if peak <= self.peak - self.config.mode_nats:
+            if peak <= top - self.config.mode_nats:
                 break
             kk, vv, uu = (int(i) for i in np.unravel_index(flat, work.shape))
             ks = (kk + koff) % k_n
             vs = np.arange(max(vv - wp, 0), min(vv + wp + 1, h_n))
             us = np.arange(max(uu - wp, 0), min(uu + wp + 1, w_n))
-            near = self._vol[
+            around = self._vol[
                 np.ix_(
                     (kk + one) % k_n, np.clip(vv + one, 0, h_n - 1), np.clip(uu + one, 0, w_n - 1)
                 )
             ]
-            if peak < float(near.max()):  # the slope of a suppressed mode, not a mode
+            if peak < float(around.max()):  # the slope of a suppressed mode, not a mode
                 work[np.ix_(ks, vs, us)] = -np.inf
                 continue
             sub = self._vol[np.ix_(ks, vs, us)].astype(np.float64)  # [k,v,u]

@@ -427,3 +427,10 @@ class ParticleFilter:
         """The weighted mean ``[2] (speed_mps, turn_dps)`` of the particles."""
         w = np.exp(self.log_weights)
         return np.asarray(w @ self.velocity)
+
+    def mean_odometry_scale(self) -> float:
+        """The weighted mean of the particles' odometry scale factors (1 before any
+        odometry has been seen)."""
+        if len(self.scale) == 0:
+            return 1.0
+        return float(np.exp(self.log_weights) @ self.scale)

@@ -201,6 +201,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         devices=args.devices,
         strategy=args.strategy,
         resume=args.resume,
+        init_from=args.init_from,
+        val_seed=args.val_seed,
+        threads=args.threads,
         limit_train_batches=args.limit_train_batches,
     )
     path = train(cfg)
@@ -398,6 +401,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--strategy", default="auto", help="auto, ddp, ...")
     sp.add_argument(
         "--resume", action="store_true", help="continue from <out>/checkpoints/last.ckpt"
+    )
+    sp.add_argument(
+        "--init-from", default=None, help="warm start from a rho-track checkpoint's weights"
+    )
+    sp.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
+    sp.add_argument(
+        "--val-seed", type=int, default=None, help="validation draws (default: seed + 1)"
     )
     sp.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch")
     sp.add_argument(

@@ -64,6 +64,8 @@ class Tracker(Protocol):
 
     def velocity_increment(self, dt_s: float) -> F64: ...
 
+    def odometry_scale(self) -> float: ...
+
     def update(
         self,
         likelihood: VolumeLikelihood | None,
@@ -110,6 +112,10 @@ class ParticleTracker:
         """``[3]`` the increment of the particles' mean velocity over ``dt_s``."""
         v, w = self.pf.mean_velocity()
         return np.array([v * dt_s, 0.0, w * dt_s])
+
+    def odometry_scale(self) -> float:
+        """The filter's estimate of the odometry's scale factor (its particles' mean)."""
+        return self.pf.mean_odometry_scale()
 
     def update(
         self,
@@ -206,6 +212,10 @@ class GridTracker:
             return np.zeros(3)
         (p0, _), (p1, dt1) = self._history[-2:]
         return np.asarray(between(p0, p1) * (dt_s / max(dt1, 1e-3)))
+
+    def odometry_scale(self) -> float:
+        """The grid filter takes odometry at face value."""
+        return 1.0
 
     def predict(
         self,

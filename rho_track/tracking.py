@@ -23,12 +23,17 @@ Per frame (``SequenceTracker.step``):
 5. A tile whose centre is off the map, or that holds no map data, gives no volume: the
    frame is counted, the filter only predicts (and takes the GPS fix).
 6. The filter updates with the volume (and the weak robust GPS term when the gate passed
-   the fix); the smoother's measurement is the filter volume's top modes plus, on frames
+   the fix); the smoother's measurement is the filter volume's top modes, its peak near
+   the filter's estimate (within 3 sigma, 2-8 m and 10-45 deg: the local evidence the
+   filter followed, which a weak volume's global top modes miss; on the Helsinki night
+   case of bench_faults smoothed PR@5m 42.5 without it, 91.7 with it), plus, on frames
    whose fix failed the gate (the filter may be lost), the GPS tile's, their weights on
    one scale (the volumes' log-evidence), so a lost filter does not leave the smoother
    with only its own modes. (On every frame, the GPS tile's modes made the smoothed track
    worse: on the 16-frame test sequence, smoothed errors 7.5 -> 3.5 m instead of 3.9 ->
-   0.9 m, since that tile's centre pull drags its modes toward the biased fix.)
+   0.9 m, since that tile's centre pull drags its modes toward the biased fix.) The
+   smoother takes odometry at the final filter's estimate of its scale factor (Helsinki
+   odom_scale case, +10 %: smoothed PR@1m 17.5 -> 49.2).
 7. Tile-centre bias: the shipped model prefers poses near the tile centre (measured on
    held-out frames: with the tile centred 4 m behind the camera the tempered likelihood
    preferred the point 4 m behind over the truth in 72 % of frames; centred 10 m to the
@@ -40,11 +45,19 @@ Per frame (``SequenceTracker.step``):
 8. Relocalization by image evidence: the filter's tiles follow its own prediction, so a
    lost filter (kidnapped, a wrong lock) sees no volume of the true place. When
    ``relocalize_after`` fresh fixes in a row fail the gate, a second filter starts from the
-   GPS tile's volume and the fix and runs beside the first on its own tiles; after
-   ``relocalize_frames`` frames it replaces the first only if its summed log marginal
-   likelihood on the volumes' unnormalized scores (comparable between tiles) is higher by
-   ``relocalize_margin_nats``. A faulty GPS therefore never moves the filter: its
-   hypothesis loses on the images, and the gate keeps its fixes out.
+   GPS tile's volume and the fix and runs beside the first on its own tiles. A sequential
+   test on the difference of their summed log marginal likelihoods (on the volumes'
+   unnormalized scores, comparable between tiles) decides: from ``relocalize_min_frames``
+   on, the second replaces the first once it leads by ``relocalize_margin_nats``, and is
+   dropped once it trails by ``relocalize_reject_nats``; after ``relocalize_frames`` the
+   first is kept. A first filter whose tile is off the map has no image evidence; it is
+   credited a uniform guess over the second's tile (``VolumeLikelihood.uniform_log_ml``),
+   so a filter that drove off the map loses. A faulty GPS never moves the filter: its
+   hypothesis loses on the images (bench_faults gps_jump: the wrong hypotheses trailed by
+   3-5 nats after one frame and 5-10 after two), and the gate keeps its fixes out. On the
+   bavaria_small kidnapping (the lost filter off the map) this took the filter back
+   within 5 m in 9 frames; before (a fixed 6-frame test, no credit for a filter off the
+   map) it never came back.
 9. Likelihood tempering: the filter uses ``log_softmax(volume / 3)``. A calibrated volume is
    right for one frame, but consecutive frames err together (same street, same map gaps),
    so multiplying them as independent evidence is overconfident. Measured on held-out
@@ -68,6 +81,7 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -100,6 +114,7 @@ class TrackingConfig:
     initial_xy: tuple[float, float] | None = None  # prior position without GPS (ENU m)
     num_modes: int = 3  # smoother measurement components per frame (filter tile)
     num_gps_tile_modes: int = 2  # more from the GPS tile when it is another tile
+    num_local_modes: int = 1  # and the filter tile's peak near the filter's estimate (6.)
     smooth: bool = True
     smooth_gps: bool = True  # GPS factors in the smoother (the fixes the gate passed)
     likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (9.)
@@ -107,8 +122,10 @@ class TrackingConfig:
     smoother_temperature: float = 3.0  # of the volumes the smoother's modes come from
     gps_gate_chi2: float = 13.8  # NIS gate of a fix against the prediction (chi2, 2 dof, 0.999)
     relocalize_after: int = 3  # gated-out fixes in a row before the GPS hypothesis is tried
-    relocalize_frames: int = 6  # frames the two hypotheses are compared over
-    relocalize_margin_nats: float = 3.0  # the GPS hypothesis must win by this much (0: never)
+    relocalize_min_frames: int = 2  # the sequential test decides after this many frames ...
+    relocalize_frames: int = 8  # ... and gives up (keeps the filter) after this many
+    relocalize_margin_nats: float = 3.0  # the GPS hypothesis wins by this much (0: never)
+    relocalize_reject_nats: float = 6.0  # ... and loses early below minus this much
     speed_hint_max_mps: float = 40.0  # GPS displacements faster than this are no hint
     speed_window: int = 6  # fixes the GPS speed is measured over (without odometry)
     inject_from_gps_tile: bool = True  # half the filter's recovery samples from the GPS tile
@@ -302,6 +319,7 @@ class SequenceTracker:
         if tr is not None:
             if prediction is not None:
                 f_tile = self._tile_around(prediction)
+                self.counts["filter_off_map"] += f_tile is None
             elif pf_tile is not None:
                 f_tile = pf_tile
             else:
@@ -368,7 +386,9 @@ class SequenceTracker:
             # the GPS tile's modes only where the fix disagrees with the filter (it may be
             # lost); elsewhere they add nothing but that tile's centre pull toward the fix
             gated = fresh_gps is not None and use_gps is None
-            modes = self._modes(lik if lik is not None else pf_lik, pf_lik if gated else None)
+            modes = self._modes(
+                lik if lik is not None else pf_lik, pf_lik if gated else None, out.filtered
+            )
         motion = None
         tr = self.tracker  # the GPS hypothesis may have replaced it
         if delta is None and tr is not None and tr.initialized and dt is not None:
@@ -392,21 +412,38 @@ class SequenceTracker:
         self.counts["filtered"] += out.filtered is not None
         return out
 
-    def _modes(self, lik: VolumeLikelihood | None, gps_lik: VolumeLikelihood | None) -> list[Mode]:
-        """The filter tile's top modes and, when the GPS tile is another tile, the GPS
-        tile's, their weights put on one scale (``VolumeLikelihood.offset``), best first."""
+    def _modes(
+        self,
+        lik: VolumeLikelihood | None,
+        gps_lik: VolumeLikelihood | None,
+        est: Estimate | None = None,
+    ) -> list[Mode]:
+        """The filter tile's top modes, its peak near the filter's estimate ``est`` (the
+        local evidence the filter followed, which the global top modes miss when the
+        volume is weak), and, when the GPS tile is another tile, the GPS tile's top modes;
+        their weights on one scale (``VolumeLikelihood.offset``), best first, duplicates
+        (the same peak found twice) dropped."""
         c = self.config
-        sources = [(lik, c.num_modes)]
+        near = None
+        if est is not None and c.num_local_modes > 0:
+            sd_m = float(np.sqrt(max(np.linalg.eigvalsh(est.covariance[:2, :2]).max(), 0.0)))
+            sd_deg = float(np.sqrt(max(est.covariance[2, 2], 0.0)))
+            near = (est.pose, float(np.clip(3 * sd_m, 2.0, 8.0)),
+                    float(np.clip(3 * sd_deg, 10.0, 45.0)))  # fmt: skip
+        sources: list[tuple[VolumeLikelihood | None, int, Any]] = [(lik, c.num_modes, None)]
+        if near is not None:
+            sources.append((lik, c.num_local_modes, near))
         if gps_lik is not lik:
-            sources.append((gps_lik, c.num_gps_tile_modes))
+            sources.append((gps_lik, c.num_gps_tile_modes, None))
         out: list[Mode] = []
-        for lk, k in sources:
+        for lk, k, region in sources:
             if lk is None or k <= 0:
                 continue
             ls = lk.with_temperature(c.smoother_temperature)
-            out += [
-                dataclasses.replace(m, log_weight=m.log_weight + ls.offset) for m in ls.modes(k)
-            ]
+            for m in ls.modes(k, near=region):
+                if any(np.array_equal(m.pose, o.pose) for o in out):
+                    continue
+                out.append(dataclasses.replace(m, log_weight=m.log_weight + ls.offset))
         out.sort(key=lambda m: -m.log_weight)
         return out
 
@@ -438,7 +475,7 @@ class SequenceTracker:
         if h is None:
             if self._gated < c.relocalize_after or gps_lik is None or fix is None:
                 return est
-            if gps_tile is None or tr.log_ml is None:
+            if gps_tile is None:
                 return est
             new = self.spawn()
             new.initialize(gps_lik, fix[0], fix[1], speed[0] if speed is not None else None)
@@ -453,15 +490,21 @@ class SequenceTracker:
         tile = self._tile_around(pred)
         lk = self._likelihood(enc, tile)[1] if tile is not None else None
         h.poses[len(self.records)] = h.tracker.update(lk, None, None).pose.copy()
-        if lk is None or h.tracker.log_ml is None or tr.log_ml is None:
-            return est
+        if lk is None or h.tracker.log_ml is None:
+            return est  # no image evidence for the hypothesis on this frame
         h.frames += 1
         h.log_ml += h.tracker.log_ml
-        h.main_log_ml += tr.log_ml
-        if h.frames < c.relocalize_frames:
+        # a filter without a volume (its tile off the map) explains the image no better
+        # than a uniform guess over the hypothesis's tile
+        h.main_log_ml += tr.log_ml if tr.log_ml is not None else lk.uniform_log_ml
+        margin = h.log_ml - h.main_log_ml
+        decided = h.frames >= c.relocalize_min_frames and (
+            margin >= c.relocalize_margin_nats or margin <= -c.relocalize_reject_nats
+        )
+        if not decided and h.frames < c.relocalize_frames:
             return est
         self._hyp = None
-        if h.log_ml - h.main_log_ml < c.relocalize_margin_nats:
+        if margin < c.relocalize_margin_nats:
             self.counts["gps_hypotheses_rejected"] += 1
             self._gated = 0  # test again only after relocalize_after more rejected fixes
             return est
@@ -505,7 +548,11 @@ class SequenceTracker:
                 p = compose(prev, d if d is not None else np.zeros(3))
             init.append(p)
             prev = p
-        deltas = [r.delta for r in recs[1:]]
+        # odometry at the filter's estimate of its scale factor (VO errs by a scale that
+        # lasts the whole sequence; the filter's particles carry it, the smoother's
+        # BetweenFactors do not): the final filter's estimate, informed by every frame
+        scale = self.tracker.odometry_scale() if self.tracker is not None else 1.0
+        deltas = [_scaled(r.delta, scale) for r in recs[1:]]
         motions = [r.motion for r in recs[1:]]
         res = smooth_batch(
             np.stack(init), deltas, [r.modes for r in recs], [r.gps for r in recs],
@@ -514,3 +561,11 @@ class SequenceTracker:
         self.timings["smooth_s"] += time.perf_counter() - t0
         self.counts["smoothed"] = len(recs)
         return [r.timestamp_ns for r in recs], res.poses
+
+
+def _scaled(delta: F64 | None, scale: float) -> F64 | None:
+    if delta is None or scale == 1.0:
+        return delta
+    out = np.array(delta, np.float64)
+    out[:2] *= scale
+    return out

@@ -58,11 +58,14 @@ class TrainConfig:
     val_frames: int | None = 160  # validation frames per epoch (None: all)
     max_offset_m: float = 16.0
     seed: int = 0
+    val_seed: int | None = None  # None: seed + 1 (a continued run keeps its parent's frames)
     num_workers: int = 0
     accelerator: str = "auto"
     devices: str = "auto"
     strategy: str = "auto"
     resume: bool = False
+    init_from: str | None = None  # warm start: a rho-track checkpoint's weights (and config)
+    threads: int | None = None  # torch intra-op threads (None: torch's default)
     limit_train_batches: int | None = None  # smoke tests: batches per epoch
 
 
@@ -165,13 +168,14 @@ class _EpochSeed(Callback):
 
 def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], DataLoader[Any]]:
     vars_ = variation_list(cfg.variations)
+    val_seed = cfg.seed + 1 if cfg.val_seed is None else cfg.val_seed
     train = SynthSamples(
         cfg.dataset, mcfg, SampleConfig("train", vars_, cfg.max_offset_m, cfg.seed)
     )
     val = SynthSamples(
         cfg.dataset,
         mcfg,
-        SampleConfig("val", vars_, cfg.max_offset_m, cfg.seed + 1, deterministic=True),
+        SampleConfig("val", vars_, cfg.max_offset_m, val_seed, deterministic=True),
     )
     if cfg.val_frames is not None and cfg.val_frames < len(val):
         idx = np.linspace(0, len(val) - 1, cfg.val_frames).round().astype(int)
@@ -193,11 +197,26 @@ def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], 
 def train(cfg: TrainConfig) -> Path:
     """Train, then export the best weights as ``<out>/model.pt``; returns that path."""
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    mcfg = make_config(cfg.preset, list(cfg.overrides))
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    init = _warm_start(cfg.init_from) if cfg.init_from else None
+    mcfg = init.cfg if init is not None else make_config(cfg.preset, list(cfg.overrides))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     train_loader, val_loader = make_loaders(cfg, mcfg)
     module = RhoLightning(config_to_dict(mcfg), cfg.lr)
+    resume = out / "checkpoints" / "last.ckpt"
+    if init is not None and not (cfg.resume and resume.exists()):
+        module.model.load_state_dict(init.state_dict())
+        # the warm start's own validation on the same frames: the number to beat
+        base = L.Trainer(
+            accelerator=cfg.accelerator, devices=1, logger=False, enable_checkpointing=False,
+            enable_model_summary=False, enable_progress_bar=False,
+        )  # fmt: skip
+        metrics = base.validate(module, val_loader, verbose=False)[0]
+        info = {"init_from": cfg.init_from, **{k: float(v) for k, v in metrics.items()}}
+        atomic_write_text(out / "init_val.json", json.dumps(info, indent=2) + "\n")
+        logger.info("warm start %s: val/loss %.3f", cfg.init_from, info.get("val/loss", np.nan))
     ckpt = ModelCheckpoint(
         dirpath=out / "checkpoints", monitor="val/loss", save_last=True, filename="best"
     )
@@ -220,7 +239,6 @@ def train(cfg: TrainConfig) -> Path:
         deterministic=False,
         enable_model_summary=False,
     )
-    resume = out / "checkpoints" / "last.ckpt"
     t0 = time.time()
     trainer.fit(
         module,
@@ -240,6 +258,15 @@ def train(cfg: TrainConfig) -> Path:
             "train_minutes": round(minutes, 1),
         },
     )
+
+
+def _warm_start(path: str) -> RhoModel:
+    """The model of a rho-track checkpoint, to continue training from (its config wins over
+    ``preset``/``overrides``; a resumed run takes its weights from last.ckpt instead)."""
+    from .checkpoint import load_checkpoint
+
+    model, _ = load_checkpoint(path)
+    return model
 
 
 def export_run(out: str | Path, info: dict[str, Any] | None = None) -> Path:

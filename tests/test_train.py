@@ -132,3 +132,21 @@ def test_training_overfits_a_fixed_batch_to_near_zero_nll() -> None:
     assert losses[0] == pytest.approx(chance, abs=1.0)  # starts near uniform
     assert losses[1] < losses[0]  # one step already decreases it
     assert losses[-1] < 1.0  # near zero: most of the mass on the true cell
+
+
+def test_warm_start_takes_the_checkpoint_weights_and_config(tmp_path) -> None:
+    """``--init-from``: the run's model is the checkpoint's (its config over the preset's),
+    so a continued run starts where the shipped model stopped."""
+    from rho_track.train import _warm_start
+
+    torch.manual_seed(1)
+    model = RhoModel(make_config("tiny", SMALL)).eval()
+    path = save_checkpoint(tmp_path / "m.pt", model)
+    warm = _warm_start(str(path))
+    assert config_to_dict(warm.cfg) == config_to_dict(model.cfg)
+    module = RhoLightning(config_to_dict(warm.cfg))  # what ``train`` builds, then loads
+    fresh, want = module.model.state_dict(), model.state_dict()
+    assert any(not torch.equal(fresh[k], v) for k, v in want.items())  # a fresh module differs
+    module.model.load_state_dict(warm.state_dict())
+    for k, v in want.items():  # ... until the checkpoint's weights are loaded
+        torch.testing.assert_close(module.model.state_dict()[k], v)

@@ -122,3 +122,37 @@ def test_gps_likelihood_is_bounded_for_a_jump() -> None:
     far = gps_log_likelihood([[100.0, 0.0], [1000.0, 0.0]], [0.0, 0.0], cov)
     assert at > far[0]
     assert far[0] == pytest.approx(far[1]) and np.isfinite(far).all()
+
+
+def test_uniform_log_ml_is_the_log_mean_score_over_the_cells() -> None:
+    """What a filter without a view of the map is credited with in the relocalization
+    test: brute force over every cell of a tempered volume with a log-evidence offset."""
+    rng = np.random.default_rng(3)
+    grid, vol = _random_volume(rng)
+    for temperature, log_ev in ((1.0, 0.0), (3.0, 41.5)):
+        lik = VolumeLikelihood(
+            vol + 7.0, grid, LikelihoodConfig(temperature=temperature, outlier_weight=1e-6), log_ev
+        )
+        scores = lik.log_score(cell_poses(grid, vol.shape[0]).reshape(-1, 3))
+        want = float(np.log(np.mean(np.exp(scores - scores.max())))) + scores.max()
+        assert lik.uniform_log_ml == pytest.approx(want, abs=1e-4)
+        # and a filter concentrated on the peak scores above it
+        assert scores.max() > lik.uniform_log_ml + 1.0
+
+
+def test_modes_near_an_estimate_find_the_weak_local_peak() -> None:
+    """The smoother's local mode: a peak 10^6 times lighter than the global one, and below the
+    global mode_nats cut, is found when the search keeps to a region around it; a region
+    without any cell of the tile gives nothing."""
+    grid = synth.tile_grid((0.0, 0.0), 20.0)
+    strong = synth.Blob((8.0, 8.0, 90.0), sigma_m=1.0, sigma_deg=6.0, weight=1.0)
+    weak = synth.Blob((-6.0, -5.0, 200.0), sigma_m=1.0, sigma_deg=6.0, weight=1e-6)
+    lik = VolumeLikelihood(synth.blob_volume(grid, 72, [strong, weak], 1e-12), grid)
+    assert all(np.hypot(*(m.pose[:2] - weak.pose[:2])) > 5 for m in lik.modes(3))
+    (m,) = lik.modes(1, near=((-4.0, -4.0, 210.0), 4.0, 30.0))
+    assert np.hypot(*(m.pose[:2] - weak.pose[:2])) < 0.2
+    assert abs((m.pose[2] - 200.0 + 180) % 360 - 180) < 1.0
+    assert m.log_weight == pytest.approx(np.log(1e-6), abs=0.05)
+    for other in lik.modes(1, near=((-4.0, -4.0, 30.0), 4.0, 30.0)):  # the yaw is kept to
+        assert abs((other.pose[2] - 30.0 + 180) % 360 - 180) <= 30.0 + 1.0
+    assert lik.modes(1, near=((200.0, 0.0, 0.0), 4.0, 30.0)) == []

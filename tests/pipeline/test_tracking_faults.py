@@ -32,13 +32,18 @@ GPS_SD = 4.0
 
 
 class FakeMap:
-    """Every tile holds map data; the tile lattice of ``OsmMap.tile``."""
+    """Every tile holds map data (except where ``empty(x, y)`` of the tile centre is true:
+    no data, as off the map); the tile lattice of ``OsmMap.tile``."""
 
     path = "fake"
 
+    def __init__(self, empty: Any = None) -> None:
+        self.empty = empty
+
     def tile(self, x: float, y: float, half: float) -> Tile:
         g = synth.tile_grid((x, y), half)
-        return Tile(np.ones((3, g.height, g.width), np.uint8), g, (float(x), float(y)))
+        fill = 0 if self.empty is not None and self.empty(x, y) else 1
+        return Tile(np.full((3, g.height, g.width), fill, np.uint8), g, (float(x), float(y)))
 
 
 @dataclass
@@ -105,13 +110,18 @@ def _tracker(rng: np.random.Generator, **pf: Any) -> ParticleTracker:
 
 
 def _run(
-    frames: list[Frame], matcher: FakeMatcher, seed: int = 0, pf: dict | None = None, **cfg: Any
+    frames: list[Frame],
+    matcher: FakeMatcher,
+    seed: int = 0,
+    pf: dict | None = None,
+    osm: FakeMap | None = None,
+    **cfg: Any,
 ) -> dict:
     rng = np.random.default_rng(seed)
     spawn_rng = np.random.default_rng(seed + 100)
     conf = TrackingConfig(**{"per_frame_half_size_m": 32.0, "smooth": False, **cfg})
     seq = SequenceTracker(
-        FakeMap(), matcher, _tracker(rng, **(pf or {})), conf,  # type: ignore[arg-type]
+        osm or FakeMap(), matcher, _tracker(rng, **(pf or {})), conf,  # type: ignore[arg-type]
         lambda: _tracker(spawn_rng, **(pf or {})), np.random.default_rng(seed + 7),
     )  # fmt: skip
     filt, single = [], []
@@ -192,6 +202,33 @@ def test_kidnapping_recovers_within_ten_frames() -> None:
     # of the jump are smoothed onto the camera, the frames of the test included
     e_s = synth.position_errors(res["smoothed"], truth)
     assert np.all(e_s[:30] < 3.0) and np.all(e_s[34:] < 3.0), e_s
+
+
+def test_kidnapping_with_the_lost_filter_off_the_map() -> None:
+    """The bavaria_small case of bench_faults: after the jump the lost filter drives off the
+    map, so its tiles hold no data and it has no image evidence at all. The hypothesis on
+    the GPS tile must still win (a filter without a view of the map is credited a uniform
+    guess over the hypothesis's tile), and decide early when the evidence is clear (the
+    sequential test)."""
+    truth, _, _ = _scene(8)
+    fwd = np.array([np.sin(np.radians(truth[29, 2])), np.cos(np.radians(truth[29, 2]))])
+    truth = synth.kidnap(truth, 30, tuple(-150.0 * fwd), 0.0)  # 150 m back along the street
+    rng = np.random.default_rng(88)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
+    inc = synth.drifting_odometry(truth, rng)
+    inc[29] = inc[28]
+    edge = float(truth[29, :2] @ fwd) + 4.0  # no map 4 m beyond the jump along the street
+
+    def empty(x: float, y: float) -> bool:
+        return float(np.array([x, y]) @ fwd) > edge
+
+    res = _run(_frames(truth, inc, gps), FakeMatcher(seed=8), 8, osm=FakeMap(empty))
+    err = synth.position_errors(res["filtered"], truth)
+    assert res["counts"]["filter_off_map"] >= 3  # the lost filter did run off the map
+    assert res["counts"]["relocalized"] == 1
+    back = int(np.nonzero(err[30:] < 5.0)[0][0])
+    assert back <= 10, err[30:]
+    assert np.all(err[30 + back :] < 5.0)
 
 
 def _lag(est: np.ndarray, truth: np.ndarray) -> dict[str, float]:

@@ -34,14 +34,15 @@ Per frame (``SequenceTracker.step``):
    0.9 m, since that tile's centre pull drags its modes toward the biased fix.) The
    smoother takes odometry at the final filter's estimate of its scale factor (Helsinki
    odom_scale case, +10 %: smoothed PR@1m 17.5 -> 49.2).
-7. Tile-centre bias: the shipped model prefers poses near the tile centre (measured on
-   held-out frames: with the tile centred 4 m behind the camera the tempered likelihood
-   preferred the point 4 m behind over the truth in 72 % of frames; centred 10 m to the
-   side, 38 %; centred on the truth, 27 %). A tile centred on the filter's prediction
-   therefore confirms the prediction, and a track that fell behind (odometry scale error,
-   a GPS-biased start) stayed behind: the "one-frame lag" of short sequences. The jittered
-   centre makes that pull random, independent of the filter's state; the per-particle
-   odometry scale (``filters.particle``) removes the drift that fed it.
+7. Tile-centre bias (see 10. for its cause): the shipped model prefers poses near the
+   tile centre (measured on held-out frames: with the tile centred 4 m behind the camera
+   the tempered likelihood preferred the point 4 m behind over the truth in 72 % of
+   frames; centred 10 m to the side, 38 %; centred on the truth, 27 %). A tile centred on
+   the filter's prediction therefore confirms the prediction, and a track that fell
+   behind (odometry scale error, a GPS-biased start) stayed behind: the "one-frame lag"
+   of short sequences. The per-particle odometry scale (``filters.particle``) removes the
+   drift that fed it; ``tile_jitter_m`` (a seeded uniform offset of the filter tile's
+   centre, the first remedy, default 0 now) makes the pull random instead of removing it.
 8. Relocalization by image evidence: the filter's tiles follow its own prediction, so a
    lost filter (kidnapped, a wrong lock) sees no volume of the true place. When
    ``relocalize_after`` fresh fixes in a row fail the gate, a second filter starts from the
@@ -68,6 +69,17 @@ Per frame (``SequenceTracker.step``):
    T=3 (2.1 m). Revisited with this file's changes (shipped checkpoint, the 30-frame
    Helsinki walk ``synth --seed 0``): T=1 filtered PR@5m 13.3 (the filter locks onto
    wrong peaks), T=3 70.0; T stays 3.
+
+10. The border band, the cause of 7.: the model's scores fall off within ~16 m of the
+   tile border, where its BEV (16 m deep) reaches past the tile. Measured by fitting the
+   prior that makes the mean position marginal flat (EM prior correction) over held-out
+   frames placed uniformly on the tile: for 64 m tiles flat to 16 m from the centre,
+   then 6 nats lower at the border; for 96 m tiles flat to ~30 m, the same 6 nats at the
+   border: a function of the distance to the border, not to the centre. Filter tiles are
+   therefore ``tile_margin_m`` larger than the region the filter needs and their volumes
+   cropped by it (``_crop``: renormalized, log-evidence moved so the unnormalized score
+   of each pose is kept); the per-frame tile keeps the single-image protocol (there the
+   band acts as the model's GPS prior, as in training).
 
 ``smooth()`` runs GTSAM batch smoothing (``filters.smooth_batch``) over the frames from
 the first estimate on, initialized from the filter (per_frame, then dead reckoning, where
@@ -105,10 +117,11 @@ F64 = NDArray[np.float64]
 class TrackingConfig:
     per_frame_half_size_m: float | None = None  # None: the checkpoint's tile half-size
     adaptive_tile: bool = True  # filter tile sized by its uncertainty
-    min_half_size_m: float = 16.0
+    min_half_size_m: float = 8.0  # of the filter's region, before the margin
     max_half_size_m: float = 64.0
     tile_step_m: float = 8.0  # filter tile half-sizes are multiples of this
-    tile_jitter_m: float = 8.0  # filter tile centre: prediction + U(-j, j) per axis (7.)
+    tile_jitter_m: float = 0.0  # filter tile centre: prediction + U(-j, j) per axis (7.)
+    tile_margin_m: float = 16.0  # border band cropped from filter volumes (10.; BEV reach)
     search_half_size_m: float = 64.0  # the first tiles without GPS
     default_gps_sigma_m: float = 10.0  # for fixes without a usable covariance
     initial_xy: tuple[float, float] | None = None  # prior position without GPS (ENU m)
@@ -251,14 +264,22 @@ class SequenceTracker:
         h = self.config.per_frame_half_size_m
         return float(h if h is not None else self.matcher.cfg.tile_half_size_m)
 
+    @property
+    def _margin_m(self) -> float:
+        c = self.config
+        return c.tile_margin_m if c.adaptive_tile else 0.0
+
     def _half(self, est: Estimate) -> float:
+        """The filter tile's half-size: the region the filter needs (its uncertainty, plus
+        the jitter) and the border band that is cropped from its volume."""
         c = self.config
         if not c.adaptive_tile:
             return self.per_frame_half_m
+        m = self._margin_m
         _, half = suggest_tile(
-            est, min_half_size_m=c.min_half_size_m, max_half_size_m=c.max_half_size_m
+            est, min_half_size_m=c.min_half_size_m, max_half_size_m=c.max_half_size_m - m
         )
-        half += c.tile_jitter_m
+        half += c.tile_jitter_m + m
         return float(min(np.ceil(half / c.tile_step_m) * c.tile_step_m, c.max_half_size_m))
 
     def _tile_around(self, est: Estimate) -> Tile | None:
@@ -269,10 +290,18 @@ class SequenceTracker:
         off = self.rng.uniform(-j, j, 2) if j > 0 else np.zeros(2)
         return self._tile(est.pose[0] + off[0], est.pose[1] + off[1], self._half(est))
 
-    def _likelihood(self, enc: EncodedFrame, tile: Tile) -> tuple[F32, VolumeLikelihood]:
+    def _likelihood(
+        self, enc: EncodedFrame, tile: Tile, crop: bool = False
+    ) -> tuple[F32, VolumeLikelihood, Tile]:
+        """The volume on ``tile`` as a likelihood; ``crop``: a filter tile, whose border band
+        (``tile_margin_m``, 10. in the module docstring) is cut from the volume (the
+        returned tile is the cropped one)."""
         vol, log_ev = self.matcher.scored_volume(enc, tile)
+        px = round(self._margin_m / tile.grid.resolution) if crop else 0
+        if px > 0 and min(vol.shape[1:]) > 2 * px:
+            vol, log_ev, tile = _crop(vol, log_ev, tile, px)
         lcfg = LikelihoodConfig(temperature=self._temperature)
-        return vol, VolumeLikelihood(vol, tile.grid, lcfg, log_ev)
+        return vol, VolumeLikelihood(vol, tile.grid, lcfg, log_ev), tile
 
     # ------------------------------------------------------------ one frame
 
@@ -348,14 +377,14 @@ class SequenceTracker:
         f_vol = pf_vol = None
         lik = pf_lik = None
         if enc is not None and f_tile is not None:
-            f_vol, lik = self._likelihood(enc, f_tile)
+            f_vol, lik, f_tile = self._likelihood(enc, f_tile, crop=f_tile is not pf_tile)
         t3 = time.perf_counter()
         self.timings["match_filter_s"] += t3 - t2
         if enc is not None and pf_tile is not None:
             if pf_tile is f_tile:
                 pf_vol, pf_lik = f_vol, lik
             else:
-                pf_vol, pf_lik = self._likelihood(enc, pf_tile)
+                pf_vol, pf_lik, _ = self._likelihood(enc, pf_tile)
         elif f_vol is not None:
             pf_vol, pf_tile, pf_lik = f_vol, f_tile, lik
         t4 = time.perf_counter()
@@ -488,7 +517,7 @@ class SequenceTracker:
         assert enc is not None
         pred = h.tracker.predict(delta, dt, speed)
         tile = self._tile_around(pred)
-        lk = self._likelihood(enc, tile)[1] if tile is not None else None
+        lk = self._likelihood(enc, tile, crop=True)[1] if tile is not None else None
         h.poses[len(self.records)] = h.tracker.update(lk, None, None).pose.copy()
         if lk is None or h.tracker.log_ml is None:
             return est  # no image evidence for the hypothesis on this frame
@@ -569,3 +598,19 @@ def _scaled(delta: F64 | None, scale: float) -> F64 | None:
     out = np.array(delta, np.float64)
     out[:2] *= scale
     return out
+
+
+def _crop(vol: F32, log_ev: float, tile: Tile, px: int) -> tuple[F32, float, Tile]:
+    """``px`` cells cut from each side of a volume ``[K, H, W]`` on ``tile``: renormalized
+    over what is left, its log-evidence moved by the same amount (``volume + log_ev``,
+    the unnormalized score, is unchanged), and the tile cut to match."""
+    inner = np.ascontiguousarray(vol[:, px:-px, px:-px])
+    m = float(inner.max())
+    lse = m + float(np.log(np.exp(inner - m, dtype=np.float64).sum()))
+    g = tile.grid
+    grid = dataclasses.replace(
+        g, x0=g.x0 + px * g.resolution, y0=g.y0 - px * g.resolution,
+        width=g.width - 2 * px, height=g.height - 2 * px,
+    )  # fmt: skip
+    cut = Tile(np.ascontiguousarray(tile.raster[:, px:-px, px:-px]), grid, tile.center_xy)
+    return (inner - np.float32(lse)).astype(np.float32), log_ev + lse, cut

@@ -51,6 +51,8 @@ class FakeMatcher:
     """A volume per (frame, tile): blob at the frame's truth + floor (+ tile-centre pull)."""
 
     centre_pull: float = 0.0  # nats per (8 m)^2 / 2 toward the tile centre
+    border_band_m: float = 0.0  # poses this close to the tile border lose up to ...
+    border_nats: float = 6.0  # ... this much (the shipped model's measured border band)
     blob_sd_m: float = 1.0
     blob_sd_deg: float = 8.0
     meas_sd_m: float = 0.3
@@ -76,6 +78,12 @@ class FakeMatcher:
         cx, cy = tile.center_xy
         pull = ((xs - cx) ** 2)[None, None, :] + ((ys - cy) ** 2)[None, :, None]
         score = score - self.centre_pull * 0.5 * pull / 64.0
+        if self.border_band_m > 0:
+            half = 0.5 * (g.width - 1) * g.resolution
+            dx = half - np.abs(xs - cx)[None, None, :]
+            dy = half - np.abs(ys - cy)[None, :, None]
+            ramp = np.clip(1.0 - np.minimum(dx, dy) / self.border_band_m, 0.0, 1.0)
+            score = score - self.border_nats * ramp
         m = float(score.max())
         lse = m + float(np.log(np.exp(score - m).sum()))
         return (score - lse).astype(np.float32), lse
@@ -243,20 +251,25 @@ def _lag(est: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     }
 
 
-def test_no_along_track_lag_with_a_tile_centre_pull_and_odometry_scale_error() -> None:
-    """The regression of the one-frame lag: a model that favours the tile centre, odometry
-    8 % short. Tiles centred on the prediction with a scale-free odometry model (the code
-    before this test, reproduced by its config) lag behind the camera; jittered tiles and
-    the per-particle odometry scale do not."""
+def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> None:
+    """The regression of the one-frame lag: a model whose scores fall off within 16 m of
+    the tile border (where its BEV reaches past the tile; measured on the shipped model at
+    two tile sizes, docs/ARCHITECTURE.md), odometry 8 % short. Small tiles centred on the
+    prediction with a scale-free odometry model (the code before issue 11, reproduced by
+    its config) lag behind the camera: the band makes the volume favour the prediction.
+    Filter volumes cropped by the band and the per-particle odometry scale do not lag."""
     rng = np.random.default_rng(5)
     truth = synth.trajectory(60, rng, step_m=2.5, turn_sd_deg=1.0)
     inc = between(truth[:-1], truth[1:])
     inc[:, :2] *= 0.92
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (60, 2))
     frames = _frames(truth, inc, gps)
-    matcher = FakeMatcher(centre_pull=1.0, blob_sd_m=3.0, seed=5)
+    matcher = FakeMatcher(border_band_m=16.0, blob_sd_m=3.0, seed=5)
     scale_free = {"odometry_scale_sigma": 0.0, "odometry_scale_walk": 0.0}
-    old = _run(frames, matcher, 5, pf=scale_free, tile_jitter_m=0.0)
+    old = _run(
+        frames, matcher, 5, pf=scale_free, tile_jitter_m=0.0, tile_margin_m=0.0,
+        min_half_size_m=16.0,
+    )  # fmt: skip
     new = _run(frames, matcher, 5)
     lag_old, lag_new = (
         _lag(old["filtered"][20:], truth[20:]),
@@ -289,3 +302,21 @@ def test_gps_jump_without_odometry_is_no_speed_and_no_pull() -> None:
     f = res["filtered"]
     assert (f[25:45, 0] - truth[25:45, 0]).max() < 10.0
     assert _pr5(f[25:], truth[25:]) >= 90.0
+
+
+def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
+    """The filter volume's border band cut off: the unnormalized score (volume + log
+    evidence) of every pose left is unchanged, the volume sums to one over what is left,
+    and the cropped tile's grid puts every cell where it was."""
+    from rho_track.tracking import _crop
+
+    tile = FakeMap().tile(10.0, -4.0, 24.0)
+    enc = np.array([14.0, -1.0, 70.0])
+    vol, log_ev = FakeMatcher().scored_volume(enc, tile)
+    cut, log_ev2, tile2 = _crop(vol, log_ev, tile, 32)
+    assert cut.shape == (vol.shape[0], vol.shape[1] - 64, vol.shape[2] - 64)
+    assert float(np.exp(cut.astype(np.float64)).sum()) == pytest.approx(1.0, abs=1e-5)
+    np.testing.assert_allclose(cut + log_ev2, vol[:, 32:-32, 32:-32] + log_ev, atol=1e-4)
+    uv = np.array([[3.0, 5.0], [40.0, 17.0]])
+    np.testing.assert_allclose(tile2.grid.pixel_to_world(uv), tile.grid.pixel_to_world(uv + 32))
+    assert tile2.raster.shape[1:] == cut.shape[1:]

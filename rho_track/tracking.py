@@ -99,6 +99,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from filters import Estimate, LikelihoodConfig, Mode, VolumeLikelihood, smooth_batch, suggest_tile
+from filters.factor_graph import smoother_config
 from filters.particle import gps_nis
 from sequences.frame import Frame
 
@@ -128,6 +129,7 @@ class TrackingConfig:
     num_modes: int = 3  # smoother measurement components per frame (filter tile)
     num_gps_tile_modes: int = 2  # more from the GPS tile when it is another tile
     num_local_modes: int = 1  # and the filter tile's peak near the filter's estimate (6.)
+    smoother_null_mode: bool = True  # and max-mixture's null hypothesis (6.)
     smooth: bool = True
     smooth_gps: bool = True  # GPS factors in the smoother (the fixes the gate passed)
     likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (9.)
@@ -465,6 +467,7 @@ class SequenceTracker:
         if gps_lik is not lik:
             sources.append((gps_lik, c.num_gps_tile_modes, None))
         out: list[Mode] = []
+        filter_mass = 0.0  # of the filter tile's volume in its modes
         for lk, k, region in sources:
             if lk is None or k <= 0:
                 continue
@@ -472,9 +475,27 @@ class SequenceTracker:
             for m in ls.modes(k, near=region):
                 if any(np.array_equal(m.pose, o.pose) for o in out):
                     continue
+                if lk is lik:
+                    filter_mass += float(np.exp(m.log_weight))
                 out.append(dataclasses.replace(m, log_weight=m.log_weight + ls.offset))
+        if c.smoother_null_mode and lik is not None and out:
+            out.append(self._null_mode(lik, max(1.0 - filter_mass, 1e-3), est))
         out.sort(key=lambda m: -m.log_weight)
         return out
+
+    def _null_mode(self, lik: VolumeLikelihood, mass: float, est: Estimate | None) -> Mode:
+        """Max-mixture's null hypothesis (Olson & Agarwal): the volume's mass outside its
+        modes, as a Gaussian as wide as the tile (a uniform's moments) at its centre. A
+        flat volume, whose modes are noise, then weighs on the smoother no more than the
+        tile itself says; a peaked one leaves the null little mass."""
+        g = lik.grid
+        ls = lik.with_temperature(self.config.smoother_temperature)
+        w, h = g.width * g.resolution, g.height * g.resolution
+        centre = g.pixel_to_world(np.array([(g.width - 1) / 2, (g.height - 1) / 2]))
+        yaw = float(est.pose[2]) if est is not None else 0.0
+        cov = np.diag([w * w / 12.0, h * h / 12.0, 360.0**2 / 12.0])
+        pose = np.array([centre[0], centre[1], yaw])
+        return Mode(pose, cov, float(np.log(mass)) + ls.offset, float("-inf"))
 
     def _hypothesis(
         self,
@@ -583,8 +604,10 @@ class SequenceTracker:
         scale = self.tracker.odometry_scale() if self.tracker is not None else 1.0
         deltas = [_scaled(r.delta, scale) for r in recs[1:]]
         motions = [r.motion for r in recs[1:]]
+        modes = [r.modes for r in recs]
+        cfg = smoother_config(num_modes=max(1, *(len(m) for m in modes)))  # every one of them
         res = smooth_batch(
-            np.stack(init), deltas, [r.modes for r in recs], [r.gps for r in recs],
+            np.stack(init), deltas, modes, [r.gps for r in recs], cfg,
             motions=motions, breaks=[r.break_before for r in recs[1:]],
         )  # fmt: skip
         self.timings["smooth_s"] += time.perf_counter() - t0

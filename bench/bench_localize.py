@@ -1,6 +1,7 @@
 """Benchmark: ``localize`` end to end (frames/s) on a rendered held-out sequence, the
-adaptive filter tile (with and without the centre jitter of ``rho_track.tracking``)
-against a fixed full tile, and torch threads.
+adaptive filter tile (its volume cropped by the model's border band, the default; and
+the jittered uncropped tile before it, ``rho_track.tracking`` 7. and 10.) against a fixed
+full tile, and torch threads.
 
     .venv/bin/python -m bench.bench_localize [--frames 60] [--repeats 3] [--threads 1,2]
         [--memory 30,120]
@@ -85,10 +86,16 @@ def main() -> None:
             return
         configs = {}
         for th in (int(t) for t in args.threads.split(",")):
-            for adaptive, jitter in ((True, 8.0), (True, 0.0), (False, 8.0)):
-                tile = "adaptive" if adaptive else "fixed 32 m"
-                name = f"{tile} tile{'' if jitter else ' without jitter'}, {th} thread(s)"
-                tc = TrackingConfig(adaptive_tile=adaptive, tile_jitter_m=jitter)
+            variants = {
+                "adaptive tile, 16 m band cropped (default)": {},
+                "adaptive tile, jittered 8 m, no crop (before)": {
+                    "tile_margin_m": 0.0, "tile_jitter_m": 8.0, "min_half_size_m": 16.0,
+                },
+                "fixed 32 m tile": {"adaptive_tile": False},
+            }  # fmt: skip
+            for label, kw in variants.items():
+                name = f"{label}, {th} thread(s)"
+                tc = TrackingConfig(**kw)  # type: ignore[arg-type]
                 cfg = LocalizeConfig(threads=th, tracking=tc)
                 configs[name] = Localizer("helsinki", cfg, args.checkpoint)
         part = truncated(log, Path(tmp) / "bench.mcap", args.frames)

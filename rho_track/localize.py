@@ -254,7 +254,10 @@ class Localizer:
             timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}
             timings["wall_s"] = round(wall, 3)
             timings["frames_per_s"] = round(counts.get("frames", 0) / max(wall, 1e-9), 3)
-            summary = {"counts": counts, "timings_s": timings, "settings": settings}
+            summary: dict[str, Any] = {"counts": counts, "timings_s": timings, "settings": settings}
+            if seq.tracker is not None and counts.get("no_odometry", 0) < counts.get("frames", 0):
+                # the filter's estimate of the odometry's scale factor (the smoother uses it)
+                summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
             log_msg = Log(
                 timestamp=timestamp_msg(last_t),
                 level=Log.INFO,

@@ -33,7 +33,17 @@ Per frame (``SequenceTracker.step``):
    worse: on the 16-frame test sequence, smoothed errors 7.5 -> 3.5 m instead of 3.9 ->
    0.9 m, since that tile's centre pull drags its modes toward the biased fix.) The
    smoother takes odometry at the final filter's estimate of its scale factor (Helsinki
-   odom_scale case, +10 %: smoothed PR@1m 17.5 -> 49.2).
+   odom_scale case, +10 %: smoothed PR@1m 17.5 -> 49.2). Max-mixture's null hypothesis
+   (``smoother_null_mode``, ``_null_mode``: the filter volume's mass outside its modes,
+   as wide as the tile) is off by default: it keeps a flat volume's random modes from
+   pulling the smoother where the odometry carries the track, and loses the filter's
+   local evidence where it does not. Smoothing the same filter records (smoothed PR@1m /
+   PR@5m / OR@5deg without -> with it): the 16-frame test sequence 0 / 56.2 / 18.8 ->
+   0 / 100 / 100; bench_faults Helsinki clean 45.0 / 100 / 97.5 -> 70.0 / 100 / 100,
+   Helsinki night 38.3 / 87.5 / 92.5 -> 12.5 / 48.3 / 90.0, bavaria_small clean 59.2 /
+   100 / 100 -> 53.3 / 100 / 100, bavaria_small no_odom 16.7 / 73.3 / 41.7 -> 9.2 / 43.3
+   / 32.5. A fixed small null weight (0.1-0.001 of the top mode) changed nothing. The
+   mode summary itself is the limit on weak volumes.
 7. Tile-centre bias (see 10. for its cause): the shipped model prefers poses near the
    tile centre (measured on held-out frames: with the tile centred 4 m behind the camera
    the tempered likelihood preferred the point 4 m behind over the truth in 72 % of
@@ -129,7 +139,7 @@ class TrackingConfig:
     num_modes: int = 3  # smoother measurement components per frame (filter tile)
     num_gps_tile_modes: int = 2  # more from the GPS tile when it is another tile
     num_local_modes: int = 1  # and the filter tile's peak near the filter's estimate (6.)
-    smoother_null_mode: bool = True  # and max-mixture's null hypothesis (6.)
+    smoother_null_mode: bool = False  # and max-mixture's null hypothesis (6.; measured)
     smooth: bool = True
     smooth_gps: bool = True  # GPS factors in the smoother (the fixes the gate passed)
     likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (9.)

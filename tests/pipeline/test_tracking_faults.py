@@ -61,10 +61,12 @@ class FakeMatcher:
     def __post_init__(self) -> None:
         self.cfg = SimpleNamespace(tile_half_size_m=32.0)
 
+    blind: frozenset[int] = frozenset()  # frames whose volume is noise (no blob at all)
+
     def encode(self, frame: Frame) -> Any:
         rng = np.random.default_rng([self.seed, frame.index])
         gt = np.asarray(frame.ground_truth, np.float64)
-        return np.array([*(gt[:2] + rng.normal(0, self.meas_sd_m, 2)), gt[2]])
+        return np.array([*(gt[:2] + rng.normal(0, self.meas_sd_m, 2)), gt[2], frame.index])
 
     def scored_volume(self, enc: Any, tile: Tile) -> tuple[np.ndarray, float]:
         g = tile.grid
@@ -75,6 +77,15 @@ class FakeMatcher:
         gy = -0.5 * ((ys - enc[1]) / self.blob_sd_m) ** 2
         gk = -0.5 * (yaw_difference(yaws, enc[2]) / self.blob_sd_deg) ** 2
         score = np.logaddexp(gk[:, None, None] + gy[None, :, None] + gx[None, None, :] + 15.0, 0.0)
+        if int(enc[3]) in self.blind:  # a few random bumps, the same on every tile
+            score = np.zeros_like(score)
+            rng = np.random.default_rng([self.seed, int(enc[3]), 1])
+            centres = rng.uniform([-40, -40, 0], [40, 40, 360], (6, 3))
+            for bx, by, byaw in centres + np.array([enc[0], enc[1], 0.0]):
+                bump = -0.5 * (((xs - bx) / 2.0) ** 2)[None, None, :]
+                bump = bump - 0.5 * (((ys - by) / 2.0) ** 2)[None, :, None]
+                bump = bump - 0.5 * (yaw_difference(yaws, byaw) / 20.0)[:, None, None] ** 2
+                score = np.logaddexp(score, bump + 2.0)
         cx, cy = tile.center_xy
         pull = ((xs - cx) ** 2)[None, None, :] + ((ys - cy) ** 2)[None, :, None]
         score = score - self.centre_pull * 0.5 * pull / 64.0
@@ -138,6 +149,7 @@ def _run(
         filt.append(r.filtered.pose if r.filtered is not None else np.full(3, np.nan))
         single.append(r.per_frame if r.per_frame is not None else np.full(3, np.nan))
     out = {"filtered": np.stack(filt), "per_frame": np.stack(single), "counts": seq.counts}
+    out["odometry_scale"] = seq.tracker.odometry_scale() if seq.tracker is not None else None
     if conf.smooth:
         sm = seq.smooth()
         assert sm is not None and len(sm[1]) == len(frames)
@@ -277,6 +289,8 @@ def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> N
     )
     assert lag_old["prev"] < lag_old["same"], lag_old  # the old behaviour lags
     assert lag_new["same"] < min(lag_new["prev"], lag_new["next"]), lag_new
+    # the filter learned the odometry's scale error (the smoother applies it)
+    assert new["odometry_scale"] == pytest.approx(1 / 0.92, abs=0.03)
 
 
 def test_tile_jitter_keeps_tiles_around_the_prediction() -> None:
@@ -320,3 +334,23 @@ def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
     uv = np.array([[3.0, 5.0], [40.0, 17.0]])
     np.testing.assert_allclose(tile2.grid.pixel_to_world(uv), tile.grid.pixel_to_world(uv + 32))
     assert tile2.raster.shape[1:] == cut.shape[1:]
+
+
+def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
+    """``smoother_null_mode`` (an option, off by default: tracking.py 6.). Twenty frames
+    whose volumes are noise (bumps anywhere, no camera: the night frames of a weak model)
+    between good ones, with good odometry. Their top modes are random; max-mixture's null
+    hypothesis (the volume's mass outside its modes) keeps them from pulling the smoothed
+    track, which follows the odometry through them. Without the null the smoother picks
+    the nearest random mode on every blind frame."""
+    truth, inc, gps = _scene(9)
+    blind = frozenset(range(25, 45))
+    frames = _frames(truth, inc, gps)
+    matcher = FakeMatcher(seed=9, blind=blind)
+    res = _run(frames, matcher, 9, smooth=True, smoother_null_mode=True)
+    old = _run(frames, matcher, 9, smooth=True, smoother_null_mode=False)
+    idx = np.array(sorted(blind))
+    e_new = synth.position_errors(res["smoothed"], truth)[idx]
+    e_old = synth.position_errors(old["smoothed"], truth)[idx]
+    assert np.median(e_new) < 1.0 and e_new.max() < 2.5, e_new
+    assert np.median(e_new) < np.median(e_old), (e_new, e_old)

@@ -13,6 +13,7 @@ uniform per-axis offset of at most ``max_offset_m``.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
@@ -156,6 +157,36 @@ class EpochShuffle(torch.utils.data.Sampler[int]):
         return iter(torch.randperm(self.n, generator=g).tolist())
 
 
+class _PortableCheckpoint(ModelCheckpoint):
+    """``ModelCheckpoint`` whose state survives a moved run folder (a new machine, a
+    checkout elsewhere, the folder committed to the repository): Lightning stores the
+    absolute ``dirpath`` and, when it differs on resume, forgets the best score and
+    writes ``last-v1.ckpt`` beside the old ``last.ckpt``. Here the saved paths are moved
+    into the current folder, and ``last.ckpt`` is always overwritten."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(enable_version_counter=False, **kwargs)
+
+    @property
+    def state_key(self) -> str:  # the plain ModelCheckpoint's key: old runs resume too
+        return super().state_key.replace(type(self).__qualname__, "ModelCheckpoint", 1)
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        here = str(self.dirpath)
+        state = dict(state_dict)
+
+        def moved(p: Any) -> Any:
+            return os.path.join(here, os.path.basename(p)) if isinstance(p, str) and p else p
+
+        for k in ("best_model_path", "kth_best_model_path", "last_model_path"):
+            if k in state:
+                state[k] = moved(state[k])
+        if isinstance(state.get("best_k_models"), dict):
+            state["best_k_models"] = {moved(p): v for p, v in state["best_k_models"].items()}
+        state["dirpath"] = here
+        super().load_state_dict(state)
+
+
 class _EpochSeed(Callback):
     """Fresh GPS offsets and variations every epoch, reproducible under the seed."""
 
@@ -217,9 +248,10 @@ def train(cfg: TrainConfig) -> Path:
         info = {"init_from": cfg.init_from, **{k: float(v) for k, v in metrics.items()}}
         atomic_write_text(out / "init_val.json", json.dumps(info, indent=2) + "\n")
         logger.info("warm start %s: val/loss %.3f", cfg.init_from, info.get("val/loss", np.nan))
-    ckpt = ModelCheckpoint(
-        dirpath=out / "checkpoints", monitor="val/loss", save_last=True, filename="best"
-    )
+    ckpt = _PortableCheckpoint(
+        dirpath=str((out / "checkpoints").resolve()), monitor="val/loss", save_last=True,
+        filename="best",
+    )  # fmt: skip
     trainer = L.Trainer(
         default_root_dir=str(out),
         accelerator=cfg.accelerator,

@@ -150,3 +150,24 @@ def test_warm_start_takes_the_checkpoint_weights_and_config(tmp_path) -> None:
     module.model.load_state_dict(warm.state_dict())
     for k, v in want.items():  # ... until the checkpoint's weights are loaded
         torch.testing.assert_close(module.model.state_dict()[k], v)
+
+
+def test_checkpoint_state_survives_a_moved_run_folder(tmp_path) -> None:
+    """A run folder committed to the repository resumes on another machine: the best
+    score and paths of the old absolute folder come back, moved into the new one, under
+    the plain ModelCheckpoint's state key (so runs saved before keep resuming)."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from rho_track.train import _PortableCheckpoint
+
+    kw = {"monitor": "val/loss", "save_last": True, "filename": "best"}
+    old = ModelCheckpoint(dirpath="/elsewhere/run/checkpoints", **kw)
+    old.best_model_score = torch.tensor(7.81)
+    old.best_model_path = "/elsewhere/run/checkpoints/best.ckpt"
+    old.best_k_models = {old.best_model_path: torch.tensor(7.81)}
+    new = _PortableCheckpoint(dirpath=str(tmp_path / "checkpoints"), **kw)
+    assert new.state_key == old.state_key
+    new.load_state_dict(old.state_dict())
+    assert float(new.best_model_score) == pytest.approx(7.81)
+    assert new.best_model_path == str(tmp_path / "checkpoints" / "best.ckpt")
+    assert list(new.best_k_models) == [new.best_model_path]

@@ -325,7 +325,7 @@ def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
     from rho_track.tracking import _crop
 
     tile = FakeMap().tile(10.0, -4.0, 24.0)
-    enc = np.array([14.0, -1.0, 70.0])
+    enc = np.array([14.0, -1.0, 70.0, 0.0])  # x, y, yaw, frame index
     vol, log_ev = FakeMatcher().scored_volume(enc, tile)
     cut, log_ev2, tile2 = _crop(vol, log_ev, tile, 32)
     assert cut.shape == (vol.shape[0], vol.shape[1] - 64, vol.shape[2] - 64)

@@ -110,6 +110,7 @@ from numpy.typing import NDArray
 
 from filters import Estimate, LikelihoodConfig, Mode, VolumeLikelihood, smooth_batch, suggest_tile
 from filters.factor_graph import smoother_config
+from filters.likelihood import logsumexp
 from filters.particle import gps_nis
 from sequences.frame import Frame
 
@@ -478,28 +479,30 @@ class SequenceTracker:
             sources.append((gps_lik, c.num_gps_tile_modes, None))
         out: list[Mode] = []
         filter_mass = 0.0  # of the filter tile's volume in its modes
+        tempered: dict[int, VolumeLikelihood] = {}  # each volume re-tempered once
         for lk, k, region in sources:
             if lk is None or k <= 0:
                 continue
-            ls = lk.with_temperature(c.smoother_temperature)
+            ls = tempered.setdefault(id(lk), lk.with_temperature(c.smoother_temperature))
             for m in ls.modes(k, near=region):
                 if any(np.array_equal(m.pose, o.pose) for o in out):
                     continue
                 if lk is lik:
                     filter_mass += float(np.exp(m.log_weight))
                 out.append(dataclasses.replace(m, log_weight=m.log_weight + ls.offset))
-        if c.smoother_null_mode and lik is not None and out:
-            out.append(self._null_mode(lik, max(1.0 - filter_mass, 1e-3), est))
+        if c.smoother_null_mode and lik is not None and id(lik) in tempered:
+            out.append(self._null_mode(tempered[id(lik)], max(1.0 - filter_mass, 1e-3), est))
         out.sort(key=lambda m: -m.log_weight)
         return out
 
-    def _null_mode(self, lik: VolumeLikelihood, mass: float, est: Estimate | None) -> Mode:
-        """Max-mixture's null hypothesis (Olson & Agarwal): the volume's mass outside its
-        modes, as a Gaussian as wide as the tile (a uniform's moments) at its centre. A
-        flat volume, whose modes are noise, then weighs on the smoother no more than the
-        tile itself says; a peaked one leaves the null little mass."""
-        g = lik.grid
-        ls = lik.with_temperature(self.config.smoother_temperature)
+    @staticmethod
+    def _null_mode(ls: VolumeLikelihood, mass: float, est: Estimate | None) -> Mode:
+        """Max-mixture's null hypothesis (Olson & Agarwal): the (smoother-tempered) volume
+        ``ls``'s mass outside its modes, as a Gaussian as wide as the tile (a uniform's
+        moments) at its centre. A flat volume, whose modes are noise, then weighs on the
+        smoother no more than the tile itself says; a peaked one leaves the null little
+        mass."""
+        g = ls.grid
         w, h = g.width * g.resolution, g.height * g.resolution
         centre = g.pixel_to_world(np.array([(g.width - 1) / 2, (g.height - 1) / 2]))
         yaw = float(est.pose[2]) if est is not None else 0.0
@@ -638,8 +641,7 @@ def _crop(vol: F32, log_ev: float, tile: Tile, px: int) -> tuple[F32, float, Til
     over what is left, its log-evidence moved by the same amount (``volume + log_ev``,
     the unnormalized score, is unchanged), and the tile cut to match."""
     inner = np.ascontiguousarray(vol[:, px:-px, px:-px])
-    m = float(inner.max())
-    lse = m + float(np.log(np.exp(inner - m, dtype=np.float64).sum()))
+    lse = logsumexp(inner)
     g = tile.grid
     grid = dataclasses.replace(
         g, x0=g.x0 + px * g.resolution, y0=g.y0 - px * g.resolution,

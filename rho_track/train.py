@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader
 from sequences.variations import NAMES as VARIATION_NAMES
 
 from ._logger import logger
-from .checkpoint import save_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint
 from .data import SampleConfig, SynthSamples
 from .errors import ConfigError
 from .geo import yaw_error
@@ -295,8 +295,6 @@ def train(cfg: TrainConfig) -> Path:
 def _warm_start(path: str) -> RhoModel:
     """The model of a rho-track checkpoint, to continue training from (its config wins over
     ``preset``/``overrides``; a resumed run takes its weights from last.ckpt instead)."""
-    from .checkpoint import load_checkpoint
-
     model, _ = load_checkpoint(path)
     return model
 

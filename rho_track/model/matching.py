@@ -25,11 +25,15 @@ a further 90 deg is an exact ``rot90`` of one of them, so the other quadrants co
 correlating the same template spectra with the map rotated by -90, -180, -270 deg and
 rotating the results back (exact, no resampling). The map is zero-padded by R on one side
 only (a circular correlation of size H + R is enough for H outputs), real FFTs are used
-throughout, the template transform skips its all-zero rows, and the inverse transform
-produces only the H output rows that are kept.
+throughout, and the inverse transform produces only the H output rows that are kept.
+The gradient (``_FftCorrelation``) is itself two FFT correlations of the output gradient,
+with the template spectra and with the map spectra; the templates of all angles are
+sampled from the BEV in one ``grid_sample`` call per sample.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -71,15 +75,19 @@ def rotated_templates(
     angles_deg: Tensor,
     camera_rc: tuple[float, float],
     radius: int,
+    flip: bool = False,
 ) -> tuple[Tensor, Tensor]:
     """Templates ``[B,A,C,T,T]`` and weights ``[B,A,T,T]`` (T = 2R + 1) for ``angles_deg``
-    ``[A]`` (shared by the batch) or ``[B, A]`` (one set per sample)."""
-    b, c, hb, wb = f_bev.shape
+    ``[A]`` (shared by the batch) or ``[B, A]`` (one set per sample). ``flip``: both
+    flipped along their two last axes (sampled so, at no cost: the FFT path's kernels)."""
+    b, _, hb, wb = f_bev.shape
     ang = angles_deg.to(f_bev.dtype)
     if ang.dim() == 1:
         ang = ang.expand(b, -1)
     a = ang.shape[1]
     offs = torch.arange(-radius, radius + 1, dtype=f_bev.dtype, device=f_bev.device)
+    if flip:
+        offs = -offs
     dv, du = torch.meshgrid(offs, offs, indexing="ij")  # T,T
     th = torch.deg2rad(ang)[..., None, None]  # B,A,1,1
     cos, sin = torch.cos(th), torch.sin(th)
@@ -87,17 +95,21 @@ def rotated_templates(
     forward = du * sin - dv * cos
     q = camera_rc[1] + right  # B,A,T,T (BEV column)
     r = camera_rc[0] - forward  # BEV row
+    t = offs.numel()
+    # all A templates of a sample in one sampling grid [B, A*T, T]: the BEV is read, and its
+    # gradient accumulated, once per sample rather than once per (sample, angle)
     grid = torch.stack(
         [2.0 * q / max(wb - 1, 1) - 1.0, 2.0 * r / max(hb - 1, 1) - 1.0], dim=-1
-    )  # B,A,T,T,2
+    ).reshape(b, a * t, t, 2)
     m = valid_bev.to(f_bev.dtype)[:, None]  # B,1,Hb,Wb
-    src = torch.cat([f_bev * m, m], dim=1)  # B,C+1,Hb,Wb
-    t = grid.shape[2]
-    src = src[:, None].expand(b, a, c + 1, hb, wb).reshape(b * a, c + 1, hb, wb)
-    out = F.grid_sample(
-        src, grid.reshape(b * a, t, t, 2), mode="bilinear", padding_mode="zeros", align_corners=True
-    ).reshape(b, a, c + 1, t, t)
-    return out[:, :, :c], out[:, :, c]
+
+    def sample(x: Tensor) -> Tensor:
+        out = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+        return out.reshape(x.shape[0], x.shape[1], a, t, t).transpose(1, 2)  # B,A,ch,T,T
+
+    # the mask sampled apart: features and weights in one call would be sliced apart, and
+    # each slice's backward fills a zero gradient of the whole output
+    return sample(f_bev * m), sample(m)[:, :, 0]
 
 
 def _rot(x: Tensor, k: int) -> Tensor:
@@ -115,6 +127,111 @@ def map_spectra(f_map: Tensor, n: int) -> list[Tensor]:
     return [torch.fft.rfft2(_rot(f_map, quad), s=(n, n)) for quad in range(4)]
 
 
+FFT_BACKWARD = True  # the correlation's backward as FFT correlations (False: autograd's)
+
+
+def _chunk(b: int, c: int, n: int) -> int:
+    """Templates per chunk: their spectra (~16 MB) stay in cache while 4 quadrants use them."""
+    return max(1, int(16e6 // (b * c * n * (n // 2 + 1) * 8)))
+
+
+def _template_spectra(flipped: Tensor, n: int) -> Tensor:
+    """``[B,k,C,T,T]`` -> ``[B,k,C,n,n//2+1]``, zero-padded to n x n. (One rfft2: 3.7x
+    faster on CPU than an rfft of the T non-zero rows and an FFT along the strided rows.)"""
+    return torch.fft.rfft2(flipped, s=(n, n))
+
+
+def _correlate(
+    maps: list[Tensor],
+    flipped: Tensor,
+    hw: tuple[int, int],
+    rad: int,
+    keep: list[Tensor] | None = None,
+) -> Tensor:
+    """Raw scores ``[B,4k,H,W]`` of flipped templates ``[B,k,C,T,T]`` on the map spectra;
+    ``keep``: a list the template spectra (per chunk) are appended to, for the backward."""
+    b, kq, c = flipped.shape[:3]
+    n = maps[0].shape[-2]
+    chunk = _chunk(b, c, n)
+    out = flipped.new_empty(b, 4 * kq, *hw)
+    for k0 in range(0, kq, chunk):
+        k1 = min(kq, k0 + chunk)
+        ts = _template_spectra(flipped[:, k0:k1], n)
+        if keep is not None:
+            keep.append(ts)
+        for quad, ms in enumerate(maps):
+            prod = (ms[:, None] * ts).sum(dim=2)  # channel reduction: B,kc,n,nf
+            hq, wq = hw if quad % 2 == 0 else hw[::-1]
+            corr = torch.fft.irfft2(prod, s=(n, n))[..., rad : rad + hq, rad : rad + wq]
+            out[:, quad * kq + k0 : quad * kq + k1] = _rot(corr, -quad)
+    return out
+
+
+class _FftCorrelation(torch.autograd.Function):
+    """``_correlate`` with a backward that is itself two FFT correlations.
+
+    Per quadrant q (map M_q = rot90(map, q), flipped template W, both at the origin of an
+    n x n canvas, output gradient G_q = rot90(grad, q) placed at offset R):
+        grad M_q = irfft2(sum_k G_q^ conj(W_k^))[:H, :W],   rotated back by -q,
+        grad W_k = irfft2(sum_q G_q^ conj(M_q^))[:T, :T]    (summed over the quadrants
+                                                             before the one inverse FFT).
+    No full-size zero gradients of slices, no autograd graph of the spectra."""
+
+    @staticmethod
+    def forward(ctx: Any, f_map: Tensor, flipped: Tensor, maps: list[Tensor], rad: int) -> Tensor:
+        spectra: list[Tensor] = []
+        hw = (int(f_map.shape[-2]), int(f_map.shape[-1]))
+        out = _correlate(maps, flipped, hw, rad, spectra)
+        # the template spectra are kept (~80 MB per branch at batch 4, K = 64) rather
+        # than recomputed by the backward
+        ctx.save_for_backward(flipped, *maps, *spectra)
+        ctx.rad, ctx.hw = rad, hw
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, None, None]:
+        flipped, *saved = ctx.saved_tensors
+        maps, spectra = saved[:4], saved[4:]
+        rad, (h, w) = ctx.rad, ctx.hw
+        b, kq, c, t = flipped.shape[:4]
+        n = maps[0].shape[-2]
+        need_map, need_tmpl = ctx.needs_input_grad[:2]
+        conj_maps = [m.conj().resolve_conj()[:, None] for m in maps] if need_tmpl else []
+        g_map = [torch.zeros_like(maps[0]) for _ in range(4)] if need_map else []
+        grad_tmpl = flipped.new_empty(flipped.shape) if need_tmpl else None
+        chunk = _chunk(b, c, n)
+        for i, k0 in enumerate(range(0, kq, chunk)):
+            k1 = min(kq, k0 + chunk)
+            ts = spectra[i].conj().resolve_conj() if need_map else None
+            acc: Tensor | None = None
+            for quad in range(4):
+                gq = _rot(grad[:, quad * kq + k0 : quad * kq + k1], quad)  # B,kc,hq,wq
+                hq, wq = gq.shape[-2:]
+                gs = torch.fft.rfft2(F.pad(gq, (rad, n - rad - wq, rad, n - rad - hq)))[:, :, None]
+                if ts is not None:
+                    g_map[quad] += (gs * ts).sum(dim=1)
+                if need_tmpl:
+                    if acc is None:
+                        acc = gs * conj_maps[quad]
+                    else:
+                        acc.addcmul_(gs, conj_maps[quad])
+            if grad_tmpl is not None and acc is not None:
+                grad_tmpl[:, k0:k1] = torch.fft.irfft2(acc, s=(n, n))[..., :t, :t]
+        grad_map = None
+        if need_map:
+            grad_map = sum(
+                _rot(
+                    torch.fft.irfft2(gm, s=(n, n))[
+                        ..., : h if q % 2 == 0 else w, : w if q % 2 == 0 else h
+                    ],
+                    -q,
+                )
+                for q, gm in enumerate(g_map)
+            )
+        return grad_map, grad_tmpl, None, None  # type: ignore[return-value]
+
+
 def exhaustive_scores(
     f_map: Tensor,
     f_bev: Tensor,
@@ -123,43 +240,39 @@ def exhaustive_scores(
     camera_rc: tuple[int, int] | None = None,
     template_radius: int | None = None,
     spectra: list[Tensor] | None = None,
+    fft_backward: bool | None = None,
 ) -> Tensor:
     """Scores ``[B,K,H,W]`` of every camera position (map pixel) and K yaws; see the module
     docstring for the exact definition. ``num_rotations`` must be divisible by 4.
-    ``spectra``: ``map_spectra(f_map, fft_size(H, W, R))``, when already computed."""
+    ``spectra``: ``map_spectra(f_map, fft_size(H, W, R))``, when already computed.
+    ``fft_backward``: gradients by ``_FftCorrelation`` (default ``FFT_BACKWARD``) or by
+    autograd through the forward's FFTs (the reference)."""
     if num_rotations % 4 or num_rotations <= 0:
         raise ConfigError(f"num_rotations must be a positive multiple of 4, got {num_rotations}")
-    b, c, h, w = f_map.shape
+    h, w = f_map.shape[-2:]
     hb, wb = f_bev.shape[-2:]
     rc = camera_rc if camera_rc is not None else default_camera_rc(hb, wb)
     rad = template_radius if template_radius is not None else default_template_radius(hb, wb, rc)
     kq = num_rotations // 4
     angles = torch.arange(kq, device=f_map.device, dtype=f_map.dtype) * (360.0 / num_rotations)
-    tmpl, weight = rotated_templates(f_bev, valid_bev, angles, rc, rad)  # B,Kq,C,T,T; B,Kq,T,T
-    n = fft_size(h, w, rad)
-    nf = n // 2 + 1
     # Correlation with T == convolution with the flipped template: no conjugate needed, and
     # with the map at the origin of an n x n zero canvas the camera-at-(v, u) score lands
     # at (v + R, u + R), without wrap-around as long as n >= H + R.
-    maps = spectra if spectra is not None else map_spectra(f_map, n)  # 4 x B,C,n,nf
+    flipped, weight = rotated_templates(f_bev, valid_bev, angles, rc, rad, flip=True)
+    n = fft_size(h, w, rad)
+    use_fft = FFT_BACKWARD if fft_backward is None else fft_backward
+    grads = torch.is_grad_enabled() and (f_map.requires_grad or flipped.requires_grad)
+    if use_fft and grads:
+        with torch.no_grad():
+            maps = [m.detach() for m in spectra] if spectra is not None else map_spectra(f_map, n)
+    else:
+        maps = spectra if spectra is not None else map_spectra(f_map, n)  # 4 x B,C,n,nf
     if maps[0].shape[-2] != n:
         raise ConfigError(f"map spectra of size {maps[0].shape[-2]} given, {n} needed")
-    flipped = torch.flip(tmpl, dims=(-2, -1))
-    # templates in chunks whose spectra (~16 MB) stay in cache while the 4 quadrants use them
-    chunk = max(1, int(16e6 // (b * c * n * nf * 8)))
-    quads: list[list[Tensor]] = [[] for _ in range(4)]
-    for k0 in range(0, kq, chunk):
-        # spectra of the chunk: rfft over the T non-zero rows, then an FFT along the rows
-        ts = torch.fft.fft(torch.fft.rfft(flipped[:, k0 : k0 + chunk], n=n, dim=-1), n=n, dim=-2)
-        for quad, ms in enumerate(maps):
-            # channel reduction as one broadcast product: per-channel slices would each cost
-            # a full-size zero gradient in the backward pass
-            prod = (ms[:, None] * ts).sum(dim=2)
-            hq, wq = f_map.shape[-2:] if quad % 2 == 0 else f_map.shape[-1:-3:-1]
-            rows = torch.fft.ifft(prod, dim=-2)[..., rad : rad + hq, :]
-            corr = torch.fft.irfft(rows, n=n, dim=-1)[..., rad : rad + wq]  # B,kc,hq,wq
-            quads[quad].append(_rot(corr, -quad))
-    scores = torch.cat([torch.cat(qs, dim=1) for qs in quads], dim=1)  # B,K,H,W
+    if use_fft and grads:
+        scores = _FftCorrelation.apply(f_map, flipped, maps, rad)
+    else:
+        scores = _correlate(maps, flipped, (h, w), rad)
     norm = weight.sum(dim=(-2, -1)).clamp_min(1.0)  # B,Kq (rotation keeps the sum)
     return scores / norm.repeat(1, 4)[..., None, None]
 

@@ -143,3 +143,67 @@ def test_precomputed_map_spectra_give_the_same_scores() -> None:
     )
     with pytest.raises(ConfigError, match="spectra"):
         exhaustive_scores(fm, fb, valid, 8, spectra=map_spectra(fm, 64))
+
+
+@pytest.mark.parametrize("pinhole", [True, False])
+def test_fft_backward_passes_gradcheck_and_equals_autograd(pinhole) -> None:
+    """The custom backward (_FftCorrelation) against numerical derivatives (gradcheck,
+    float64) and against autograd through the forward's FFTs, on a non-square map whose
+    rotated quadrants have swapped sides, with and without precomputed map spectra."""
+    from rho_track.model.matching import default_template_radius, fft_size, map_spectra
+
+    g = torch.Generator().manual_seed(1)
+    b, c, h, w, k = 2, 3, 13, 10, 8
+    hb, wb = (5, 7) if pinhole else (7, 7)
+    rc = (hb, wb // 2) if pinhole else (3, 3)
+    fm = torch.randn(b, c, h, w, generator=g, dtype=torch.float64, requires_grad=True)
+    fb = torch.randn(b, c, hb, wb, generator=g, dtype=torch.float64, requires_grad=True)
+    valid = torch.rand(b, hb, wb, generator=g) > 0.2
+
+    def fft(m, t):
+        return exhaustive_scores(m, t, valid, k, rc, fft_backward=True)
+
+    assert torch.autograd.gradcheck(fft, (fm, fb), eps=1e-6, atol=1e-8)
+    cot = torch.randn(b, k, h, w, generator=g, dtype=torch.float64)
+    ref = torch.autograd.grad(
+        exhaustive_scores(fm, fb, valid, k, rc, fft_backward=False), (fm, fb), cot
+    )
+    got = torch.autograd.grad(fft(fm, fb), (fm, fb), cot)
+    spectra = map_spectra(fm, fft_size(h, w, default_template_radius(hb, wb, rc)))
+    shared = torch.autograd.grad(
+        exhaustive_scores(fm, fb, valid, k, rc, spectra=spectra, fft_backward=True), (fm, fb), cot
+    )
+    for r, a, s in zip(ref, got, shared, strict=True):
+        assert float(r.abs().max()) > 1e-3  # a real gradient, not two zeros
+        torch.testing.assert_close(a, r, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(s, r, rtol=1e-10, atol=1e-10)
+    # only one input needing a gradient: the other is not computed, this one still right
+    only_bev = torch.autograd.grad(fft(fm.detach(), fb), fb, cot)[0]
+    torch.testing.assert_close(only_bev, ref[1], rtol=1e-10, atol=1e-10)
+
+
+def test_todays_matching_equals_the_session4_matching_on_the_tiny_model() -> None:
+    """The faster matching (one template sampling per sample, flipped sampling, rfft2, the
+    FFT backward) gives the tiny model the same volumes (to 1e-5) and the same gradients
+    (to float32 rounding) as the session-4 code kept in bench/_legacy_matching.py."""
+    from bench import _legacy_matching
+    from bench.bench_train_step import make_batch
+    from rho_track.model import RhoModel, make_config, rho
+
+    torch.manual_seed(0)
+    model = RhoModel(make_config("tiny")).train()
+    batch = make_batch(model, 2)
+    inputs = {k: batch[k] for k in ("views", "K", "map")}
+    outs = {}
+    for legacy in (True, False):
+        impl = _legacy_matching.exhaustive_scores if legacy else exhaustive_scores
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(rho, "exhaustive_scores", impl)
+            model.zero_grad(set_to_none=True)
+            out = model(inputs, num_rotations=16)
+            model.loss(out, batch["gt"]).backward()
+        grads = torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+        outs[legacy] = (out["log_probs"].detach(), grads)
+    torch.testing.assert_close(outs[False][0], outs[True][0], rtol=0, atol=1e-5)
+    old, new = outs[True][1], outs[False][1]
+    assert float((new - old).norm() / old.norm()) < 1e-4

@@ -87,7 +87,7 @@ def run_path(legacy: bool, batch: dict[str, Any], repeats: int) -> dict[str, Any
         t0 = time.perf_counter()
         train_step(model, opt, batch)
         times.append(time.perf_counter() - t0)
-    return {"loss": float(loss), "grads": grads, "times_s": times}
+    return {"loss": float(loss.detach()), "grads": grads, "times_s": times}
 
 
 def profile_table(batch: dict[str, Any], rows: int = 18) -> str:

@@ -247,6 +247,19 @@ def suggest_tile(
     return (float(estimate.pose[0]), float(estimate.pose[1])), half
 
 
+def course_log_likelihood(
+    yaw_deg: ArrayLike, course_deg: float, sd_deg: float, outlier: float = 0.05
+) -> F64:
+    """Log-likelihood of a measured course (direction of travel, compass degrees) for
+    headings ``yaw_deg``: a wrapped Gaussian of ``sd_deg`` around the heading mixed with a
+    uniform outlier share (a camera turned on its mount, a GPS course from a turn), so one
+    wrong course costs at most ``-log(outlier)`` nats against the right heading."""
+    d = yaw_difference(np.asarray(yaw_deg, np.float64), course_deg)
+    sd = max(float(sd_deg), 1e-3)
+    g = np.exp(-0.5 * (d / sd) ** 2) / (sd * np.sqrt(2.0 * np.pi))
+    return np.log((1.0 - outlier) * g + outlier / 360.0)
+
+
 def gps_nis(estimate: Estimate, fix_xy: ArrayLike, fix_cov: ArrayLike) -> float:
     """Normalized innovation squared of a GPS fix against a prediction:
     ``d^T (P + R)^-1 d`` with ``P`` the prediction's position covariance and ``R`` the
@@ -309,13 +322,17 @@ class ParticleFilter:
         delta: ArrayLike | None,
         dt_s: float | None = None,
         speed: tuple[float, float] | None = None,
+        course: tuple[float, float] | None = None,
     ) -> Estimate:
         """Move the particles by the odometry increment ``[3] (forward_m, left_m,
         dyaw_deg)``, or without it (``None``) by each particle's velocity over ``dt_s``
         seconds (1 s when unknown). ``speed`` ``(mean_mps, sd_mps)``, a speed measured
         from GPS displacement, is a soft measurement on the particles' speeds (without
-        odometry; the first one also re-draws half of the speeds around it). Returns the
-        prediction (dominant mode), where the next tile should be centred."""
+        odometry; the first one also re-draws half of the speeds around it). ``course``
+        ``(deg, sd_deg)``, the direction of that displacement, is a soft measurement on
+        their headings (``course_log_likelihood``): the velocity model moves each particle
+        forward along its heading, so a particle turned against the motion cannot follow
+        it. Returns the prediction (dominant mode), where the next tile should be centred."""
         c = self.config
         dt = float(dt_s) if dt_s is not None and dt_s > 0 else 1.0
         if delta is None:
@@ -330,6 +347,9 @@ class ParticleFilter:
             if speed is not None:
                 z = (self.velocity[:, 0] - speed[0]) / max(speed[1], 1e-3)
                 self.log_weights = normalize_log_weights(self.log_weights - 0.5 * z * z)
+            if course is not None:
+                ll = course_log_likelihood(self.particles[:, 2], *course)
+                self.log_weights = normalize_log_weights(self.log_weights + ll)
             self.particles, self.velocity = propagate_velocity(
                 self.particles, self.velocity, dt, c.velocity, self.rng
             )

@@ -29,6 +29,7 @@ from filters import (
     GridFilterConfig,
     ParticleFilter,
     VolumeLikelihood,
+    course_log_likelihood,
     particle_config,
     systematic_resample,
 )
@@ -57,6 +58,7 @@ class Tracker(Protocol):
         delta: ArrayLike | None,
         dt_s: float | None = None,
         speed: tuple[float, float] | None = None,
+        course: tuple[float, float] | None = None,
     ) -> Estimate: ...
 
     @property
@@ -101,8 +103,9 @@ class ParticleTracker:
         delta: ArrayLike | None,
         dt_s: float | None = None,
         speed: tuple[float, float] | None = None,
+        course: tuple[float, float] | None = None,
     ) -> Estimate:
-        return self.pf.predict(delta, dt_s, speed)
+        return self.pf.predict(delta, dt_s, speed, course)
 
     @property
     def log_ml(self) -> float | None:
@@ -222,9 +225,14 @@ class GridTracker:
         delta: ArrayLike | None,
         dt_s: float | None = None,
         speed: tuple[float, float] | None = None,
+        course: tuple[float, float] | None = None,
     ) -> Estimate:
         assert self.gf is not None
         dt = float(dt_s) if dt_s is not None and dt_s > 0 else 1.0
+        if delta is None and course is not None:  # the GPS course on the yaw bins
+            k = self.gf.log_belief.shape[0]
+            ll = course_log_likelihood(np.arange(k) * self.gf.yaw_step_deg, *course)
+            self.gf.log_belief = self.gf._normalized(self.gf.log_belief + ll[:, None, None])
         if delta is None:
             cfg = self.gf.config
             self.gf.config = GridFilterConfig(

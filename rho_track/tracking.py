@@ -90,6 +90,16 @@ Per frame (``SequenceTracker.step``):
    cropped by it (``_crop``: renormalized, log-evidence moved so the unnormalized score
    of each pose is kept); the per-frame tile keeps the single-image protocol (there the
    band acts as the model's GPS prior, as in training).
+11. The GPS course without odometry. On a straight street the volume explains a heading
+   and its reverse almost equally (the street looks the same both ways), and the velocity
+   model moves each particle forward along its heading: a filter that flips its heading
+   walks away from the camera at the camera's speed, gates out the GPS and is lost
+   (measured on the Helsinki no-odometry walk, frames 81-112: 180 deg off, up to 160 m
+   away). Without odometry the direction of the accepted fixes' displacement over the
+   speed window is therefore a soft heading measurement (``_gps_course``,
+   ``filters.course_log_likelihood``: a wrapped Gaussian of at least 15 deg with a 5 %
+   uniform share), used only where it is a heading: the window spans >= 10 m, its two
+   halves agree within 30 deg (no turn), its newest fix is <= 10 s old.
 
 ``smooth()`` runs GTSAM batch smoothing (``filters.smooth_batch``) over the frames from
 the first estimate on, initialized from the filter (per_frame, then dead reckoning, where
@@ -116,7 +126,7 @@ from sequences.frame import Frame
 
 from ._logger import logger
 from .errors import TileError
-from .geo import between, compose
+from .geo import between, compose, yaw_difference
 from .osm.map import OsmMap, Tile
 from .trackers import Tracker
 from .volumes import EncodedFrame, VolumeMatcher, position_covariance, readout_pose
@@ -154,6 +164,12 @@ class TrackingConfig:
     relocalize_reject_nats: float = 6.0  # ... and loses early below minus this much
     speed_hint_max_mps: float = 40.0  # GPS displacements faster than this are no hint
     speed_window: int = 6  # fixes the GPS speed is measured over (without odometry)
+    gps_course: bool = True  # their direction is a soft heading measurement (11.)
+    course_min_travel_m: float = 10.0  # ... once they span this distance
+    course_min_sd_deg: float = 15.0
+    course_max_turn_deg: float = 30.0  # ... and the window's halves agree to this
+    course_max_sd_deg: float = 45.0  # ... and is no vaguer than this (fix noise)
+    course_max_age_s: float = 10.0  # ... and its newest fix is this recent
     inject_from_gps_tile: bool = True  # half the filter's recovery samples from the GPS tile
 
 
@@ -265,6 +281,39 @@ class SequenceTracker:
         sd = max(0.2, np.sqrt(2.0) * float(np.mean([f[2] for f in self._fixes])) / span)
         return (v, sd) if v <= self.config.speed_hint_max_mps else None
 
+    def _gps_course(self, t_ns: int) -> tuple[float, float] | None:
+        """Direction of travel ``(compass_deg, sd_deg)`` over the same accepted fixes as
+        ``_gps_speed``, for frames without odometry; None unless they span
+        ``course_min_travel_m`` and their newest is at most ``course_max_age_s`` old (fixes
+        the gate rejects do not enter: a stale course would hold a turning filter back)
+        and the courses of the window's two halves agree within ``course_max_turn_deg``
+        (on a turn the window's mean direction is no heading; measured: widening the sd
+        by the turn instead cost bavaria's no-odometry walk 12 points of filtered PR@5m).
+        Its sd: the speed's sd over the speed (the fixes' noise), at least
+        ``course_min_sd_deg``; None above ``course_max_sd_deg``."""
+        c = self.config
+        if not c.gps_course or len(self._fixes) < 3:
+            return None
+        ts = np.array([f[0] for f in self._fixes], np.float64) * 1e-9
+        if t_ns * 1e-9 - ts[-1] > c.course_max_age_s:
+            return None
+        xy = np.stack([f[1] for f in self._fixes])
+        d = xy[-1] - xy[0]
+        if float(np.hypot(*d)) < c.course_min_travel_m:
+            return None
+        mid = len(xy) // 2
+        first, second = xy[mid] - xy[0], xy[-1] - xy[mid]
+        courses = np.degrees(np.arctan2([first[0], second[0], d[0]], [first[1], second[1], d[1]]))
+        if abs(float(yaw_difference(courses[0], courses[1]))) > c.course_max_turn_deg:
+            return None  # a turn: the window's mean direction is no heading
+        sp = self._gps_speed()
+        if sp is None or sp[0] <= 0:
+            return None
+        sd = float(np.degrees(np.arctan2(sp[1], sp[0])))  # the fixes' noise
+        if sd > c.course_max_sd_deg:
+            return None
+        return float(courses[2]) % 360.0, max(c.course_min_sd_deg, sd)
+
     def _tile(self, x: float, y: float, half: float) -> Tile | None:
         try:
             t = self.osm.tile(x, y, half)
@@ -337,10 +386,13 @@ class SequenceTracker:
                 self.counts["gps_reused"] += 1
             self._last_fix_t = frame.gps.timestamp_ns
         speed = self._gps_speed() if delta is None else None
+        course = self._gps_course(t) if delta is None else None
+        if course is not None:
+            self.counts["gps_course"] += 1
         tr = self.tracker
         prediction = None
         if tr is not None and tr.initialized:
-            prediction = tr.predict(delta, dt, speed)
+            prediction = tr.predict(delta, dt, speed, course)
         # the gate: a fix that the prediction cannot explain does not touch the filter
         use_gps = fresh_gps
         if prediction is not None and fresh_gps is not None:

@@ -11,7 +11,7 @@ log-sum-exp, exactly the contract of ``VolumeMatcher.scored_volume``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
 
@@ -62,6 +62,9 @@ class FakeMatcher:
         self.cfg = SimpleNamespace(tile_half_size_m=32.0)
 
     blind: frozenset[int] = frozenset()  # frames whose volume is noise (no blob at all)
+    reverse: bool = False  # a second blob at the truth turned by 180 deg (a street that
+    reverse_lead: dict[int, float] = field(default_factory=dict)  # looks alike both ways)
+    along_sd_m: float = 12.0  # ... whose blob is this long along the street
 
     def encode(self, frame: Frame) -> Any:
         rng = np.random.default_rng([self.seed, frame.index])
@@ -77,6 +80,16 @@ class FakeMatcher:
         gy = -0.5 * ((ys - enc[1]) / self.blob_sd_m) ** 2
         gk = -0.5 * (yaw_difference(yaws, enc[2]) / self.blob_sd_deg) ** 2
         score = np.logaddexp(gk[:, None, None] + gy[None, :, None] + gx[None, None, :] + 15.0, 0.0)
+        if self.reverse:  # a street: long along the heading, alike turned around, and the
+            # reverse leading on reverse_lead's frames
+            h = np.radians(enc[2])
+            dx, dy = xs[None, :] - enc[0], ys[:, None] - enc[1]
+            along, cross = dx * np.sin(h) + dy * np.cos(h), dx * np.cos(h) - dy * np.sin(h)
+            street = -0.5 * (along / self.along_sd_m) ** 2 - 0.5 * (cross / self.blob_sd_m) ** 2
+            gr = -0.5 * (yaw_difference(yaws, enc[2] + 180.0) / self.blob_sd_deg) ** 2
+            lead = self.reverse_lead.get(int(enc[3]), 0.0)
+            score = np.logaddexp(gk[:, None, None] + street[None] + 8.0, 0.0)
+            score = np.logaddexp(score, gr[:, None, None] + street[None] + 8.0 + lead)
         if int(enc[3]) in self.blind:  # a few random bumps, the same on every tile
             score = np.zeros_like(score)
             rng = np.random.default_rng([self.seed, int(enc[3]), 1])
@@ -354,3 +367,43 @@ def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
     e_old = synth.position_errors(old["smoothed"], truth)[idx]
     assert np.median(e_new) < 1.0 and e_new.max() < 2.5, e_new
     assert np.median(e_new) < np.median(e_old), (e_new, e_old)
+
+
+def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -> None:
+    """Without odometry, on volumes that explain the heading and its reverse equally (and
+    the reverse better on frames 20-27), the filter turned around walks away from the
+    camera; the GPS course (tracking.py 11.) keeps it on the right heading."""
+    rng = np.random.default_rng(5)
+    n = 60
+    truth = synth.trajectory(n, rng, step_m=3.0, turn_sd_deg=1.0)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (n, 2))
+    frames = _frames(truth, None, gps)
+    matcher = FakeMatcher(
+        seed=5, reverse=True, reverse_lead=dict.fromkeys(range(20, 28), 3.0), along_sd_m=200.0
+    )
+    res = {on: _run(frames, matcher, 5, gps_course=on) for on in (True, False)}
+    flipped = {
+        on: int((np.abs(yaw_difference(r["filtered"][5:, 2], truth[5:, 2])) > 90).sum())
+        for on, r in res.items()
+    }
+    assert res[True]["counts"]["gps_course"] >= 15
+    assert flipped[True] <= 2 and flipped[False] >= 5, flipped
+    on, off = _pr5(res[True]["filtered"], truth), _pr5(res[False]["filtered"], truth)
+    assert on >= _pr5(res[True]["per_frame"], truth) - 1, on
+    assert on >= off + 10.0, (on, off)  # the same filter without the course gets lost
+
+
+def test_course_log_likelihood_by_hand() -> None:
+    from filters import course_log_likelihood
+
+    sd, eps = 20.0, 0.05
+    ll = course_log_likelihood(np.array([10.0, 190.0, 359.0]), 10.0, sd, eps)
+    peak = np.log((1 - eps) / (sd * np.sqrt(2 * np.pi)) + eps / 360)
+    assert ll[0] == pytest.approx(peak)
+    assert ll[1] == pytest.approx(
+        np.log((1 - eps) * np.exp(-0.5 * 81.0) / (sd * np.sqrt(2 * np.pi)) + eps / 360)
+    )
+    # 359 deg is 11 deg from 10 deg across north, not 349
+    assert ll[2] == pytest.approx(
+        np.log((1 - eps) * np.exp(-0.5 * (11 / sd) ** 2) / (sd * np.sqrt(2 * np.pi)) + eps / 360)
+    )

@@ -65,3 +65,25 @@ def test_grid_tracker_window_follows_the_estimate_without_moving_the_belief() ->
     assert abs(cx - est.pose[0]) < 1.0 and est.pose[0] > 4.0
     after = gt.gf.estimate()
     np.testing.assert_allclose(after.pose[:2], est.pose[:2], atol=0.3)
+
+
+def test_grid_tracker_takes_the_gps_course_on_its_yaw_bins() -> None:
+    """Without odometry, a course measurement reweights the grid belief's yaw marginal by
+    ``course_log_likelihood`` (the belief starts uniform in yaw: the marginal becomes it)."""
+    from filters import course_log_likelihood
+
+    gt = GridTracker(window_half_m=8.0, num_yaw_bins=16)
+    gt.initialize(None, (0.0, 0.0), np.eye(2) * 4.0)
+    assert gt.gf is not None
+    before = gt.gf.log_belief.copy()
+    gt.predict(None, 1.0, None, (90.0, 20.0))
+    lb = gt.gf.log_belief
+    marg = np.logaddexp.reduce(lb.reshape(16, -1), axis=1)
+    want = course_log_likelihood(np.arange(16) * 22.5, 90.0, 20.0)
+    want -= np.logaddexp.reduce(want)
+    np.testing.assert_allclose(marg, want, atol=1e-6)
+    assert int(np.argmax(marg)) == 4  # 90 deg
+    gt.gf.log_belief = before
+    gt.predict(None, 1.0, None, None)  # no course: the yaw marginal stays flat
+    marg = np.logaddexp.reduce(gt.gf.log_belief.reshape(16, -1), axis=1)
+    np.testing.assert_allclose(marg, np.full(16, -np.log(16)), atol=1e-6)

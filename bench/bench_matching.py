@@ -111,7 +111,12 @@ def tiny_forward(repeats, k_rot):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--forward-only", action="store_true", help="only the tiny forward")
     args = ap.parse_args()
+    if args.forward_only:
+        print(f"machine: {machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads")
+        forward_table(args.repeats)
+        return
     print(f"machine: {machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(time.strftime("%Y-%m-%d %H:%M"))
     print("| map | BEV | K | reference s | ours s | speed-up | max rel diff (interior) |")
@@ -133,11 +138,30 @@ def main() -> None:
         f"N=10000 {per_n[10000]:.3f} s; exhaustive K=256 volume {t_vol:.3f} s "
         f"({256 * 256 * 256:,} poses); crossover N ~ {cross:,.0f}"
     )
+    forward_table(args.repeats)
+
+
+def forward_table(repeats: int) -> None:
+    """The whole tiny forward with today's matching and with session 4's
+    (bench/_legacy_matching.py), alternated in one process."""
+    from bench import _legacy_matching
+    from rho_track.model import matching, rho
+
     for k in (64, 256):
-        t = tiny_forward(args.repeats, k)
+        times: dict[str, list[float]] = {"session 4": [], "today": []}
+        for _ in range(2):
+            for name, impl in (
+                ("session 4", _legacy_matching.exhaustive_scores),
+                ("today", matching.exhaustive_scores),
+            ):
+                rho.exhaustive_scores = impl  # type: ignore[assignment]
+                times[name].append(tiny_forward(repeats, k))
+        rho.exhaustive_scores = matching.exhaustive_scores
+        old, new = (float(np.median(times[n])) for n in ("session 4", "today"))
         print(
             f"tiny forward (3 views + map + 2 matchings + POF), K={k}: "
-            f"{t:.3f} s = {1 / t:.1f} frames/s"
+            f"{new:.3f} s = {1 / new:.1f} frames/s with today's matching, "
+            f"{old:.3f} s = {1 / old:.1f} frames/s with session 4's ({old / new:.2f}x)"
         )
 
 

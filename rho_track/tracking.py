@@ -281,7 +281,7 @@ class SequenceTracker:
         sd = max(0.2, np.sqrt(2.0) * float(np.mean([f[2] for f in self._fixes])) / span)
         return (v, sd) if v <= self.config.speed_hint_max_mps else None
 
-    def _gps_course(self, t_ns: int) -> tuple[float, float] | None:
+    def _gps_course(self, t_ns: int, sp: tuple[float, float] | None) -> tuple[float, float] | None:
         """Direction of travel ``(compass_deg, sd_deg)`` over the same accepted fixes as
         ``_gps_speed``, for frames without odometry; None unless they span
         ``course_min_travel_m`` and their newest is at most ``course_max_age_s`` old (fixes
@@ -306,8 +306,7 @@ class SequenceTracker:
         courses = np.degrees(np.arctan2([first[0], second[0], d[0]], [first[1], second[1], d[1]]))
         if abs(float(yaw_difference(courses[0], courses[1]))) > c.course_max_turn_deg:
             return None  # a turn: the window's mean direction is no heading
-        sp = self._gps_speed()
-        if sp is None or sp[0] <= 0:
+        if sp is None or sp[0] <= 0:  # sp: this frame's _gps_speed()
             return None
         sd = float(np.degrees(np.arctan2(sp[1], sp[0])))  # the fixes' noise
         if sd > c.course_max_sd_deg:
@@ -386,7 +385,7 @@ class SequenceTracker:
                 self.counts["gps_reused"] += 1
             self._last_fix_t = frame.gps.timestamp_ns
         speed = self._gps_speed() if delta is None else None
-        course = self._gps_course(t) if delta is None else None
+        course = self._gps_course(t, speed) if delta is None else None
         if course is not None:
             self.counts["gps_course"] += 1
         tr = self.tracker

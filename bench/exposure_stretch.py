@@ -23,13 +23,13 @@ from rho_track.model import image_encoder, rho
 FIXED = image_encoder.normalize_image
 
 
-def stretched(img: torch.Tensor) -> torch.Tensor:
+def stretched(img: torch.Tensor, mode: str = "imagenet") -> torch.Tensor:
     x = img.float()
     flat = x.flatten(-3)
     lo = torch.quantile(flat, 0.01, dim=-1)[..., None, None, None]
     hi = torch.quantile(flat, 0.99, dim=-1)[..., None, None, None]
     y = (65.0 + (x - lo) / (hi - lo).clamp_min(1.0) * (190.0 - 65.0)).clamp(0, 255)
-    return FIXED(y.round().to(torch.uint8))
+    return FIXED(y.round().to(torch.uint8), mode)
 
 
 def main() -> None:

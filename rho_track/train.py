@@ -231,7 +231,17 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     init = _warm_start(cfg.init_from) if cfg.init_from else None
-    mcfg = init.cfg if init is not None else make_config(cfg.preset, list(cfg.overrides))
+    # a warm start keeps its checkpoint's config; --set overrides apply on top of it (only
+    # those that keep the weights' shapes, e.g. image_norm: load_state_dict checks)
+    mcfg = make_config(cfg.preset, list(cfg.overrides), base=init.cfg if init else None)
+    if init is not None:
+        try:
+            RhoModel(mcfg).load_state_dict(init.state_dict())
+        except RuntimeError:
+            raise ConfigError(
+                f"--set {' '.join(cfg.overrides)} changes the shapes of {cfg.init_from}'s "
+                "weights: cannot warm start from it"
+            ) from None
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     train_loader, val_loader = make_loaders(cfg, mcfg)
@@ -239,12 +249,15 @@ def train(cfg: TrainConfig) -> Path:
     resume = out / "checkpoints" / "last.ckpt"
     if init is not None and not (cfg.resume and resume.exists()):
         module.model.load_state_dict(init.state_dict())
-        # the warm start's own validation on the same frames: the number to beat
+        # the warm start's own validation (its own config) on the same frames: the number
+        # to beat
+        own = RhoLightning(config_to_dict(init.cfg), cfg.lr)
+        own.model.load_state_dict(init.state_dict())
         base = L.Trainer(
             accelerator=cfg.accelerator, devices=1, logger=False, enable_checkpointing=False,
             enable_model_summary=False, enable_progress_bar=False,
         )  # fmt: skip
-        metrics = base.validate(module, val_loader, verbose=False)[0]
+        metrics = base.validate(own, val_loader, verbose=False)[0]
         info = {"init_from": cfg.init_from, **{k: float(v) for k, v in metrics.items()}}
         atomic_write_text(out / "init_val.json", json.dumps(info, indent=2) + "\n")
         logger.info("warm start %s: val/loss %.3f", cfg.init_from, info.get("val/loss", np.nan))

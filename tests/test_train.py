@@ -171,3 +171,53 @@ def test_checkpoint_state_survives_a_moved_run_folder(tmp_path) -> None:
     assert float(new.best_model_score) == pytest.approx(7.81)
     assert new.best_model_path == str(tmp_path / "checkpoints" / "best.ckpt")
     assert list(new.best_k_models) == [new.best_model_path]
+
+
+def test_frame_normalization_undoes_exposure_and_gain() -> None:
+    """``image_norm=frame``: a frame seen darker and with lower contrast (gain and offset
+    per frame, no clipping) reaches the encoder unchanged; ``imagenet`` (the shipped
+    models' default) is the fixed per-channel formula; each frame of a batch is
+    normalized by itself only."""
+    from rho_track.model.image_encoder import normalize_image
+
+    g = torch.Generator().manual_seed(3)
+    bright = torch.randint(60, 200, (2, 3, 3, 8, 12), generator=g, dtype=torch.uint8)
+    # night-like: quarter gain, small offset; exact in uint8 because bright is a multiple
+    bright = (bright // 4) * 4
+    dark = (bright // 4 + 3).to(torch.uint8)
+    a, b = normalize_image(bright, "frame"), normalize_image(dark, "frame")
+    torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+    assert abs(float(a[0].mean())) < 1e-5
+    assert float(a[0].std()) == pytest.approx(1.0, abs=0.01)
+    mixed = torch.stack([bright[0], dark[1]])  # a batch mixing both: per-frame statistics
+    torch.testing.assert_close(normalize_image(mixed, "frame")[1], b[1], atol=1e-5, rtol=1e-5)
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+    torch.testing.assert_close(normalize_image(bright), (bright / 255.0 - mean) / std)
+    assert not torch.allclose(normalize_image(bright), normalize_image(dark), atol=0.1)
+    flat = torch.zeros(1, 3, 3, 8, 12, dtype=torch.uint8)  # a black frame stays finite
+    assert torch.isfinite(normalize_image(flat, "frame")).all()
+
+
+def test_warm_start_takes_shape_keeping_overrides_and_refuses_others(tmp_path) -> None:
+    """``--init-from M --set image_norm=frame``: the run's config is M's with the override
+    on top; an override that changes the weights' shapes is a ConfigError before training."""
+    from rho_track.errors import ConfigError
+    from rho_track.train import TrainConfig, _warm_start, train
+
+    torch.manual_seed(1)
+    model = RhoModel(make_config("tiny", SMALL)).eval()
+    path = save_checkpoint(tmp_path / "m.pt", model)
+    warm = _warm_start(str(path))
+    cfg = make_config("tiny", ["image_norm=frame"], base=warm.cfg)
+    assert cfg.image_norm == "frame" and cfg.view_width == 48 and warm.cfg.image_norm == "imagenet"
+    module = RhoModel(cfg)
+    module.load_state_dict(warm.state_dict())  # same shapes: loads
+    with pytest.raises(ConfigError, match="unknown image_norm"):
+        make_config("tiny", ["image_norm=gamma"])
+    bad = TrainConfig(
+        dataset=str(tmp_path / "none"), out=str(tmp_path / "run"), init_from=str(path),
+        overrides=("latent_dim=16",),
+    )  # fmt: skip
+    with pytest.raises(ConfigError, match="changes the shapes"):
+        train(bad)

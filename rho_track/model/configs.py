@@ -30,6 +30,7 @@ from ..errors import ConfigError
 
 Fusion = Literal["pof", "none", "prior_uv", "prior_theta"]
 Mode = Literal["rho", "pinhole", "raw360"]
+ImageNorm = Literal["imagenet", "frame"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,10 @@ class ModelConfig:
     num_rotations_train: int = 64
     num_rotations_eval: int = 256
     init_log_temperature: float = math.log(10.0)  # scores * exp(t) before the softmax
+    # input normalization: "imagenet" (fixed per-channel statistics) or "frame" (each
+    # frame's own per-channel mean and pooled std over all its views: a night frame's
+    # p1/p50/p99 of 4/12/40 then spans the range a clean frame's 65/104/190 does)
+    image_norm: ImageNorm = "imagenet"
 
     @property
     def bev_rows(self) -> int:
@@ -88,6 +93,8 @@ class ModelConfig:
             raise ConfigError("need 0 < depth_min_m < depth_max_m")
         if self.encoder not in ("tiny", "resnet101_fpn"):
             raise ConfigError(f"unknown encoder {self.encoder!r}")
+        if self.image_norm not in ("imagenet", "frame"):
+            raise ConfigError(f"unknown image_norm {self.image_norm!r} (imagenet, frame)")
         return self
 
 
@@ -127,13 +134,16 @@ def _coerce(field_type: Any, current: Any, text: str) -> Any:
 
 
 def make_config(
-    preset: str = "tiny", overrides: dict[str, Any] | list[str] | None = None
+    preset: str = "tiny",
+    overrides: dict[str, Any] | list[str] | None = None,
+    base: ModelConfig | None = None,
 ) -> ModelConfig:
-    """A preset with overrides, given as a dict or as ``key=value`` strings. Unknown
-    presets or keys raise ConfigError."""
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown model preset {preset!r} (known: {', '.join(PRESETS)})")
-    base = ModelConfig(name=preset, **PRESETS[preset])
+    """A preset (or ``base``, e.g. a warm start's config) with overrides, given as a dict
+    or as ``key=value`` strings. Unknown presets or keys raise ConfigError."""
+    if base is None:
+        if preset not in PRESETS:
+            raise ConfigError(f"unknown model preset {preset!r} (known: {', '.join(PRESETS)})")
+        base = ModelConfig(name=preset, **PRESETS[preset])
     known = {f.name: f for f in fields(ModelConfig)}
     items: dict[str, Any] = {}
     if isinstance(overrides, list):

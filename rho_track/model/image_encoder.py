@@ -141,8 +141,21 @@ def make_image_encoder(cfg: ModelConfig) -> nn.Module:
     return ResNetFPN(cfg) if cfg.encoder == "resnet101_fpn" else TinyEncoder(cfg)
 
 
-def normalize_image(rgb_uint8: Tensor) -> Tensor:
-    """``[..., 3, h, w]`` uint8 RGB -> float in roughly [-1, 1] (per-channel ImageNet stats)."""
-    mean = torch.tensor([0.485, 0.456, 0.406], device=rgb_uint8.device).view(3, 1, 1)
-    std = torch.tensor([0.229, 0.224, 0.225], device=rgb_uint8.device).view(3, 1, 1)
-    return (rgb_uint8.float() / 255.0 - mean) / std
+def normalize_image(rgb_uint8: Tensor, mode: str = "imagenet") -> Tensor:
+    """``[B, N, 3, h, w]`` uint8 RGB (the N views of B frames) -> float, roughly zero mean
+    and unit variance.
+
+    - ``imagenet``: fixed per-channel ImageNet statistics;
+    - ``frame``: each frame's own statistics over all its views: per-channel mean, one
+      std pooled over the channels (so a colour cast is removed but the channels keep
+      their relative contrast), floored at 0.02 so a flat black frame is not blown up
+      into pure noise. Exposure and gain then no longer change what the encoder sees.
+    """
+    x = rgb_uint8.float() / 255.0
+    if mode == "frame":
+        mean = x.mean(dim=(1, 3, 4), keepdim=True)  # B,1,3,1,1
+        std = (x - mean).square().mean(dim=(1, 2, 3, 4), keepdim=True).sqrt()
+        return (x - mean) / std.clamp_min(0.02)
+    mean = torch.tensor([0.485, 0.456, 0.406], device=x.device).view(3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225], device=x.device).view(3, 1, 1)
+    return (x - mean) / std

@@ -57,8 +57,9 @@ class RhoModel(nn.Module):
     def encode_views(self, views: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
         """``[B,N,3,h,w]``, ``[B,N,3,3]`` -> BEV features ``[B,N,M,rows,cols]``, masks."""
         b, n = views.shape[:2]
+        if views.dtype == torch.uint8:
+            views = normalize_image(views, self.cfg.image_norm)
         img = views.flatten(0, 1)
-        img = normalize_image(img) if img.dtype == torch.uint8 else img
         feats, depth = self.image_encoder(img)
         bev, valid = self.projection(feats, depth, K.flatten(0, 1).to(feats.dtype))
         f_bev = self.bev_net(bev, valid)

@@ -45,9 +45,9 @@ import numpy as np
 
 from rho_track.geo import between, compose
 from rho_track.io_utils import atomic_write_text
-from rho_track.localize import LocalizeConfig, Localizer
 from rho_track.metrics import pose_errors, summarize, time_to_localize
-from rho_track.report import read_result
+from rho_track.pipeline.localize import LocalizeConfig, Localizer
+from rho_track.pipeline.report import read_result
 from sequences import LogWriter
 from sequences.frame import Frame, GpsFix
 from sequences.synth import SynthConfig, SynthScene, plan_sequence

@@ -1,12 +1,12 @@
 """Benchmark: ``localize`` end to end (frames/s) on a rendered held-out sequence, the
 adaptive filter tile (its volume cropped by the model's border band, the default; and
-the jittered uncropped tile before it, ``rho_track.tracking`` 7. and 10.) against a fixed
-full tile, and torch threads.
+the jittered uncropped tile before it, ``rho_track.pipeline.sequence_tracker`` 7. and
+10.) against a fixed full tile, and torch threads.
 
     .venv/bin/python -m bench.bench_localize [--frames 60] [--repeats 3] [--threads 1,2]
         [--memory 30,120]
 
-The sequence is the demo's (``rho_track.demo``: Helsinki held-out region, 512 x 256
+The sequence is the demo's (``rho_track.pipeline.demo``: Helsinki held-out region, 512 x 256
 panoramas, synthetic-sequences noise), truncated to ``--frames``. Each configuration runs
 ``--repeats`` times, interleaved, on one warm ``Localizer`` (checkpoint and map loaded
 once, as for several logs); frames/s is frames / wall time of ``Localizer.run`` (reading,
@@ -29,10 +29,10 @@ from pathlib import Path
 import torch
 
 from bench._common import machine
-from rho_track.demo import DemoConfig, render_sequence
-from rho_track.localize import LocalizeConfig, Localizer
-from rho_track.report import build_report, read_result
-from rho_track.tracking import TrackingConfig
+from rho_track.pipeline.demo import DemoConfig, render_sequence
+from rho_track.pipeline.localize import LocalizeConfig, Localizer
+from rho_track.pipeline.report import build_report, read_result
+from rho_track.pipeline.sequence_tracker import TrackingConfig
 from sequences import LogWriter, open_log
 
 STAGES = ("encode_s", "match_per_frame_s", "match_filter_s", "filter_s", "modes_s", "smooth_s")
@@ -40,7 +40,7 @@ STAGES = ("encode_s", "match_per_frame_s", "match_filter_s", "filter_s", "modes_
 
 _RSS = """
 import resource, sys
-from rho_track.localize import localize
+from rho_track.pipeline.localize import localize
 localize(sys.argv[1], "helsinki", sys.argv[2], checkpoint=sys.argv[3] or None)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """

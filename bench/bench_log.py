@@ -22,7 +22,7 @@ import numpy as np
 
 from bench._common import machine, median_time
 from sequences import CameraInfo, Frame, GpsFix, LogWriter, SequenceMeta, open_log, write_log
-from sequences.log_writer import encode_image
+from sequences.log.writer import encode_image
 
 W, H = 1024, 512
 META = SequenceMeta(60.1699, 24.9384, "equirectangular", 1.6, "synthetic", "bench")

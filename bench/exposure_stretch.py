@@ -15,10 +15,10 @@ import argparse
 import numpy as np
 import torch
 
-from rho_track import evaluate as ev
-from rho_track.checkpoint import load_checkpoint
+from rho_track.learn import evaluate as ev
 from rho_track.metrics import summarize
 from rho_track.model import image_encoder, rho
+from rho_track.model.checkpoint import load_checkpoint
 
 FIXED = image_encoder.normalize_image
 

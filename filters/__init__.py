@@ -5,17 +5,17 @@ Poses are ``[..., 3] (x_m, y_m, yaw_deg)`` in the log's ENU frame, compass yaw
 ``rho_track.geo.between`` on consecutive odometry poses.
 """
 
-from .factor_graph import (
+from filters.factor_graph import (
     OnlineSmoother,
     SmootherConfig,
     SmoothResult,
     smooth_batch,
     smoother_config,
 )
-from .grid import GridFilter, GridFilterConfig
-from .likelihood import LikelihoodConfig, Mode, VolumeLikelihood, gps_log_likelihood
-from .motion import OdometryNoise
-from .particle import (
+from filters.grid import GridFilter, GridFilterConfig
+from filters.likelihood import LikelihoodConfig, Mode, VolumeLikelihood, gps_log_likelihood
+from filters.motion import OdometryNoise
+from filters.particle import (
     Estimate,
     ParticleFilter,
     ParticleFilterConfig,

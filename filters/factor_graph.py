@@ -35,15 +35,16 @@ Outliers (issue 11), ``optimizer``: "lm" keeps the kernels above; "gnc" runs GTS
 factors, the anchor and the motion links as known inliers. On synthetic graphs with a
 40-frame 100 m GPS jump (``python -m bench.bench_filters --quick``) GNC lets go of the
 jumped fixes: max error in the jump 0.60 m vs 0.79 m Huber, 0.87 m Cauchy (1.09 / 1.27 m at
-the former GPS inflation of 2), at 2x the time. On the shipped model's
-volumes (120-frame held-out sequences of Helsinki and bavaria_small, smoothing the same
-filter records, PR@1m) they are even: Helsinki 33.3 LM vs 38.3 GNC, bavaria 70.8 vs 69.2,
-and LM is ahead on the 16-frame test sequence; in ``localize`` the GPS gate
-(``rho_track.tracking``) keeps faulty fixes out before the smoother sees them, so LM +
-Huber, one solve cheaper, stays the default. On those sequences the smoother without GPS
-factors was better than with them at inflation 2 (PR@1m 81.7 vs 70.8, 36.7 vs 33.3): the
-synthetic GPS bias is correlated over ~30 s (8 frames), so treating each fix as independent
-counts it 8 times; ``gps_inflation`` 5 (about 2 x sqrt(8)) keeps GPS as a weak anchor.
+the former GPS inflation of 2), at 2x the time. On the shipped model's volumes (120-frame
+held-out sequences of Helsinki and bavaria_small, smoothing the same filter records, PR@1m)
+they are even: Helsinki 33.3 LM vs 38.3 GNC, bavaria 70.8 vs 69.2, and LM is ahead on the
+16-frame test sequence; in ``localize`` the GPS gate
+(``rho_track.pipeline.sequence_tracker``) keeps faulty fixes out before the smoother sees
+them, so LM + Huber, one solve cheaper, stays the default. On those sequences the smoother
+without GPS factors was better than with them at inflation 2 (PR@1m 81.7 vs 70.8, 36.7 vs
+33.3): the synthetic GPS bias is correlated over ~30 s (8 frames), so treating each fix as
+independent counts it 8 times; ``gps_inflation`` 5 (about 2 x sqrt(8)) keeps GPS as a weak
+anchor.
 
 Links without odometry: the filter's velocity increment over the frame interval
 (``motions``) under the loose ``velocity`` noise. Measured on 300 synthetic frames without
@@ -63,12 +64,11 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 from numpy.typing import ArrayLike, NDArray
 
+from filters.likelihood import Mode
+from filters.motion import OdometryNoise, increment_covariance, scaled_noise
+from rho_track.config import with_overrides
 from rho_track.errors import ConfigError
 from rho_track.geo import from_gtsam_xyt, to_gtsam_xyt, yaw_difference
-
-from ._config import with_overrides
-from .likelihood import Mode
-from .motion import OdometryNoise, increment_covariance, scaled_noise
 
 F64 = NDArray[np.float64]
 GpsFix2 = tuple[ArrayLike, ArrayLike]  # (xy [2] ENU metres, covariance [2 x 2] or [3 x 3])

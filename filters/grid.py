@@ -23,12 +23,11 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from filters.likelihood import VolumeLikelihood, cell_poses, gps_log_likelihood
+from filters.motion import OdometryNoise, increment_covariance
+from filters.particle import Estimate
 from rho_track.geo import wrap_yaw, yaw_difference, yaw_to_direction
 from rho_track.osm.raster import RasterGrid
-
-from .likelihood import VolumeLikelihood, cell_poses, gps_log_likelihood
-from .motion import OdometryNoise, increment_covariance
-from .particle import Estimate
 
 F64 = NDArray[np.float64]
 _TINY = 1e-300

@@ -60,7 +60,7 @@ def logsumexp(a: NDArray[np.floating]) -> float:
 class VolumeLikelihood:
     """log p(image | pose) from one frame's volume ``[K, H, W]`` on its tile ``grid``.
 
-    ``log_evidence`` (``rho_track.volumes.VolumeMatcher.scored_volume``) is the
+    ``log_evidence`` (``rho_track.pipeline.volumes.VolumeMatcher.scored_volume``) is the
     log-normalizer the volume was divided by; with it, ``log_score`` is comparable between
     tiles (the filter's and the GPS fix's), which is how hypotheses on different tiles
     are weighed against each other (``ParticleFilter.log_ml``)."""

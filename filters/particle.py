@@ -29,7 +29,7 @@ prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   update, so a filter that stops explaining the images re-seeds from them;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
-  tiles differ (the relocalization test of ``rho_track.tracking``);
+  tiles differ (the relocalization test of ``rho_track.pipeline.sequence_tracker``);
 - estimate: the dominant mode's weighted mean (circular yaw mean) and covariance.
 """
 
@@ -40,18 +40,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rho_track.errors import ConfigError
-from rho_track.geo import compose, wrap_yaw, yaw_difference
-
-from ._config import with_overrides
-from .likelihood import VolumeLikelihood, gps_log_likelihood, logsumexp
-from .motion import (
+from filters.likelihood import VolumeLikelihood, gps_log_likelihood, logsumexp
+from filters.motion import (
     OdometryNoise,
     VelocityNoise,
     initial_velocities,
     propagate_velocity,
     sample_increments,
 )
+from rho_track.config import with_overrides
+from rho_track.errors import ConfigError
+from rho_track.geo import compose, wrap_yaw, yaw_difference
 
 F64 = NDArray[np.float64]
 

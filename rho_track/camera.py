@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import ConfigError
+from rho_track.errors import ConfigError
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]

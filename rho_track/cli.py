@@ -14,8 +14,8 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from . import __version__
-from .errors import RhoTrackError
+from rho_track import __version__
+from rho_track.errors import RhoTrackError
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -34,8 +34,8 @@ def _parse_xy(text: str) -> tuple[float, float]:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .demo import DemoConfig, fresh_dir, run_demo
-    from .metrics import markdown_table
+    from rho_track.metrics import markdown_table
+    from rho_track.pipeline.demo import DemoConfig, fresh_dir, run_demo
 
     out = Path(args.out) if args.out else fresh_dir("rho-demo")
     bars: dict[str, tqdm] = {}
@@ -69,8 +69,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_map_info(args: argparse.Namespace) -> int:
-    from .osm import load_map
-    from .osm.summary import format_summary, map_summary
+    from rho_track.osm import load_map
+    from rho_track.osm.summary import format_summary, map_summary
 
     s = map_summary(load_map(args.map))
     print(json.dumps(s, indent=2) if args.json else format_summary(s))
@@ -78,8 +78,8 @@ def _cmd_map_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_rasterize(args: argparse.Namespace) -> int:
-    from .osm import load_map
-    from .osm.render import colourize, with_legend, write_png
+    from rho_track.osm import load_map
+    from rho_track.osm.render import colourize, with_legend, write_png
 
     m = load_map(args.map)
     if args.center is None:
@@ -106,7 +106,7 @@ def _parse_topic(text: str) -> tuple[str, str]:
 
 
 def _cmd_log_info(args: argparse.Namespace) -> int:
-    from sequences.log_info import format_log_info, log_info
+    from sequences.log.info import format_log_info, log_info
 
     info = log_info(args.log, topics=dict(args.topic) or None)
     print(json.dumps(info.to_json(), indent=2) if args.json else format_log_info(info))
@@ -114,7 +114,7 @@ def _cmd_log_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_import_mapillary(args: argparse.Namespace) -> int:
-    from sequences.mapillary import OdomNoise, import_mapillary
+    from sequences.importers.mapillary import OdomNoise, import_mapillary
 
     report = import_mapillary(
         args.dir,
@@ -134,9 +134,8 @@ def _cmd_import_mapillary(args: argparse.Namespace) -> int:
 def _cmd_synth(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from rho_track.errors import ConfigError
     from sequences.synth import SynthConfig, write_synth_log
-
-    from .errors import ConfigError
 
     if args.frames < 1:
         raise ConfigError(f"--frames must be at least 1, got {args.frames}")
@@ -152,9 +151,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_synth_dataset(args: argparse.Namespace) -> int:
+    from rho_track.errors import ConfigError
     from sequences.synth import DatasetConfig, build_dataset
-
-    from .errors import ConfigError
 
     names = tuple(v for v in args.variations.split(",") if v)
     if args.frames < 1 or args.sequences < 2 or args.heldout < 0:
@@ -177,7 +175,7 @@ def _cmd_synth_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .train import TrainConfig, export_run, train
+    from rho_track.learn.train import TrainConfig, export_run, train
 
     if args.export_only:
         print(f"wrote {export_run(args.out)}")
@@ -212,14 +210,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _split_list(text: str) -> tuple[str, ...]:
-    from .train import variation_list
+    from rho_track.learn.train import variation_list
 
     return variation_list(text)
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from .evaluate import evaluate, write_report
-    from .metrics import markdown_table
+    from rho_track.learn.evaluate import evaluate, write_report
+    from rho_track.metrics import markdown_table
 
     res = evaluate(
         args.checkpoint,
@@ -237,7 +235,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibrate import calibrate
+    from rho_track.learn.calibrate import calibrate
 
     rep = calibrate(
         args.checkpoint, args.dataset, args.out, _split_list(args.variations), args.max_frames
@@ -258,8 +256,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from .localize import LocalizeConfig, localize_logs
-    from .tracking import TrackingConfig
+    from rho_track.pipeline.localize import LocalizeConfig, localize_logs
+    from rho_track.pipeline.sequence_tracker import TrackingConfig
 
     cfg = LocalizeConfig(
         filter=args.filter,
@@ -282,7 +280,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report import recall_table, report
+    from rho_track.pipeline.report import recall_table, report
 
     rep = report(args.results, args.out, osm=args.osm)
     print(recall_table(rep), end="")

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import GeoError
+from rho_track.errors import GeoError
 
 # WGS84 ellipsoid
 WGS84_A = 6378137.0

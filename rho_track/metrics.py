@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .geo import yaw_error, yaw_to_direction
+from rho_track.geo import yaw_error, yaw_to_direction
 
 THRESHOLDS = (1, 3, 5)
 

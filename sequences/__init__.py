@@ -8,12 +8,12 @@ Public API (DESIGN.md section 4):
 - :func:`import_mapillary` and :func:`log_info`.
 """
 
-from .frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
-from .log_info import LogInfo, format_log_info, log_info
-from .log_reader import LogReader, open_log
-from .log_schema import FOXGLOVE_TOPICS, METADATA_NAME, ROS2_TOPICS, LogTopics
-from .log_writer import LogWriter, write_log
-from .mapillary import ImportReport, OdomNoise, import_mapillary
+from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
+from sequences.importers.mapillary import ImportReport, OdomNoise, import_mapillary
+from sequences.log.info import LogInfo, format_log_info, log_info
+from sequences.log.reader import LogReader, open_log
+from sequences.log.schema import FOXGLOVE_TOPICS, METADATA_NAME, ROS2_TOPICS, LogTopics
+from sequences.log.writer import LogWriter, write_log
 
 __all__ = [
     "FOXGLOVE_TOPICS",

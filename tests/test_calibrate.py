@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rho_track.calibrate import _nll, fit_temperature, hdr_coverage
+from rho_track.learn.calibrate import _nll, fit_temperature, hdr_coverage
 
 
 def _volumes(n: int, overconfidence: float, seed: int = 0):

@@ -1,4 +1,4 @@
-"""Resuming a run replays the data order an uninterrupted run has (rho_track.train
+"""Resuming a run replays the data order an uninterrupted run has (rho_track.learn.train
 EpochShuffle): the permutation is a pure function of (seed, epoch), and Lightning's resume
 restores the epoch that selects it."""
 
@@ -10,7 +10,7 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from rho_track.train import EpochShuffle
+from rho_track.learn.train import EpochShuffle
 
 
 def test_epoch_permutations_depend_only_on_seed_and_epoch() -> None:

@@ -14,10 +14,10 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.strategies import DDPStrategy
 from torch.utils.data import DataLoader, Dataset
 
-from rho_track.checkpoint import load_checkpoint, save_checkpoint
+from rho_track.learn.train import RhoLightning
 from rho_track.model import RhoModel, make_config
+from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
 from rho_track.model.configs import config_to_dict
-from rho_track.train import RhoLightning
 
 SMALL = {
     "view_width": 48,
@@ -137,7 +137,7 @@ def test_training_overfits_a_fixed_batch_to_near_zero_nll() -> None:
 def test_warm_start_takes_the_checkpoint_weights_and_config(tmp_path) -> None:
     """``--init-from``: the run's model is the checkpoint's (its config over the preset's),
     so a continued run starts where the shipped model stopped."""
-    from rho_track.train import _warm_start
+    from rho_track.learn.train import _warm_start
 
     torch.manual_seed(1)
     model = RhoModel(make_config("tiny", SMALL)).eval()
@@ -158,7 +158,7 @@ def test_checkpoint_state_survives_a_moved_run_folder(tmp_path) -> None:
     the plain ModelCheckpoint's state key (so runs saved before keep resuming)."""
     from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from rho_track.train import _PortableCheckpoint
+    from rho_track.learn.train import _PortableCheckpoint
 
     kw = {"monitor": "val/loss", "save_last": True, "filename": "best"}
     old = ModelCheckpoint(dirpath="/elsewhere/run/checkpoints", **kw)
@@ -203,7 +203,7 @@ def test_warm_start_takes_shape_keeping_overrides_and_refuses_others(tmp_path) -
     """``--init-from M --set image_norm=frame``: the run's config is M's with the override
     on top; an override that changes the weights' shapes is a ConfigError before training."""
     from rho_track.errors import ConfigError
-    from rho_track.train import TrainConfig, _warm_start, train
+    from rho_track.learn.train import TrainConfig, _warm_start, train
 
     torch.manual_seed(1)
     model = RhoModel(make_config("tiny", SMALL)).eval()

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rho_track.io_utils import atomic_write_bytes  # noqa: E402
-from rho_track.plots import Series, line_chart, stack  # noqa: E402
+from rho_track.pipeline.plots import Series, line_chart, stack  # noqa: E402
 
 FIRST = ROOT / "docs" / "train_tiny_metrics.csv"
 RUN = ROOT / "training" / "tiny_v2"

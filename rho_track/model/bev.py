@@ -30,9 +30,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .configs import ModelConfig
-from .image_encoder import STRIDE
-from .matching import rotated_templates
+from rho_track.model.configs import ModelConfig
+from rho_track.model.image_encoder import STRIDE
+from rho_track.model.matching import rotated_templates
 
 
 def view_grid_shape(cfg: ModelConfig) -> tuple[int, int]:

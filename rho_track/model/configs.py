@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
-from ..errors import ConfigError
+from rho_track.errors import ConfigError
 
 Fusion = Literal["pof", "none", "prior_uv", "prior_theta"]
 Mode = Literal["rho", "pinhole", "raw360"]

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .configs import ModelConfig
+from rho_track.model.configs import ModelConfig
 
 STRIDE = 4
 

@@ -12,8 +12,8 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
-from ..camera import pinhole_from_equirect, pinhole_K, split_panorama
-from .configs import ModelConfig
+from rho_track.camera import pinhole_from_equirect, pinhole_K, split_panorama
+from rho_track.model.configs import ModelConfig
 
 
 def views_from_panorama(pano: NDArray[np.uint8], cfg: ModelConfig) -> tuple[Tensor, Tensor]:

@@ -12,8 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..osm.classes import AREAS, NODES, WAYS
-from .configs import ModelConfig
+from rho_track.model.configs import ModelConfig
+from rho_track.osm.classes import AREAS, NODES, WAYS
 
 
 def _double_conv(cin: int, cout: int) -> nn.Sequential:

@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ..errors import ConfigError
+from rho_track.errors import ConfigError
 
 
 def default_camera_rc(hb: int, wb: int) -> tuple[int, int]:

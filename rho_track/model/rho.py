@@ -21,12 +21,18 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .bev import BevNet, PolarProjection, merge_views, merged_radius_cells, view_grid_shape
-from .configs import ModelConfig
-from .image_encoder import make_image_encoder, normalize_image
-from .map_encoder import MapEncoder
-from .matching import exhaustive_scores, fft_size, map_spectra
-from .pof import Fusion, log_softmax_volume
+from rho_track.model.bev import (
+    BevNet,
+    PolarProjection,
+    merge_views,
+    merged_radius_cells,
+    view_grid_shape,
+)
+from rho_track.model.configs import ModelConfig
+from rho_track.model.image_encoder import make_image_encoder, normalize_image
+from rho_track.model.map_encoder import MapEncoder
+from rho_track.model.matching import exhaustive_scores, fft_size, map_spectra
+from rho_track.model.pof import Fusion, log_softmax_volume
 
 
 class RhoModel(nn.Module):

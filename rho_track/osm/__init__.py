@@ -1,9 +1,9 @@
 """OpenStreetMap: parse extracts, classify tags, rasterize, serve tiles."""
 
-from .classes import AREAS, CHANNELS, NODES, WAYS
-from .map import DEFAULT_MAP, OsmMap, Tile, bundled_maps, load_map, resolve_map
-from .parse import OsmData, parse_osm
-from .raster import DEFAULT_RESOLUTION_M, RasterGrid
+from rho_track.osm.classes import AREAS, CHANNELS, NODES, WAYS
+from rho_track.osm.map import DEFAULT_MAP, OsmMap, Tile, bundled_maps, load_map, resolve_map
+from rho_track.osm.parse import OsmData, parse_osm
+from rho_track.osm.raster import DEFAULT_RESOLUTION_M, RasterGrid
 
 __all__ = [
     "AREAS",

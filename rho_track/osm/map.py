@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import MapError, TileError
-from ..geo import LocalFrame
-from .parse import OsmData, parse_osm
-from .raster import DEFAULT_RESOLUTION_M, RasterGrid, grid_for_bounds, rasterize
+from rho_track.errors import MapError, TileError
+from rho_track.geo import LocalFrame
+from rho_track.osm.parse import OsmData, parse_osm
+from rho_track.osm.raster import DEFAULT_RESOLUTION_M, RasterGrid, grid_for_bounds, rasterize
 
 DEFAULT_MAP = "helsinki"
 MARGIN_M = 0.0  # the canvas covers exactly the extract's node bounding box

@@ -22,9 +22,9 @@ import numpy as np
 import osmium
 from osmium.osm.mutable import Node, Relation, Way
 
-from .._logger import logger
-from ..errors import MapError
-from .classes import area_class, is_underground, node_class, way_class
+from rho_track._logger import logger
+from rho_track.errors import MapError
+from rho_track.osm.classes import area_class, is_underground, node_class, way_class
 
 F64 = np.ndarray
 

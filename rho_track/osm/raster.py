@@ -17,9 +17,9 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..geo import LocalFrame
-from .classes import AREAS, NODES, WAYS, class_value
-from .parse import OsmData
+from rho_track.geo import LocalFrame
+from rho_track.osm.classes import AREAS, NODES, WAYS, class_value
+from rho_track.osm.parse import OsmData
 
 DEFAULT_RESOLUTION_M = 0.5
 _SHIFT = 4  # cv2 sub-pixel bits: coordinates are drawn with 1/16 px precision

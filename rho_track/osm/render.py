@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import RhoTrackError
-from ..io_utils import atomic_write_bytes
-from .classes import AREAS, CHANNELS, NODES, WAYS
+from rho_track.errors import RhoTrackError
+from rho_track.io_utils import atomic_write_bytes
+from rho_track.osm.classes import AREAS, CHANNELS, NODES, WAYS
 
 BACKGROUND = (255, 255, 255)
 # RGB colours per class

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from .classes import CHANNEL_NAMES, CHANNELS
-from .map import OsmMap
+from rho_track.osm.classes import CHANNEL_NAMES, CHANNELS
+from rho_track.osm.map import OsmMap
 
 
 def map_summary(m: OsmMap) -> dict[str, Any]:

@@ -6,13 +6,13 @@ depth), ``trajectory`` (road-graph walks), ``noise`` (GPS and odometry), ``seque
 (scenes, Frames, logs), ``dataset`` (training datasets). See docs/SYNTHETIC_DATA.md.
 """
 
-from .dataset import DatasetConfig, SynthDataset, build_dataset
-from .noise import GpsNoise, OdomNoiseModel
-from .osm_world import WorldConfig, build_world
-from .render import Appearance, Panorama, render_panorama, sample_appearance
-from .sequence import SynthConfig, SynthScene, frames, plan_sequence, write_synth_log
-from .trajectory import RoadGraph, Trajectory, TrajectoryConfig, sample_trajectory
-from .world import World, empty_world
+from sequences.noise import GpsNoise, OdomNoiseModel
+from sequences.synth.dataset import DatasetConfig, SynthDataset, build_dataset
+from sequences.synth.osm_world import WorldConfig, build_world
+from sequences.synth.render import Appearance, Panorama, render_panorama, sample_appearance
+from sequences.synth.sequence import SynthConfig, SynthScene, frames, plan_sequence, write_synth_log
+from sequences.synth.trajectory import RoadGraph, Trajectory, TrajectoryConfig, sample_trajectory
+from sequences.synth.world import World, empty_world
 
 __all__ = [
     "Appearance",

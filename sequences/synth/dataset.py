@@ -46,10 +46,16 @@ from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_text
 from rho_track.osm.map import cut_tile
 from rho_track.osm.raster import RasterGrid
-
-from .. import variations
-from .sequence import SynthConfig, SynthScene, apply_variation, plan_sequence, render_frame, rng_for
-from .trajectory import MAX_LATERAL_OFFSET_M
+from sequences import variations
+from sequences.synth.sequence import (
+    SynthConfig,
+    SynthScene,
+    apply_variation,
+    plan_sequence,
+    render_frame,
+    rng_for,
+)
+from sequences.synth.trajectory import MAX_LATERAL_OFFSET_M
 
 FORMAT = "rho-track-synth-dataset/1"
 SPLITS = ("train", "val", "heldout")

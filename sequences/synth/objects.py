@@ -14,11 +14,10 @@ from numpy.typing import NDArray
 
 from rho_track.osm.map import OsmMap
 from rho_track.osm.parse import LineFeature
-
-from .world import M_BUILDING, M_CLUTTER, M_CROWN, M_FOREST, M_PARK, M_POST, World
+from sequences.synth.world import M_BUILDING, M_CLUTTER, M_CROWN, M_FOREST, M_PARK, M_POST, World
 
 if TYPE_CHECKING:
-    from .osm_world import WorldConfig
+    from sequences.synth.osm_world import WorldConfig
 
 F64 = NDArray[np.float64]
 

@@ -21,10 +21,9 @@ from numpy.typing import NDArray
 from rho_track.errors import ConfigError
 from rho_track.osm.map import OsmMap
 from rho_track.osm.raster import grid_for_bounds
-
-from .objects import add_clutter, add_points, add_unmapped, add_vegetation
-from .textures import bake_albedo
-from .world import (
+from sequences.synth.objects import add_clutter, add_points, add_unmapped, add_vegetation
+from sequences.synth.textures import bake_albedo
+from sequences.synth.world import (
     BASE_COLOURS,
     M_BUILDING,
     M_CYCLEWAY,

@@ -18,9 +18,14 @@ from numpy.typing import NDArray
 
 from rho_track.geo import compose
 from rho_track.osm.render import colourize, write_png
-
-from .. import variations
-from .sequence import SynthConfig, SynthScene, apply_variation, plan_sequence, render_frame
+from sequences import variations
+from sequences.synth.sequence import (
+    SynthConfig,
+    SynthScene,
+    apply_variation,
+    plan_sequence,
+    render_frame,
+)
 
 U8 = NDArray[np.uint8]
 

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ._kernels import FAR_GROUND, SKY, render_columns
-from .world import World
+from sequences.synth._kernels import FAR_GROUND, SKY, render_columns
+from sequences.synth.world import World
 
 __all__ = [
     "FAR_GROUND",

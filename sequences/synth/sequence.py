@@ -20,12 +20,19 @@ from numpy.typing import NDArray
 
 from rho_track.errors import ConfigError
 from rho_track.osm.map import OsmMap, load_map
-
-from .. import variations
-from ..frame import CameraInfo, Frame, GpsFix, SequenceMeta
-from .noise import GpsDraw, GpsNoise, OdomDraw, OdomNoiseModel, gps_errors, noise_metadata, odometry
-from .osm_world import WorldConfig, build_world
-from .render import (
+from sequences import variations
+from sequences.frame import CameraInfo, Frame, GpsFix, SequenceMeta
+from sequences.noise import (
+    GpsDraw,
+    GpsNoise,
+    OdomDraw,
+    OdomNoiseModel,
+    gps_errors,
+    noise_metadata,
+    odometry,
+)
+from sequences.synth.osm_world import WorldConfig, build_world
+from sequences.synth.render import (
     DEFAULT_HEIGHT,
     DEFAULT_MAX_DISTANCE_M,
     DEFAULT_WIDTH,
@@ -34,8 +41,14 @@ from .render import (
     render_panorama,
     sample_appearance,
 )
-from .trajectory import RoadGraph, Trajectory, TrajectoryConfig, pick_mode, sample_trajectory
-from .world import World
+from sequences.synth.trajectory import (
+    RoadGraph,
+    Trajectory,
+    TrajectoryConfig,
+    pick_mode,
+    sample_trajectory,
+)
+from sequences.synth.world import World
 
 F64 = NDArray[np.float64]
 
@@ -223,7 +236,7 @@ def write_synth_log(
 ) -> Path:
     """Render one synthetic sequence of ``n_frames`` from ``osm`` and write it as an MCAP
     log (DESIGN.md section 4, with /ground_truth/pose); returns the path written."""
-    from .. import LogWriter
+    from sequences import LogWriter
 
     variations.get(variation)
     scene = SynthScene.build(osm, seed, config)

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ._kernels import bake_albedo_kernel
-from .world import BASE_COLOURS, M_MARKING, N_MATERIALS, World
+from sequences.synth._kernels import bake_albedo_kernel
+from sequences.synth.world import BASE_COLOURS, M_MARKING, N_MATERIALS, World
 
 # Relative noise amplitude per material (0 = flat colour).
 # bare road mark swalk path cycle grass park forest water parking play bldg trunk crown post

@@ -24,9 +24,8 @@ from rho_track._logger import logger
 from rho_track.errors import ConfigError
 from rho_track.geo import wrap_yaw
 from rho_track.osm.map import OsmMap
-
-from .osm_world import way_width_m
-from .world import M_CROWN, World
+from sequences.synth.osm_world import way_width_m
+from sequences.synth.world import M_CROWN, World
 
 F64 = NDArray[np.float64]
 

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rho_track.checkpoint import shipped_checkpoint
-from rho_track.demo import DemoConfig, render_sequence
 from rho_track.geo import LocalFrame
-from rho_track.localize import LocalizeConfig, LocalizeResult, localize
+from rho_track.model.checkpoint import shipped_checkpoint
+from rho_track.pipeline.demo import DemoConfig, render_sequence
+from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize
 from sequences import Frame, GpsFix, LogWriter, open_log
 
 FRAMES = 16

@@ -7,9 +7,8 @@ from pathlib import Path
 import pytest
 
 from rho_track.cli import main
-from rho_track.localize import LocalizeResult
-
-from .conftest import rewrite, shift_gps
+from rho_track.pipeline.localize import LocalizeResult
+from tests.pipeline.conftest import rewrite, shift_gps
 
 
 def one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], what: str) -> None:

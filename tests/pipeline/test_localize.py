@@ -1,6 +1,6 @@
-"""``rho_track.localize`` on a short rendered held-out sequence with the shipped checkpoint:
-output topics, the no-GPS / no-odometry / GPS-jump / off-map / NaN-fix / undecodable paths,
-the grid and no-filter paths, several logs in worker processes."""
+"""``rho_track.pipeline.localize`` on a short rendered held-out sequence with the shipped
+checkpoint: output topics, the no-GPS / no-odometry / GPS-jump / off-map / NaN-fix /
+undecodable paths, the grid and no-filter paths, several logs in worker processes."""
 
 from __future__ import annotations
 
@@ -15,13 +15,12 @@ from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from mcap.reader import make_reader
 
 from rho_track.geo import LocalFrame
-from rho_track.localize import LocalizeConfig, LocalizeResult, localize, localize_logs
-from rho_track.report import read_result
-from rho_track.tracking import TrackingConfig
+from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize, localize_logs
+from rho_track.pipeline.report import read_result
+from rho_track.pipeline.sequence_tracker import TrackingConfig
 from sequences import Frame, LogWriter, open_log
-from sequences.log_schema import location_fix_msg
-
-from .conftest import FRAMES, rewrite, shift_gps, truth
+from sequences.log.schema import location_fix_msg
+from tests.pipeline.conftest import FRAMES, rewrite, shift_gps, truth
 
 TOPICS = [f"/rho/{k}/{t}" for t in ("per_frame", "filtered", "smoothed") for k in ("pose", "fix")]
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from rho_track.errors import LogError
-from rho_track.localize import LocalizeResult
 from rho_track.metrics import time_to_localize
-from rho_track.plots import Series, line_chart, trajectory_plot
-from rho_track.report import build_report, read_result, report, track_summary
+from rho_track.pipeline.localize import LocalizeResult
+from rho_track.pipeline.plots import Series, line_chart, trajectory_plot
+from rho_track.pipeline.report import build_report, read_result, report, track_summary
 from sequences import open_log
 
 KEYS = {"PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg", "median_position_error_m",

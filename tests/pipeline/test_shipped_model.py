@@ -9,10 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from rho_track.localize import LocalizeResult
-from rho_track.report import build_report, read_result
-
-from .conftest import FRAMES
+from rho_track.pipeline.localize import LocalizeResult
+from rho_track.pipeline.report import build_report, read_result
+from tests.pipeline.conftest import FRAMES
 
 CARD = Path(__file__).resolve().parents[2] / "docs" / "MODEL_CARD.md"
 TOLERANCE = 2 * 100.0 / FRAMES  # two frames of the mini-sequence, in recall points

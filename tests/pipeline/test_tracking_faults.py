@@ -1,13 +1,12 @@
 """The sequential layer under faults, on synthetic volumes with a known truth.
 
-``rho_track.tracking.SequenceTracker`` runs as ``localize`` runs it (tiles, the GPS gate,
-the GPS-tile hypothesis, the particle filter), with a stand-in for the model: each frame's
-unnormalized log-score over poses is a blob at the truth (its centre jittered per frame,
-the same on every tile of that frame) over a floor, optionally with a pull toward the
-tile centre like the one the shipped model has (docs/ARCHITECTURE.md, "tile-centre
+``rho_track.pipeline.sequence_tracker.SequenceTracker`` runs as ``localize`` runs it (tiles,
+the GPS gate, the GPS-tile hypothesis, the particle filter), with a stand-in for the model:
+each frame's unnormalized log-score over poses is a blob at the truth (its centre jittered
+per frame, the same on every tile of that frame) over a floor, optionally with a pull toward
+the tile centre like the one the shipped model has (docs/ARCHITECTURE.md, "tile-centre
 bias"). Volumes are that score log-normalized per tile, and the log-evidence is its
-log-sum-exp, exactly the contract of ``VolumeMatcher.scored_volume``.
-"""
+log-sum-exp, exactly the contract of ``VolumeMatcher.scored_volume``."""
 
 from __future__ import annotations
 
@@ -19,10 +18,10 @@ import numpy as np
 import pytest
 
 from filters import particle_config
+from filters.trackers import ParticleTracker, make_tracker
 from rho_track.geo import between, yaw_difference
 from rho_track.osm.map import Tile
-from rho_track.trackers import ParticleTracker, make_tracker
-from rho_track.tracking import SequenceTracker, TrackingConfig
+from rho_track.pipeline.sequence_tracker import SequenceTracker, TrackingConfig
 from sequences.frame import CameraInfo, Frame, GpsFix
 from tests.filters import synth
 
@@ -335,7 +334,7 @@ def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
     """The filter volume's border band cut off: the unnormalized score (volume + log
     evidence) of every pose left is unchanged, the volume sums to one over what is left,
     and the cropped tile's grid puts every cell where it was."""
-    from rho_track.tracking import _crop
+    from rho_track.pipeline.sequence_tracker import _crop
 
     tile = FakeMap().tile(10.0, -4.0, 24.0)
     enc = np.array([14.0, -1.0, 70.0, 0.0])  # x, y, yaw, frame index

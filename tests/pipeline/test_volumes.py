@@ -1,4 +1,4 @@
-"""The model side of localize (rho_track.volumes) and the grid tracker's moving window."""
+"""The model side of localize (rho_track.pipeline.volumes) and the grid tracker's moving window."""
 
 from __future__ import annotations
 
@@ -6,11 +6,11 @@ import numpy as np
 import torch
 
 from filters import VolumeLikelihood
+from filters.trackers import GridTracker
 from rho_track.model import RhoModel, make_config
 from rho_track.osm.map import Tile
 from rho_track.osm.raster import RasterGrid
-from rho_track.trackers import GridTracker
-from rho_track.volumes import VolumeMatcher, position_covariance, readout_pose
+from rho_track.pipeline.volumes import VolumeMatcher, position_covariance, readout_pose
 from sequences import CameraInfo, Frame
 
 GRID = RasterGrid(100.0, 200.0, 0.5, 40, 30)  # pixel (0, 0) centre at (100, 200)

@@ -9,8 +9,8 @@ from mcap_ros2.writer import Writer as Ros2Writer
 
 from rho_track.geo import LocalFrame, yaw_to_enu_angle
 from sequences import CameraInfo, Frame, GpsFix, SequenceMeta
-from sequences.log_schema import METADATA_NAME, meta_to_record
-from sequences.ros2 import MESSAGE_DEFINITIONS
+from sequences.log.ros2 import MESSAGE_DEFINITIONS
+from sequences.log.schema import METADATA_NAME, meta_to_record
 
 T0 = 1_700_000_000_123_456_789  # ns; not a round number, so truncation would show
 ORIGIN = (60.1699, 24.9384)  # Helsinki

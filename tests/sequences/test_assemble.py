@@ -1,12 +1,12 @@
-"""Frame assembly across topics at different rates (sequences.assemble)."""
+"""Frame assembly across topics at different rates (sequences.log.assemble)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from rho_track.geo import yaw_error
-from sequences.assemble import FrameAssembler, interpolate_pose
-from sequences.log_schema import FixMsg, ImageMsg, PoseMsg
+from sequences.log.assemble import FrameAssembler, interpolate_pose
+from sequences.log.schema import FixMsg, ImageMsg, PoseMsg
 
 S = 1_000_000_000
 

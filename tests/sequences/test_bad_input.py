@@ -15,7 +15,7 @@ from mcap_protobuf.writer import Writer as ProtobufWriter
 from rho_track.cli import main
 from rho_track.errors import LogError, RhoTrackError
 from sequences import open_log, write_log
-from sequences.log_schema import (
+from sequences.log.schema import (
     METADATA_NAME,
     compressed_image_msg,
     location_fix_msg,
@@ -23,7 +23,7 @@ from sequences.log_schema import (
     pose_in_frame_msg,
     timestamp_msg,
 )
-from sequences.log_writer import encode_image
+from sequences.log.writer import encode_image
 from tests.sequences.log_fixtures import T0, make_frames, make_meta, write_ros2_log
 
 

@@ -14,7 +14,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from rho_track.errors import LogError
 from sequences import LogWriter, open_log, write_log
-from sequences.log_schema import (
+from sequences.log.schema import (
     METADATA_NAME,
     quaternion_to_yaw,
     yaw_to_quaternion,

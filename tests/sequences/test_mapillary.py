@@ -14,7 +14,7 @@ from rho_track.cli import main
 from rho_track.errors import LogError
 from rho_track.geo import LocalFrame, between, yaw_error
 from sequences import OdomNoise, import_mapillary, open_log
-from sequences.mapillary import yaw_from_rotation
+from sequences.importers.mapillary import yaw_from_rotation
 
 LAT0, LON0 = 46.4983, 11.3548  # Bolzano
 

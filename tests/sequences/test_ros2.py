@@ -10,7 +10,7 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 
 from sequences import open_log, write_log
-from sequences.log_writer import encode_image
+from sequences.log.writer import encode_image
 from tests.sequences.log_fixtures import make_frames, make_meta, write_ros2_log
 
 

@@ -8,8 +8,7 @@ import pytest
 
 from rho_track.osm import OsmMap, load_map
 from sequences.synth import SynthConfig, SynthScene
-
-from .fixtures import ORIGIN, grid_town
+from tests.synth.fixtures import ORIGIN, grid_town
 
 
 @pytest.fixture(scope="session")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rho_track.geo import between, yaw_difference
-from sequences.synth.noise import GpsNoise, OdomNoiseModel, gps_errors, odometry
+from sequences.noise import GpsNoise, OdomNoiseModel, gps_errors, odometry
 
 SB, SW, TAU = 7.0, 2.5, 30.0
 

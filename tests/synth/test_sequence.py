@@ -12,8 +12,7 @@ import pytest
 from rho_track.cli import main
 from sequences import open_log
 from sequences.synth import SynthConfig, SynthDataset, write_synth_log
-
-from .fixtures import ORIGIN
+from tests.synth.fixtures import ORIGIN
 
 SMALL = SynthConfig(width=128, height=64)
 

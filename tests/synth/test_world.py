@@ -16,8 +16,7 @@ from sequences.synth.world import (
     M_TRUNK,
     World,
 )
-
-from .fixtures import CROSSING_XY, LEVELS_BUILDING, TAGGED_BUILDING, UNTAGGED_BUILDING
+from tests.synth.fixtures import CROSSING_XY, LEVELS_BUILDING, TAGGED_BUILDING, UNTAGGED_BUILDING
 
 
 def _centre(box: tuple[float, float, float, float]) -> tuple[float, float]:

@@ -1,10 +1,11 @@
 """``rho-track localize``: sequence logs in, localized MCAP logs out (DESIGN.md sections 4-6).
 
-``localize(log, osm, out)`` streams one log frame by frame (``rho_track.tracking``: per_frame
-volume on the GPS tile, the filter's volume on the tile around its prediction, one view
-encoding for both), smooths at the end (GTSAM batch, initialized from the filter) and
-writes a new MCAP atomically: the input topics copied through (re-encoded as Foxglove
-protobuf when the input is a ROS 2 log) plus, each with the frame's own timestamp,
+``localize(log, osm, out)`` streams one log frame by frame
+(``rho_track.pipeline.sequence_tracker``: per_frame volume on the GPS tile, the filter's
+volume on the tile around its prediction, one view encoding for both), smooths at the end
+(GTSAM batch, initialized from the filter) and writes a new MCAP atomically: the input
+topics copied through (re-encoded as Foxglove protobuf when the input is a ROS 2 log) plus,
+each with the frame's own timestamp,
 
     /rho/pose/per_frame, /rho/fix/per_frame    foxglove.PoseInFrame ("map") + LocationFix
     /rho/pose/filtered,  /rho/fix/filtered     the online filter's estimate
@@ -46,17 +47,16 @@ import numpy as np
 import torch
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
+from filters.trackers import Tracker, make_tracker
+from rho_track import __version__
+from rho_track._logger import logger
+from rho_track.errors import ConfigError, RhoTrackError
+from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
+from rho_track.osm.map import OsmMap, load_map
+from rho_track.pipeline.sequence_tracker import FrameResult, SequenceTracker, TrackingConfig
+from rho_track.pipeline.volumes import VolumeMatcher, position_marginal
 from sequences import LogWriter, SequenceMeta, open_log
-from sequences.log_schema import poses_in_frame_msg, raw_image_msg, timestamp_msg
-
-from . import __version__
-from ._logger import logger
-from .checkpoint import load_checkpoint, shipped_checkpoint
-from .errors import ConfigError, RhoTrackError
-from .osm.map import OsmMap, load_map
-from .trackers import Tracker, make_tracker
-from .tracking import FrameResult, SequenceTracker, TrackingConfig
-from .volumes import VolumeMatcher, position_marginal
+from sequences.log.schema import poses_in_frame_msg, raw_image_msg, timestamp_msg
 
 Progress = Callable[[int], None]
 TRACKS = ("per_frame", "filtered", "smoothed")

@@ -16,9 +16,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from .errors import ConfigError
-from .model.configs import ModelConfig
-from .model.inputs import views_from_panorama
+from rho_track.errors import ConfigError
+from rho_track.model.configs import ModelConfig
+from rho_track.model.inputs import views_from_panorama
 
 
 @dataclass(frozen=True)

@@ -21,12 +21,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from .checkpoint import load_checkpoint
-from .data import SampleConfig, SynthSamples
-from .io_utils import atomic_write_text
-from .metrics import markdown_table, summarize
-from .model.pof import log_softmax_volume
-from .model.rho import RhoModel, readout
+from rho_track.io_utils import atomic_write_text
+from rho_track.learn.data import SampleConfig, SynthSamples
+from rho_track.metrics import markdown_table, summarize
+from rho_track.model.checkpoint import load_checkpoint
+from rho_track.model.pof import log_softmax_volume
+from rho_track.model.rho import RhoModel, readout
 
 EVAL_SEED = 12345  # the GPS-prior offsets of evaluation, the same for every model
 

@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .osm.raster import RasterGrid
-from .osm.render import colourize
+from rho_track.osm.raster import RasterGrid
+from rho_track.osm.render import colourize
 
 Image = NDArray[np.uint8]
 F64 = NDArray[np.float64]

@@ -3,7 +3,7 @@ streamed as :class:`~sequences.frame.Frame` records in time order.
 
 ``open_log(path)`` reads the header, the summary and the ``rho_track.sequence`` metadata
 and checks the topics; iterating over the reader streams the messages (each pass reopens
-the file) through :class:`~sequences.assemble.FrameAssembler`, so memory does not grow
+the file) through :class:`~sequences.log.assemble.FrameAssembler`, so memory does not grow
 with the length of the log.
 
 A log without a readable summary (a truncated file, a recording that was cut off) is read
@@ -33,10 +33,10 @@ from mcap.summary import Summary
 from rho_track._logger import logger
 from rho_track.errors import GeoError, LogError, RhoTrackError
 from rho_track.geo import LocalFrame
-
-from .assemble import Assembled, AssembleStats, FrameAssembler
-from .frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
-from .log_schema import (
+from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
+from sequences.log.assemble import Assembled, AssembleStats, FrameAssembler
+from sequences.log.ros2 import ROS2_SCHEMAS, Ros2Decoders
+from sequences.log.schema import (
     FOXGLOVE_SCHEMAS,
     METADATA_NAME,
     AuxMsg,
@@ -48,7 +48,6 @@ from .log_schema import (
     meta_from_record,
     resolve_topics,
 )
-from .ros2 import ROS2_SCHEMAS, Ros2Decoders
 
 # What damaged bytes can raise inside mcap, protobuf, zstd and the cdr decoder.
 DATA_ERRORS: tuple[type[BaseException], ...] = (
@@ -458,7 +457,7 @@ def open_log(
     the defaults of the family found in the file; ``decode_images=False`` leaves
     ``Frame.image`` None (the compressed bytes are in ``frame.extra["image_bytes"]``);
     ``max_gap_s`` bounds how far in time GPS, odometry and ground truth may be from a frame
-    (see sequences.assemble). Raises LogError for anything unusable.
+    (see sequences.log.assemble). Raises LogError for anything unusable.
     """
     try:
         return LogReader(path, decode_images=decode_images, topics=topics, max_gap_s=max_gap_s)

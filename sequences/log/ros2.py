@@ -24,7 +24,14 @@ import numpy as np
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from .log_schema import AuxMsg, CalibrationMsg, FixMsg, ImageMsg, PoseMsg, quaternion_to_yaw
+from sequences.log.schema import (
+    AuxMsg,
+    CalibrationMsg,
+    FixMsg,
+    ImageMsg,
+    PoseMsg,
+    quaternion_to_yaw,
+)
 
 _SEP = "=" * 80
 

@@ -23,9 +23,8 @@ from numpy.typing import ArrayLike
 
 from rho_track.errors import LogError
 from rho_track.io_utils import atomic_open
-
-from .frame import Frame, SequenceMeta
-from .log_schema import (
+from sequences.frame import Frame, SequenceMeta
+from sequences.log.schema import (
     METADATA_NAME,
     LogTopics,
     camera_calibration_msg,

@@ -51,10 +51,9 @@ import numpy as np
 from rho_track._logger import logger
 from rho_track.errors import ConfigError, LogError
 from rho_track.geo import LocalFrame, between, compose, wrap_yaw
-
-from .frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
-from .log_schema import image_size
-from .log_writer import LogWriter
+from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
+from sequences.log.schema import image_size
+from sequences.log.writer import LogWriter
 
 CAMERA_MODELS: dict[str, CameraModel | None] = {
     "perspective": "pinhole",

@@ -28,17 +28,16 @@ from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
 from torch.utils.data import DataLoader
 
+from rho_track._logger import logger
+from rho_track.errors import ConfigError
+from rho_track.geo import yaw_error
+from rho_track.io_utils import atomic_write_text
+from rho_track.learn.data import SampleConfig, SynthSamples
+from rho_track.metrics import recall
+from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
+from rho_track.model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
+from rho_track.model.rho import RhoModel, readout
 from sequences.variations import NAMES as VARIATION_NAMES
-
-from ._logger import logger
-from .checkpoint import load_checkpoint, save_checkpoint
-from .data import SampleConfig, SynthSamples
-from .errors import ConfigError
-from .geo import yaw_error
-from .io_utils import atomic_write_text
-from .metrics import recall
-from .model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
-from .model.rho import RhoModel, readout
 
 ALL_VARIATIONS: tuple[str, ...] = tuple(VARIATION_NAMES)  # the one list, sequences.variations
 

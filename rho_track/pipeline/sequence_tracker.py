@@ -122,14 +122,18 @@ from filters import Estimate, LikelihoodConfig, Mode, VolumeLikelihood, smooth_b
 from filters.factor_graph import smoother_config
 from filters.likelihood import logsumexp
 from filters.particle import gps_nis
+from filters.trackers import Tracker
+from rho_track._logger import logger
+from rho_track.errors import TileError
+from rho_track.geo import between, compose, yaw_difference
+from rho_track.osm.map import OsmMap, Tile
+from rho_track.pipeline.volumes import (
+    EncodedFrame,
+    VolumeMatcher,
+    position_covariance,
+    readout_pose,
+)
 from sequences.frame import Frame
-
-from ._logger import logger
-from .errors import TileError
-from .geo import between, compose, yaw_difference
-from .osm.map import OsmMap, Tile
-from .trackers import Tracker
-from .volumes import EncodedFrame, VolumeMatcher, position_covariance, readout_pose
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]

@@ -34,18 +34,24 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from mcap.reader import make_reader
 from numpy.typing import NDArray
 
+from rho_track._logger import logger
+from rho_track.errors import LogError, RhoTrackError
+from rho_track.geo import LocalFrame
+from rho_track.io_utils import atomic_write_text
+from rho_track.metrics import markdown_table, pose_errors, summarize, time_to_localize
+from rho_track.osm.map import OsmMap, load_map
+from rho_track.osm.render import write_png
+from rho_track.pipeline.plots import (
+    COLOURS,
+    Series,
+    line_chart,
+    side_by_side,
+    stack,
+    trajectory_plot,
+)
 from sequences import open_log
-from sequences.log_reader import DATA_ERRORS
-from sequences.log_schema import quaternion_to_yaw
-
-from ._logger import logger
-from .errors import LogError, RhoTrackError
-from .geo import LocalFrame
-from .io_utils import atomic_write_text
-from .metrics import markdown_table, pose_errors, summarize, time_to_localize
-from .osm.map import OsmMap, load_map
-from .osm.render import write_png
-from .plots import COLOURS, Series, line_chart, side_by_side, stack, trajectory_plot
+from sequences.log.reader import DATA_ERRORS
+from sequences.log.schema import quaternion_to_yaw
 
 F64 = NDArray[np.float64]
 TRACKS = ("per_frame", "filtered", "smoothed")

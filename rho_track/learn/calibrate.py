@@ -17,11 +17,11 @@ from typing import Any
 
 import torch
 
-from .checkpoint import load_checkpoint, save_checkpoint
-from .errors import ConfigError
-from .evaluate import predict
-from .model.pof import log_softmax_volume
-from .model.rho import sample_volume
+from rho_track.errors import ConfigError
+from rho_track.learn.evaluate import predict
+from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
+from rho_track.model.pof import log_softmax_volume
+from rho_track.model.rho import sample_volume
 
 
 def _nll(vols: list[torch.Tensor], gts: list[torch.Tensor], temp: float) -> float:

@@ -22,15 +22,14 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
+from rho_track.camera import undistort_pinhole
+from rho_track.model.inputs import views_from_panorama, views_from_pinhole
+from rho_track.model.matching import exhaustive_scores
+from rho_track.model.pof import log_softmax_volume
+from rho_track.model.rho import RhoModel, readout
+from rho_track.osm.map import Tile
+from rho_track.osm.raster import RasterGrid
 from sequences.frame import Frame
-
-from .camera import undistort_pinhole
-from .model.inputs import views_from_panorama, views_from_pinhole
-from .model.matching import exhaustive_scores
-from .model.pof import log_softmax_volume
-from .model.rho import RhoModel, readout
-from .osm.map import Tile
-from .osm.raster import RasterGrid
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]

@@ -5,8 +5,8 @@
    held-out region the training dataset keeps out of training (the eastern 20 % of the road
    network, ``sequences.synth.dataset``), and write it as an MCAP log.
 2. Localize it with the shipped checkpoint: per-frame RHO volumes, the particle filter,
-   GTSAM smoothing (``rho_track.localize``).
-3. Report: report.json, report.md, PNG plots (``rho_track.report``).
+   GTSAM smoothing (``rho_track.pipeline.localize``).
+3. Report: report.json, report.md, PNG plots (``rho_track.pipeline.report``).
 Everything lands in one folder, with ``demo.json`` (settings, timings, outputs).
 """
 
@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from .io_utils import atomic_write_text
-from .localize import LocalizeConfig, Localizer
-from .osm import DEFAULT_MAP
-from .report import report
+from rho_track.io_utils import atomic_write_text
+from rho_track.osm import DEFAULT_MAP
+from rho_track.pipeline.localize import LocalizeConfig, Localizer
+from rho_track.pipeline.report import report
 
 Progress = Callable[[str, int, int], None]  # stage, done, total
 

@@ -34,9 +34,8 @@ from filters import (
     systematic_resample,
 )
 from filters.motion import scaled_noise
-
-from .geo import between
-from .osm.raster import RasterGrid
+from rho_track.geo import between
+from rho_track.osm.raster import RasterGrid
 
 F64 = NDArray[np.float64]
 

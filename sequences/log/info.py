@@ -8,8 +8,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from .log_reader import open_log
-from .log_schema import LogTopics
+from sequences.log.reader import open_log
+from sequences.log.schema import LogTopics
 
 
 @dataclass(frozen=True)

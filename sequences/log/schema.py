@@ -33,8 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rho_track.errors import ConfigError
 from rho_track.geo import enu_angle_to_yaw, yaw_to_enu_angle
-
-from .frame import CameraModel, SequenceMeta
+from sequences.frame import CameraModel, SequenceMeta
 
 Family = Literal["foxglove", "ros2"]
 METADATA_NAME = "rho_track.sequence"

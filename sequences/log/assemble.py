@@ -28,8 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rho_track.geo import wrap_yaw, yaw_difference
-
-from .log_schema import AuxMsg, CalibrationMsg, FixMsg, ImageMsg, PoseMsg
+from sequences.log.schema import AuxMsg, CalibrationMsg, FixMsg, ImageMsg, PoseMsg
 
 Mode = Literal["interp", "nearest", "latest"]
 ROLE_MODES: dict[str, Mode] = {

@@ -15,10 +15,10 @@ from typing import Any
 
 import torch
 
-from .errors import ConfigError, RhoTrackError
-from .io_utils import atomic_write_bytes
-from .model.configs import config_from_dict, config_to_dict
-from .model.rho import RhoModel
+from rho_track.errors import ConfigError, RhoTrackError
+from rho_track.io_utils import atomic_write_bytes
+from rho_track.model.configs import config_from_dict, config_to_dict
+from rho_track.model.rho import RhoModel
 
 FORMAT = "rho-track-checkpoint/1"
 SHIPPED = "rho_tiny.pt"

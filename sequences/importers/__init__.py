@@ -1,0 +1,1 @@
+"""Importers of other formats into sequence logs (today: Mapillary, ``mapillary``)."""

@@ -46,6 +46,7 @@ import numpy as np
 from rho_track.geo import between, compose
 from rho_track.io_utils import atomic_write_text
 from rho_track.metrics import pose_errors, summarize, time_to_localize
+from rho_track.pipeline.keys import REPORT_TRACKS
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report import read_result
 from sequences import LogWriter
@@ -59,7 +60,7 @@ CASES = (
     "night", "motion_blur",
 )  # fmt: skip
 FAULT_START = {"gps_jump": 40, "gps_dropout": 40, "gps_drift": 30, "kidnap": 60}
-TRACKS = ("per_frame", "filtered", "smoothed", "gps")
+TRACKS = REPORT_TRACKS  # "gps": the report's fix track
 KIDNAP_AT, KIDNAP_M = 60, 150.0
 
 
@@ -206,8 +207,9 @@ def run_region(
     jump = jump_direction(scene, plan)
     loc = Localizer(region, LocalizeConfig())
     out: dict[str, Any] = {
-        "region": region, "frames": n, "sequence": sequence, "mode": plan.trajectory.mode,
-        "speed_mps": float(plan.trajectory.speed_mps), "cases": {},
+        "region": region, "frames": n, "sequence": sequence,
+        "travel_mode": plan.trajectory.travel_mode, "speed_mps": float(plan.trajectory.speed_mps),
+        "cases": {},
     }  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for case in cases:

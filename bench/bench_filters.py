@@ -6,7 +6,7 @@ Goals (issue 7): a particle filter step with 10,000 particles (likelihood lookup
 predict + resample) <= 5 ms; batch smoothing of a 1,000-frame sequence <= 2 s; smoothing
 time linear in length (1,000 vs 10,000 frames). Also measures which measurement factor
 the smoother should use on multi-modal synthetic volumes (the choice documented in
-filters/factor_graph.py). Synthetic data comes from tests/filters/synth.py.
+filters/factor_graph.py). Synthetic data comes from filters/simulate.py.
 """
 
 from __future__ import annotations
@@ -18,13 +18,14 @@ import numpy as np
 
 from bench._common import machine, median_time
 from filters import (
-    Mode,
     OnlineSmoother,
     ParticleFilter,
     SmootherConfig,
     SmoothResult,
     VolumeLikelihood,
+    VolumeMode,
     particle_config,
+    simulate,
     smooth_batch,
     smoother_config,
     suggest_tile,
@@ -37,16 +38,15 @@ from filters.particle import (
     normalize_log_weights,
     systematic_resample,
 )
-from tests.filters import synth
 
 MEAS_COV = np.diag([0.3**2, 0.3**2, 2.0**2])
 
 
 def bench_particle_step(repeats: int, num_yaw: int) -> None:
     rng = np.random.default_rng(0)
-    grid = synth.tile_grid((0.0, 0.0), 32.0)  # tiny config: 128 x 128 px
+    grid = simulate.tile_grid((0.0, 0.0), 32.0)  # tiny config: 128 x 128 px
     truth = np.array([1.0, -2.0, 30.0])
-    vol = synth.frame_volume(grid, num_yaw, truth, rng, sigma_m=3.0, sigma_deg=15.0)
+    vol = simulate.frame_volume(grid, num_yaw, truth, rng, sigma_m=3.0, sigma_deg=15.0)
     t_adapter, _ = median_time(lambda: VolumeLikelihood(vol, grid), repeats)
     lik = VolumeLikelihood(vol, grid)
     t_sampler, _ = median_time(lambda: VolumeLikelihood(vol, grid).sample(300, rng), repeats)
@@ -89,17 +89,19 @@ def bench_particle_step(repeats: int, num_yaw: int) -> None:
 
 
 def synthetic_modes(n: int, rng: np.random.Generator, wrong: float = 0.25):
-    """Mode lists as VolumeLikelihood.modes gives them: the true mode and a distractor
+    """VolumeMode lists as VolumeLikelihood.modes gives them: the true mode and a distractor
     8-30 m away that outweighs it in ``wrong`` of the frames."""
-    truth = synth.trajectory(n, rng)
-    deltas = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
     modes = []
     for t in truth:
-        good = Mode(t + np.r_[rng.normal(0, 0.3, 2), rng.normal(0, 2.0)], MEAS_COV, np.log(0.6), 0)
+        good = VolumeMode(
+            t + np.r_[rng.normal(0, 0.3, 2), rng.normal(0, 2.0)], MEAS_COV, np.log(0.6), 0
+        )
         ang, r = rng.uniform(0, 2 * np.pi), rng.uniform(8, 30)
         bad_pose = t + np.r_[r * np.cos(ang), r * np.sin(ang), rng.uniform(-90, 90)]
         is_wrong = rng.random() < wrong
-        bad = Mode(bad_pose, MEAS_COV, np.log(0.8 if is_wrong else 0.3), 0)
+        bad = VolumeMode(bad_pose, MEAS_COV, np.log(0.8 if is_wrong else 0.3), 0)
         modes.append([bad, good] if is_wrong else [good, bad])
     # initialized as from the filter: near the truth (dead reckoning over 1,000+ frames
     # drifts by hundreds of metres and is not what the smoother starts from)
@@ -110,7 +112,7 @@ def synthetic_modes(n: int, rng: np.random.Generator, wrong: float = 0.25):
 def _timed_smooth(
     initial: np.ndarray,
     deltas: list[np.ndarray],
-    modes: list[list[Mode]],
+    modes: list[list[VolumeMode]],
     gps: list[GpsFix2 | None] | None,
     conf: SmootherConfig,
     repeats: int,
@@ -136,7 +138,7 @@ def bench_smoothing(repeats: int, lengths: list[int]) -> None:
             conf = smoother_config(measurement=meas)
             r = max(1, repeats if n <= 1000 else repeats // 3)
             t, res = _timed_smooth(initial, list(deltas), modes, None, conf, r)
-            ate = float(np.sqrt(np.mean(synth.position_errors(res.poses, truth) ** 2)))
+            ate = float(np.sqrt(np.mean(simulate.position_errors(res.poses, truth) ** 2)))
             ratio = ""
             if meas in base:
                 ratio = f", {t / base[meas]:.1f}x the {lengths[0]}-frame time"
@@ -152,7 +154,7 @@ def bench_smoothing(repeats: int, lengths: list[int]) -> None:
     for i in range(len(truth)):
         online.add_frame(initial[i], deltas[i - 1] if i else None, modes[i])
     t = time.perf_counter() - t0
-    ate = float(np.sqrt(np.mean(synth.position_errors(online.estimate(), truth) ** 2)))
+    ate = float(np.sqrt(np.mean(simulate.position_errors(online.estimate(), truth) ** 2)))
     print(
         f"  iSAM2 online (max-mixture selection at insertion), 1000 frames: "
         f"{t / 1000 * 1e3:.2f} ms/frame (ATE {ate:.2f} m)"
@@ -162,8 +164,8 @@ def bench_smoothing(repeats: int, lengths: list[int]) -> None:
 def bench_measurement_choice(n: int) -> None:
     """The filter on multi-modal synthetic volumes, then each smoother variant."""
     rng = np.random.default_rng(42)
-    truth = synth.trajectory(n, rng)
-    deltas = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
     gps = truth[:, :2] + rng.normal(0, 5.0, (n, 2))
     gcov = np.diag([25.0, 25.0])
     pf = ParticleFilter(particle_config("fast"), np.random.default_rng(43))
@@ -172,11 +174,13 @@ def bench_measurement_choice(n: int) -> None:
     t0 = time.perf_counter()
     for i in range(n):
         if i == 0:
-            grid = synth.tile_grid(gps[0], 24.0)
+            grid = simulate.tile_grid(gps[0], 24.0)
         else:
-            grid = synth.tile_grid(*suggest_tile(pf.predict(deltas[i - 1]), max_half_size_m=24.0))
+            grid = simulate.tile_grid(
+                *suggest_tile(pf.predict(deltas[i - 1]), max_half_size_m=24.0)
+            )
         is_wrong = rng.random() < 0.25  # a distractor outweighs the true mode
-        vol = synth.frame_volume(
+        vol = simulate.frame_volume(
             grid,
             64,
             truth[i],
@@ -190,13 +194,13 @@ def bench_measurement_choice(n: int) -> None:
             pf.initialize(lik, gps[0], gcov)
         filtered.append(pf.update(lik, gps[i], gcov).pose)
         ms = lik.modes(3)
-        n_wrong += int(synth.position_errors(ms[0].pose, truth[i]) > 3.0)
+        n_wrong += int(simulate.position_errors(ms[0].pose, truth[i]) > 3.0)
         modes.append(ms)
     t_loop = time.perf_counter() - t0
     f = np.stack(filtered)
 
     def ate(p: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(synth.position_errors(p, truth) ** 2)))
+        return float(np.sqrt(np.mean(simulate.position_errors(p, truth) ** 2)))
 
     print(
         f"\nmeasurement factor choice: {n} frames of synthetic volumes (64 x 96 x 96), "
@@ -218,8 +222,8 @@ def bench_measurement_choice(n: int) -> None:
 def bench_smoother_faults(n: int) -> None:
     """The smoother under a 40-frame GPS jump, and without odometry (issue 11)."""
     rng = np.random.default_rng(7)
-    truth = synth.trajectory(n, rng)
-    deltas = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
     gps = truth[:, :2] + rng.normal(0, 3.0, (n, 2))
     j0 = n // 3
     gps[j0 : j0 + 40, 0] += 100.0
@@ -228,12 +232,12 @@ def bench_smoother_faults(n: int) -> None:
     filtered, modes, motions = [], [], []
     for i in range(n):
         if i == 0:
-            grid = synth.tile_grid(truth[0, :2], 24.0)
+            grid = simulate.tile_grid(truth[0, :2], 24.0)
         else:
-            grid = synth.tile_grid(*suggest_tile(pf.predict(None, 1.0), max_half_size_m=24.0))
+            grid = simulate.tile_grid(*suggest_tile(pf.predict(None, 1.0), max_half_size_m=24.0))
             v, w = pf.mean_velocity()
             motions.append(np.array([v, 0.0, w]))
-        vol = synth.frame_volume(grid, 64, truth[i], rng, meas_sd_m=0.5, sigma_m=2.0)
+        vol = simulate.frame_volume(grid, 64, truth[i], rng, meas_sd_m=0.5, sigma_m=2.0)
         lik = VolumeLikelihood(vol, grid)
         if i == 0:
             pf.initialize(lik, truth[0, :2], gcov)
@@ -242,7 +246,7 @@ def bench_smoother_faults(n: int) -> None:
     f = np.stack(filtered)
 
     def ate(p: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(synth.position_errors(p, truth) ** 2)))
+        return float(np.sqrt(np.mean(simulate.position_errors(p, truth) ** 2)))
 
     fixes = [(g, gcov) for g in gps]
     print(f"\nsmoother faults, {n} frames (filter on synthetic volumes, ATE {ate(f):.2f} m):")
@@ -250,7 +254,7 @@ def bench_smoother_faults(n: int) -> None:
     for opt, kern in (("lm", "huber"), ("lm", "cauchy"), ("gnc", "none")):
         conf = smoother_config(robust=kern, optimizer=opt)
         t, res = _timed_smooth(f, list(deltas), modes, fixes, conf, 3)
-        e = synth.position_errors(res.poses, truth)
+        e = simulate.position_errors(res.poses, truth)
         name = "GNC-TLS" if opt == "gnc" else f"LM + {kern}"
         print(f"    {name:<12}: ATE {ate(res.poses):.2f} m, max error in the jump "
               f"{e[j0 : j0 + 40].max():.2f} m, {t:.3f} s")  # fmt: skip

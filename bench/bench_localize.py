@@ -1,6 +1,6 @@
 """Benchmark: ``localize`` end to end (frames/s) on a rendered held-out sequence, the
 adaptive filter tile (its volume cropped by the model's border band, the default; and
-the jittered uncropped tile before it, ``rho_track.pipeline.sequence_tracker`` 7. and
+the jittered uncropped tile before it, ``rho_track.pipeline.sequential`` 7. and
 10.) against a fixed full tile, and torch threads.
 
     .venv/bin/python -m bench.bench_localize [--frames 60] [--repeats 3] [--threads 1,2]
@@ -32,7 +32,7 @@ from bench._common import machine
 from rho_track.pipeline.demo import DemoConfig, render_sequence
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report import build_report, read_result
-from rho_track.pipeline.sequence_tracker import TrackingConfig
+from rho_track.pipeline.sequential import SequentialConfig
 from sequences import LogWriter, open_log
 
 STAGES = ("encode_s", "match_per_frame_s", "match_filter_s", "filter_s", "modes_s", "smooth_s")
@@ -95,7 +95,7 @@ def main() -> None:
             }  # fmt: skip
             for label, kw in variants.items():
                 name = f"{label}, {th} thread(s)"
-                tc = TrackingConfig(**kw)  # type: ignore[arg-type]
+                tc = SequentialConfig(**kw)  # type: ignore[arg-type]
                 cfg = LocalizeConfig(threads=th, tracking=tc)
                 configs[name] = Localizer("helsinki", cfg, args.checkpoint)
         part = truncated(log, Path(tmp) / "bench.mcap", args.frames)

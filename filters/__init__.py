@@ -13,7 +13,7 @@ from filters.factor_graph import (
     smoother_config,
 )
 from filters.grid import GridFilter, GridFilterConfig
-from filters.likelihood import LikelihoodConfig, Mode, VolumeLikelihood, gps_log_likelihood
+from filters.likelihood import LikelihoodConfig, VolumeLikelihood, VolumeMode, gps_log_likelihood
 from filters.motion import OdometryNoise
 from filters.particle import (
     Estimate,
@@ -30,7 +30,6 @@ __all__ = [
     "GridFilter",
     "GridFilterConfig",
     "LikelihoodConfig",
-    "Mode",
     "OdometryNoise",
     "OnlineSmoother",
     "ParticleFilter",
@@ -38,6 +37,7 @@ __all__ = [
     "SmoothResult",
     "SmootherConfig",
     "VolumeLikelihood",
+    "VolumeMode",
     "course_log_likelihood",
     "gps_log_likelihood",
     "particle_config",

@@ -39,7 +39,7 @@ the former GPS inflation of 2), at 2x the time. On the shipped model's volumes (
 held-out sequences of Helsinki and bavaria_small, smoothing the same filter records, PR@1m)
 they are even: Helsinki 33.3 LM vs 38.3 GNC, bavaria 70.8 vs 69.2, and LM is ahead on the
 16-frame test sequence; in ``localize`` the GPS gate
-(``rho_track.pipeline.sequence_tracker``) keeps faulty fixes out before the smoother sees
+(``rho_track.pipeline.sequential``) keeps faulty fixes out before the smoother sees
 them, so LM + Huber, one solve cheaper, stays the default. On those sequences the smoother
 without GPS factors was better than with them at inflation 2 (PR@1m 81.7 vs 70.8, 36.7 vs
 33.3): the synthetic GPS bias is correlated over ~30 s (8 frames), so treating each fix as
@@ -64,9 +64,9 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 from numpy.typing import ArrayLike, NDArray
 
-from filters.likelihood import Mode
+from filters.likelihood import VolumeMode
 from filters.motion import OdometryNoise, increment_covariance, scaled_noise
-from rho_track.config import with_overrides
+from rho_track.config import override
 from rho_track.errors import ConfigError
 from rho_track.geo import from_gtsam_xyt, to_gtsam_xyt, yaw_difference
 
@@ -116,7 +116,7 @@ class SmootherConfig:
 
 def smoother_config(**overrides: object) -> SmootherConfig:
     """The default config with ``key=value`` overrides; unknown keys raise ConfigError."""
-    return with_overrides(SmootherConfig(), **overrides)
+    return override(SmootherConfig(), **overrides)
 
 
 # ---------------------------------------------------------------- conversions
@@ -186,7 +186,7 @@ def _robust(config: SmootherConfig, robust: bool | None) -> bool:
 
 
 def mode_factor(
-    i: int, mode: Mode, config: SmootherConfig, robust: bool | None = None
+    i: int, mode: VolumeMode, config: SmootherConfig, robust: bool | None = None
 ) -> gtsam.PriorFactorPose2:
     """A prior on X(i) at a volume mode (robust kernel unless GNC weighs it)."""
     cov = world_cov_to_local(mode.pose, _floored(mode.covariance, config))
@@ -239,7 +239,7 @@ def _increments(
 def build_graph(
     initial: ArrayLike,
     deltas: Sequence[ArrayLike | None],
-    modes: Sequence[Sequence[Mode]],
+    modes: Sequence[Sequence[VolumeMode]],
     gps: Sequence[GpsFix2 | None] | None = None,
     config: SmootherConfig = SmootherConfig(),
     selection: Sequence[int] | None = None,
@@ -284,7 +284,7 @@ def _poses(values: gtsam.Values) -> F64:
 
 
 def select_modes(
-    poses: ArrayLike, modes: Sequence[Sequence[Mode]], config: SmootherConfig
+    poses: ArrayLike, modes: Sequence[Sequence[VolumeMode]], config: SmootherConfig
 ) -> list[int]:
     """Max-mixture selection: per frame, the mode maximizing weight * N(pose; mode, cov)."""
     p = np.asarray(poses, np.float64)
@@ -336,7 +336,7 @@ def _optimize(
 def smooth_batch(
     initial: ArrayLike,
     deltas: Sequence[ArrayLike | None],
-    modes: Sequence[Sequence[Mode]],
+    modes: Sequence[Sequence[VolumeMode]],
     gps: Sequence[GpsFix2 | None] | None = None,
     config: SmootherConfig = SmootherConfig(),
     covariances: bool = False,
@@ -388,7 +388,7 @@ class OnlineSmoother:
         self,
         initial_pose: ArrayLike,
         delta: ArrayLike | None,
-        modes: Sequence[Mode] = (),
+        modes: Sequence[VolumeMode] = (),
         gps: GpsFix2 | None = None,
     ) -> F64:
         """Add frame ``num_frames`` with its initial guess ``[3]``, the increment from the

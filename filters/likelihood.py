@@ -40,8 +40,9 @@ class LikelihoodConfig:
 
 
 @dataclass(frozen=True)
-class Mode:
-    """A mode of a volume: its pose, covariance and probability mass."""
+class VolumeMode:
+    """One mode of one frame's volume: its pose, covariance and probability mass (a filter's
+    posterior summary is an ``Estimate``)."""
 
     pose: F64  # [3] (x_m, y_m, yaw_deg), weighted mean of the window around the peak
     covariance: F64  # [3 x 3] world frame, order (x_m, y_m, yaw_deg)
@@ -235,7 +236,7 @@ class VolumeLikelihood:
         window_m: float = 4.0,
         window_deg: float = 30.0,
         near: tuple[ArrayLike, float, float] | None = None,
-    ) -> list[Mode]:
+    ) -> list[VolumeMode]:
         """The ``k`` heaviest modes (by probability mass), best first. Candidates (2k) are
         found greedily: each is the peak of what is left after suppressing the windows
         (+-window_m, +-window_deg) of the candidates before it, if it is a local maximum of
@@ -261,7 +262,7 @@ class VolumeLikelihood:
             top = float(work.max())
             if not np.isfinite(top):
                 return []
-        out: list[Mode] = []
+        out: list[VolumeMode] = []
         koff = np.arange(-wk, wk + 1)
         one = np.arange(-1, 2)
         for _ in range(50 * k):
@@ -303,7 +304,7 @@ class VolumeLikelihood:
             cov[1, 2] = cov[2, 1] = float(np.einsum("kvu,k,v->", prob, cd, cy))
             cov += np.diag([res**2 / 12, res**2 / 12, self.yaw_step_deg**2 / 12])
             pose = np.array([mean[0], mean[1], float(wrap_yaw(kk * self.yaw_step_deg + mean[2]))])
-            out.append(Mode(pose, cov, logsumexp(sub), peak))
+            out.append(VolumeMode(pose, cov, logsumexp(sub), peak))
             work[np.ix_(ks, vs, us)] = -np.inf
         out.sort(key=lambda m: -m.log_weight)
         return out[:k]

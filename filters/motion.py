@@ -18,7 +18,7 @@ particle filter, the blur of the grid filter and the BetweenFactor covariance.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -91,6 +91,19 @@ def scaled_noise(noise: OdometryNoise, factor: float) -> OdometryNoise:
         noise.sigma_yaw_per_m_deg * factor,
         noise.sigma_turn_scale * factor,
     )
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """The sensor noise one run assumes, given once to every estimator of the run (the
+    particle or grid filter and the GTSAM smoother, which used to agree only by having
+    equal defaults): the odometry increments' noise, its inflation on a frame whose
+    odometry reports no motion at all, and the GPS std of fixes without a usable
+    covariance."""
+
+    odometry: OdometryNoise = field(default_factory=OdometryNoise)
+    no_odometry_inflation: float = 3.0  # noise multiplier of a link with no motion at all
+    gps_sigma_m: float = 10.0  # fixes without a usable covariance
 
 
 # ---------------------------------------------------------------- without odometry

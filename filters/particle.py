@@ -29,7 +29,7 @@ prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   update, so a filter that stops explaining the images re-seeds from them;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
-  tiles differ (the relocalization test of ``rho_track.pipeline.sequence_tracker``);
+  tiles differ (the relocalization test of ``rho_track.pipeline.sequential``);
 - estimate: the dominant mode's weighted mean (circular yaw mean) and covariance.
 """
 
@@ -48,7 +48,7 @@ from filters.motion import (
     propagate_velocity,
     sample_increments,
 )
-from rho_track.config import with_overrides
+from rho_track.config import override
 from rho_track.errors import ConfigError
 from rho_track.geo import compose, wrap_yaw, yaw_difference
 
@@ -86,12 +86,13 @@ def particle_config(preset: str = "default", **overrides: object) -> ParticleFil
     """A named preset with ``key=value`` overrides; unknown names raise ConfigError."""
     if preset not in PRESETS:
         raise ConfigError(f"unknown particle filter preset {preset!r} (known: {sorted(PRESETS)})")
-    return with_overrides(PRESETS[preset], **overrides)
+    return override(PRESETS[preset], **overrides)
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """A pose estimate with its uncertainty."""
+    """A filter's posterior summary: a pose with its uncertainty (one mode of one volume
+    is a ``VolumeMode``)."""
 
     pose: F64  # [3] (x_m, y_m, yaw_deg)
     covariance: F64  # [3 x 3], order (x_m, y_m, yaw_deg)

@@ -33,7 +33,7 @@ from filters import (
     particle_config,
     systematic_resample,
 )
-from filters.motion import scaled_noise
+from filters.motion import SensorNoise, scaled_noise
 from rho_track.geo import between
 from rho_track.osm.raster import RasterGrid
 
@@ -79,10 +79,17 @@ class Tracker(Protocol):
 
 
 class ParticleTracker:
-    """``filters.ParticleFilter`` (preset ``default``)."""
+    """``filters.ParticleFilter`` (preset ``default``, the run's odometry noise)."""
 
-    def __init__(self, rng: np.random.Generator, num_particles: int = 5000) -> None:
-        self.pf = ParticleFilter(particle_config(num_particles=num_particles), rng)
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        num_particles: int = 5000,
+        noise: SensorNoise | None = None,
+    ) -> None:
+        noise = noise or SensorNoise()
+        conf = particle_config(num_particles=num_particles, odometry=noise.odometry)
+        self.pf = ParticleFilter(conf, rng)
 
     @property
     def initialized(self) -> bool:
@@ -155,12 +162,13 @@ class GridTracker:
         window_half_m: float = 32.0,
         resolution_m: float = 0.5,
         num_yaw_bins: int = 64,
-        no_odometry_inflation: float = 3.0,
+        noise: SensorNoise | None = None,
     ) -> None:
+        noise = noise or SensorNoise()
         self.half = window_half_m
         self.res = resolution_m
-        self.cfg = GridFilterConfig(num_yaw_bins=num_yaw_bins)
-        self.no_odometry_inflation = no_odometry_inflation
+        self.cfg = GridFilterConfig(num_yaw_bins=num_yaw_bins, odometry=noise.odometry)
+        self.no_odometry_inflation = noise.no_odometry_inflation
         self.gf: GridFilter | None = None
         self._rng = np.random.default_rng(0)
         self._history: list[tuple[F64, float]] = []  # the last two (estimate pose, dt_s)
@@ -275,12 +283,17 @@ class GridTracker:
         return np.column_stack([xy, k * (360.0 / lb.shape[0])])
 
 
-def make_tracker(kind: str, rng: np.random.Generator, num_particles: int = 5000) -> Tracker:
-    """``particle`` or ``grid``."""
+def make_tracker(
+    kind: str,
+    rng: np.random.Generator,
+    num_particles: int = 5000,
+    noise: SensorNoise | None = None,
+) -> Tracker:
+    """``particle`` or ``grid``, assuming the run's sensor ``noise``."""
     if kind == "particle":
-        return ParticleTracker(rng, num_particles)
+        return ParticleTracker(rng, num_particles, noise)
     if kind == "grid":
-        return GridTracker()
+        return GridTracker(noise=noise)
     raise ValueError(f"unknown filter {kind!r}")
 
 

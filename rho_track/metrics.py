@@ -16,6 +16,10 @@ from numpy.typing import ArrayLike
 from rho_track.geo import yaw_error, yaw_to_direction
 
 THRESHOLDS = (1, 3, 5)
+RECALL_KEYS: tuple[str, ...] = (
+    *(f"PR@{t}m" for t in THRESHOLDS),
+    *(f"OR@{t}deg" for t in THRESHOLDS),
+)  # the recall columns of every table, in order
 
 
 def pose_errors(est: ArrayLike, gt: ArrayLike) -> dict[str, np.ndarray]:
@@ -81,7 +85,7 @@ def _cell(v: Any) -> str:
 
 def markdown_table(rows: dict[str, dict[str, Any]], keys: list[str] | None = None) -> str:
     """A Markdown table: one row per entry of ``rows``, columns ``keys``."""
-    keys = keys or ["PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg"]
+    keys = keys or list(RECALL_KEYS)
     head = "| | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys) + "\n"
     body = "".join(
         f"| {name} | " + " | ".join(_cell(r.get(k, float("nan"))) for k in keys) + " |\n"

@@ -9,26 +9,29 @@ Public API (DESIGN.md section 4):
 """
 
 from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
-from sequences.importers.mapillary import ImportReport, OdomNoise, import_mapillary
+from sequences.importers.mapillary import ImportReport, import_mapillary
 from sequences.log.info import LogInfo, format_log_info, log_info
 from sequences.log.reader import LogReader, open_log
 from sequences.log.schema import FOXGLOVE_TOPICS, METADATA_NAME, ROS2_TOPICS, LogTopics
 from sequences.log.writer import LogWriter, write_log
+from sequences.noise import ODOM_PRESETS, GpsNoise, OdomNoiseModel
 
 __all__ = [
     "FOXGLOVE_TOPICS",
     "METADATA_NAME",
+    "ODOM_PRESETS",
     "ROS2_TOPICS",
     "CameraInfo",
     "CameraModel",
     "Frame",
     "GpsFix",
+    "GpsNoise",
     "ImportReport",
     "LogInfo",
     "LogReader",
     "LogTopics",
     "LogWriter",
-    "OdomNoise",
+    "OdomNoiseModel",
     "SequenceMeta",
     "format_log_info",
     "import_mapillary",

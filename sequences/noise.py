@@ -1,4 +1,6 @@
-"""Sensor noise of synthetic sequences (issue 4, deliverable 4); recorded in log metadata.
+"""Simulated sensor noise, one model for every simulated sequence: the synthetic
+sequences (GPS and odometry) and the odometry the Mapillary importer simulates from
+computed poses. Recorded in log metadata.
 
 GPS (per axis, east and north independently):
     fix_k = truth_k + b_k + w_k (+ an outlier offset with probability ``outlier_prob``)
@@ -11,32 +13,26 @@ diagonal (outliers are not announced, as with a real receiver).
 Odometry (VO-like): the true relative motion between consecutive frames
 ``geo.between(gt_{k-1}, gt_k) = (forward, left, dyaw)`` becomes
     forward (1 + s) + n_f,  left + n_l,  dyaw + n_h,
-with one scale error ``s`` per sequence (|s| in 1-3 %, random sign), a per-frame heading
-noise n_h ~ N(0, sigma_h^2) (sigma_h in 0.2-1 deg/frame), and small translation noise;
-the increments are integrated from the identity pose of the ``odom`` frame, so the
-odometry drifts as real VO does.
+    n_f, n_l ~ N(0, (translation_sigma |step| + translation_sigma_m)^2),
+    n_h ~ N(0, (sigma_h + heading_sigma_per_deg |dyaw|)^2),
+with one scale error ``s`` per sequence (|s| in 1-3 %, random sign) and one per-frame
+heading std sigma_h per sequence (0.2-1 deg/frame); the increments are integrated from the
+identity pose of the ``odom`` frame, so the odometry drifts as real VO does. The
+importer's presets (``ODOM_PRESETS``: none, low, high) have no scale error and a fixed
+sigma_h.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rho_track.errors import ConfigError
 from rho_track.geo import between, compose
 
 F64 = NDArray[np.float64]
-
-
-def _overrides(obj: object, cls: type, kw: dict[str, object]) -> object:
-    names = {f.name for f in fields(obj)}  # type: ignore[arg-type]
-    bad = sorted(set(kw) - names)
-    if bad:
-        raise ConfigError(f"unknown {cls.__name__} key(s): {', '.join(bad)}")
-    return cls(**{**{n: getattr(obj, n) for n in names}, **kw})
 
 
 @dataclass(frozen=True)
@@ -50,18 +46,28 @@ class GpsNoise:
     outlier_m: tuple[float, float] = (30.0, 80.0)
     vertical_sigma_m: float = 5.0  # reported only (the fix's altitude is the truth)
 
-    def with_overrides(self, **kw: object) -> GpsNoise:
-        return _overrides(self, GpsNoise, kw)  # type: ignore[return-value]
-
 
 @dataclass(frozen=True)
 class OdomNoiseModel:
     scale_error: tuple[float, float] = (0.01, 0.03)  # |s|, random sign per sequence
     heading_sigma_deg: tuple[float, float] = (0.2, 1.0)  # per frame
     translation_sigma: float = 0.01  # relative to the step length, forward and left
+    translation_sigma_m: float = 0.0  # absolute, per step, forward and left
+    heading_sigma_per_deg: float = 0.0  # relative to the step's turn
 
-    def with_overrides(self, **kw: object) -> OdomNoiseModel:
-        return _overrides(self, OdomNoiseModel, kw)  # type: ignore[return-value]
+    @property
+    def is_zero(self) -> bool:
+        return not any(
+            (*self.scale_error, *self.heading_sigma_deg, self.translation_sigma,
+             self.translation_sigma_m, self.heading_sigma_per_deg)
+        )  # fmt: skip
+
+
+ODOM_PRESETS: dict[str, OdomNoiseModel] = {
+    "none": OdomNoiseModel((0.0, 0.0), (0.0, 0.0), 0.0),
+    "low": OdomNoiseModel((0.0, 0.0), (0.2, 0.2), 0.01, 0.02, 0.01),
+    "high": OdomNoiseModel((0.0, 0.0), (1.0, 1.0), 0.05, 0.1, 0.05),
+}
 
 
 @dataclass(frozen=True)
@@ -111,20 +117,37 @@ class OdomDraw:
     increments: F64  # [N-1 x 3] noisy (forward_m, left_m, dyaw_deg)
 
 
+def draw_odometry_errors(model: OdomNoiseModel, rng: np.random.Generator) -> tuple[float, float]:
+    """The per-sequence draws: scale error ``s`` (random sign) and heading std sigma_h."""
+    s = float(rng.uniform(*model.scale_error)) * (1.0 if rng.random() < 0.5 else -1.0)
+    return s, float(rng.uniform(*model.heading_sigma_deg))
+
+
+def perturb_increments(
+    true: F64, s: float, sh: float, model: OdomNoiseModel, rng: np.random.Generator
+) -> F64:
+    """Noisy increments ``[K x 3]`` for the true ones (module docstring)."""
+    true = np.asarray(true, np.float64).reshape(-1, 3)
+    k = len(true)
+    step = np.hypot(true[:, 0], true[:, 1])
+    inc = true.copy()
+    z = rng.normal(0.0, 1.0, k)
+    inc[:, 0] = (
+        true[:, 0] * (1.0 + s) + z * model.translation_sigma * step + z * model.translation_sigma_m
+    )
+    z = rng.normal(0.0, 1.0, k)
+    inc[:, 1] = true[:, 1] + z * model.translation_sigma * step + z * model.translation_sigma_m
+    z = rng.normal(0.0, 1.0, k)
+    inc[:, 2] = true[:, 2] + z * (sh + model.heading_sigma_per_deg * np.abs(true[:, 2]))
+    return inc
+
+
 def odometry(gt: F64, model: OdomNoiseModel, rng: np.random.Generator) -> OdomDraw:
     """Seeded drifting odometry for ground-truth poses ``[N x 3]``."""
     gt = np.asarray(gt, np.float64).reshape(-1, 3)
     n = len(gt)
-    s = float(rng.uniform(*model.scale_error)) * (1.0 if rng.random() < 0.5 else -1.0)
-    sh = float(rng.uniform(*model.heading_sigma_deg))
-    true = between(gt[:-1], gt[1:])  # [N-1 x 3]
-    step = np.hypot(true[:, 0], true[:, 1])
-    inc = true.copy()
-    inc[:, 0] = (
-        true[:, 0] * (1.0 + s) + rng.normal(0.0, 1.0, n - 1) * model.translation_sigma * step
-    )
-    inc[:, 1] = true[:, 1] + rng.normal(0.0, 1.0, n - 1) * model.translation_sigma * step
-    inc[:, 2] = true[:, 2] + rng.normal(0.0, sh, n - 1)
+    s, sh = draw_odometry_errors(model, rng)
+    inc = perturb_increments(between(gt[:-1], gt[1:]), s, sh, model, rng)
     poses = np.zeros((n, 3))
     for k in range(1, n):
         poses[k] = compose(poses[k - 1], inc[k - 1])

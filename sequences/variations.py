@@ -282,6 +282,18 @@ def apply(name: str, image: U8, rng: np.random.Generator, depth: F32 | None = No
     return get(name).apply(image, rng, depth)
 
 
+def parse_names(spec: str) -> tuple[str, ...]:
+    """``"all"`` or a comma-separated list of variation names (as the CLI takes them) ->
+    the names; an unknown or empty list raises ConfigError naming the known ones."""
+    if spec == "all":
+        return NAMES
+    picked = tuple(v for v in spec.split(",") if v)
+    unknown = [v for v in picked if v not in NAMES]
+    if unknown or not picked:
+        raise ConfigError(f"unknown variations {unknown or spec!r} (known: {', '.join(NAMES)})")
+    return picked
+
+
 def names() -> tuple[str, ...]:
     return tuple(_REGISTRY)
 

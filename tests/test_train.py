@@ -213,7 +213,7 @@ def test_warm_start_takes_shape_keeping_overrides_and_refuses_others(tmp_path) -
     assert cfg.image_norm == "frame" and cfg.view_width == 48 and warm.cfg.image_norm == "imagenet"
     module = RhoModel(cfg)
     module.load_state_dict(warm.state_dict())  # same shapes: loads
-    with pytest.raises(ConfigError, match="unknown image_norm"):
+    with pytest.raises(ConfigError, match=r"image_norm.*gamma"):
         make_config("tiny", ["image_norm=gamma"])
     bad = TrainConfig(
         dataset=str(tmp_path / "none"), out=str(tmp_path / "run"), init_from=str(path),

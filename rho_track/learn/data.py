@@ -30,7 +30,7 @@ class SampleConfig:
     deterministic: bool = False  # evaluation: the same offset/variation per index always
 
 
-class SynthSamples(Dataset[dict[str, Any]]):
+class TrainingSamples(Dataset[dict[str, Any]]):
     """``torch`` dataset over one split of a ``SynthDataset``."""
 
     def __init__(self, root: str, model_cfg: ModelConfig, cfg: SampleConfig) -> None:

@@ -22,7 +22,7 @@ import torch
 from torch.utils.data import DataLoader, Subset
 
 from rho_track.io_utils import atomic_write_text
-from rho_track.learn.data import SampleConfig, SynthSamples
+from rho_track.learn.data import SampleConfig, TrainingSamples
 from rho_track.metrics import markdown_table, summarize
 from rho_track.model.checkpoint import load_checkpoint
 from rho_track.model.pof import log_softmax_volume
@@ -58,7 +58,7 @@ def predict(
     max_offset_m: float = 16.0,
 ) -> Iterator[Prediction]:
     """Run the model over (a subset of) one split in one variation."""
-    samples = SynthSamples(
+    samples = TrainingSamples(
         dataset, model.cfg, SampleConfig(split, (variation,), max_offset_m, EVAL_SEED, True)
     )
     idx = subset_indices(len(samples), max_frames)

@@ -32,14 +32,12 @@ from rho_track._logger import logger
 from rho_track.errors import ConfigError
 from rho_track.geo import yaw_error
 from rho_track.io_utils import atomic_write_text
-from rho_track.learn.data import SampleConfig, SynthSamples
+from rho_track.learn.data import SampleConfig, TrainingSamples
 from rho_track.metrics import recall
 from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
 from rho_track.model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
 from rho_track.model.rho import RhoModel, readout
-from sequences.variations import NAMES as VARIATION_NAMES
-
-ALL_VARIATIONS: tuple[str, ...] = tuple(VARIATION_NAMES)  # the one list, sequences.variations
+from sequences import variations
 
 
 @dataclass(frozen=True)
@@ -67,18 +65,6 @@ class TrainConfig:
     init_from: str | None = None  # warm start: a rho-track checkpoint's weights (and config)
     threads: int | None = None  # torch intra-op threads (None: torch's default)
     limit_train_batches: int | None = None  # smoke tests: batches per epoch
-
-
-def variation_list(spec: str) -> tuple[str, ...]:
-    if spec == "all":
-        return ALL_VARIATIONS
-    names = tuple(v for v in spec.split(",") if v)
-    unknown = [v for v in names if v not in ALL_VARIATIONS]
-    if unknown or not names:
-        raise ConfigError(
-            f"unknown variations {unknown or spec!r} (known: {', '.join(ALL_VARIATIONS)})"
-        )
-    return names
 
 
 def model_inputs(batch: dict[str, Any]) -> dict[str, torch.Tensor]:
@@ -192,17 +178,17 @@ class _EpochSeed(Callback):
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         loader = trainer.train_dataloader
         ds = getattr(loader, "dataset", None)
-        if isinstance(ds, SynthSamples):
+        if isinstance(ds, TrainingSamples):
             ds.set_epoch(trainer.current_epoch)
 
 
 def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], DataLoader[Any]]:
-    vars_ = variation_list(cfg.variations)
+    vars_ = variations.parse_names(cfg.variations)
     val_seed = cfg.seed + 1 if cfg.val_seed is None else cfg.val_seed
-    train = SynthSamples(
+    train = TrainingSamples(
         cfg.dataset, mcfg, SampleConfig("train", vars_, cfg.max_offset_m, cfg.seed)
     )
-    val = SynthSamples(
+    val = TrainingSamples(
         cfg.dataset,
         mcfg,
         SampleConfig("val", vars_, cfg.max_offset_m, val_seed, deterministic=True),

@@ -26,20 +26,21 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
+from rho_track.config import override
 from rho_track.errors import ConfigError
 
 Fusion = Literal["pof", "none", "prior_uv", "prior_theta"]
-Mode = Literal["rho", "pinhole", "raw360"]
+Architecture = Literal["rho", "pinhole", "raw360"]
 ImageNorm = Literal["imagenet", "frame"]
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     name: str = "tiny"
-    mode: Mode = "rho"  # rho: SUM + pinhole branch; pinhole: one view; raw360: raw panorama
+    architecture: Architecture = "rho"  # rho: SUM + pinhole; pinhole: one view; raw360
     num_views: int = 3  # SUM split: N views of 360/N deg FoV
-    pinhole_hfov_deg: float = 120.0  # FoV of the single view in mode "pinhole"
-    fusion: Fusion = "pof"  # POF or an ablation (mode rho only)
+    pinhole_hfov_deg: float = 120.0  # FoV of the single view, architecture "pinhole"
+    fusion: Fusion = "pof"  # POF or an ablation (architecture rho only)
     view_width: int = 128  # pinhole view size fed to the image encoder (px)
     view_height: int = 96
     encoder: Literal["tiny", "resnet101_fpn"] = "tiny"
@@ -70,9 +71,9 @@ class ModelConfig:
     @property
     def view_hfov_deg(self) -> float:
         """Horizontal FoV of each image fed to the encoder."""
-        if self.mode == "rho":
+        if self.architecture == "rho":
             return 360.0 / self.num_views
-        if self.mode == "pinhole":
+        if self.architecture == "pinhole":
             return self.pinhole_hfov_deg
         return 2.0 * math.degrees(math.atan(math.pi))  # raw360: f = W / (2 pi), see above
 
@@ -80,12 +81,12 @@ class ModelConfig:
     def tile_size_px(self) -> int:
         return round(2 * self.tile_half_size_m / self.bev_resolution_m)
 
-    def validate(self) -> ModelConfig:
-        if self.mode not in ("rho", "pinhole", "raw360"):
-            raise ConfigError(f"unknown mode {self.mode!r}")
+    def __post_init__(self) -> None:
+        if self.architecture not in ("rho", "pinhole", "raw360"):
+            raise ConfigError(f"unknown architecture {self.architecture!r}")
         if self.fusion not in ("pof", "none", "prior_uv", "prior_theta"):
             raise ConfigError(f"unknown fusion {self.fusion!r}")
-        if self.mode == "rho" and self.num_views < 3:
+        if self.architecture == "rho" and self.num_views < 3:
             raise ConfigError("num_views must be >= 3 (each view's FoV < 180 deg)")
         if self.num_rotations_train % 4 or self.num_rotations_eval % 4:
             raise ConfigError("numbers of rotations must be multiples of 4")
@@ -95,7 +96,6 @@ class ModelConfig:
             raise ConfigError(f"unknown encoder {self.encoder!r}")
         if self.image_norm not in ("imagenet", "frame"):
             raise ConfigError(f"unknown image_norm {self.image_norm!r} (imagenet, frame)")
-        return self
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -111,26 +111,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "bev_net_layers": 4,
         "tile_half_size_m": 64.0,
     },
-    "orienternet_90": {"mode": "pinhole", "pinhole_hfov_deg": 90.0, "fusion": "none"},
-    "orienternet_120": {"mode": "pinhole", "pinhole_hfov_deg": 120.0, "fusion": "none"},
-    "orienternet_raw360": {"mode": "raw360", "fusion": "none", "view_width": 256},
+    "orienternet_90": {"architecture": "pinhole", "pinhole_hfov_deg": 90.0, "fusion": "none"},
+    "orienternet_120": {"architecture": "pinhole", "pinhole_hfov_deg": 120.0, "fusion": "none"},
+    "orienternet_raw360": {"architecture": "raw360", "fusion": "none", "view_width": 256},
 }
-
-
-def _coerce(field_type: Any, current: Any, text: str) -> Any:
-    if isinstance(current, bool):
-        if text.lower() in ("1", "true", "yes"):
-            return True
-        if text.lower() in ("0", "false", "no"):
-            return False
-        raise ValueError(text)
-    if isinstance(current, int):
-        return int(text)
-    if isinstance(current, float):
-        return float(text)
-    if isinstance(current, tuple):
-        return tuple(int(v) for v in text.split(",") if v)
-    return text
 
 
 def make_config(
@@ -144,35 +128,24 @@ def make_config(
         if preset not in PRESETS:
             raise ConfigError(f"unknown model preset {preset!r} (known: {', '.join(PRESETS)})")
         base = ModelConfig(name=preset, **PRESETS[preset])
-    known = {f.name: f for f in fields(ModelConfig)}
-    items: dict[str, Any] = {}
-    if isinstance(overrides, list):
-        for item in overrides:
-            if "=" not in item:
-                raise ConfigError(f"override {item!r} is not key=value")
-            k, v = item.split("=", 1)
-            if k not in known:
-                raise ConfigError(f"unknown config key {k!r}")
-            try:
-                items[k] = _coerce(known[k].type, getattr(base, k), v)
-            except ValueError:
-                raise ConfigError(f"bad value for {k}: {v!r}") from None
-    elif overrides:
-        items = dict(overrides)
-    for k in items:
-        if k not in known:
-            raise ConfigError(f"unknown config key {k!r}")
-    return dataclasses.replace(base, **items).validate()
+    if isinstance(overrides, dict):
+        return override(base, overrides)
+    return override(base, list(overrides or ()))
 
 
 def config_to_dict(cfg: ModelConfig) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+# keys renamed since checkpoints were first written (old name -> new name)
+_RENAMED = {"mode": "architecture"}
+
+
 def config_from_dict(d: dict[str, Any]) -> ModelConfig:
-    known = {f.name for f in fields(ModelConfig)}
+    known = {f.name for f in fields(ModelConfig)} | set(_RENAMED)
     unknown = set(d) - known
     if unknown:
         raise ConfigError(f"unknown config keys in checkpoint: {sorted(unknown)}")
+    d = {_RENAMED.get(k, k): v for k, v in d.items()}
     vals: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    return ModelConfig(**vals).validate()
+    return ModelConfig(**vals)

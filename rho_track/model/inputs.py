@@ -21,10 +21,10 @@ def views_from_panorama(pano: NDArray[np.uint8], cfg: ModelConfig) -> tuple[Tens
     K: NDArray[Any]
     """Equirectangular RGB ``[H,W,3]`` -> views ``[N,3,h,w]`` uint8 and K ``[N,3,3]``."""
     size = (cfg.view_width, cfg.view_height)
-    if cfg.mode == "rho":
+    if cfg.architecture == "rho":
         sv = split_panorama(pano, cfg.num_views, size)
         views, K = np.stack(sv.views), np.repeat(sv.K[None], cfg.num_views, 0)
-    elif cfg.mode == "pinhole":
+    elif cfg.architecture == "pinhole":
         v, k = pinhole_from_equirect(pano, size, cfg.pinhole_hfov_deg, 0.0)
         views, K = v[None], k[None]
     else:  # raw360: the panorama itself, read as a pinhole with f = W / (2 pi)

@@ -40,7 +40,7 @@ class RhoModel(nn.Module):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.cfg = cfg.validate()
+        self.cfg = cfg
         self.image_encoder = make_image_encoder(cfg)
         self.projection = PolarProjection(cfg)
         self.bev_net = BevNet(cfg)
@@ -49,7 +49,7 @@ class RhoModel(nn.Module):
         self.log_temperature = nn.Parameter(torch.tensor(float(cfg.init_log_temperature)))
         self.radius = merged_radius_cells(cfg)
         self.view_shape = view_grid_shape(cfg)
-        n = cfg.num_views if cfg.mode == "rho" else 1
+        n = cfg.num_views if cfg.architecture == "rho" else 1
         self.register_buffer(
             "view_yaws",
             torch.arange(n, dtype=torch.float32) * (360.0 / max(n, 1)),
@@ -94,7 +94,7 @@ class RhoModel(nn.Module):
         rows, cols = self.view_shape
         r = self.radius
         out: dict[str, Any] = {"f_bev": f_bev, "valid_bev": valid, "f_map": f_map}
-        need_pin = self.cfg.mode != "rho" or self.cfg.fusion != "none"
+        need_pin = self.cfg.architecture != "rho" or self.cfg.fusion != "none"
         # both branches use the same template radius: one set of map spectra serves both
         spectra = map_spectra(f_map, fft_size(f_map.shape[-2], f_map.shape[-1], r))
         if need_pin:
@@ -102,7 +102,7 @@ class RhoModel(nn.Module):
                 f_map, f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r, spectra
             )
             out["scores_pinhole"] = s_pin
-        if self.cfg.mode == "rho":
+        if self.cfg.architecture == "rho":
             merged, mvalid = merge_views(f_bev, valid, self.view_yaws, r)
             s_pano = scale * exhaustive_scores(f_map, merged, mvalid, k, (r, r), r, spectra)
             out.update(scores_pano=s_pano, f_bev_merged=merged, valid_bev_merged=mvalid)

@@ -74,7 +74,7 @@ def render_sequence(
     tr = plan.trajectory
     info = {
         "name": name,
-        "mode": tr.mode,
+        "travel_mode": tr.travel_mode,
         "speed_mps": round(float(tr.speed_mps), 2),
         "length_m": round(float(np.hypot(*np.diff(tr.poses[:, :2], axis=0).T).sum()), 1),
         "heldout_x_min_m": round(float(x_min), 1),

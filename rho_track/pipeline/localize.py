@@ -1,7 +1,7 @@
 """``rho-track localize``: sequence logs in, localized MCAP logs out (DESIGN.md sections 4-6).
 
 ``localize(log, osm, out)`` streams one log frame by frame
-(``rho_track.pipeline.sequence_tracker``: per_frame volume on the GPS tile, the filter's
+(``rho_track.pipeline.sequential``: per_frame volume on the GPS tile, the filter's
 volume on the tile around its prediction, one view encoding for both), smooths at the end
 (GTSAM batch, initialized from the filter) and writes a new MCAP atomically: the input
 topics copied through (re-encoded as Foxglove protobuf when the input is a ROS 2 log) plus,
@@ -53,15 +53,22 @@ from rho_track._logger import logger
 from rho_track.errors import ConfigError, RhoTrackError
 from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.osm.map import OsmMap, load_map
-from rho_track.pipeline.sequence_tracker import FrameResult, SequenceTracker, TrackingConfig
+from rho_track.pipeline.keys import (
+    LIKELIHOOD_ORIGIN_TOPIC,
+    LIKELIHOOD_TOPIC,
+    LOG_TOPIC,
+    PARTICLES_TOPIC,
+    fix_topic,
+    pose_topic,
+)
+from rho_track.pipeline.sequential import FrameResult, SequentialConfig, SequentialEstimator
 from rho_track.pipeline.volumes import VolumeMatcher, position_marginal
 from sequences import LogWriter, SequenceMeta, open_log
 from sequences.log.schema import poses_in_frame_msg, raw_image_msg, timestamp_msg
 
 Progress = Callable[[int], None]
-TRACKS = ("per_frame", "filtered", "smoothed")
-_FILTERS = ("particle", "grid", "none")
-_SMOOTHERS = ("gtsam", "none")
+FILTERS = ("particle", "grid", "none")
+SMOOTHERS = ("gtsam", "none")
 _ALT_VAR = 1e4  # m^2: altitude is not estimated
 
 
@@ -75,13 +82,13 @@ class LocalizeConfig:
     likelihood_topic: bool = False  # /rho/likelihood
     seed: int = 0  # the filter's Generator
     threads: int = 1  # torch threads per process (0: torch's default); see the docstring
-    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    tracking: SequentialConfig = field(default_factory=SequentialConfig)
 
     def __post_init__(self) -> None:
-        if self.filter not in _FILTERS:
-            raise ConfigError(f"--filter {self.filter!r} not in {', '.join(_FILTERS)}")
-        if self.smooth not in _SMOOTHERS:
-            raise ConfigError(f"--smooth {self.smooth!r} not in {', '.join(_SMOOTHERS)}")
+        if self.filter not in FILTERS:
+            raise ConfigError(f"--filter {self.filter!r} not in {', '.join(FILTERS)}")
+        if self.smooth not in SMOOTHERS:
+            raise ConfigError(f"--smooth {self.smooth!r} not in {', '.join(SMOOTHERS)}")
         if self.num_rotations <= 0 or self.num_rotations % 4:
             raise ConfigError(
                 f"num_rotations must be a positive multiple of 4: {self.num_rotations}"
@@ -191,15 +198,15 @@ class Localizer:
         tracker = None
         if c.filter != "none":
             rng = np.random.default_rng(np.random.SeedSequence([c.seed, 7]))
-            tracker = make_tracker(c.filter, rng, c.num_particles)
+            tracker = make_tracker(c.filter, rng, c.num_particles, c.tracking.noise)
         spawn = None
         if c.filter != "none":
             spawn_rng = np.random.default_rng(np.random.SeedSequence([c.seed, 8]))
 
             def spawn() -> Tracker:
-                return make_tracker(c.filter, spawn_rng, c.num_particles)
+                return make_tracker(c.filter, spawn_rng, c.num_particles, c.tracking.noise)
 
-        seq = SequenceTracker(
+        seq = SequentialEstimator(
             osm_map, self.matcher, tracker, self.tracking, spawn,
             np.random.default_rng(np.random.SeedSequence([c.seed, 9])),
         )  # fmt: skip
@@ -211,9 +218,9 @@ class Localizer:
         with LogWriter(out, out_meta) as w:
 
             def pose_pair(track: str, t: int, pose: np.ndarray, cov2: np.ndarray | None) -> None:
-                w.write_pose(f"/rho/pose/{track}", t, pose, "map")
+                w.write_pose(pose_topic(track), t, pose, "map")
                 lat, lon, _ = enu.from_enu(pose[0], pose[1], 0.0)
-                w.write_fix(f"/rho/fix/{track}", t, float(lat), float(lon), 0.0, _enu_cov(cov2))
+                w.write_fix(fix_topic(track), t, float(lat), float(lon), 0.0, _enu_cov(cov2))
 
             frames = iter(reader)
             while True:
@@ -264,7 +271,7 @@ class Localizer:
                 message=json.dumps(summary),
                 name="rho-track localize",
             )
-            w.write_message("/rho/log", log_msg, last_t)
+            w.write_message(LOG_TOPIC, log_msg, last_t)
         _warn(Path(log), counts)
         return LocalizeResult(Path(log), Path(out), counts, timings)
 
@@ -279,12 +286,12 @@ class Localizer:
         if c.particles_topic > 0 and tracker is not None:
             ps = tracker.sample_poses(c.particles_topic)
             if ps is not None:
-                w.write_message("/rho/particles", poses_in_frame_msg(t, ps, "map"), t)
+                w.write_message(PARTICLES_TOPIC, poses_in_frame_msg(t, ps, "map"), t)
         if c.likelihood_topic and r.volume is not None and r.tile is not None:
             img = np.round(255.0 * position_marginal(r.volume) / position_marginal(r.volume).max())
-            w.write_message("/rho/likelihood", raw_image_msg(t, img.astype(np.uint8), "mono8"), t)
+            w.write_message(LIKELIHOOD_TOPIC, raw_image_msg(t, img.astype(np.uint8), "mono8"), t)
             g = r.tile.grid
-            w.write_pose("/rho/likelihood/origin", t, np.array([g.x0, g.y0, 0.0]), "map")
+            w.write_pose(LIKELIHOOD_ORIGIN_TOPIC, t, np.array([g.x0, g.y0, 0.0]), "map")
 
 
 _WARNINGS = {

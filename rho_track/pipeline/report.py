@@ -41,6 +41,14 @@ from rho_track.io_utils import atomic_write_text
 from rho_track.metrics import markdown_table, pose_errors, summarize, time_to_localize
 from rho_track.osm.map import OsmMap, load_map
 from rho_track.osm.render import write_png
+from rho_track.pipeline.keys import (
+    GPS_TRACK,
+    LOG_TOPIC,
+    RECALL_KEYS,
+    REPORT_TRACKS,
+    TRACKS,
+    pose_topic,
+)
 from rho_track.pipeline.plots import (
     COLOURS,
     Series,
@@ -51,14 +59,11 @@ from rho_track.pipeline.plots import (
 )
 from sequences import open_log
 from sequences.log.reader import DATA_ERRORS
-from sequences.log.schema import quaternion_to_yaw
+from sequences.log.schema import FOXGLOVE_TOPICS, quaternion_to_yaw
 
 F64 = NDArray[np.float64]
-TRACKS = ("per_frame", "filtered", "smoothed")
-GPS_TRACK = "gps"  # the raw fixes as a track (position only): what the localizer gains
-REPORT_TRACKS = (*TRACKS, GPS_TRACK)
 _GPS_MAX_AGE_NS = 1_000_000_000  # a frame's fix: the latest at or before it, this recent
-KEYS = ["PR@1m", "PR@3m", "PR@5m", "OR@1deg", "OR@3deg", "OR@5deg"]
+KEYS = list(RECALL_KEYS)
 
 
 @dataclass
@@ -88,7 +93,7 @@ def read_result(path: str | os.PathLike[str]) -> ResultLog:
     meta = open_log(p, decode_images=False).meta  # checks it is a sequence log
     frame_t: list[int] = []
     poses: dict[str, dict[int, F64]] = {k: {} for k in ("truth", *TRACKS)}
-    topic_of = {"/ground_truth/pose": "truth", **{f"/rho/pose/{k}": k for k in TRACKS}}
+    topic_of = {FOXGLOVE_TOPICS.ground_truth: "truth", **{pose_topic(k): k for k in TRACKS}}
     fixes: list[tuple[float, float]] = []
     fix_t: list[int] = []
     summary: dict[str, Any] = {}
@@ -103,7 +108,7 @@ def read_result(path: str | os.PathLike[str]) -> ResultLog:
                     fx = LocationFix.FromString(msg.data)
                     fixes.append((fx.latitude, fx.longitude))
                     fix_t.append(msg.log_time)
-                elif ch.topic == "/rho/log":
+                elif ch.topic == LOG_TOPIC:
                     summary = json.loads(Log.FromString(msg.data).message)
     except DATA_ERRORS as e:
         raise LogError(f"{p}: unreadable result log ({type(e).__name__}: {e})") from None

@@ -71,7 +71,7 @@ class VolumeMatcher:
                 hfov = math.degrees(2 * math.atan(w / (2 * k[0, 0])))
                 img, k = undistort_pinhole(img, k, cam.D, (w, h), hfov)
             views, K = views_from_pinhole(img, k, self.cfg)
-            pinhole_only = self.cfg.mode == "rho"
+            pinhole_only = self.cfg.architecture == "rho"
         with torch.inference_mode():
             f_bev, valid = self.model.encode_views(views[None], K[None])
         return EncodedFrame(f_bev, valid, pinhole_only)

@@ -22,9 +22,10 @@ GPS position:
   without a computed pose have no ground truth.
 - /odom: Mapillary has no odometry. It is simulated from consecutive computed poses: the
   odometry frame starts at (0, 0, 0) and each relative motion ``(forward, left, dyaw)`` =
-  ``between(gt[i-1], gt[i])`` gets optional Gaussian noise (:class:`OdomNoise`):
-  ``sigma_fwd = sigma_left = trans_sigma_m + trans_sigma_frac * |step|``,
-  ``sigma_dyaw = yaw_sigma_deg + yaw_sigma_frac * |dyaw|``. A frame without a computed
+  ``between(gt[i-1], gt[i])`` gets optional noise from the one simulated-odometry model of
+  ``sequences.noise`` (``OdomNoiseModel``, presets ``ODOM_PRESETS``: none, low, high):
+  ``sigma_fwd = sigma_left = translation_sigma_m + translation_sigma * |step|``,
+  ``sigma_dyaw = sigma_h + heading_sigma_per_deg * |dyaw|``. A frame without a computed
   pose has no odometry; the chain continues across it (the motion is taken between the
   computed poses around the gap). The noise model is stored in the metadata record.
 - camera_type perspective -> pinhole (K from the focal, cx, cy = ((w-1)/2, (h-1)/2), D =
@@ -49,11 +50,17 @@ import cv2
 import numpy as np
 
 from rho_track._logger import logger
-from rho_track.errors import ConfigError, LogError
+from rho_track.errors import LogError
 from rho_track.geo import LocalFrame, between, compose, wrap_yaw
 from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
 from sequences.log.schema import image_size
 from sequences.log.writer import LogWriter
+from sequences.noise import (
+    ODOM_PRESETS,
+    OdomNoiseModel,
+    draw_odometry_errors,
+    perturb_increments,
+)
 
 CAMERA_MODELS: dict[str, CameraModel | None] = {
     "perspective": "pinhole",
@@ -62,36 +69,6 @@ CAMERA_MODELS: dict[str, CameraModel | None] = {
     "fisheye": None,
 }
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
-
-
-@dataclass(frozen=True)
-class OdomNoise:
-    """Gaussian noise on each simulated relative motion (see the module docstring)."""
-
-    trans_sigma_m: float = 0.0  # per step, on forward and left
-    trans_sigma_frac: float = 0.0  # per metre travelled in the step
-    yaw_sigma_deg: float = 0.0  # per step
-    yaw_sigma_frac: float = 0.0  # per degree turned in the step
-    seed: int = 0
-
-    @classmethod
-    def preset(cls, name: str, seed: int = 0) -> OdomNoise:
-        if name not in ODOM_NOISE_PRESETS:
-            raise ConfigError(
-                f"unknown odometry noise {name!r}; one of {sorted(ODOM_NOISE_PRESETS)}"
-            )
-        return OdomNoise(**{**asdict(ODOM_NOISE_PRESETS[name]), "seed": seed})
-
-
-ODOM_NOISE_PRESETS = {
-    "none": OdomNoise(),
-    "low": OdomNoise(
-        trans_sigma_m=0.02, trans_sigma_frac=0.01, yaw_sigma_deg=0.2, yaw_sigma_frac=0.01
-    ),
-    "high": OdomNoise(
-        trans_sigma_m=0.1, trans_sigma_frac=0.05, yaw_sigma_deg=1.0, yaw_sigma_frac=0.05
-    ),
-}
 
 
 @dataclass(frozen=True)
@@ -257,7 +234,8 @@ def _write_sequence(
     seq: str,
     imgs: list[_Image],
     out: Path,
-    noise: OdomNoise,
+    noise: OdomNoiseModel,
+    seed: int,
     gps_sigma: tuple[float, float],
     camera_height_m: float,
     report: ImportReport,
@@ -272,12 +250,13 @@ def _write_sequence(
         source="mapillary",
         name=seq,
         extra={
-            "odom_noise": json.dumps(asdict(noise)),
+            "odom_noise": json.dumps({**asdict(noise), "seed": seed}),
             "gps_sigma_m": json.dumps(list(gps_sigma)),
             "odom_model": "between consecutive computed poses, odom frame starts at (0, 0, 0)",
         },
     )
-    rng = np.random.default_rng(noise.seed)
+    rng = np.random.default_rng(seed)
+    s, sh = draw_odometry_errors(noise, rng)
     prev_gt: np.ndarray | None = None
     odom: np.ndarray = np.zeros(3)
     n = 0
@@ -302,11 +281,8 @@ def _write_sequence(
             if gt is not None:
                 if prev_gt is not None:
                     d = between(prev_gt, gt)
-                    step, dyaw = math.hypot(d[0], d[1]), abs(d[2])
-                    st = noise.trans_sigma_m + noise.trans_sigma_frac * step
-                    sy = noise.yaw_sigma_deg + noise.yaw_sigma_frac * dyaw
-                    if st > 0 or sy > 0:
-                        d = d + rng.normal(0.0, 1.0, 3) * np.array([st, st, sy])
+                    if not noise.is_zero:
+                        d = perturb_increments(d, s, sh, noise, rng)[0]
                     odom = compose(odom, d)
                 prev_gt, odom_i = gt, odom.copy()
             else:
@@ -326,7 +302,8 @@ def import_mapillary(
     folder: str | Path,
     out: str | Path,
     *,
-    odom_noise: OdomNoise | None = None,
+    odom_noise: OdomNoiseModel | None = None,
+    odom_seed: int = 0,
     gps_sigma_m: float = 5.0,
     gps_sigma_up_m: float = 10.0,
     camera_height_m: float = 1.5,
@@ -374,8 +351,8 @@ def import_mapillary(
                 last_t = i.t_ms
         target = out if len(by_seq) == 1 else out.with_name(f"{out.stem}_{_safe(seq)}{out.suffix}")
         n = _write_sequence(
-            seq, kept, target, odom_noise or OdomNoise(), (gps_sigma_m, gps_sigma_up_m),
-            camera_height_m, report,
+            seq, kept, target, odom_noise or ODOM_PRESETS["none"], odom_seed,
+            (gps_sigma_m, gps_sigma_up_m), camera_height_m, report,
         )  # fmt: skip
         if n:
             report.outputs.append((target, seq, n))

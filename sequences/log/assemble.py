@@ -30,8 +30,8 @@ from numpy.typing import NDArray
 from rho_track.geo import wrap_yaw, yaw_difference
 from sequences.log.schema import AuxMsg, CalibrationMsg, FixMsg, ImageMsg, PoseMsg
 
-Mode = Literal["interp", "nearest", "latest"]
-ROLE_MODES: dict[str, Mode] = {
+Sampling = Literal["interp", "nearest", "latest"]  # how a role is sampled at a frame
+ROLE_SAMPLING: dict[str, Sampling] = {
     "odom": "interp",
     "ground_truth": "interp",
     "gps": "nearest",
@@ -156,10 +156,10 @@ class FrameAssembler:
         gap = self.max_gap_ns
         p_ok = prev is not None and t - prev.timestamp_ns <= gap
         n_ok = nxt is not None and nxt.timestamp_ns - t <= gap
-        mode = ROLE_MODES[role]
-        if mode == "latest":
+        sampling = ROLE_SAMPLING[role]
+        if sampling == "latest":
             return prev if prev is not None else (nxt if n_ok else None)
-        if mode == "nearest":
+        if sampling == "nearest":
             if p_ok and n_ok:
                 assert prev is not None and nxt is not None
                 return prev if t - prev.timestamp_ns <= nxt.timestamp_ns - t else nxt

@@ -64,7 +64,7 @@ LATERAL_MARGIN_M = MAX_LATERAL_OFFSET_M + 1.0  # offsets from centre lines never
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    """What a dataset holds. Unknown keys raise (``with_overrides``)."""
+    """What a dataset holds (change it with ``rho_track.config.override``)."""
 
     sequences: int = 24  # train + val
     heldout_sequences: int = 6
@@ -78,13 +78,6 @@ class DatasetConfig:
     store_depth: bool = False
     synth: SynthConfig = field(default_factory=SynthConfig)
 
-    def with_overrides(self, **kw: Any) -> DatasetConfig:
-        names = set(self.__dataclass_fields__)
-        bad = sorted(set(kw) - names)
-        if bad:
-            raise ConfigError(f"unknown dataset config key(s): {', '.join(bad)}")
-        return DatasetConfig(**{**{n: getattr(self, n) for n in names}, **kw})
-
 
 def _config_hash(osm: str, seed: int, cfg: DatasetConfig) -> str:
     text = json.dumps([osm, seed, asdict(cfg)], sort_keys=True, default=str)
@@ -96,7 +89,7 @@ def heldout_x_min(scene: SynthScene, cfg: DatasetConfig) -> float:
     ``heldout_fraction`` of the road graph's extent. Training and validation stay
     ``heldout_buffer_m`` west of it; the demo renders east of it."""
     xs = np.concatenate(
-        [m.line[:, 0] for mode in ("drive", "walk") for m in scene.graph(mode).edges]
+        [m.line[:, 0] for travel_mode in ("drive", "walk") for m in scene.graph(travel_mode).edges]
     )
     lo, hi = float(xs.min()), float(xs.max())
     return hi - cfg.heldout_fraction * (hi - lo)
@@ -240,7 +233,7 @@ def build_dataset(
                 "id": i,
                 "split": s,
                 "rows": [r0, r0 + p.n_frames],
-                "mode": tr.mode,
+                "travel_mode": tr.travel_mode,
                 "speed_mps": tr.speed_mps,
                 "spacing_m": tr.spacing_m,
                 "camera_height_m": tr.camera_height_m,

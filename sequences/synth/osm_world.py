@@ -12,13 +12,12 @@ does not have). Counts of all of it land in ``World.stats``.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rho_track.errors import ConfigError
 from rho_track.osm.map import OsmMap
 from rho_track.osm.raster import grid_for_bounds
 from sequences.synth.objects import add_clutter, add_points, add_unmapped, add_vegetation
@@ -87,7 +86,7 @@ AREA_MATERIALS = {
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """How a world is built from OSM. Unknown keys raise (``with_overrides``)."""
+    """How a world is built from OSM (change it with ``rho_track.config.override``)."""
 
     resolution_m: float = WORLD_RESOLUTION_M  # cell size of the world rasters
     building_height_range_m: tuple[float, float] = (8.0, 25.0)  # untagged buildings
@@ -101,13 +100,6 @@ class WorldConfig:
     tree_row_spacing_m: float = 8.0
     keep_clear_m: float = 1.6  # clutter never within this of a way's centre line
     margin_m: float = 0.0  # world beyond the map's bounding box
-
-    def with_overrides(self, **kw: object) -> WorldConfig:
-        names = {f.name for f in fields(self)}
-        bad = sorted(set(kw) - names)
-        if bad:
-            raise ConfigError(f"unknown world config key(s): {', '.join(bad)}")
-        return WorldConfig(**{**{n: getattr(self, n) for n in names}, **kw})
 
 
 def _number(text: str | None) -> float | None:

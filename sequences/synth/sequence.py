@@ -2,7 +2,7 @@
 
 Seeding: everything derives from one integer ``seed`` through ``numpy.random.SeedSequence``
 entropy lists, so each stream is independent and reproducible on its own:
-``[seed, 0]`` builds the world, ``[seed, 1, i]`` plans sequence ``i`` (mode, trajectory,
+``[seed, 0]`` builds the world, ``[seed, 1, i]`` plans sequence ``i`` (travel mode, trajectory,
 appearance, GPS and odometry noise), ``[seed, 2, i, k]`` is frame ``k``'s sensor noise and
 ``[seed, 3, i, k, v]`` its variation ``v``. Same seed, same bytes.
 """
@@ -45,7 +45,7 @@ from sequences.synth.trajectory import (
     RoadGraph,
     Trajectory,
     TrajectoryConfig,
-    pick_mode,
+    pick_travel_mode,
     sample_trajectory,
 )
 from sequences.synth.world import World
@@ -92,10 +92,12 @@ class SynthScene:
         w = build_world(m, cfg.world, seed=int(rng_for(seed, 0).integers(2**31)))
         return cls(m, w, seed, cfg)
 
-    def graph(self, mode: str) -> RoadGraph:
-        if mode not in self.graphs:
-            self.graphs[mode] = RoadGraph.from_map(self.map, mode, self.world, self.keep)
-        return self.graphs[mode]
+    def graph(self, travel_mode: str) -> RoadGraph:
+        if travel_mode not in self.graphs:
+            self.graphs[travel_mode] = RoadGraph.from_map(
+                self.map, travel_mode, self.world, self.keep
+            )
+        return self.graphs[travel_mode]
 
     def restricted(self, keep: Callable[[F64], NDArray[np.bool_]]) -> SynthScene:
         """The same world whose trajectories stay where ``keep(points)`` holds."""
@@ -121,13 +123,13 @@ def plan_sequence(scene: SynthScene, index: int, n_frames: int) -> SequencePlan:
     """Plan sequence ``index`` of ``scene`` (seeded by the scene's seed and the index)."""
     cfg = scene.config
     rng = rng_for(scene.seed, 1, index)
-    mode = pick_mode(cfg.trajectory, rng)
+    travel_mode = pick_travel_mode(cfg.trajectory, rng)
     try:
         traj = sample_trajectory(
-            scene.graph(mode), n_frames, rng, cfg.trajectory, mode, scene.world
+            scene.graph(travel_mode), n_frames, rng, cfg.trajectory, travel_mode, scene.world
         )
     except ConfigError as e:
-        raise ConfigError(f"{scene.map.path}: {e} ({mode} mode)") from None
+        raise ConfigError(f"{scene.map.path}: {e} ({travel_mode} travel mode)") from None
     app = sample_appearance(rng)
     g = gps_errors(traj.timestamps_ns, cfg.gps, rng)
     o = odometry(traj.poses, cfg.odom, rng)
@@ -166,7 +168,7 @@ def sequence_meta(scene: SynthScene, plan: SequencePlan, variation: str, name: s
         "seed": scene.seed,
         "sequence": plan.index,
         "variation": variation,
-        "mode": tr.mode,
+        "travel_mode": tr.travel_mode,
         "speed_mps": tr.speed_mps,
         "spacing_m": tr.spacing_m,
         "width": scene.config.width,

@@ -15,7 +15,7 @@ fall back to the centre line.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,10 +38,10 @@ T0_NS = 1_700_000_000_000_000_000  # timestamps of synthetic sequences start her
 
 @dataclass(frozen=True)
 class TrajectoryConfig:
-    """Trajectory sampling. ``with_overrides`` rejects unknown keys."""
+    """Trajectory sampling (change it with ``rho_track.config.override``)."""
 
-    modes: tuple[str, ...] = ("drive", "walk")  # drive: roads; walk: roads and paths
-    mode_weights: tuple[float, ...] = (0.7, 0.3)
+    travel_modes: tuple[str, ...] = ("drive", "walk")  # drive: roads; walk: roads and paths
+    travel_weights: tuple[float, ...] = (0.7, 0.3)
     drive_speed_mps: tuple[float, float] = (3.0, 15.0)
     walk_speed_mps: tuple[float, float] = (1.0, 2.0)
     spacing_m: tuple[float, float] = (2.0, 5.0)  # nominal distance between frames
@@ -51,13 +51,6 @@ class TrajectoryConfig:
     lateral_step_m: float = 0.25  # std of the lateral offset's random walk per frame
     straight_bias: float = 2.0  # preference for going straight at junctions
     min_component_m: float = 300.0  # walks start only in components at least this long
-
-    def with_overrides(self, **kw: object) -> TrajectoryConfig:
-        names = {f.name for f in fields(self)}
-        bad = sorted(set(kw) - names)
-        if bad:
-            raise ConfigError(f"unknown trajectory config key(s): {', '.join(bad)}")
-        return TrajectoryConfig(**{**{n: getattr(self, n) for n in names}, **kw})
 
 
 @dataclass(frozen=True)
@@ -82,21 +75,21 @@ class RoadGraph:
     def from_map(
         cls,
         m: OsmMap,
-        mode: str = "drive",
+        travel_mode: str = "drive",
         world: World | None = None,
         keep: Callable[[F64], NDArray[np.bool_]] | None = None,
     ) -> RoadGraph:
-        """The graph of ``mode`` ("drive" | "walk") ways of a map. ``keep(points)`` (a
+        """The graph of ``travel_mode`` ("drive" | "walk") ways of a map. ``keep(points)`` (a
         boolean per ``[N x 2]`` point) restricts it to a region, cutting edges at its
         border; with ``world``, blocked edges are dropped."""
-        if mode not in ("drive", "walk"):
-            raise ConfigError(f"unknown trajectory mode {mode!r} (drive, walk)")
-        classes = DRIVE_CLASSES if mode == "drive" else WALK_CLASSES
+        if travel_mode not in ("drive", "walk"):
+            raise ConfigError(f"unknown travel mode {travel_mode!r} (drive, walk)")
+        classes = DRIVE_CLASSES if travel_mode == "drive" else WALK_CLASSES
         ways = [
             ln
             for ln in m.data.lines
             if ln.cls in classes
-            and not (mode == "drive" and ln.tags.get("highway") in NO_DRIVE_HIGHWAYS)
+            and not (travel_mode == "drive" and ln.tags.get("highway") in NO_DRIVE_HIGHWAYS)
         ]
         keys = [np.round(ln.lonlat * 1e7).astype(np.int64) for ln in ways]
         count: dict[tuple[int, int], int] = {}
@@ -227,7 +220,7 @@ class Trajectory:
     poses: F64  # [N x 3] (x_m, y_m, yaw_deg), map ENU
     timestamps_ns: NDArray[np.int64]  # [N]
     camera_height_m: float
-    mode: str
+    travel_mode: str
     speed_mps: float
     spacing_m: float
 
@@ -278,16 +271,18 @@ def sample_trajectory(
     n_frames: int,
     rng: np.random.Generator,
     cfg: TrajectoryConfig | None = None,
-    mode: str = "drive",
+    travel_mode: str = "drive",
     world: World | None = None,
     t0_ns: int = T0_NS,
 ) -> Trajectory:
-    """A seeded trajectory of ``n_frames`` frames on ``graph`` (built for ``mode``)."""
+    """A seeded trajectory of ``n_frames`` frames on ``graph`` (built for ``travel_mode``)."""
     cfg = cfg or TrajectoryConfig()
     if n_frames < 1:
         raise ConfigError(f"a sequence needs at least one frame, got {n_frames}")
     spacing = float(rng.uniform(*cfg.spacing_m))
-    speed = float(rng.uniform(*(cfg.drive_speed_mps if mode == "drive" else cfg.walk_speed_mps)))
+    speed = float(
+        rng.uniform(*(cfg.drive_speed_mps if travel_mode == "drive" else cfg.walk_speed_mps))
+    )
     cam_h = float(rng.uniform(*cfg.camera_height_m))
     steps = spacing * (1.0 + cfg.spacing_jitter * rng.uniform(-1, 1, max(n_frames - 1, 0)))
     s = np.concatenate([[0.0], np.cumsum(steps)]) + float(rng.uniform(1.0, 5.0))
@@ -323,12 +318,14 @@ def sample_trajectory(
     yaw = wrap_yaw(np.degrees(np.arctan2(tangent[:, 0], tangent[:, 1])) + jit)
     dt = np.diff(s) / speed * (1.0 + 0.05 * rng.uniform(-1, 1, max(n_frames - 1, 0)))
     t_ns = t0_ns + np.concatenate([[0], np.round(np.cumsum(dt) * 1e9)]).astype(np.int64)
-    return Trajectory(np.column_stack([xy, yaw]), t_ns, cam_h, mode, speed, spacing)
+    return Trajectory(np.column_stack([xy, yaw]), t_ns, cam_h, travel_mode, speed, spacing)
 
 
-def pick_mode(cfg: TrajectoryConfig, rng: np.random.Generator) -> str:
-    """A seeded mode from ``cfg.modes`` with ``cfg.mode_weights``."""
-    p = np.asarray(cfg.mode_weights, np.float64)
-    if len(p) != len(cfg.modes) or p.min() < 0 or p.sum() <= 0:
-        raise ConfigError("trajectory mode_weights must be one non-negative weight per mode")
-    return cfg.modes[int(rng.choice(len(cfg.modes), p=p / p.sum()))]
+def pick_travel_mode(cfg: TrajectoryConfig, rng: np.random.Generator) -> str:
+    """A seeded travel mode from ``cfg.travel_modes`` with ``cfg.travel_weights``."""
+    p = np.asarray(cfg.travel_weights, np.float64)
+    if len(p) != len(cfg.travel_modes) or p.min() < 0 or p.sum() <= 0:
+        raise ConfigError(
+            "trajectory travel_weights must be one non-negative weight per travel mode"
+        )
+    return cfg.travel_modes[int(rng.choice(len(cfg.travel_modes), p=p / p.sum()))]

@@ -6,29 +6,29 @@ import pytest
 from gtsam.symbol_shorthand import X
 
 from filters import (
-    Mode,
     OnlineSmoother,
     ParticleFilter,
     VolumeLikelihood,
+    VolumeMode,
     particle_config,
+    simulate,
     smooth_batch,
     smoother_config,
     suggest_tile,
 )
 from filters.factor_graph import local_cov_to_world, pose_to_gtsam, world_cov_to_local
 from rho_track.errors import ConfigError
-from tests.filters import synth
 
 MEAS_COV = np.diag([0.3**2, 0.3**2, 2.0**2])
 
 
-def _mode(pose, cov=MEAS_COV, log_weight=0.0) -> Mode:
-    return Mode(np.asarray(pose, np.float64), np.asarray(cov, np.float64), log_weight, 0.0)
+def _mode(pose, cov=MEAS_COV, log_weight=0.0) -> VolumeMode:
+    return VolumeMode(np.asarray(pose, np.float64), np.asarray(cov, np.float64), log_weight, 0.0)
 
 
 def _straight(n: int, rng: np.random.Generator):
     truth = np.column_stack([np.arange(n) * 1.0, np.zeros(n), np.full(n, 90.0)])  # east
-    deltas = synth.drifting_odometry(
+    deltas = simulate.drifting_odometry(
         truth, rng, scale_bias=0.0, yaw_bias_deg=0.0, sd_m=0.02, sd_deg=0.2
     )
     return truth, deltas
@@ -36,15 +36,15 @@ def _straight(n: int, rng: np.random.Generator):
 
 def test_odometry_only_plus_one_prior_is_dead_reckoning() -> None:
     rng = np.random.default_rng(0)
-    truth = synth.trajectory(60, rng)
-    deltas = synth.drifting_odometry(truth, rng)
-    dr = synth.dead_reckoning(truth[0], deltas)
+    truth = simulate.trajectory(60, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
+    dr = simulate.dead_reckoning(truth[0], deltas)
     initial = dr + rng.normal(0, [1.0, 1.0, 5.0], dr.shape)  # LM has work to do
-    modes: list[list[Mode]] = [[] for _ in truth]
+    modes: list[list[VolumeMode]] = [[] for _ in truth]
     modes[0] = [_mode(truth[0], np.diag([1e-4, 1e-4, 1e-4]))]
     res = smooth_batch(initial, list(deltas), modes)
-    assert np.max(synth.position_errors(res.poses, dr)) < 1e-5
-    assert np.max(synth.yaw_errors(res.poses, dr)) < 1e-5
+    assert np.max(simulate.position_errors(res.poses, dr)) < 1e-5
+    assert np.max(simulate.yaw_errors(res.poses, dr)) < 1e-5
 
 
 def test_robust_factor_ignores_one_outlier_on_a_straight_line() -> None:
@@ -53,17 +53,17 @@ def test_robust_factor_ignores_one_outlier_on_a_straight_line() -> None:
     meas = truth + np.column_stack([rng.normal(0, 0.3, (30, 2)), rng.normal(0, 2.0, 30)])
     meas[15, 1] += 15.0  # one measurement 15 m off to the side
     modes = [[_mode(m)] for m in meas]
-    initial = synth.dead_reckoning(truth[0], deltas)
+    initial = simulate.dead_reckoning(truth[0], deltas)
     for kernel, optimizer in (("huber", "lm"), ("cauchy", "lm"), ("none", "gnc")):
         conf = smoother_config(measurement="mode", robust=kernel, optimizer=optimizer)
         res = smooth_batch(initial, list(deltas), modes, config=conf)
-        err = synth.position_errors(res.poses, truth)
+        err = simulate.position_errors(res.poses, truth)
         assert err[15] < 0.3, (kernel, err[15])
         assert np.max(err) < 0.4
     plain = smooth_batch(
         initial, list(deltas), modes, config=smoother_config(robust="none", optimizer="lm")
     )
-    assert synth.position_errors(plain.poses, truth)[15] > 0.45  # without it, it is pulled
+    assert simulate.position_errors(plain.poses, truth)[15] > 0.45  # without it, it is pulled
 
 
 def test_gnc_smoother_ignores_a_40_frame_gps_jump() -> None:
@@ -72,30 +72,30 @@ def test_gnc_smoother_ignores_a_40_frame_gps_jump() -> None:
     an outlier never fades, so LM + Huber drags the jumped stretch (and frames around it)."""
     rng = np.random.default_rng(3)
     n = 100
-    truth = synth.trajectory(n, rng)
-    deltas = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
     meas = truth + np.column_stack([rng.normal(0, 1.0, (n, 2)), rng.normal(0, 3.0, n)])
     modes = [[_mode(m, np.diag([4.0, 4.0, 25.0]))] for m in meas]
     gps = truth[:, :2] + rng.normal(0, 3.0, (n, 2))
     gps[30:70, 0] += 100.0
     fixes = [(g, np.eye(2) * 9.0) for g in gps]
-    initial = synth.dead_reckoning(truth[0], deltas)
+    initial = simulate.dead_reckoning(truth[0], deltas)
     gnc = smooth_batch(
         initial, list(deltas), modes, fixes, smoother_config(optimizer="gnc", gps_inflation=2.0)
     )
     huber = smooth_batch(
         initial, list(deltas), modes, fixes, smoother_config(optimizer="lm", gps_inflation=2.0)
     )
-    e_gnc = synth.position_errors(gnc.poses, truth)
-    e_huber = synth.position_errors(huber.poses, truth)
+    e_gnc = simulate.position_errors(gnc.poses, truth)
+    e_huber = simulate.position_errors(huber.poses, truth)
     assert np.max(e_gnc) < 3.0, np.max(e_gnc)
     assert np.median(e_gnc[30:70]) < 1.5
     assert np.median(e_huber[30:70]) > 2 * np.median(e_gnc[30:70])
 
 
 def _multimodal(n: int, rng: np.random.Generator, wrong_fraction: float = 0.3):
-    truth = synth.trajectory(n, rng)
-    deltas = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
     modes = []
     for t in truth:
         good = _mode(t + np.r_[rng.normal(0, 0.3, 2), rng.normal(0, 2.0)], log_weight=np.log(0.6))
@@ -111,12 +111,14 @@ def _multimodal(n: int, rng: np.random.Generator, wrong_fraction: float = 0.3):
 def test_max_mixture_beats_the_single_mode_on_multimodal_volumes() -> None:
     rng = np.random.default_rng(2)
     truth, deltas, modes = _multimodal(200, rng)
-    initial = synth.dead_reckoning(truth[0], deltas) + rng.normal(0, [0.5, 0.5, 2.0], truth.shape)
+    initial = simulate.dead_reckoning(truth[0], deltas) + rng.normal(
+        0, [0.5, 0.5, 2.0], truth.shape
+    )
     initial[0] = truth[0]
     ate = {}
     for meas in ("mode", "max_mixture"):
         res = smooth_batch(initial, list(deltas), modes, config=smoother_config(measurement=meas))
-        ate[meas] = float(np.sqrt(np.mean(synth.position_errors(res.poses, truth) ** 2)))
+        ate[meas] = float(np.sqrt(np.mean(simulate.position_errors(res.poses, truth) ** 2)))
         if meas == "max_mixture":
             good = [1 if ms[0].log_weight > np.log(0.7) else 0 for ms in modes]
             assert np.mean(np.array(res.selection) == np.array(good)) > 0.97
@@ -127,7 +129,7 @@ def test_max_mixture_beats_the_single_mode_on_multimodal_volumes() -> None:
 def test_isam2_matches_batch() -> None:
     rng = np.random.default_rng(3)
     truth, deltas, modes = _multimodal(80, rng, wrong_fraction=0.0)
-    initial = synth.dead_reckoning(truth[0], deltas)
+    initial = simulate.dead_reckoning(truth[0], deltas)
     conf = smoother_config(measurement="mode", optimizer="lm")  # iSAM2 uses the kernels
     batch = smooth_batch(initial, list(deltas), modes, config=conf, covariances=True)
     online = OnlineSmoother(conf)
@@ -136,13 +138,13 @@ def test_isam2_matches_batch() -> None:
         guess = (
             initial[i]
             if i == 0
-            else synth.dead_reckoning(online.estimate()[-1], deltas[i - 1 : i])[-1]
+            else simulate.dead_reckoning(online.estimate()[-1], deltas[i - 1 : i])[-1]
         )
         latest.append(online.add_frame(guess, deltas[i - 1] if i else None, modes[i]))
     final = online.estimate()
     assert len(final) == len(truth) and online.num_frames == len(truth)
-    assert np.max(synth.position_errors(final, batch.poses)) < 0.02
-    assert np.max(synth.yaw_errors(final, batch.poses)) < 0.1
+    assert np.max(simulate.position_errors(final, batch.poses)) < 0.02
+    assert np.max(simulate.yaw_errors(final, batch.poses)) < 0.1
     np.testing.assert_allclose(latest[-1], final[-1], atol=1e-9)
     assert batch.covariances is not None and batch.covariances.shape == (len(truth), 3, 3)
     sd = np.sqrt(batch.covariances[:, :2, :2].diagonal(axis1=1, axis2=2))
@@ -198,26 +200,26 @@ def test_filter_then_smoother_on_volumes() -> None:
     average."""
     rng = np.random.default_rng(5)
     n = 40
-    truth = synth.trajectory(n, rng)
-    deltas = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
     gps = truth[:, :2] + rng.normal(0, 5.0, (n, 2))
     gcov = np.diag([25.0, 25.0])
     pf = ParticleFilter(particle_config("fast"), np.random.default_rng(6))
     filtered, modes = [], []
     for i in range(n):
         if i == 0:
-            grid = synth.tile_grid(gps[0], 32.0)
+            grid = simulate.tile_grid(gps[0], 32.0)
         else:
-            grid = synth.tile_grid(*suggest_tile(pf.predict(deltas[i - 1])))
-        lik = VolumeLikelihood(synth.frame_volume(grid, 64, truth[i], rng, meas_sd_m=0.6), grid)
+            grid = simulate.tile_grid(*suggest_tile(pf.predict(deltas[i - 1])))
+        lik = VolumeLikelihood(simulate.frame_volume(grid, 64, truth[i], rng, meas_sd_m=0.6), grid)
         if i == 0:
             pf.initialize(lik, gps[0], gcov)
         filtered.append(pf.update(lik, gps[i], gcov).pose)
         modes.append(lik.modes(3))
     filtered_arr = np.stack(filtered)
     res = smooth_batch(filtered_arr, list(deltas), modes, gps=[(g, gcov) for g in gps])
-    e_f = synth.position_errors(filtered_arr, truth)[5:]
-    e_s = synth.position_errors(res.poses, truth)[5:]
+    e_f = simulate.position_errors(filtered_arr, truth)[5:]
+    e_s = simulate.position_errors(res.poses, truth)[5:]
     assert np.mean(e_s) < np.mean(e_f)
     assert np.max(e_s) < 1.0
 

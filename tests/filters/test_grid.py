@@ -3,15 +3,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from filters import GridFilter, GridFilterConfig, ParticleFilter, VolumeLikelihood, particle_config
+from filters import (
+    GridFilter,
+    GridFilterConfig,
+    ParticleFilter,
+    VolumeLikelihood,
+    particle_config,
+    simulate,
+)
 from rho_track.geo import compose, yaw_difference
-from tests.filters import synth
 
 K = 64
 
 
 def test_prediction_moves_the_mean_by_the_increment() -> None:
-    region = synth.tile_grid((0.0, 0.0), 15.0)
+    region = simulate.tile_grid((0.0, 0.0), 15.0)
     gf = GridFilter(region, GridFilterConfig(num_yaw_bins=K))
     start = np.array([-3.0, 1.0, 67.5])  # on a yaw bin centre
     gf.initialize(start[:2], np.diag([1.0, 1.0]))
@@ -34,12 +40,12 @@ def test_particle_filter_agrees_with_the_grid_filter() -> None:
     particle filter's posterior mean stays within 0.5 m (and 2 deg) of the exact one."""
     rng = np.random.default_rng(11)
     n = 12
-    truth = synth.trajectory(n, rng, step_m=1.5, start=(-6.0, -4.0, 40.0))
-    deltas = synth.drifting_odometry(truth, rng)
-    region = synth.tile_grid((0.0, 0.0), 20.0)
+    truth = simulate.trajectory(n, rng, step_m=1.5, start=(-6.0, -4.0, 40.0))
+    deltas = simulate.drifting_odometry(truth, rng)
+    region = simulate.tile_grid((0.0, 0.0), 20.0)
     gps0, gps_cov = truth[0, :2] + np.array([1.5, -1.0]), np.diag([9.0, 9.0])
     vols = [
-        synth.frame_volume(
+        simulate.frame_volume(
             region,
             K,
             truth[i],
@@ -81,15 +87,15 @@ def test_particle_filter_agrees_with_the_grid_filter() -> None:
         np.testing.assert_allclose(sd_p[:2], sd_g[:2], rtol=0.35)
     assert worst_m < 0.5
     assert worst_deg < 2.0
-    assert synth.position_errors(gf.estimate().pose, truth[-1]) < 1.5
+    assert simulate.position_errors(gf.estimate().pose, truth[-1]) < 1.5
 
 
 def test_grid_ignores_a_far_gps_outlier() -> None:
-    region = synth.tile_grid((0.0, 0.0), 10.0)
+    region = simulate.tile_grid((0.0, 0.0), 10.0)
     gf = GridFilter(region, GridFilterConfig(num_yaw_bins=16))
     gf.initialize([0.0, 0.0], np.diag([4.0, 4.0]))
     lik = VolumeLikelihood(
-        synth.blob_volume(region, 16, [synth.Blob((1.0, 1.0, 0.0), 1.0, 20.0)]), region
+        simulate.blob_volume(region, 16, [simulate.Blob((1.0, 1.0, 0.0), 1.0, 20.0)]), region
     )
     near = gf.update(lik).pose
     gf.update(gps_xy=[100.0, 0.0], gps_cov=np.diag([4.0, 4.0]))

@@ -3,13 +3,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from filters import LikelihoodConfig, VolumeLikelihood, gps_log_likelihood
+from filters import LikelihoodConfig, VolumeLikelihood, gps_log_likelihood, simulate
 from filters.likelihood import cell_poses
-from tests.filters import synth
 
 
 def _random_volume(rng: np.random.Generator, k: int = 16, n: int = 20):
-    grid = synth.tile_grid((3.0, -7.0), n * synth.RES / 2)
+    grid = simulate.tile_grid((3.0, -7.0), n * simulate.RES / 2)
     raw = rng.normal(0, 3, (k, n, n))
     vol = raw - np.log(np.exp(raw).sum())
     return grid, vol.astype(np.float32)
@@ -81,12 +80,12 @@ def test_temperature_flattens_and_renormalizes() -> None:
 
 
 def test_modes_find_the_blobs_with_their_covariances() -> None:
-    grid = synth.tile_grid((0.0, 0.0), 20.0)
+    grid = simulate.tile_grid((0.0, 0.0), 20.0)
     blobs = [
-        synth.Blob((3.2, -4.1, 350.0), sigma_m=1.2, sigma_deg=6.0, weight=1.0),
-        synth.Blob((-9.0, 8.0, 120.0), sigma_m=0.8, sigma_deg=4.0, weight=0.4),
+        simulate.Blob((3.2, -4.1, 350.0), sigma_m=1.2, sigma_deg=6.0, weight=1.0),
+        simulate.Blob((-9.0, 8.0, 120.0), sigma_m=0.8, sigma_deg=4.0, weight=0.4),
     ]
-    vol = synth.blob_volume(grid, 72, blobs, background=1e-4)
+    vol = simulate.blob_volume(grid, 72, blobs, background=1e-4)
     modes = VolumeLikelihood(vol, grid).modes(k=3, window_m=5.0, window_deg=30.0)
     assert len(modes) == 2  # the flat background has no mode within mode_nats of the peak
     for m, b in zip(modes, blobs, strict=True):
@@ -101,8 +100,8 @@ def test_modes_find_the_blobs_with_their_covariances() -> None:
 
 
 def test_samples_follow_the_volume_and_density_matches() -> None:
-    grid = synth.tile_grid((0.0, 0.0), 16.0)
-    vol = synth.blob_volume(grid, 64, [synth.Blob((2.0, 1.0, 45.0), 1.5, 8.0)], 1e-4)
+    grid = simulate.tile_grid((0.0, 0.0), 16.0)
+    vol = simulate.blob_volume(grid, 64, [simulate.Blob((2.0, 1.0, 45.0), 1.5, 8.0)], 1e-4)
     lik = VolumeLikelihood(vol, grid)
     s = lik.sample(20000, np.random.default_rng(4))
     assert np.mean(s[:, 0]) == pytest.approx(2.0, abs=0.05)
@@ -144,10 +143,10 @@ def test_modes_near_an_estimate_find_the_weak_local_peak() -> None:
     """The smoother's local mode: a peak 10^6 times lighter than the global one, and below the
     global mode_nats cut, is found when the search keeps to a region around it; a region
     without any cell of the tile gives nothing."""
-    grid = synth.tile_grid((0.0, 0.0), 20.0)
-    strong = synth.Blob((8.0, 8.0, 90.0), sigma_m=1.0, sigma_deg=6.0, weight=1.0)
-    weak = synth.Blob((-6.0, -5.0, 200.0), sigma_m=1.0, sigma_deg=6.0, weight=1e-6)
-    lik = VolumeLikelihood(synth.blob_volume(grid, 72, [strong, weak], 1e-12), grid)
+    grid = simulate.tile_grid((0.0, 0.0), 20.0)
+    strong = simulate.Blob((8.0, 8.0, 90.0), sigma_m=1.0, sigma_deg=6.0, weight=1.0)
+    weak = simulate.Blob((-6.0, -5.0, 200.0), sigma_m=1.0, sigma_deg=6.0, weight=1e-6)
+    lik = VolumeLikelihood(simulate.blob_volume(grid, 72, [strong, weak], 1e-12), grid)
     assert all(np.hypot(*(m.pose[:2] - weak.pose[:2])) > 5 for m in lik.modes(3))
     (m,) = lik.modes(1, near=((-4.0, -4.0, 210.0), 4.0, 30.0))
     assert np.hypot(*(m.pose[:2] - weak.pose[:2])) < 0.2

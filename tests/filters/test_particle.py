@@ -8,11 +8,11 @@ from filters import (
     ParticleFilter,
     VolumeLikelihood,
     particle_config,
+    simulate,
     suggest_tile,
 )
 from filters.particle import dominant_mode
 from rho_track.errors import ConfigError
-from tests.filters import synth
 
 K = 64
 GPS_SD = 5.0
@@ -39,11 +39,11 @@ def run_filter(
             if i > 0:
                 pf.predict(deltas[i - 1])
             assert fix is not None
-            grid = synth.tile_grid(fix, 32.0)
+            grid = simulate.tile_grid(fix, 32.0)
         else:
             centre, half = suggest_tile(pf.predict(deltas[i - 1]))
-            grid = synth.tile_grid(centre, half)
-        lik = VolumeLikelihood(synth.frame_volume(grid, K, truth[i], rng), grid)
+            grid = simulate.tile_grid(centre, half)
+        lik = VolumeLikelihood(simulate.frame_volume(grid, K, truth[i], rng), grid)
         if i == 0:
             pf.initialize(lik, fix, GPS_COV if fix is not None else None)
         g = (fix, GPS_COV) if (use_gps_likelihood and fix is not None) else (None, None)
@@ -53,8 +53,8 @@ def run_filter(
 
 def _sequence(seed: int, n: int = 40):
     rng = np.random.default_rng(seed)
-    truth = synth.trajectory(n, rng)
-    deltas = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng)
+    deltas = simulate.drifting_odometry(truth, rng)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (n, 2))
     return truth, deltas, gps
 
@@ -63,12 +63,12 @@ def _sequence(seed: int, n: int = 40):
 def test_converges_and_beats_dead_reckoning(seed: int) -> None:
     truth, deltas, gps = _sequence(seed)
     est = run_filter(truth, deltas, seed, gps)
-    err = synth.position_errors(est, truth)
+    err = simulate.position_errors(est, truth)
     assert np.all(err[5:] < 1.5), err
     assert np.median(err[5:]) < 0.6
-    assert np.all(synth.yaw_errors(est, truth)[5:] < 4.0)
-    dr = synth.dead_reckoning(truth[0], deltas)
-    assert synth.position_errors(dr, truth)[-1] > 3.0  # the odometry does drift
+    assert np.all(simulate.yaw_errors(est, truth)[5:] < 4.0)
+    dr = simulate.dead_reckoning(truth[0], deltas)
+    assert simulate.position_errors(dr, truth)[-1] > 3.0  # the odometry does drift
 
 
 def test_converges_without_gps_from_the_volume_alone() -> None:
@@ -78,14 +78,14 @@ def test_converges_without_gps_from_the_volume_alone() -> None:
     errs = []
     for i in range(len(truth)):
         if i == 0:
-            grid = synth.tile_grid(gps[0], 48.0)  # no GPS: a larger first tile around a guess
+            grid = simulate.tile_grid(gps[0], 48.0)  # no GPS: a larger first tile around a guess
         else:
             centre, half = suggest_tile(pf.predict(deltas[i - 1]))
-            grid = synth.tile_grid(centre, half)
-        lik = VolumeLikelihood(synth.frame_volume(grid, K, truth[i], rng), grid)
+            grid = simulate.tile_grid(centre, half)
+        lik = VolumeLikelihood(simulate.frame_volume(grid, K, truth[i], rng), grid)
         if i == 0:
             pf.initialize(lik)
-        errs.append(synth.position_errors(pf.update(lik).pose, truth[i]))
+        errs.append(simulate.position_errors(pf.update(lik).pose, truth[i]))
     assert np.all(np.array(errs[8:]) < 1.5), errs
 
 
@@ -93,11 +93,11 @@ def test_recovers_after_a_kidnapping() -> None:
     """The camera is teleported 25 m at frame 20; odometry knows nothing. Tiles are
     centred on GPS there (the per-frame protocol), so the new place is on the tile."""
     truth, deltas, _ = _sequence(5, n=45)
-    truth = synth.kidnap(truth, 20, (25.0, -10.0), 60.0)
+    truth = simulate.kidnap(truth, 20, (25.0, -10.0), 60.0)
     rng = np.random.default_rng(6)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
     est = run_filter(truth, deltas, 5, gps, centre_on_prediction=False, use_gps_likelihood=False)
-    err = synth.position_errors(est, truth)
+    err = simulate.position_errors(est, truth)
     assert np.all(err[5:20] < 1.5)
     assert np.all(err[22:] < 1.5), err  # found again within 2 frames
 
@@ -105,7 +105,7 @@ def test_recovers_after_a_kidnapping() -> None:
 def test_no_injection_stays_lost_after_a_kidnapping() -> None:
     """The recovery comes from the injected volume samples (the test above is not vacuous)."""
     truth, deltas, _ = _sequence(5, n=45)
-    truth = synth.kidnap(truth, 20, (25.0, -10.0), 60.0)
+    truth = simulate.kidnap(truth, 20, (25.0, -10.0), 60.0)
     rng = np.random.default_rng(6)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
     est = run_filter(
@@ -118,21 +118,21 @@ def test_no_injection_stays_lost_after_a_kidnapping() -> None:
         inject_fraction=0.0,
         inject_max=0.0,
     )
-    assert np.median(synth.position_errors(est, truth)[22:]) > 5.0
+    assert np.median(simulate.position_errors(est, truth)[22:]) > 5.0
 
 
 def test_augmented_mcl_alone_recovers_from_a_kidnapping() -> None:
     """No fixed injection at all: the drop of the short-term volume fit below the long-term
     one (augmented MCL) re-seeds the filter from the volumes within a few frames."""
     truth, deltas, _ = _sequence(5, n=45)
-    truth = synth.kidnap(truth, 20, (25.0, -10.0), 60.0)
+    truth = simulate.kidnap(truth, 20, (25.0, -10.0), 60.0)
     rng = np.random.default_rng(6)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
     est = run_filter(
         truth, deltas, 5, gps, centre_on_prediction=False, use_gps_likelihood=False,
         inject_fraction=0.0,
     )  # fmt: skip
-    err = synth.position_errors(est, truth)
+    err = simulate.position_errors(est, truth)
     assert np.all(err[25:] < 2.0), err[20:]
 
 
@@ -142,7 +142,7 @@ def test_ignores_a_100m_gps_jump() -> None:
     truth, deltas, gps = _sequence(7, n=40)
     gps[15:] += np.array([100.0, 0.0])
     est = run_filter(truth, deltas, 7, gps)
-    err = synth.position_errors(est, truth)
+    err = simulate.position_errors(est, truth)
     assert np.all(err[5:] < 1.5), err
 
 

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from filters import Estimate, LikelihoodConfig, VolumeLikelihood
+from filters import Estimate, LikelihoodConfig, VolumeLikelihood, simulate
 from filters.motion import VelocityNoise, initial_velocities, propagate_velocity
 from filters.particle import gps_nis
 from rho_track.geo import compose
-from tests.filters import synth
 
 QUIET = VelocityNoise(
     sigma_speed_rel=0.0, sigma_speed_abs_mps=0.0, sigma_turn_dps=0.0, sigma_forward_m=0.0,
@@ -69,7 +68,7 @@ def test_unnormalized_score_agrees_between_overlapping_tiles() -> None:
     truth = np.array([3.0, -2.0, 40.0])
     out = []
     for centre in ((0.0, 0.0), (9.0, 5.0)):
-        g = synth.tile_grid(centre, 16.0)
+        g = simulate.tile_grid(centre, 16.0)
         xs = g.x0 + np.arange(g.width) * g.resolution
         ys = g.y0 - np.arange(g.height) * g.resolution
         score = np.broadcast_to(

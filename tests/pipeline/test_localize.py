@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from rho_track.geo import LocalFrame
 from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize, localize_logs
 from rho_track.pipeline.report import read_result
-from rho_track.pipeline.sequence_tracker import TrackingConfig
+from rho_track.pipeline.sequential import SequentialConfig
 from sequences import Frame, LogWriter, open_log
 from sequences.log.schema import location_fix_msg
 from tests.pipeline.conftest import FRAMES, rewrite, shift_gps, truth
@@ -82,7 +82,7 @@ def test_no_gps_initializes_from_a_search_tile(
 ) -> None:
     log = rewrite(seq_log, tmp_path / "nogps.mcap", _strip(gps=None))
     start = truth(seq_log)[0, :2] + np.array([6.0, -4.0])  # a rough prior, 7 m off
-    cfg = LocalizeConfig(tracking=TrackingConfig(initial_xy=(float(start[0]), float(start[1]))))
+    cfg = LocalizeConfig(tracking=SequentialConfig(initial_xy=(float(start[0]), float(start[1]))))
     with caplog.at_level(logging.WARNING, logger="rho_track"):
         res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
     assert res.counts["no_gps"] == FRAMES
@@ -239,7 +239,7 @@ def test_a_lasting_gps_offset_is_tested_on_the_images_and_rejected(
     """GPS 80 m off from frame 4 on: the gate rejects the fixes, the GPS tile's hypothesis
     runs beside the filter and loses on image evidence; the filter stays on the camera."""
     log = rewrite(seq_log, tmp_path / "jump.mcap", shift_gps(4, 80.0))
-    cfg = LocalizeConfig(tracking=TrackingConfig(relocalize_after=2, relocalize_frames=4))
+    cfg = LocalizeConfig(tracking=SequentialConfig(relocalize_after=2, relocalize_frames=4))
     res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
     assert res.counts["gps_gated"] >= FRAMES - 6
     assert res.counts["gps_hypotheses"] >= 1

@@ -13,7 +13,7 @@ import pytest
 from rho_track.cli import main
 from rho_track.errors import LogError
 from rho_track.geo import LocalFrame, between, yaw_error
-from sequences import OdomNoise, import_mapillary, open_log
+from sequences import ODOM_PRESETS, import_mapillary, open_log
 from sequences.importers.mapillary import yaw_from_rotation
 
 LAT0, LON0 = 46.4983, 11.3548  # Bolzano
@@ -137,15 +137,16 @@ def test_import_both_layouts(folder: Path, tmp_path: Path) -> None:
 
 
 def test_odometry_noise_is_seeded_and_documented(folder: Path, tmp_path: Path) -> None:
-    noise = OdomNoise.preset("high", seed=3)
-    a = import_mapillary(folder, tmp_path / "a.mcap", odom_noise=noise).outputs[0][0]
-    b = import_mapillary(folder, tmp_path / "b.mcap", odom_noise=noise).outputs[0][0]
+    noise = ODOM_PRESETS["high"]  # the one simulated-odometry model (sequences.noise)
+    a = import_mapillary(folder, tmp_path / "a.mcap", odom_noise=noise, odom_seed=3).outputs[0][0]
+    b = import_mapillary(folder, tmp_path / "b.mcap", odom_noise=noise, odom_seed=3).outputs[0][0]
     fa, fb = list(open_log(a)), list(open_log(b))
     assert json.loads(open_log(a).meta.extra["odom_noise"]) == {
-        "trans_sigma_m": 0.1,
-        "trans_sigma_frac": 0.05,
-        "yaw_sigma_deg": 1.0,
-        "yaw_sigma_frac": 0.05,
+        "scale_error": [0.0, 0.0],
+        "heading_sigma_deg": [1.0, 1.0],
+        "translation_sigma": 0.05,
+        "translation_sigma_m": 0.1,
+        "heading_sigma_per_deg": 0.05,
         "seed": 3,
     }
     odo_a = np.array([f.odom for f in fa if f.odom is not None])

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rho_track.config import override
 from rho_track.errors import ConfigError
 from sequences import variations as V
 from sequences.synth import SynthConfig, TrajectoryConfig
@@ -106,8 +107,8 @@ def test_errors(town_osm: Path, built: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="already exists"):
         build_dataset(town_osm, built, config=CFG)
     with pytest.raises(ConfigError, match="unknown variation"):
-        build_dataset(town_osm, tmp_path / "x", config=CFG.with_overrides(variations=("hail",)))
-    with pytest.raises(ConfigError, match="unknown dataset config"):
-        CFG.with_overrides(frames=3)
+        build_dataset(town_osm, tmp_path / "x", config=override(CFG, variations=("hail",)))
+    with pytest.raises(ConfigError, match=r"DatasetConfig: unknown config key .frames."):
+        override(CFG, frames=3)
     with pytest.raises(ConfigError, match="not a synthetic dataset"):
         SynthDataset(tmp_path)

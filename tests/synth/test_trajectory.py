@@ -11,13 +11,13 @@ from sequences.synth.trajectory import RoadGraph, TrajectoryConfig, sample_traje
 from sequences.synth.world import TRAVERSABLE
 
 
-@pytest.mark.parametrize("mode", ["drive", "walk"])
-def test_trajectories_stay_on_road_surfaces(town_scene, mode: str) -> None:
+@pytest.mark.parametrize("travel_mode", ["drive", "walk"])
+def test_trajectories_stay_on_road_surfaces(town_scene, travel_mode: str) -> None:
     w = town_scene.world
-    graph = town_scene.graph(mode)
+    graph = town_scene.graph(travel_mode)
     cfg = TrajectoryConfig()
     for seed in range(6):
-        t = sample_trajectory(graph, 60, np.random.default_rng(seed), cfg, mode, w)
+        t = sample_trajectory(graph, 60, np.random.default_rng(seed), cfg, travel_mode, w)
         xy = t.poses[:, :2]
         assert np.isin(w.material_at(xy), TRAVERSABLE).all()
         assert (w.height_at(xy) < 0.3).all()
@@ -27,7 +27,7 @@ def test_trajectories_stay_on_road_surfaces(town_scene, mode: str) -> None:
         jit = 1.0 + cfg.spacing_jitter
         assert np.all(step < jit * t.spacing_m + 2 * cfg.lateral_step_m * 4)
         assert np.quantile(step, 0.9) > t.spacing_m / jit * 0.9
-        lo, hi = cfg.drive_speed_mps if mode == "drive" else cfg.walk_speed_mps
+        lo, hi = cfg.drive_speed_mps if travel_mode == "drive" else cfg.walk_speed_mps
         assert lo <= t.speed_mps <= hi
         dt = np.diff(t.timestamps_ns) * 1e-9
         assert np.all(dt > 0)

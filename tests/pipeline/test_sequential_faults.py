@@ -1,6 +1,6 @@
 """The sequential layer under faults, on synthetic volumes with a known truth.
 
-``rho_track.pipeline.sequence_tracker.SequenceTracker`` runs as ``localize`` runs it (tiles,
+``rho_track.pipeline.sequential.SequentialEstimator`` runs as ``localize`` runs it (tiles,
 the GPS gate, the GPS-tile hypothesis, the particle filter), with a stand-in for the model:
 each frame's unnormalized log-score over poses is a blob at the truth (its centre jittered
 per frame, the same on every tile of that frame) over a floor, optionally with a pull toward
@@ -17,13 +17,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from filters import particle_config
+from filters import particle_config, simulate
 from filters.trackers import ParticleTracker, make_tracker
 from rho_track.geo import between, yaw_difference
 from rho_track.osm.map import Tile
-from rho_track.pipeline.sequence_tracker import SequenceTracker, TrackingConfig
+from rho_track.pipeline.sequential import SequentialConfig, SequentialEstimator
 from sequences.frame import CameraInfo, Frame, GpsFix
-from tests.filters import synth
 
 K = 32
 DT_NS = 500_000_000  # 2 frames/s
@@ -40,7 +39,7 @@ class FakeMap:
         self.empty = empty
 
     def tile(self, x: float, y: float, half: float) -> Tile:
-        g = synth.tile_grid((x, y), half)
+        g = simulate.tile_grid((x, y), half)
         fill = 0 if self.empty is not None and self.empty(x, y) else 1
         return Tile(np.full((3, g.height, g.width), fill, np.uint8), g, (float(x), float(y)))
 
@@ -121,7 +120,7 @@ def _frames(
     cam = CameraInfo("equirectangular", 64, 32)
     odom = None
     if odom_inc is not None:
-        odom = synth.dead_reckoning(np.zeros(3), odom_inc)
+        odom = simulate.dead_reckoning(np.zeros(3), odom_inc)
     out = []
     for k in range(len(truth)):
         t = 1_000_000_000 + k * DT_NS
@@ -150,8 +149,8 @@ def _run(
 ) -> dict:
     rng = np.random.default_rng(seed)
     spawn_rng = np.random.default_rng(seed + 100)
-    conf = TrackingConfig(**{"per_frame_half_size_m": 32.0, "smooth": False, **cfg})
-    seq = SequenceTracker(
+    conf = SequentialConfig(**{"per_frame_half_size_m": 32.0, "smooth": False, **cfg})
+    seq = SequentialEstimator(
         osm or FakeMap(), matcher, _tracker(rng, **(pf or {})), conf,  # type: ignore[arg-type]
         lambda: _tracker(spawn_rng, **(pf or {})), np.random.default_rng(seed + 7),
     )  # fmt: skip
@@ -171,21 +170,21 @@ def _run(
 
 def _scene(seed: int, n: int = 60, step_m: float = 1.5):
     rng = np.random.default_rng(seed)
-    truth = synth.trajectory(n, rng, step_m=step_m, turn_sd_deg=2.0)
-    inc = synth.drifting_odometry(truth, rng)
+    truth = simulate.trajectory(n, rng, step_m=step_m, turn_sd_deg=2.0)
+    inc = simulate.drifting_odometry(truth, rng)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (n, 2))
     return truth, inc, gps
 
 
 def _pr5(est: np.ndarray, truth: np.ndarray) -> float:
-    return float(100 * np.mean(synth.position_errors(est, truth) < 5.0))
+    return float(100 * np.mean(simulate.position_errors(est, truth) < 5.0))
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_no_odometry_follows_the_camera(seed: int) -> None:
     truth, _, gps = _scene(seed)
     res = _run(_frames(truth, None, gps), FakeMatcher(seed=seed), seed)
-    err = synth.position_errors(res["filtered"], truth)
+    err = simulate.position_errors(res["filtered"], truth)
     assert res["counts"]["no_odometry"] == len(truth)
     assert np.median(err[10:]) < 1.0, err
     assert _pr5(res["filtered"], truth) >= _pr5(res["per_frame"], truth) - 1
@@ -218,13 +217,13 @@ def test_kidnapping_recovers_within_ten_frames() -> None:
     the filter's tiles no longer hold the camera, the gate rejects the fixes, the GPS tile's
     hypothesis explains the images and takes over."""
     truth, _, _ = _scene(4)
-    truth = synth.kidnap(truth, 30, (150.0, 0.0), 0.0)
+    truth = simulate.kidnap(truth, 30, (150.0, 0.0), 0.0)
     rng = np.random.default_rng(44)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
-    inc = synth.drifting_odometry(truth, rng)
+    inc = simulate.drifting_odometry(truth, rng)
     inc[29] = inc[28]  # the odometry does not see the jump
     res = _run(_frames(truth, inc, gps), FakeMatcher(seed=4), 4, smooth=True)
-    err = synth.position_errors(res["filtered"], truth)
+    err = simulate.position_errors(res["filtered"], truth)
     assert np.all(err[20:30] < 5.0)
     back = int(np.nonzero(err[30:] < 5.0)[0][0])
     assert back <= 10, err[30:]
@@ -232,7 +231,7 @@ def test_kidnapping_recovers_within_ten_frames() -> None:
     assert res["counts"]["relocalized"] == 1
     # the smoother breaks the motion chain where the filter was relocalized: both sides
     # of the jump are smoothed onto the camera, the frames of the test included
-    e_s = synth.position_errors(res["smoothed"], truth)
+    e_s = simulate.position_errors(res["smoothed"], truth)
     assert np.all(e_s[:30] < 3.0) and np.all(e_s[34:] < 3.0), e_s
 
 
@@ -244,10 +243,10 @@ def test_kidnapping_with_the_lost_filter_off_the_map() -> None:
     sequential test)."""
     truth, _, _ = _scene(8)
     fwd = np.array([np.sin(np.radians(truth[29, 2])), np.cos(np.radians(truth[29, 2]))])
-    truth = synth.kidnap(truth, 30, tuple(-150.0 * fwd), 0.0)  # 150 m back along the street
+    truth = simulate.kidnap(truth, 30, tuple(-150.0 * fwd), 0.0)  # 150 m back along the street
     rng = np.random.default_rng(88)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (len(truth), 2))
-    inc = synth.drifting_odometry(truth, rng)
+    inc = simulate.drifting_odometry(truth, rng)
     inc[29] = inc[28]
     edge = float(truth[29, :2] @ fwd) + 4.0  # no map 4 m beyond the jump along the street
 
@@ -255,7 +254,7 @@ def test_kidnapping_with_the_lost_filter_off_the_map() -> None:
         return float(np.array([x, y]) @ fwd) > edge
 
     res = _run(_frames(truth, inc, gps), FakeMatcher(seed=8), 8, osm=FakeMap(empty))
-    err = synth.position_errors(res["filtered"], truth)
+    err = simulate.position_errors(res["filtered"], truth)
     assert res["counts"]["filter_off_map"] >= 3  # the lost filter did run off the map
     assert res["counts"]["relocalized"] == 1
     back = int(np.nonzero(err[30:] < 5.0)[0][0])
@@ -283,7 +282,7 @@ def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> N
     its config) lag behind the camera: the band makes the volume favour the prediction.
     Filter volumes cropped by the band and the per-particle odometry scale do not lag."""
     rng = np.random.default_rng(5)
-    truth = synth.trajectory(60, rng, step_m=2.5, turn_sd_deg=1.0)
+    truth = simulate.trajectory(60, rng, step_m=2.5, turn_sd_deg=1.0)
     inc = between(truth[:-1], truth[1:])
     inc[:, :2] *= 0.92
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (60, 2))
@@ -307,9 +306,9 @@ def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> N
 
 def test_tile_jitter_keeps_tiles_around_the_prediction() -> None:
     truth, inc, gps = _scene(6, n=10)
-    seq = SequenceTracker(
+    seq = SequentialEstimator(
         FakeMap(), FakeMatcher(), make_tracker("particle", np.random.default_rng(0), 1000),  # type: ignore[arg-type]
-        TrackingConfig(per_frame_half_size_m=32.0, smooth=False), None,
+        SequentialConfig(per_frame_half_size_m=32.0, smooth=False), None,
         np.random.default_rng(1),
     )  # fmt: skip
     for f in _frames(truth, inc, gps):
@@ -334,7 +333,7 @@ def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
     """The filter volume's border band cut off: the unnormalized score (volume + log
     evidence) of every pose left is unchanged, the volume sums to one over what is left,
     and the cropped tile's grid puts every cell where it was."""
-    from rho_track.pipeline.sequence_tracker import _crop
+    from rho_track.pipeline.sequential import _crop
 
     tile = FakeMap().tile(10.0, -4.0, 24.0)
     enc = np.array([14.0, -1.0, 70.0, 0.0])  # x, y, yaw, frame index
@@ -349,7 +348,7 @@ def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
 
 
 def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
-    """``smoother_null_mode`` (an option, off by default: tracking.py 6.). Twenty frames
+    """``smoother_null_mode`` (an option, off by default: pipeline/sequential.py 6.). Twenty frames
     whose volumes are noise (bumps anywhere, no camera: the night frames of a weak model)
     between good ones, with good odometry. Their top modes are random; max-mixture's null
     hypothesis (the volume's mass outside its modes) keeps them from pulling the smoothed
@@ -362,8 +361,8 @@ def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
     res = _run(frames, matcher, 9, smooth=True, smoother_null_mode=True)
     old = _run(frames, matcher, 9, smooth=True, smoother_null_mode=False)
     idx = np.array(sorted(blind))
-    e_new = synth.position_errors(res["smoothed"], truth)[idx]
-    e_old = synth.position_errors(old["smoothed"], truth)[idx]
+    e_new = simulate.position_errors(res["smoothed"], truth)[idx]
+    e_old = simulate.position_errors(old["smoothed"], truth)[idx]
     assert np.median(e_new) < 1.0 and e_new.max() < 2.5, e_new
     assert np.median(e_new) < np.median(e_old), (e_new, e_old)
 
@@ -371,10 +370,10 @@ def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
 def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -> None:
     """Without odometry, on volumes that explain the heading and its reverse equally (and
     the reverse better on frames 20-27), the filter turned around walks away from the
-    camera; the GPS course (tracking.py 11.) keeps it on the right heading."""
+    camera; the GPS course (pipeline/sequential.py 11.) keeps it on the right heading."""
     rng = np.random.default_rng(5)
     n = 60
-    truth = synth.trajectory(n, rng, step_m=3.0, turn_sd_deg=1.0)
+    truth = simulate.trajectory(n, rng, step_m=3.0, turn_sd_deg=1.0)
     gps = truth[:, :2] + rng.normal(0, GPS_SD, (n, 2))
     frames = _frames(truth, None, gps)
     matcher = FakeMatcher(
@@ -406,3 +405,30 @@ def test_course_log_likelihood_by_hand() -> None:
     assert ll[2] == pytest.approx(
         np.log((1 - eps) * np.exp(-0.5 * (11 / sd) ** 2) / (sd * np.sqrt(2 * np.pi)) + eps / 360)
     )
+
+
+def test_filter_and_smoother_share_the_runs_sensor_noise() -> None:
+    """One ``SensorNoise`` (``SequentialConfig.noise``) reaches the particle filter, the
+    grid filter and the smoother; its defaults are the filters' own, so by default
+    nothing changes."""
+    from filters.factor_graph import SmootherConfig
+    from filters.grid import GridFilterConfig
+    from filters.motion import OdometryNoise, SensorNoise
+    from filters.particle import ParticleFilterConfig
+
+    default = SensorNoise()
+    assert default.odometry == ParticleFilterConfig().odometry == SmootherConfig().odometry
+    assert default.odometry == GridFilterConfig().odometry
+    assert default.no_odometry_inflation == SmootherConfig().no_odometry_inflation
+    noise = SensorNoise(OdometryNoise(sigma_xy_m=0.77, sigma_scale=0.2), 4.5, 6.0)
+    pt = make_tracker("particle", np.random.default_rng(0), 1000, noise)
+    assert isinstance(pt, ParticleTracker) and pt.pf.config.odometry == noise.odometry
+    gt = make_tracker("grid", np.random.default_rng(0), noise=noise)
+    assert gt.cfg.odometry == noise.odometry and gt.no_odometry_inflation == 4.5  # type: ignore[attr-defined]
+    seq = SequentialEstimator(
+        FakeMap(), FakeMatcher(), pt, SequentialConfig(noise=noise), None,  # type: ignore[arg-type]
+        np.random.default_rng(1),
+    )  # fmt: skip
+    sc = seq.smoother_config(3)
+    assert sc.odometry == noise.odometry and sc.no_odometry_inflation == 4.5
+    assert sc.num_modes == 3 and sc.gps_inflation == SmootherConfig().gps_inflation

@@ -1,6 +1,6 @@
 """One sequence, frame by frame: tiles, volumes, the filter, and the smoother at the end.
 
-Per frame (``SequenceTracker.step``):
+Per frame (``SequentialEstimator.step``):
 
 1. GPS: a fix is used when it is finite with a usable covariance (else the configured
    default sigma); a fix already used by the previous frame (GPS slower than the camera)
@@ -118,9 +118,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from filters import Estimate, LikelihoodConfig, Mode, VolumeLikelihood, smooth_batch, suggest_tile
-from filters.factor_graph import smoother_config
+from filters import (
+    Estimate,
+    LikelihoodConfig,
+    VolumeLikelihood,
+    VolumeMode,
+    smooth_batch,
+    suggest_tile,
+)
+from filters.factor_graph import SmootherConfig, smoother_config
 from filters.likelihood import logsumexp
+from filters.motion import SensorNoise
 from filters.particle import gps_nis
 from filters.trackers import Tracker
 from rho_track._logger import logger
@@ -140,7 +148,7 @@ F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class TrackingConfig:
+class SequentialConfig:
     per_frame_half_size_m: float | None = None  # None: the checkpoint's tile half-size
     adaptive_tile: bool = True  # filter tile sized by its uncertainty
     min_half_size_m: float = 8.0  # of the filter's region, before the margin
@@ -149,7 +157,7 @@ class TrackingConfig:
     tile_jitter_m: float = 0.0  # filter tile centre: prediction + U(-j, j) per axis (7.)
     tile_margin_m: float = 16.0  # border band cropped from filter volumes (10.; BEV reach)
     search_half_size_m: float = 64.0  # the first tiles without GPS
-    default_gps_sigma_m: float = 10.0  # for fixes without a usable covariance
+    noise: SensorNoise = field(default_factory=SensorNoise)  # the filter's and smoother's
     initial_xy: tuple[float, float] | None = None  # prior position without GPS (ENU m)
     num_modes: int = 3  # smoother measurement components per frame (filter tile)
     num_gps_tile_modes: int = 2  # more from the GPS tile when it is another tile
@@ -195,7 +203,7 @@ class _Record:
     timestamp_ns: int
     delta: F64 | None  # odometry from the previous frame
     motion: F64 | None  # without odometry: the filter's velocity over the same interval
-    modes: list[Mode]
+    modes: list[VolumeMode]
     gps: tuple[F64, F64] | None
     initial: F64 | None
     per_frame: F64 | None = None
@@ -215,11 +223,11 @@ class _Hypothesis:
 
 
 @dataclass
-class SequenceTracker:
+class SequentialEstimator:
     osm: OsmMap
     matcher: VolumeMatcher
     tracker: Tracker | None  # None: per_frame only
-    config: TrackingConfig = field(default_factory=TrackingConfig)
+    config: SequentialConfig = field(default_factory=SequentialConfig)
     spawn: Callable[[], Tracker] | None = None  # a fresh tracker, for the GPS hypothesis
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     counts: Counter[str] = field(default_factory=Counter)
@@ -248,7 +256,7 @@ class SequenceTracker:
         ok = np.all(np.isfinite(cov)) and np.all(np.linalg.eigvalsh(0.5 * (cov + cov.T)) > 1e-6)
         if not ok:
             self.counts["gps_without_covariance"] += 1
-            cov = np.eye(2) * self.config.default_gps_sigma_m**2
+            cov = np.eye(2) * self.config.noise.gps_sigma_m**2
         return xy, cov
 
     def _delta(self, frame: Frame) -> F64 | None:
@@ -478,7 +486,7 @@ class SequenceTracker:
         t5 = time.perf_counter()
         self.timings["filter_s"] += t5 - t4
         # smoother inputs
-        modes: list[Mode] = []
+        modes: list[VolumeMode] = []
         if c.smooth:
             # the GPS tile's modes only where the fix disagrees with the filter (it may be
             # lost); elsewhere they add nothing but that tile's centre pull toward the fix
@@ -514,7 +522,7 @@ class SequenceTracker:
         lik: VolumeLikelihood | None,
         gps_lik: VolumeLikelihood | None,
         est: Estimate | None = None,
-    ) -> list[Mode]:
+    ) -> list[VolumeMode]:
         """The filter tile's top modes, its peak near the filter's estimate ``est`` (the
         local evidence the filter followed, which the global top modes miss when the
         volume is weak), and, when the GPS tile is another tile, the GPS tile's top modes;
@@ -532,7 +540,7 @@ class SequenceTracker:
             sources.append((lik, c.num_local_modes, near))
         if gps_lik is not lik:
             sources.append((gps_lik, c.num_gps_tile_modes, None))
-        out: list[Mode] = []
+        out: list[VolumeMode] = []
         filter_mass = 0.0  # of the filter tile's volume in its modes
         tempered: dict[int, VolumeLikelihood] = {}  # each volume re-tempered once
         for lk, k, region in sources:
@@ -551,7 +559,7 @@ class SequenceTracker:
         return out
 
     @staticmethod
-    def _null_mode(ls: VolumeLikelihood, mass: float, est: Estimate | None) -> Mode:
+    def _null_mode(ls: VolumeLikelihood, mass: float, est: Estimate | None) -> VolumeMode:
         """Max-mixture's null hypothesis (Olson & Agarwal): the (smoother-tempered) volume
         ``ls``'s mass outside its modes, as a Gaussian as wide as the tile (a uniform's
         moments) at its centre. A flat volume, whose modes are noise, then weighs on the
@@ -563,7 +571,7 @@ class SequenceTracker:
         yaw = float(est.pose[2]) if est is not None else 0.0
         cov = np.diag([w * w / 12.0, h * h / 12.0, 360.0**2 / 12.0])
         pose = np.array([centre[0], centre[1], yaw])
-        return Mode(pose, cov, float(np.log(mass)) + ls.offset, float("-inf"))
+        return VolumeMode(pose, cov, float(np.log(mass)) + ls.offset, float("-inf"))
 
     def _hypothesis(
         self,
@@ -644,6 +652,15 @@ class SequenceTracker:
 
     # ------------------------------------------------------------ smoothing
 
+    def smoother_config(self, num_modes: int) -> SmootherConfig:
+        """The smoother's config: its defaults, the run's sensor noise (the filter's)."""
+        n = self.config.noise
+        return smoother_config(
+            num_modes=num_modes,
+            odometry=n.odometry,
+            no_odometry_inflation=n.no_odometry_inflation,
+        )
+
     def smooth(self) -> tuple[list[int], F64] | None:
         """Batch smoothing: (timestamps_ns, poses ``[N x 3]``) from the first frame with an
         estimate on, or None (nothing to smooth)."""
@@ -673,7 +690,7 @@ class SequenceTracker:
         deltas = [_scaled(r.delta, scale) for r in recs[1:]]
         motions = [r.motion for r in recs[1:]]
         modes = [r.modes for r in recs]
-        cfg = smoother_config(num_modes=max(1, *(len(m) for m in modes)))  # every one of them
+        cfg = self.smoother_config(max(1, *(len(m) for m in modes)))  # every one of them
         res = smooth_batch(
             np.stack(init), deltas, modes, [r.gps for r in recs], cfg,
             motions=motions, breaks=[r.break_before for r in recs[1:]],

@@ -1,4 +1,5 @@
-"""Synthetic likelihood volumes with a known truth, trajectories and drifting odometry.
+"""Simulated likelihood volumes with a known truth, trajectories and drifting odometry:
+the inputs of the filters' tests and benchmarks (bench/bench_filters.py), no model needed.
 
 A volume is a mixture of separable Gaussian blobs over (x, y, yaw) on a tile plus a
 uniform background, log-normalized over the tile (the model -> filters contract).

@@ -1,0 +1,44 @@
+"""Argument types and helpers shared by the command modules."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+from collections.abc import Callable
+from typing import Any
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def parse_xy(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'x,y' in metres, got {text!r}") from None
+    return x, y
+
+
+def parse_topic(text: str) -> tuple[str, str]:
+    role, sep, topic = text.partition("=")
+    if not sep or not role or not topic:
+        raise argparse.ArgumentTypeError(f"expected ROLE=TOPIC, got {text!r}")
+    return role, topic
+
+
+def default(owner: Any, name: str) -> Any:
+    """The default of field ``name`` of a config dataclass (class or instance), or of
+    parameter ``name`` of a function: CLI defaults are read, never repeated."""
+    if dataclasses.is_dataclass(owner):
+        if not isinstance(owner, type):
+            return getattr(owner, name)
+        f = next(f for f in dataclasses.fields(owner) if f.name == name)
+        if f.default is not dataclasses.MISSING:
+            return f.default
+        if f.default_factory is not dataclasses.MISSING:
+            return f.default_factory()
+        raise KeyError(f"{owner.__name__}.{name} has no default")
+    value = inspect.signature(owner).parameters[name].default
+    if value is inspect.Parameter.empty:
+        raise KeyError(f"{owner.__name__} has no default for {name}")
+    return value

@@ -1,0 +1,158 @@
+"""``train``, ``evaluate`` and ``calibrate``: a RHO model from a rendered dataset, its
+single-frame recall, its volume temperature."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rho_track.cli._args import default
+
+
+def _train(args: argparse.Namespace) -> int:
+    from rho_track.learn.train import TrainConfig, export_run, train
+
+    if args.export_only:
+        print(f"wrote {export_run(args.out)}")
+        return 0
+    cfg = TrainConfig(
+        dataset=args.dataset,
+        out=args.out,
+        preset=args.preset,
+        overrides=tuple(args.set or ()),
+        variations=args.variations,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        max_epochs=args.max_epochs,
+        max_time_min=args.max_time_min,
+        max_steps=args.max_steps,
+        patience=args.patience,
+        val_frames=args.val_frames,
+        seed=args.seed,
+        num_workers=args.workers,
+        accelerator=args.accelerator,
+        devices=args.devices,
+        strategy=args.strategy,
+        resume=args.resume,
+        init_from=args.init_from,
+        val_seed=args.val_seed,
+        threads=args.threads,
+        limit_train_batches=args.limit_train_batches,
+    )
+    path = train(cfg)
+    print(f"wrote {path}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from rho_track.learn.evaluate import evaluate, write_report
+    from rho_track.metrics import markdown_table
+    from sequences.variations import parse_names
+
+    res = evaluate(
+        args.checkpoint,
+        args.dataset,
+        tuple(s for s in args.splits.split(",") if s),
+        parse_names(args.variations),
+        args.max_frames,
+        args.num_rotations,
+    )
+    j, m = write_report(res, Path(args.out))
+    for split, rows in res["results"].items():
+        print(f"{split}:\n{markdown_table(rows)}")
+    print(f"wrote {j} and {m}")
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from rho_track.learn.calibrate import calibrate
+    from sequences.variations import parse_names
+
+    rep = calibrate(
+        args.checkpoint, args.dataset, args.out, parse_names(args.variations), args.max_frames
+    )
+    b, a = rep["before"], rep["after"]
+    print(f"frames: {rep['frames']} ({', '.join(rep['variations'])})")
+    print("| | temperature | NLL | HDR50 coverage % | HDR90 coverage % |\n|---|---|---|---|---|")
+    for name, r in (("before", b), ("after", a)):
+        print(
+            f"| {name} | {r['temperature']:.3f} | {r['nll']:.3f} | "
+            f"{r['HDR50']:.1f} | {r['HDR90']:.1f} |"
+        )
+    print(f"wrote {rep['checkpoint']}")
+    return 0
+
+
+def _train_args(sp: argparse.ArgumentParser) -> None:
+    from rho_track.learn.train import TrainConfig
+
+    def d(name: str) -> object:
+        return default(TrainConfig, name)
+
+    sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+    sp.add_argument("--out", default=d("out"), help="run folder (checkpoints, logs, model.pt)")
+    sp.add_argument("--preset", default=d("preset"), help="tiny, paper, orienternet_90/120/raw360")
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override")
+    sp.add_argument("--variations", default=d("variations"), help="clean, all, or a comma list")
+    sp.add_argument("--batch-size", type=int, default=d("batch_size"))
+    sp.add_argument("--lr", type=float, default=d("lr"))
+    sp.add_argument("--max-epochs", type=int, default=d("max_epochs"))
+    sp.add_argument("--max-time-min", type=float, default=d("max_time_min"),
+                    help="stop after this many minutes")  # fmt: skip
+    sp.add_argument("--max-steps", type=int, default=d("max_steps"))
+    sp.add_argument("--patience", type=int, default=d("patience"),
+                    help="early stopping patience (epochs)")  # fmt: skip
+    sp.add_argument("--val-frames", type=int, default=d("val_frames"),
+                    help="validation frames per epoch")  # fmt: skip
+    sp.add_argument("--seed", type=int, default=d("seed"))
+    sp.add_argument("--workers", type=int, default=d("num_workers"), help="data loader workers")
+    sp.add_argument("--accelerator", default=d("accelerator"), help="auto, cpu, gpu")
+    sp.add_argument("--devices", default=d("devices"), help="auto or a number")
+    sp.add_argument("--strategy", default=d("strategy"), help="auto, ddp, ...")
+    sp.add_argument("--resume", action="store_true",
+                    help="continue from <out>/checkpoints/last.ckpt")  # fmt: skip
+    sp.add_argument("--init-from", default=d("init_from"),
+                    help="warm start from a rho-track checkpoint's weights")  # fmt: skip
+    sp.add_argument("--threads", type=int, default=d("threads"),
+                    help="torch threads (default: all)")  # fmt: skip
+    sp.add_argument("--val-seed", type=int, default=d("val_seed"),
+                    help="validation draws (default: seed + 1)")  # fmt: skip
+    sp.add_argument("--limit-train-batches", type=int, default=d("limit_train_batches"),
+                    help="batches per epoch")  # fmt: skip
+    sp.add_argument("--export-only", action="store_true",
+                    help="only export <out>'s best checkpoint to model.pt")  # fmt: skip
+
+
+def register(name: str, sp: argparse.ArgumentParser) -> None:
+    ckpt_help = "model .pt (default: the shipped one)"
+    if name == "train":
+        sp.set_defaults(handler=_train)
+        _train_args(sp)
+    elif name == "evaluate":
+        from rho_track.learn.evaluate import evaluate
+
+        sp.set_defaults(handler=_evaluate)
+        sp.add_argument("--checkpoint", default=None, help=ckpt_help)
+        sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+        sp.add_argument("--splits", default=",".join(default(evaluate, "splits")),
+                        help="comma list of val, heldout, train")  # fmt: skip
+        sp.add_argument("--variations", default=",".join(default(evaluate, "variations")),
+                        help="clean, all, or a comma list")  # fmt: skip
+        sp.add_argument("--max-frames", type=int, default=default(evaluate, "max_frames"),
+                        help="frames per split/variation")  # fmt: skip
+        sp.add_argument("--num-rotations", type=int, default=None,
+                        help="K (default: the config's)")  # fmt: skip
+        sp.add_argument("--out", required=True, help="output folder")
+    elif name == "calibrate":
+        from rho_track.learn.calibrate import calibrate
+
+        frames = default(calibrate, "max_frames")
+        sp.set_defaults(handler=_calibrate)
+        sp.add_argument("--checkpoint", default=None, help=ckpt_help)
+        sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+        sp.add_argument("--out", default=None,
+                        help="calibrated .pt (default: overwrite --checkpoint)")  # fmt: skip
+        sp.add_argument("--variations", default=",".join(default(calibrate, "variations")),
+                        help="clean, all, or a comma list")  # fmt: skip
+        sp.add_argument("--max-frames", type=int, default=frames,
+                        help=f"validation frames used ({frames})")  # fmt: skip

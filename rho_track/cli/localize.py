@@ -1,0 +1,139 @@
+"""``localize``, ``report`` and ``demo``: sequence logs localized on OSM, their reports,
+and the whole job on the bundled defaults."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rho_track.cli._args import default, parse_xy
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from rho_track.metrics import markdown_table
+    from rho_track.pipeline.demo import DemoConfig, fresh_dir, run_demo
+    from rho_track.pipeline.keys import RECALL_KEYS, TRACKS
+
+    out = Path(args.out) if args.out else fresh_dir("rho-demo")
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in bars:
+            for b in bars.values():
+                b.close()
+            bars[stage] = tqdm(total=total, unit="frame", desc=stage)
+        bars[stage].update(done - bars[stage].n)
+
+    cfg = DemoConfig(frames=args.frames)
+    try:
+        s = run_demo(out, cfg, args.checkpoint, progress)
+    finally:
+        for b in bars.values():
+            b.close()
+    seq, t, o, rep = s["sequence"], s["timings_s"], s["outputs"], s["report"]
+    print(f"sequence: {seq['name']} ({rep['frames']} frames, {seq['travel_mode']}, "
+          f"{seq['length_m']} m, held-out region x >= {seq['heldout_x_min_m']} m)")  # fmt: skip
+    rows = {k: rep[k] for k in TRACKS if k in rep}
+    keys = [*RECALL_KEYS, "ate_m"]
+    print(markdown_table(rows, keys), end="")
+    print(f"time to localize (frames): {rep['time_to_localize_frames']}")
+    print(f"time: render {t['render']:.1f} s, localize {t['localize']:.1f} s "
+          f"({t['localize_frames_per_s']:.2f} frames/s), report {t['report']:.1f} s, "
+          f"total {t['total']:.1f} s")  # fmt: skip
+    print(f"wrote {o['folder']}/: report.md, report.json, {', '.join(o['plots'])}, "
+          f"sequence.mcap (input), result.mcap (localized), demo.json")  # fmt: skip
+    return 0
+
+
+def _localize(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from rho_track.config import override
+    from rho_track.pipeline.localize import LocalizeConfig, localize_logs
+
+    cfg = LocalizeConfig(
+        filter=args.filter,
+        smooth=args.smooth,
+        num_rotations=args.rotations,
+        num_particles=args.particles,
+        particles_topic=args.particles_topic,
+        likelihood_topic=args.likelihood_topic,
+        seed=args.seed,
+        threads=args.threads,
+    )
+    tracking = dataclasses.replace(
+        cfg.tracking, adaptive_tile=not args.fixed_tile, initial_xy=args.initial_xy
+    )
+    cfg = override(dataclasses.replace(cfg, tracking=tracking), args.set or ())
+    results = localize_logs(
+        args.logs, args.osm, args.out, cfg, args.checkpoint, args.workers, progress=True
+    )
+    for r in results:
+        for line in r.lines():
+            print(line)
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from rho_track.pipeline.report import recall_table, report
+
+    rep = report(args.results, args.out, osm=args.osm)
+    print(recall_table(rep), end="")
+    print(f"time to localize (frames): {rep['time_to_localize_frames']}")
+    print(f"wrote {Path(args.out) / 'report.json'}, report.md and the PNG plots")
+    return 0
+
+
+def _localize_args(sp: argparse.ArgumentParser) -> None:
+    from rho_track.pipeline.localize import FILTERS, SMOOTHERS, LocalizeConfig
+
+    c = LocalizeConfig()
+    sp.add_argument("logs", nargs="+", metavar="LOG", help="MCAP sequence logs")
+    sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
+    sp.add_argument("--out", required=True, help="output .mcap (one log) or folder")
+    sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
+    sp.add_argument("--filter", default=c.filter, choices=FILTERS)
+    sp.add_argument("--smooth", default=c.smooth, choices=SMOOTHERS)
+    sp.add_argument("--workers", type=int, default=1, help="logs localized in parallel (1)")
+    sp.add_argument("--rotations", type=int, default=c.num_rotations,
+                    help=f"yaw bins per volume ({c.num_rotations})")  # fmt: skip
+    sp.add_argument("--particles", type=int, default=c.num_particles,
+                    help=f"particle filter size ({c.num_particles})")  # fmt: skip
+    sp.add_argument("--particles-topic", type=int, default=c.particles_topic, metavar="N",
+                    help="write N particles per frame to /rho/particles (0: off)")  # fmt: skip
+    sp.add_argument("--likelihood-topic", action="store_true", help="write /rho/likelihood")
+    sp.add_argument("--fixed-tile", action="store_true",
+                    help="filter tiles always of the model's size (no adaptive size)")  # fmt: skip
+    sp.add_argument("--initial-xy", type=parse_xy, metavar="X,Y",
+                    help="prior position (log ENU metres) for a log without GPS")  # fmt: skip
+    sp.add_argument("--seed", type=int, default=c.seed, help=f"seed of the filter ({c.seed})")
+    sp.add_argument("--threads", type=int, default=c.threads,
+                    help=f"torch threads per worker ({c.threads})")  # fmt: skip
+    sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="any LocalizeConfig field, e.g. tracking.gps_gate_chi2=20 or "
+                    "tracking.noise.odometry.sigma_scale=0.1 (docs/ARCHITECTURE.md); "
+                    "applied last, repeatable")  # fmt: skip
+
+
+def register(name: str, sp: argparse.ArgumentParser) -> None:
+    if name == "demo":
+        from rho_track.pipeline.demo import DemoConfig
+
+        frames = default(DemoConfig, "frames")
+        sp.set_defaults(handler=_demo)
+        sp.add_argument(
+            "--out", help="output folder (default: ./rho-demo, or rho-demo-2, ... if it is taken)"
+        )
+        sp.add_argument("--frames", type=int, default=frames,
+                        help=f"frames of the sequence ({frames})")  # fmt: skip
+        sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
+    elif name == "localize":
+        sp.set_defaults(handler=_localize)
+        _localize_args(sp)
+    elif name == "report":
+        sp.set_defaults(handler=_report)
+        sp.add_argument("results", nargs="+", metavar="RESULT", help="logs written by localize")
+        sp.add_argument("--out", required=True, help="output folder")
+        sp.add_argument("--osm", help="map for the plots (default: the one localize used)")

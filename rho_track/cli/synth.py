@@ -1,0 +1,86 @@
+"""``synth`` and ``synth-dataset``: sequence logs and training datasets rendered from
+real OSM extracts."""
+
+from __future__ import annotations
+
+import argparse
+
+from rho_track.cli._args import default
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from rho_track.errors import ConfigError
+    from sequences.synth import SynthConfig, write_synth_log
+
+    if args.frames < 1:
+        raise ConfigError(f"--frames must be at least 1, got {args.frames}")
+    if args.width < 16 or args.height < 8:
+        raise ConfigError(f"panorama size {args.width} x {args.height} is too small")
+    cfg = SynthConfig(width=args.width, height=args.height)
+    with tqdm(total=args.frames, unit="frame", desc="synth", delay=1.0) as bar:
+        out = write_synth_log(
+            args.osm, args.out, args.frames, args.seed, args.variation, cfg, bar.update
+        )
+    print(f"wrote {out} ({args.frames} frames, {args.variation}, seed {args.seed})")
+    return 0
+
+
+def _synth_dataset(args: argparse.Namespace) -> int:
+    from rho_track.errors import ConfigError
+    from sequences.synth import DatasetConfig, build_dataset
+    from sequences.variations import parse_names
+
+    if args.frames < 1 or args.sequences < 2 or args.heldout < 0:
+        raise ConfigError("need --frames >= 1, --sequences >= 2 and --heldout >= 0")
+    cfg = DatasetConfig(
+        sequences=args.sequences,
+        heldout_sequences=args.heldout,
+        frames_per_sequence=args.frames,
+        width=args.width,
+        height=args.height,
+        variations=parse_names(args.variations),
+        store_depth=args.depth,
+    )
+    out = build_dataset(args.osm, args.out, args.seed, cfg, progress=True)
+    print(f"wrote {out} (load it with sequences.synth.SynthDataset)")
+    return 0
+
+
+def register(name: str, sp: argparse.ArgumentParser) -> None:
+    from sequences.variations import NAMES
+
+    if name == "synth":
+        from sequences.synth import SynthConfig, write_synth_log
+
+        frames = default(write_synth_log, "n_frames")
+        w, h = default(SynthConfig, "width"), default(SynthConfig, "height")
+        sp.set_defaults(handler=_synth)
+        sp.add_argument("--osm", required=True, help="OSM file or a bundled map name (helsinki)")
+        sp.add_argument("--out", required=True, help="output .mcap")
+        sp.add_argument("--frames", type=int, default=frames, help=f"number of frames ({frames})")
+        sp.add_argument("--seed", type=int, default=0, help="seed of world, path, noise (0)")
+        sp.add_argument("--variation", choices=NAMES, default="clean", help="image variation")
+        sp.add_argument("--width", type=int, default=w, help=f"panorama width ({w})")
+        sp.add_argument("--height", type=int, default=h, help=f"panorama height ({h})")
+    elif name == "synth-dataset":
+        from sequences.synth import DatasetConfig
+
+        d = DatasetConfig()
+        sp.set_defaults(handler=_synth_dataset)
+        sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
+        sp.add_argument("--out", required=True, help="output folder (must not exist)")
+        sp.add_argument("--sequences", type=int, default=d.sequences,
+                        help=f"train + val sequences ({d.sequences})")  # fmt: skip
+        sp.add_argument("--heldout", type=int, default=d.heldout_sequences,
+                        help=f"held-out region sequences ({d.heldout_sequences})")  # fmt: skip
+        sp.add_argument("--frames", type=int, default=d.frames_per_sequence,
+                        help=f"frames per sequence ({d.frames_per_sequence})")  # fmt: skip
+        sp.add_argument("--seed", type=int, default=0, help="seed (0)")
+        sp.add_argument("--width", type=int, default=d.width, help=f"panorama width ({d.width})")
+        sp.add_argument("--height", type=int, default=d.height,
+                        help=f"panorama height ({d.height})")  # fmt: skip
+        sp.add_argument("--variations", default=",".join(d.variations),
+                        help="comma-separated, or all (all eight)")  # fmt: skip
+        sp.add_argument("--depth", action="store_true", help="also store depth maps (float16)")

@@ -1,4 +1,4 @@
-"""Fault benchmark of the sequential layer (issue 11): per_frame / filtered / smoothed / GPS
+"""Fault benchmark of the sequential layer: per_frame / filtered / smoothed / GPS
 recall on rendered sequences under the faults real sequences have.
 
 One trajectory per region is rendered once (512 x 256 panoramas, the training size) from a

@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.bench_filters [--repeats 7] [--quick]
 
-Goals (issue 7): a particle filter step with 10,000 particles (likelihood lookup +
+Goals: a particle filter step with 10,000 particles (likelihood lookup +
 predict + resample) <= 5 ms; batch smoothing of a 1,000-frame sequence <= 2 s; smoothing
 time linear in length (1,000 vs 10,000 frames). Also measures which measurement factor
 the smoother should use on multi-modal synthetic volumes (the choice documented in
@@ -18,7 +18,6 @@ import numpy as np
 
 from bench._common import machine, median_time
 from filters import (
-    OnlineSmoother,
     ParticleFilter,
     SmootherConfig,
     SmoothResult,
@@ -148,17 +147,6 @@ def bench_smoothing(repeats: int, lengths: list[int]) -> None:
                 f"  {n:>6} frames, {meas:<11}: {t:.3f} s = {t / n * 1e6:.0f} us/frame "
                 f"({res.rounds} LM solves, ATE {ate:.2f} m){ratio}   [goal <= 2 s at 1,000]"
             )
-    truth, deltas, modes, initial = synthetic_modes(1000, np.random.default_rng(1000))
-    online = OnlineSmoother(smoother_config())
-    t0 = time.perf_counter()
-    for i in range(len(truth)):
-        online.add_frame(initial[i], deltas[i - 1] if i else None, modes[i])
-    t = time.perf_counter() - t0
-    ate = float(np.sqrt(np.mean(simulate.position_errors(online.estimate(), truth) ** 2)))
-    print(
-        f"  iSAM2 online (max-mixture selection at insertion), 1000 frames: "
-        f"{t / 1000 * 1e3:.2f} ms/frame (ATE {ate:.2f} m)"
-    )
 
 
 def bench_measurement_choice(n: int) -> None:
@@ -220,7 +208,7 @@ def bench_measurement_choice(n: int) -> None:
 
 
 def bench_smoother_faults(n: int) -> None:
-    """The smoother under a 40-frame GPS jump, and without odometry (issue 11)."""
+    """The smoother under a 40-frame GPS jump, and without odometry."""
     rng = np.random.default_rng(7)
     truth = simulate.trajectory(n, rng)
     deltas = simulate.drifting_odometry(truth, rng)

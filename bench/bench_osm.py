@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.bench_osm [--repeats 5]
 
-Goal (issue 2): >= 1,000 tiles of 128 x 128 px per second from a rasterized canvas.
+Goal: >= 1,000 tiles of 128 x 128 px per second from a rasterized canvas.
 """
 
 from __future__ import annotations

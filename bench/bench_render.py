@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.bench_render [--repeats 5] [--poses 50]
 
-Goal (issue 4): >= 10 panoramas/s at 1024 x 512 on the project's 2-core machine. Poses
+Goal: >= 10 panoramas/s at 1024 x 512 on the project's 2-core machine. Poses
 are the frames of seeded trajectories (cameras on roads and paths, as in the data), so
 the timing includes open squares as well as street canyons. Also timed: the same at
 512 x 256 (the dataset default), all seven variations of one 512 x 256 frame, and a whole

@@ -1,4 +1,4 @@
-"""Experiment: a per-image contrast stretch in front of the shipped weights (issue 12, night).
+"""Experiment: a per-image contrast stretch in front of the shipped weights (night).
 
     .venv/bin/python -m bench.exposure_stretch [--dataset /work/data/helsinki_synth_v1]
 

@@ -5,7 +5,7 @@ Every row is a real run of the two public commands (``rho-track train`` then
 optimizer steps; only the model (preset / ``--set`` override) or the training variations
 change. Rows run in a queue over ``--workers`` processes of one thread each; a row whose
 outputs exist is skipped, so an interrupted study resumes where it stopped. The tables go
-to ``docs/PAPER_FINDINGS.md`` next to the paper's numbers (DESIGN.md section 7).
+to ``docs/PAPER_FINDINGS.md`` next to the numbers the RHO paper reports.
 
     python -m bench.paper_findings --dataset /work/data/helsinki_synth_v1 \
         --runs /work/data/paper_findings --steps 360
@@ -54,7 +54,7 @@ ROWS = (
     Row("views_9", "RHO, merge of 9 x 40 deg", "tiny", ("num_views=9",)),
 )
 
-PAPER = {  # DESIGN.md section 7: PR@1/3/5 m | OR@1/3/5 deg (CV-RHO clean; Washington)
+PAPER = {  # the RHO paper's table: PR@1/3/5 m | OR@1/3/5 deg (CV-RHO clean; Washington)
     "orienternet_90": "18.02 / 58.37 / 71.04 \\| 27.72 / 63.86 / 77.50",
     "orienternet_120": "21.83 / 66.16 / 78.03 \\| 35.02 / 74.89 / 85.62",
     "orienternet_raw360": "3.79 / 19.35 / 28.78 \\| 10.29 / 28.43 / 36.87",
@@ -296,7 +296,7 @@ def report(study: Study, also: list[Path] | None = None) -> str:
         "GPS-prior offsets are the same frames and offsets for every model). Data: "
         "`helsinki_synth_v1` (docs/MODEL_CARD.md). Hardware: "
         f"{hw}; rows run in parallel, one thread each. Recall in %; the paper's numbers "
-        "(DESIGN.md section 7) are on CV-RHO / Washington and a far larger budget, so only the "
+        "(RHO's own) are on CV-RHO / Washington and a far larger budget, so only the "
         "*ordering* of the rows is comparable, not the values. `val NLL`: the best "
         f"validation loss of the run (nats, {study.val_frames} validation frames at K = 64; "
         "chance is ln(64 x 128 x 128) = 13.86). With "

@@ -6,7 +6,6 @@ Poses are ``[..., 3] (x_m, y_m, yaw_deg)`` in the log's ENU frame, compass yaw
 """
 
 from filters.factor_graph import (
-    OnlineSmoother,
     SmootherConfig,
     SmoothResult,
     smooth_batch,
@@ -31,7 +30,6 @@ __all__ = [
     "GridFilterConfig",
     "LikelihoodConfig",
     "OdometryNoise",
-    "OnlineSmoother",
     "ParticleFilter",
     "ParticleFilterConfig",
     "SmoothResult",

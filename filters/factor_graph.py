@@ -30,7 +30,7 @@ per 1,000 frames). Default: max-mixture with Huber, the most accurate in both; "
 the cheaper fallback. (gtsam's hybrid factors would make the selection discrete
 inference; the alternation above keeps to built-in Gaussian factors.)
 
-Outliers (issue 11), ``optimizer``: "lm" keeps the kernels above; "gnc" runs GTSAM 4.3's
+Outliers, ``optimizer``: "lm" keeps the kernels above; "gnc" runs GTSAM 4.3's
 ``GncLMOptimizer`` with the truncated-least-squares loss on plain Gaussian measurement
 factors, the anchor and the motion links as known inliers. On synthetic graphs with a
 40-frame 100 m GPS jump (``python -m bench.bench_filters --quick``) GNC lets go of the
@@ -366,70 +366,3 @@ def smooth_batch(
             [local_cov_to_world(poses[i], marg.marginalCovariance(X(i))) for i in range(len(poses))]
         )
     return SmoothResult(_poses(result), covs, sel, float(graph.error(result)), rounds)
-
-
-class OnlineSmoother:
-    """Incremental smoothing with iSAM2: ``add_frame`` per frame returns the newest pose.
-    The new-factor and new-value containers are cleared after every update. The
-    measurement is the mode that best explains the frame's initial guess (max-mixture
-    selection at insertion time)."""
-
-    def __init__(self, config: SmootherConfig = SmootherConfig()) -> None:
-        self.config = config
-        params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(0.01)
-        self.isam = gtsam.ISAM2(params)
-        self._graph = gtsam.NonlinearFactorGraph()
-        self._values = gtsam.Values()
-        self._last_delta = np.zeros(3)
-        self.num_frames = 0
-
-    def add_frame(
-        self,
-        initial_pose: ArrayLike,
-        delta: ArrayLike | None,
-        modes: Sequence[VolumeMode] = (),
-        gps: GpsFix2 | None = None,
-    ) -> F64:
-        """Add frame ``num_frames`` with its initial guess ``[3]``, the increment from the
-        previous frame (ignored for the first; None = constant velocity), its volume's
-        modes and optional GPS fix. Returns the frame's current estimate ``[3]``."""
-        c = self.config
-        i = self.num_frames
-        guess = np.asarray(initial_pose, np.float64)
-        if i == 0:
-            s = c.anchor_sigma
-            self._graph.add(
-                gtsam.PriorFactorPose2(
-                    X(0),
-                    pose_to_gtsam(guess),
-                    gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, s])),
-                )
-            )
-        else:
-            if delta is None:
-                d, noise = self._last_delta, scaled_noise(c.odometry, c.no_odometry_inflation)
-            else:
-                d, noise = np.asarray(delta, np.float64), c.odometry
-                self._last_delta = d
-            self._graph.add(odometry_factor(i - 1, d, noise))
-        if modes:
-            j = (
-                select_modes(guess[None], [list(modes)], c)[0]
-                if c.measurement == "max_mixture"
-                else 0
-            )
-            self._graph.add(mode_factor(i, modes[j], c, robust=True))
-        if gps is not None and np.all(np.isfinite(np.asarray(gps[0], np.float64))):
-            self._graph.add(gps_factor(i, gps, c, robust=True))
-        self._values.insert(X(i), pose_to_gtsam(guess))
-        self.isam.update(self._graph, self._values)
-        self._graph.resize(0)
-        self._values.clear()
-        self.num_frames += 1
-        est = self.isam.calculateEstimatePose2(X(i))
-        return from_gtsam_xyt(np.array([est.x(), est.y(), est.theta()]))
-
-    def estimate(self) -> F64:
-        """All poses ``[N x 3]`` as iSAM2 currently estimates them."""
-        return _poses(self.isam.calculateEstimate())

@@ -183,7 +183,3 @@ class GridFilter:
         cov[0, 2] = cov[2, 0] = float(np.einsum("kvu,k,u->", prob, cd, cx))
         cov[1, 2] = cov[2, 1] = float(np.einsum("kvu,k,v->", prob, cd, cy))
         return Estimate(mean, cov, 1.0)
-
-    def map_pose(self) -> F64:
-        """The most probable cell's pose ``[3]``."""
-        return np.asarray(self._poses[int(np.argmax(self.log_belief))])

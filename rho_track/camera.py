@@ -1,8 +1,8 @@
 """Camera geometry: equirectangular <-> pinhole remaps (the SUM split + undistort).
 
-Equirectangular convention (DESIGN.md section 2): an image of W x H pixels whose column
-``j`` has its centre at azimuth ``-180 + (j + 0.5) * 360 / W`` degrees relative to the
-camera heading (clockwise positive, like the compass), and row ``i`` its centre at
+Equirectangular convention (docs/ARCHITECTURE.md, Conventions): an image of W x H pixels
+whose column ``j`` has its centre at azimuth ``-180 + (j + 0.5) * 360 / W`` degrees relative
+to the camera heading (clockwise positive, like the compass), and row ``i`` its centre at
 elevation ``90 - (i + 0.5) * 180 / H`` degrees. So the heading looks through the seam
 between columns W/2 - 1 and W/2, and column 0 is behind the camera.
 

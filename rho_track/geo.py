@@ -1,6 +1,6 @@
 """Geodesy and planar poses: WGS84 <-> ECEF <-> local ENU, Pose2 helpers, yaw convention.
 
-Conventions (DESIGN.md section 2, OrienterNet's):
+Conventions (docs/ARCHITECTURE.md, Conventions; OrienterNet's):
 - World frame: local ENU (x east, y north, z up) tangent at an origin (lat, lon, alt),
   computed exactly through ECEF (no flat-earth approximation).
 - Heading ``yaw_deg``: compass degrees, clockwise from north, in [0, 360).
@@ -29,7 +29,7 @@ WGS84_B = WGS84_A * (1.0 - WGS84_F)
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
 WGS84_EP2 = (WGS84_A**2 - WGS84_B**2) / WGS84_B**2  # second eccentricity squared
 
-MAX_LOCAL_EXTENT_M = 25_000.0  # valid radius of a local ENU frame (DESIGN.md section 2)
+MAX_LOCAL_EXTENT_M = 25_000.0  # valid radius of a local ENU frame (ARCHITECTURE.md)
 
 F64 = NDArray[np.float64]
 

@@ -1,4 +1,4 @@
-"""Localization metrics (DESIGN.md section 5; OrienterNet / RHO definitions).
+"""Localization metrics (docs/ARCHITECTURE.md, Metrics; OrienterNet / RHO definitions).
 
 Position error: Euclidean distance (m). Heading error: circular |delta| in [0, 180] deg.
 PR@X m / OR@X deg: 100 x fraction of frames with error strictly below X. Lateral and

@@ -1,6 +1,6 @@
 """Sequence logs (MCAP), importers, and synthetic sequences rendered from OSM.
 
-Public API (DESIGN.md section 4):
+Public API (docs/ARCHITECTURE.md, Sequence logs):
 
 - :func:`open_log` -> :class:`LogReader`, an iterable of :class:`Frame` in time order with
   ``.meta``, ``.family`` ("foxglove" | "ros2") and ``len()`` (frames, without decoding).

@@ -1,4 +1,5 @@
-"""The records a sequence log holds (DESIGN.md section 4), independent of how it is stored.
+"""The records a sequence log holds (docs/ARCHITECTURE.md, Sequence logs), independent of how
+it is stored.
 
 Frames are what the localizer consumes: one image with the GPS fix, odometry pose and
 (optional) ground-truth pose that belong to it. Poses are Pose2 in rho-track's convention

@@ -1,4 +1,4 @@
-"""The training curve of the shipped model, all runs and sittings joined (issue 12):
+"""The training curve of the shipped model, all runs and sittings joined:
 validation NLL and recall against optimizer steps, written to docs/training_curve.png.
 
     .venv/bin/python training/plot_curve.py

@@ -1,11 +1,11 @@
 """Exhaustive BEV <-> map matching over all positions and K rotations, and direct scoring
 of arbitrary continuous poses.
 
-Definition (stable entry point, DESIGN.md section 9). For a BEV grid ``f_bev [B,C,Hb,Wb]``
-(row 0 farthest from the camera, columns to the right) with ``valid_bev [B,Hb,Wb]`` and the
-camera at BEV cell ``camera_rc``, the template of rotation angle ``theta`` (degrees,
-clockwise, compass-like) is the BEV rotated about the camera and resampled on the map's
-pixel lattice:
+Definition (stable entry point, docs/ARCHITECTURE.md, Stable entry points). For a BEV grid
+``f_bev [B,C,Hb,Wb]`` (row 0 farthest from the camera, columns to the right) with
+``valid_bev [B,Hb,Wb]`` and the camera at BEV cell ``camera_rc``, the template of rotation
+angle ``theta`` (degrees, clockwise, compass-like) is the BEV rotated about the camera and
+resampled on the map's pixel lattice:
 
     T_theta[c, R + dv, R + du] = bilinear(f_bev * valid)[c, r, q]
     W_theta[R + dv, R + du]     = bilinear(valid)[r, q]

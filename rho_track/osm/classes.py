@@ -1,4 +1,4 @@
-"""OSM semantic classes (DESIGN.md section 3) and the tag -> class mapping.
+"""OSM semantic classes (docs/ARCHITECTURE.md, OSM classes) and the tag -> class mapping.
 
 Three raster channels: areas, ways, nodes. In each channel index 0 means empty and
 class ``i`` (0-based position in its list) is stored as ``i + 1``; where features of

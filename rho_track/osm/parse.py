@@ -262,7 +262,7 @@ def parse_osm(path: str | os.PathLike[str]) -> OsmData:
     if not lons:
         raise MapError(f"{p}: empty extract (no nodes with a location)")
     if not (areas or lines or points):
-        raise MapError(f"{p}: no mappable features (none of the OSM classes of DESIGN.md)")
+        raise MapError(f"{p}: no mappable features (none of the OSM classes rho-track draws)")
     lo = np.asarray(lons)
     la = np.asarray(lats)
     bounds = (float(lo.min()), float(la.min()), float(lo.max()), float(la.max()))

@@ -1,6 +1,6 @@
 """Rasterize classified OSM features into the 3-channel semantic canvas.
 
-Raster convention (DESIGN.md section 2): north-up, ``resolution`` metres per pixel
+Raster convention (docs/ARCHITECTURE.md, Conventions): north-up, ``resolution`` metres per pixel
 (0.5 by default), pixel centres at integer (u, v), u east (columns), v south (rows).
 A pixel (u, v) has its centre at world ``(x0 + u * res, y0 - v * res)``.
 

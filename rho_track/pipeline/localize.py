@@ -1,4 +1,4 @@
-"""``rho-track localize``: sequence logs in, localized MCAP logs out (DESIGN.md sections 4-6).
+"""``rho-track localize``: sequence logs in, localized MCAP logs out (docs/ARCHITECTURE.md).
 
 ``localize(log, osm, out)`` streams one log frame by frame
 (``rho_track.pipeline.sequential``: per_frame volume on the GPS tile, the filter's

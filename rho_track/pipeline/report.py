@@ -1,4 +1,5 @@
-"""``rho-track report``: metrics and plots of localized logs (DESIGN.md sections 5 and 6).
+"""``rho-track report``: metrics and plots of localized logs (docs/ARCHITECTURE.md, Metrics;
+Command line and reports).
 
 Reads the MCAP logs ``localize`` wrote: frames are the /camera/image timestamps, truth is
 /ground_truth/pose, tracks are /rho/pose/{per_frame,filtered,smoothed}, joined 1:1 on the
@@ -11,11 +12,11 @@ many). Several logs are aggregated frame by frame; time-to-localize is the worst
 sequences (-1 if one never stays below 5 m), with each sequence's value in
 ``per_sequence``.
 
-Writes into DIR: ``report.json`` (DESIGN.md section 6, plus ``per_sequence``, ``counts``,
-``timings_s``), ``report.md`` (the recall table), and PNGs: ``trajectory_<seq>.png``
-(truth, GPS, per_frame, filtered, smoothed over the OSM raster), ``errors_<seq>.png``
-(position and yaw error vs frame) and ``recall.png`` (recall vs threshold).
-"""
+Writes into DIR: ``report.json`` (docs/ARCHITECTURE.md, Command line and reports, plus
+``per_sequence``, ``counts``, ``timings_s``), ``report.md`` (the recall table), and PNGs:
+``trajectory_<seq>.png`` (truth, GPS, per_frame, filtered, smoothed over the OSM raster),
+``errors_<seq>.png`` (position and yaw error vs frame) and ``recall.png`` (recall vs
+threshold)."""
 
 from __future__ import annotations
 
@@ -167,7 +168,7 @@ def _ttl(est: F64, gt: F64) -> int:
 
 
 def build_report(results: Sequence[ResultLog]) -> dict[str, Any]:
-    """report.json's content (DESIGN.md section 6 plus per_sequence, counts, timings)."""
+    """report.json's content (docs/ARCHITECTURE.md, plus per_sequence, counts, timings)."""
     with_gt = [r for r in results if np.isfinite(r.truth).all(axis=1).any()]
     if not with_gt:
         raise LogError(f"{results[0].path}: no /ground_truth/pose, nothing to evaluate")

@@ -111,7 +111,8 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -208,6 +209,32 @@ class _Record:
     initial: F64 | None
     per_frame: F64 | None = None
     break_before: bool = False  # the filter was relocalized: no motion link into this frame
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """One frame's sensors, as ``step`` uses them."""
+
+    t: int  # timestamp, ns
+    gps: tuple[F64, F64] | None  # the frame's fix (xy, cov), if usable
+    fresh_gps: tuple[F64, F64] | None  # ... and not one an earlier frame already used
+    delta: F64 | None  # odometry increment from the previous frame
+    dt: float | None  # s since the previous frame
+    speed: tuple[float, float] | None  # without odometry: GPS speed (m/s, sd)
+    course: tuple[float, float] | None  # without odometry: GPS course (deg, sd)
+
+
+@dataclass
+class _Volumes:
+    """One frame's tiles, volumes and likelihoods: the filter's (``f_``) and the
+    per-frame one (``pf_``, on the GPS fix; the filter's when there is no fix)."""
+
+    pf_tile: Tile | None = None
+    f_tile: Tile | None = None
+    f_vol: F32 | None = None
+    lik: VolumeLikelihood | None = None
+    pf_vol: F32 | None = None
+    pf_lik: VolumeLikelihood | None = None
 
 
 @dataclass
@@ -379,8 +406,51 @@ class SequentialEstimator:
     # ------------------------------------------------------------ one frame
 
     def step(self, frame: Frame) -> FrameResult:
-        c = self.config
+        """One frame: sensors, prediction and GPS gate, tiles (``inputs_s``); the view
+        encoding (``encode_s``); the filter's and the per-frame volumes
+        (``match_filter_s``, ``match_per_frame_s``); the filter update and the GPS
+        hypothesis (``filter_s``); the smoother's record (``modes_s``)."""
+        with self._timed("inputs_s"):
+            inp = self._inputs(frame)
+            prediction, use_gps = self._predict_and_gate(frame, inp)
+            pf_tile, f_tile = self._tiles(inp, prediction)
+        with self._timed("encode_s"):
+            enc: EncodedFrame | None = None
+            if pf_tile is not None or f_tile is not None:
+                enc = self.matcher.encode(frame)
+                if enc is None:
+                    self.counts["pinhole_without_calibration"] += 1
+        out = FrameResult()
+        vols = _Volumes(pf_tile=pf_tile, f_tile=f_tile)
+        with self._timed("match_filter_s"):
+            if enc is not None and f_tile is not None:
+                vols.f_vol, vols.lik, vols.f_tile = self._likelihood(
+                    enc, f_tile, crop=f_tile is not pf_tile
+                )
+        with self._timed("match_per_frame_s"):
+            self._per_frame_volume(enc, vols, out)
+        with self._timed("filter_s"):
+            self._filter(enc, inp, prediction, use_gps, vols, out)
+        with self._timed("modes_s"):
+            self._record(inp, use_gps, vols, out)
+        self.counts["frames"] += 1
+        self.counts["with_volume"] += vols.pf_vol is not None  # set whenever any volume is
+        self.counts["per_frame"] += out.per_frame is not None
+        self.counts["filtered"] += out.filtered is not None
+        return out
+
+    @contextmanager
+    def _timed(self, stage: str) -> Iterator[None]:
         t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[stage] += time.perf_counter() - t0
+
+    def _inputs(self, frame: Frame) -> _Inputs:
+        """The frame's sensors: its GPS fix (and whether it is new), odometry increment,
+        time step and, without odometry, the GPS speed and course."""
+        c = self.config
         gps = self._gps(frame)
         delta = self._delta(frame)
         t = frame.timestamp_ns
@@ -400,14 +470,20 @@ class SequentialEstimator:
         course = self._gps_course(t, speed) if delta is None else None
         if course is not None:
             self.counts["gps_course"] += 1
+        return _Inputs(t, gps, fresh_gps, delta, dt, speed, course)
+
+    def _predict_and_gate(
+        self, frame: Frame, inp: _Inputs
+    ) -> tuple[Estimate | None, tuple[F64, F64] | None]:
+        """The filter's prediction, and the fresh fix if the gate lets it through: a fix
+        that the prediction cannot explain does not touch the filter."""
         tr = self.tracker
         prediction = None
         if tr is not None and tr.initialized:
-            prediction = tr.predict(delta, dt, speed, course)
-        # the gate: a fix that the prediction cannot explain does not touch the filter
-        use_gps = fresh_gps
-        if prediction is not None and fresh_gps is not None:
-            if gps_nis(prediction, *fresh_gps) > c.gps_gate_chi2:
+            prediction = tr.predict(inp.delta, inp.dt, inp.speed, inp.course)
+        use_gps = inp.fresh_gps
+        if prediction is not None and inp.fresh_gps is not None:
+            if gps_nis(prediction, *inp.fresh_gps) > self.config.gps_gate_chi2:
                 use_gps = None
                 self._gated += 1
                 self.counts["gps_gated"] += 1
@@ -415,7 +491,12 @@ class SequentialEstimator:
                 self._gated = 0
         if use_gps is not None and frame.gps is not None:
             self._accept_fix(frame.gps.timestamp_ns, use_gps)
-        # tiles
+        return prediction, use_gps
+
+    def _tiles(self, inp: _Inputs, prediction: Estimate | None) -> tuple[Tile | None, Tile | None]:
+        """The per-frame tile (on the fix) and the filter's tile (around the prediction;
+        before the filter starts, the per-frame tile or a search tile)."""
+        c, gps, tr = self.config, inp.gps, self.tracker
         pf_tile = None
         if gps is not None:
             pf_tile = self._tile(gps[0][0], gps[0][1], self.per_frame_half_m)
@@ -439,83 +520,69 @@ class SequentialEstimator:
         if pf_tile is None and f_tile is None:
             wanted = gps is not None or tr is not None
             self.counts["off_map" if wanted else "no_gps_no_filter"] += 1
-        t1 = time.perf_counter()
-        self.timings["inputs_s"] += t1 - t0
-        # volumes
-        enc: EncodedFrame | None = None
-        if pf_tile is not None or f_tile is not None:
-            enc = self.matcher.encode(frame)
-            if enc is None:
-                self.counts["pinhole_without_calibration"] += 1
-        t2 = time.perf_counter()
-        self.timings["encode_s"] += t2 - t1
-        out = FrameResult()
-        f_vol = pf_vol = None
-        lik = pf_lik = None
-        if enc is not None and f_tile is not None:
-            f_vol, lik, f_tile = self._likelihood(enc, f_tile, crop=f_tile is not pf_tile)
-        t3 = time.perf_counter()
-        self.timings["match_filter_s"] += t3 - t2
-        if enc is not None and pf_tile is not None:
-            if pf_tile is f_tile:
-                pf_vol, pf_lik = f_vol, lik
+        return pf_tile, f_tile
+
+    def _per_frame_volume(self, enc: EncodedFrame | None, v: _Volumes, out: FrameResult) -> None:
+        """The per-frame volume (the filter's when both tiles are one) and its pose."""
+        if enc is not None and v.pf_tile is not None:
+            if v.pf_tile is v.f_tile:
+                v.pf_vol, v.pf_lik = v.f_vol, v.lik
             else:
-                pf_vol, pf_lik, _ = self._likelihood(enc, pf_tile)
-        elif f_vol is not None:
-            pf_vol, pf_tile, pf_lik = f_vol, f_tile, lik
-        t4 = time.perf_counter()
-        self.timings["match_per_frame_s"] += t4 - t3
-        if pf_vol is not None and pf_tile is not None:
-            out.per_frame = readout_pose(pf_vol, pf_tile.grid)
-            out.per_frame_cov = position_covariance(pf_vol, pf_tile.grid, out.per_frame[:2])
-        # filter
+                v.pf_vol, v.pf_lik, _ = self._likelihood(enc, v.pf_tile)
+        elif v.f_vol is not None:
+            v.pf_vol, v.pf_tile, v.pf_lik = v.f_vol, v.f_tile, v.lik
+        if v.pf_vol is not None and v.pf_tile is not None:
+            out.per_frame = readout_pose(v.pf_vol, v.pf_tile.grid)
+            out.per_frame_cov = position_covariance(v.pf_vol, v.pf_tile.grid, out.per_frame[:2])
+
+    def _filter(
+        self,
+        enc: EncodedFrame | None,
+        inp: _Inputs,
+        prediction: Estimate | None,
+        use_gps: tuple[F64, F64] | None,
+        v: _Volumes,
+        out: FrameResult,
+    ) -> None:
+        """Initialize or update the tracker, then the GPS hypothesis test."""
+        tr, gps = self.tracker, inp.gps
         g_xy, g_cov = use_gps if use_gps is not None else (None, None)
         if tr is not None:
-            if not tr.initialized and (lik is not None or gps is not None):
-                tr.initialize(lik, gps[0] if gps else None, gps[1] if gps else None)
+            if not tr.initialized and (v.lik is not None or gps is not None):
+                tr.initialize(v.lik, gps[0] if gps else None, gps[1] if gps else None)
                 g_xy, g_cov = gps if gps is not None else (None, None)
             if tr.initialized:
-                other = pf_lik if pf_lik is not lik and c.inject_from_gps_tile else None
-                out.filtered = tr.update(lik, g_xy, g_cov, other)
+                other = (
+                    v.pf_lik if v.pf_lik is not v.lik and self.config.inject_from_gps_tile else None
+                )
+                out.filtered = tr.update(v.lik, g_xy, g_cov, other)
             elif prediction is not None:
                 out.filtered = prediction
             out.filtered = self._hypothesis(
-                enc, delta, dt, speed, fresh_gps, pf_tile, pf_lik, out.filtered
+                enc, inp.delta, inp.dt, inp.speed, inp.fresh_gps, v.pf_tile, v.pf_lik, out.filtered
             )
-        out.volume, out.tile = f_vol, f_tile
-        t5 = time.perf_counter()
-        self.timings["filter_s"] += t5 - t4
-        # smoother inputs
+        out.volume, out.tile = v.f_vol, v.f_tile
+
+    def _record(
+        self, inp: _Inputs, use_gps: tuple[F64, F64] | None, v: _Volumes, out: FrameResult
+    ) -> None:
+        """The smoother's inputs of this frame."""
+        c = self.config
         modes: list[VolumeMode] = []
         if c.smooth:
             # the GPS tile's modes only where the fix disagrees with the filter (it may be
             # lost); elsewhere they add nothing but that tile's centre pull toward the fix
-            gated = fresh_gps is not None and use_gps is None
+            gated = inp.fresh_gps is not None and use_gps is None
             modes = self._modes(
-                lik if lik is not None else pf_lik, pf_lik if gated else None, out.filtered
+                v.lik if v.lik is not None else v.pf_lik, v.pf_lik if gated else None, out.filtered
             )
         motion = None
         tr = self.tracker  # the GPS hypothesis may have replaced it
-        if delta is None and tr is not None and tr.initialized and dt is not None:
-            motion = tr.velocity_increment(dt)
+        if inp.delta is None and tr is not None and tr.initialized and inp.dt is not None:
+            motion = tr.velocity_increment(inp.dt)
         initial = out.filtered.pose if out.filtered is not None else out.per_frame
-        self.records.append(
-            _Record(
-                t,
-                delta,
-                motion,
-                modes,
-                use_gps if c.smooth_gps else None,
-                initial,
-                out.per_frame,
-            )
-        )
-        self.timings["modes_s"] += time.perf_counter() - t5
-        self.counts["frames"] += 1
-        self.counts["with_volume"] += pf_vol is not None  # set whenever any volume is
-        self.counts["per_frame"] += out.per_frame is not None
-        self.counts["filtered"] += out.filtered is not None
-        return out
+        gps = use_gps if c.smooth_gps else None
+        self.records.append(_Record(inp.t, inp.delta, motion, modes, gps, initial, out.per_frame))
 
     def _modes(
         self,

@@ -58,10 +58,6 @@ class AssembleStats:
     missing: Counter[str] = field(default_factory=Counter)  # role -> frames without a sample
 
 
-def _time(m: AuxMsg) -> int:
-    return m.timestamp_ns
-
-
 def interpolate_pose(
     t: int, t0: int, p0: NDArray[np.float64], t1: int, p1: NDArray[np.float64]
 ) -> NDArray[np.float64]:

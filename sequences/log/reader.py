@@ -1,4 +1,5 @@
-"""Read sequence logs (DESIGN.md section 4): Foxglove protobuf or ROS 2 (cdr) MCAP files,
+"""Read sequence logs (docs/ARCHITECTURE.md, Sequence logs): Foxglove protobuf or ROS 2 (cdr)
+MCAP files,
 streamed as :class:`~sequences.frame.Frame` records in time order.
 
 ``open_log(path)`` reads the header, the summary and the ``rho_track.sequence`` metadata
@@ -14,72 +15,32 @@ Any other damage (a corrupt chunk, a message that does not decode) raises LogErr
 from __future__ import annotations
 
 import os
-import struct
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import cv2
 import numpy as np
-import zstandard
-from google.protobuf.message import DecodeError
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.summary import Summary
+from mcap.records import Channel, Message, Schema
 
 from rho_track._logger import logger
 from rho_track.errors import GeoError, LogError, RhoTrackError
 from rho_track.geo import LocalFrame
 from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
 from sequences.log.assemble import Assembled, AssembleStats, FrameAssembler
-from sequences.log.ros2 import ROS2_SCHEMAS, Ros2Decoders
+from sequences.log.index import DATA_ERRORS, linear_records, read_index, schema_name
+from sequences.log.ros2 import Ros2Decoders
 from sequences.log.schema import (
-    FOXGLOVE_SCHEMAS,
     METADATA_NAME,
     AuxMsg,
-    Family,
     ImageMsg,
     LogTopics,
     decode_foxglove,
     image_size,
     meta_from_record,
-    resolve_topics,
 )
-
-# What damaged bytes can raise inside mcap, protobuf, zstd and the cdr decoder.
-DATA_ERRORS: tuple[type[BaseException], ...] = (
-    McapError,
-    DecodeError,
-    zstandard.ZstdError,
-    struct.error,
-    ValueError,
-    EOFError,
-    KeyError,
-    IndexError,
-    OverflowError,
-    MemoryError,
-    RuntimeError,  # lz4
-    AssertionError,
-    OSError,  # a seek to a damaged offset
-)
-_ENCODING_FAMILY: dict[str, Family] = {"protobuf": "foxglove", "cdr": "ros2"}
-_EXPECTED = {"foxglove": FOXGLOVE_SCHEMAS, "ros2": ROS2_SCHEMAS}
-
-
-@dataclass
-class _Index:
-    """What the reader knows before streaming: from the summary, or a linear scan."""
-
-    header: Header
-    summary: Summary | None  # None: no usable summary (read linearly)
-    schemas: dict[int, Schema]
-    channels: dict[int, Channel]
-    metadata: dict[str, str] | None
-    counts: dict[int, int] | None  # channel id -> message count, when known
-    truncated: bool
+from sequences.log.topics import check_topics, select_topics
 
 
 def decode_image(data: bytes) -> np.ndarray | None:
@@ -113,9 +74,9 @@ class LogReader:
             raise LogError(f"{self.path}: no such file")
         self._size = self.path.stat().st_size
         with open(self.path, "rb") as f:
-            self._index = self._read_index(f)
-        self.family, self.topics = self._select_topics(topics)
-        self._roles = self._check_topics()
+            self._index = read_index(f, self.path, self._size)
+        self.family, self.topics = select_topics(self._index, topics, self.path)
+        self._roles = check_topics(self._index, self.family, self.topics, self.path)
         self.meta = self._read_meta()
         self._enu = LocalFrame(self.meta.origin_lat, self.meta.origin_lon)
         if self.meta.camera_model == "pinhole" and not self.has_role("calibration"):
@@ -129,114 +90,11 @@ class LogReader:
     def _err(self, what: str) -> LogError:
         return LogError(f"{self.path}: {what}")
 
-    def _read_index(self, f: IO[bytes]) -> _Index:
-        try:
-            reader = SeekingReader(f, validate_crcs=True, record_size_limit=self._size)
-            header = reader.get_header()
-        except DATA_ERRORS as e:
-            raise self._err(f"not an MCAP file ({type(e).__name__}: {e})") from None
-        try:
-            summary = reader.get_summary()
-        except DATA_ERRORS:
-            summary = None
-        if summary is not None and summary.chunk_indexes:
-            meta = None
-            try:
-                for rec in reader.iter_metadata():
-                    if rec.name == METADATA_NAME:
-                        meta = dict(rec.metadata)
-            except DATA_ERRORS as e:
-                raise self._err(f"unreadable metadata record ({e})") from None
-            counts = dict(summary.statistics.channel_message_counts) if summary.statistics else None
-            return _Index(header, summary, summary.schemas, summary.channels, meta, counts, False)
-        return self._scan(f, header, truncated=summary is None)
-
-    def _scan(self, f: IO[bytes], header: Header, truncated: bool) -> _Index:
-        """A linear pass over the valid prefix: schemas, channels, metadata, counts."""
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        counts: dict[int, int] = {}
-        meta = None
-        for rec in self._records(f):
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Message):
-                counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
-            elif isinstance(rec, Metadata) and rec.name == METADATA_NAME:
-                meta = dict(rec.metadata)
-        if truncated:
-            logger.warning(
-                "%s: no summary section (truncated log?); reading it linearly", self.path
-            )
-        return _Index(header, None, schemas, channels, meta, counts, truncated)
-
-    def _records(self, f: IO[bytes]) -> Iterator[Any]:
-        """Records of a linear read, stopping quietly where the valid prefix ends."""
-        f.seek(0)
-        it = StreamReader(f, validate_crcs=True, record_size_limit=self._size).records
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                return
-            except DATA_ERRORS:
-                self._prefix_ended = True
-                return
-            yield rec
-
-    def _select_topics(
-        self, topics: LogTopics | Mapping[str, str] | None
-    ) -> tuple[Family, LogTopics]:
-        by_topic = {c.topic: c for c in self._index.channels.values()}
-        tried = []
-        families: tuple[Family, ...] = ("foxglove", "ros2")
-        for family in families:
-            t = resolve_topics(family, topics)
-            ch = by_topic.get(t.image)
-            tried.append(t.image)
-            if ch is not None and _ENCODING_FAMILY.get(ch.message_encoding) == family:
-                return family, t
-        for family in families:
-            t = resolve_topics(family, topics)
-            ch = by_topic.get(t.image)
-            if ch is not None:
-                raise self._err(
-                    f"image topic {t.image} has message encoding {ch.message_encoding!r} "
-                    f"(schema {self._schema_name(ch)!r}); expected protobuf or cdr"
-                )
-        have = sorted(by_topic) or ["none"]
-        raise self._err(
-            f"no image topic (looked for {', '.join(dict.fromkeys(tried))}); "
-            f"topics in the log: {', '.join(have)}"
-        )
+    def _on_prefix_end(self) -> None:
+        self._prefix_ended = True
 
     def _schema_name(self, ch: Channel) -> str:
-        s = self._index.schemas.get(ch.schema_id)
-        return s.name if s is not None else ""
-
-    def _check_topics(self) -> dict[int, str]:
-        """channel id -> role, after checking every present topic's schema."""
-        by_topic = {c.topic: c for c in self._index.channels.values()}
-        expected = _EXPECTED[self.family]
-        roles: dict[int, str] = {}
-        for role, topic in self.topics.roles().items():
-            ch = by_topic.get(topic)
-            if ch is None:
-                if role in ("gps", "odom"):
-                    logger.warning(
-                        "%s: no %s topic %s; frames have %s=None", self.path, role, topic, role
-                    )
-                continue
-            name = self._schema_name(ch)
-            if _ENCODING_FAMILY.get(ch.message_encoding) != self.family or name != expected[role]:
-                raise self._err(
-                    f"topic {topic} has schema {name!r} ({ch.message_encoding}); "
-                    f"expected {expected[role]} for the {role} of a {self.family} log"
-                )
-            roles[ch.id] = role
-        return roles
+        return schema_name(self._index, ch)
 
     def _read_meta(self) -> SequenceMeta:
         rec = self._index.metadata
@@ -342,7 +200,7 @@ class LogReader:
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        for rec in self._records(f):
+        for rec in linear_records(f, self._size, self._on_prefix_end):
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):

@@ -1,4 +1,5 @@
-"""The MCAP sequence-log schema (DESIGN.md section 4), independent of reading or writing.
+"""The MCAP sequence-log schema (docs/ARCHITECTURE.md, Sequence logs), independent of reading
+or writing.
 
 - Topic names per family (:class:`LogTopics`), with the defaults of both families.
 - The ``rho_track.sequence`` metadata record <-> :class:`~sequences.frame.SequenceMeta`.
@@ -15,7 +16,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import Literal
 
 import numpy as np
@@ -31,6 +32,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from numpy.typing import ArrayLike, NDArray
 
+from rho_track.config import override
 from rho_track.errors import ConfigError
 from rho_track.geo import enu_angle_to_yaw, yaw_to_enu_angle
 from sequences.frame import CameraModel, SequenceMeta
@@ -87,15 +89,7 @@ def resolve_topics(
     """
     if isinstance(overrides, LogTopics):
         return overrides
-    base = DEFAULT_TOPICS[family]
-    if not overrides:
-        return base
-    unknown = sorted(set(overrides) - set(base.roles()))
-    if unknown:
-        raise ConfigError(
-            f"unknown topic role(s) {unknown}; expected some of {sorted(base.roles())}"
-        )
-    return replace(base, **dict(overrides))
+    return override(DEFAULT_TOPICS[family], dict(overrides or {}))
 
 
 # ---------------------------------------------------------------- metadata record

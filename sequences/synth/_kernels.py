@@ -40,6 +40,110 @@ def _row(z: float, d: float, cam_z: float, rows_per_deg: float) -> float:
     return (90.0 - math.degrees(math.atan2(z - cam_z, d))) * rows_per_deg - 0.5
 
 
+@njit(cache=True, inline="always")
+def _surface_colour(
+    out_rgb, r, c, mat, is_face, floating, face_shade, top_shade, zp, z, along, s_i, zb,
+    albedo, iv, iu, facade, roof, window, layout, sky, seed, lit_frac,
+):  # fmt: skip
+    """Pixel (r, c) on a solid surface of material ``mat``: a building's facade (windows
+    on a per-style lattice, some lit) or roof, a trunk's bark, a hedge, or textured
+    ground, shaded by the sun on its face or top (before haze)."""
+    if mat == _M_BUILDING:
+        if is_face:
+            lay = layout[s_i]
+            fz = zp / lay[0]
+            fs = along / lay[1]
+            wz = abs(fz - math.floor(fz) - 0.55) < 0.5 * lay[3]
+            ws = abs(fs - math.floor(fs) - 0.5) < 0.5 * lay[2]
+            if wz and ws and zp > 1.0 and zp < z - 0.5:
+                k = _hash01(int(math.floor(fs)), int(math.floor(fz)), seed + s_i)
+                g = 0.75 + 0.5 * k
+                lit = 1.0 if k < lit_frac else 0.0
+                for ch in range(3):
+                    out_rgb[r, c, ch] = (
+                        window[s_i, ch] * g * (0.6 + 0.4 * face_shade)
+                        + (0.35 * sky[0, ch] * (1.0 - lit) + lit * (180.0 + 40.0 * ch)) * 0.5
+                    )
+            else:
+                grime = 0.92 + 0.08 * _hash01(int(math.floor(fz * 4)), s_i, seed)
+                for ch in range(3):
+                    out_rgb[r, c, ch] = facade[s_i, ch] * face_shade * grime
+        else:
+            for ch in range(3):
+                out_rgb[r, c, ch] = roof[s_i, ch] * top_shade
+        return
+    shade = face_shade if is_face else top_shade
+    if floating:  # ground under a crown: shadowed
+        shade *= 0.6
+    tex = 1.0
+    if mat == _M_TRUNK and zp < zb:
+        for ch in range(3):
+            out_rgb[r, c, ch] = (92.0, 70.0, 52.0)[ch] * shade
+    else:
+        if mat == _M_TRUNK or mat == _M_HEDGE:
+            tex = 0.65 + 0.55 * _hash01(r, c, seed)
+        for ch in range(3):
+            out_rgb[r, c, ch] = albedo[iv, iu, ch] * shade * tex
+
+
+@njit(cache=True, inline="always")
+def _crown(
+    out_rgb, out_depth, out_label, filled, c, iu, iv, z, zb, d_in, d_out, cam_z,
+    rows_per_deg, hi, isec_t, albedo, ambient, diffuse, sz, haze, sky, seed,
+):  # fmt: skip
+    """The rows of column ``c`` a floating crown block [zb, z] covers between d_in and
+    d_out: leaf texture, lighter on top, hazed."""
+    dn = max(d_in, 1e-6)
+    r0 = math.ceil(min(_row(z, dn, cam_z, rows_per_deg), _row(z, d_out, cam_z, rows_per_deg)))
+    r1 = math.floor(max(_row(zb, dn, cam_z, rows_per_deg), _row(zb, d_out, cam_z, rows_per_deg)))
+    r0 = max(r0, 0)
+    r1 = min(r1, hi - 1)
+    for r in range(r0, r1 + 1):
+        if filled[r]:
+            continue
+        filled[r] = True
+        rng_m = dn * isec_t[r]
+        leaf = 0.55 + 0.6 * _hash01(r, c, seed + iu * 7 + iv)
+        up = (r0 + 0.5 - r) / max(r1 - r0 + 1.0, 1.0) + 0.5  # lighter on top
+        shade = (ambient + diffuse * max(sz, 0.0) * (0.4 + 0.6 * up)) * leaf
+        f = 1.0 - math.exp(-rng_m / haze)
+        for ch in range(3):
+            out_rgb[r, c, ch] = albedo[iv, iu, ch] * shade * (1.0 - f) + sky[0, ch] * f
+        out_depth[r, c] = rng_m
+        out_label[r, c] = _M_CROWN
+
+
+@njit(cache=True, inline="always")
+def _beyond(
+    out_rgb, out_depth, out_label, filled, c, az, hi, elev_t, tan_t, isec_t, cam_z, haze,
+    sx, sy, sz, sky,
+):  # fmt: skip
+    """Rows of column ``c`` nothing covered: far ground below the horizon (hazed), sky
+    above (horizon-to-zenith blend and the sun's glow), depth inf."""
+    for r in range(hi):
+        if filled[r]:
+            continue
+        elev = elev_t[r]
+        if elev < 0.0:
+            dh = cam_z / -tan_t[r]
+            rng_m = dh * isec_t[r]
+            f = 1.0 - math.exp(-rng_m / haze)
+            for ch in range(3):
+                out_rgb[r, c, ch] = sky[2, ch] * (1.0 - f) + sky[0, ch] * f
+            out_depth[r, c] = rng_m
+            out_label[r, c] = FAR_GROUND
+        else:
+            t = math.sqrt(math.sin(elev))
+            cx = math.cos(elev) * math.sin(az)
+            cy = math.cos(elev) * math.cos(az)
+            cs = cx * sx + cy * sy + math.sin(elev) * sz
+            glow = math.exp((cs - 1.0) * 40.0) * 120.0 + (300.0 if cs > 0.9995 else 0.0)
+            for ch in range(3):
+                out_rgb[r, c, ch] = sky[0, ch] * (1.0 - t) + sky[1, ch] * t + glow
+            out_depth[r, c] = np.inf
+            out_label[r, c] = SKY
+
+
 @njit(cache=True, parallel=True)
 def render_columns(
     height,  # f32 [H, W]
@@ -140,48 +244,12 @@ def render_columns(
                         dh = min(max(dh, d_in), d_out)
                     rng_m = dh * isec_t[r]
                     zp = cam_z + dh * tan_t[r]
-                    if mat == _M_BUILDING:
-                        s_i = style[iv, iu]
-                        if is_face:
-                            along = (cv + dv * t_in) * res if side == 0 else (cu + du * t_in) * res
-                            lay = layout[s_i]
-                            fz = zp / lay[0]
-                            fs = along / lay[1]
-                            wz = abs(fz - math.floor(fz) - 0.55) < 0.5 * lay[3]
-                            ws = abs(fs - math.floor(fs) - 0.5) < 0.5 * lay[2]
-                            if wz and ws and zp > 1.0 and zp < z - 0.5:
-                                k = _hash01(int(math.floor(fs)), int(math.floor(fz)), seed + s_i)
-                                g = 0.75 + 0.5 * k
-                                lit = 1.0 if k < lit_frac else 0.0
-                                for ch in range(3):
-                                    out_rgb[r, c, ch] = (
-                                        window[s_i, ch] * g * (0.6 + 0.4 * face_shade)
-                                        + (
-                                            0.35 * sky[0, ch] * (1.0 - lit)
-                                            + lit * (180.0 + 40.0 * ch)
-                                        )
-                                        * 0.5
-                                    )
-                            else:
-                                grime = 0.92 + 0.08 * _hash01(int(math.floor(fz * 4)), s_i, seed)
-                                for ch in range(3):
-                                    out_rgb[r, c, ch] = facade[s_i, ch] * face_shade * grime
-                        else:
-                            for ch in range(3):
-                                out_rgb[r, c, ch] = roof[s_i, ch] * top_shade
-                    else:
-                        shade = face_shade if is_face else top_shade
-                        if floating:  # ground under a crown: shadowed
-                            shade *= 0.6
-                        tex = 1.0
-                        if mat == _M_TRUNK and zp < base[iv, iu]:
-                            for ch in range(3):
-                                out_rgb[r, c, ch] = (92.0, 70.0, 52.0)[ch] * shade
-                        else:
-                            if mat == _M_TRUNK or mat == _M_HEDGE:
-                                tex = 0.65 + 0.55 * _hash01(r, c, seed)
-                            for ch in range(3):
-                                out_rgb[r, c, ch] = albedo[iv, iu, ch] * shade * tex
+                    _surface_colour(
+                        out_rgb, r, c, mat, is_face, floating, face_shade, top_shade, zp, z,
+                        (cv + dv * t_in) * res if side == 0 else (cu + du * t_in) * res,
+                        style[iv, iu], base[iv, iu], albedo, iv, iu, facade, roof, window,
+                        layout, sky, seed, lit_frac,
+                    )  # fmt: skip
                     f = 1.0 - math.exp(-rng_m / haze)
                     for ch in range(3):
                         out_rgb[r, c, ch] = out_rgb[r, c, ch] * (1.0 - f) + sky[0, ch] * f
@@ -190,29 +258,11 @@ def render_columns(
                 ytop = r_top
             # ---- floating crown block [base, z] between d_in and d_out
             if floating:
-                zb = float(base[iv, iu])
-                dn = max(d_in, 1e-6)
-                r0 = math.ceil(
-                    min(_row(z, dn, cam_z, rows_per_deg), _row(z, d_out, cam_z, rows_per_deg))
-                )
-                r1 = math.floor(
-                    max(_row(zb, dn, cam_z, rows_per_deg), _row(zb, d_out, cam_z, rows_per_deg))
-                )
-                r0 = max(r0, 0)
-                r1 = min(r1, hi - 1)
-                for r in range(r0, r1 + 1):
-                    if filled[r]:
-                        continue
-                    filled[r] = True
-                    rng_m = dn * isec_t[r]
-                    leaf = 0.55 + 0.6 * _hash01(r, c, seed + iu * 7 + iv)
-                    up = (r0 + 0.5 - r) / max(r1 - r0 + 1.0, 1.0) + 0.5  # lighter on top
-                    shade = (ambient + diffuse * max(sz, 0.0) * (0.4 + 0.6 * up)) * leaf
-                    f = 1.0 - math.exp(-rng_m / haze)
-                    for ch in range(3):
-                        out_rgb[r, c, ch] = albedo[iv, iu, ch] * shade * (1.0 - f) + sky[0, ch] * f
-                    out_depth[r, c] = rng_m
-                    out_label[r, c] = _M_CROWN
+                _crown(
+                    out_rgb, out_depth, out_label, filled, c, iu, iv, z, float(base[iv, iu]),
+                    d_in, d_out, cam_z, rows_per_deg, hi, isec_t, albedo, ambient, diffuse, sz,
+                    haze, sky, seed,
+                )  # fmt: skip
             while ytop > 0 and filled[ytop - 1]:
                 ytop -= 1
             # ---- next cell: exact traversal near, one sample per pixel footprint far
@@ -240,28 +290,10 @@ def render_columns(
             if not coarse and t_in * pix_rad >= 1.0:
                 coarse = True
         # ---- beyond: far ground below the horizon, sky above
-        for r in range(hi):
-            if filled[r]:
-                continue
-            elev = elev_t[r]
-            if elev < 0.0:
-                dh = cam_z / -tan_t[r]
-                rng_m = dh * isec_t[r]
-                f = 1.0 - math.exp(-rng_m / haze)
-                for ch in range(3):
-                    out_rgb[r, c, ch] = sky[2, ch] * (1.0 - f) + sky[0, ch] * f
-                out_depth[r, c] = rng_m
-                out_label[r, c] = FAR_GROUND
-            else:
-                t = math.sqrt(math.sin(elev))
-                cx = math.cos(elev) * math.sin(az)
-                cy = math.cos(elev) * math.cos(az)
-                cs = cx * sx + cy * sy + math.sin(elev) * sz
-                glow = math.exp((cs - 1.0) * 40.0) * 120.0 + (300.0 if cs > 0.9995 else 0.0)
-                for ch in range(3):
-                    out_rgb[r, c, ch] = sky[0, ch] * (1.0 - t) + sky[1, ch] * t + glow
-                out_depth[r, c] = np.inf
-                out_label[r, c] = SKY
+        _beyond(
+            out_rgb, out_depth, out_label, filled, c, az, hi, elev_t, tan_t, isec_t, cam_z,
+            haze, sx, sy, sz, sky,
+        )  # fmt: skip
 
 
 @njit(cache=True, parallel=True)

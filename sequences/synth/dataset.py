@@ -1,4 +1,4 @@
-"""Training datasets of synthetic panoramas from one OSM map (issue 4, deliverable 6).
+"""Training datasets of synthetic panoramas from one OSM map.
 
 Many sequences from one map, all variations of every frame, a reproducible 8:2
 train/validation split by sequence, and a spatially disjoint held-out region (the
@@ -11,8 +11,8 @@ reads one sample without loading the rest)::
 
     dataset.json         format, config, map, variations (order of axis 1 of images),
                          splits, held-out region, per-sequence records, counts
-    map_canvas.npy       [3, Hm, Wm] uint8 OSM raster of the map (0.5 m/px, DESIGN.md
-                         section 3), grid in dataset.json["map"]["grid"]
+    map_canvas.npy       [3, Hm, Wm] uint8 OSM raster of the map (0.5 m/px, the
+                         OSM classes of docs/ARCHITECTURE.md), grid in dataset.json["map"]["grid"]
     <split>/             train, val, heldout
       images.npy         [N, V, H, W, 3] uint8 equirectangular panoramas
       poses.npy          [N, 3] float64 ground truth (x_m, y_m, yaw_deg), map ENU
@@ -48,6 +48,7 @@ from rho_track.osm.map import cut_tile
 from rho_track.osm.raster import RasterGrid
 from sequences import variations
 from sequences.synth.sequence import (
+    SequencePlan,
     SynthConfig,
     SynthScene,
     apply_variation,
@@ -102,7 +103,8 @@ def build_dataset(
     config: DatasetConfig | None = None,
     progress: bool = False,
 ) -> Path:
-    """Render a dataset into folder ``out`` (see the module docstring); returns ``out``."""
+    """Render a dataset into folder ``out`` (see the module docstring); returns ``out``.
+    Resumable: an interrupted build continues from its ``.partial`` folder."""
     cfg = config or DatasetConfig()
     for v in cfg.variations:
         variations.get(v)
@@ -133,6 +135,51 @@ def build_dataset(
     work.mkdir(parents=True, exist_ok=True)
 
     scene = SynthScene.build(osm, seed, synth)
+    layout = _plan(scene, cfg, seed)
+    arrays = _open_arrays(work, cfg, layout.rows, resume=bool(done))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        todo = sum(p.n_frames for i, (_, p) in enumerate(layout.plans) if i not in done)
+        bar = tqdm(total=todo, unit="frame", desc=f"dataset {out.name}")
+    for i, (sc, p) in enumerate(layout.plans):
+        if i in done:
+            continue
+        s, r0 = layout.row_of[i]
+        _render_sequence(sc, p, i, cfg, arrays[s], r0, bar)
+        done.add(i)
+        atomic_write_text(state_path, json.dumps({"key": key, "done": sorted(done)}))
+    if bar is not None:
+        bar.close()
+    for s in SPLITS:
+        for arr in arrays[s].values():
+            if isinstance(arr, np.memmap):
+                arr.flush()
+    arrays.clear()
+
+    np.save(work / "map_canvas.npy", scene.map.canvas)
+    info = _dataset_info(osm, seed, cfg, scene, layout)
+    atomic_write_text(work / "dataset.json", json.dumps(info, indent=1, default=str))
+    state_path.unlink()
+    os.replace(work, out)
+    return out
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Which sequence goes where: its scene and plan, its split, its first row."""
+
+    plans: list[tuple[SynthScene, SequencePlan]]
+    split_of: dict[int, str]
+    row_of: dict[int, tuple[str, int]]  # sequence -> (split, first row)
+    rows: dict[str, int]  # frames per split
+    x_split: float  # where the held-out region starts
+
+
+def _plan(scene: SynthScene, cfg: DatasetConfig, seed: int) -> _Layout:
+    """The seeded train/val split by sequence, the held-out region's sequences east of
+    ``heldout_x_min``, every sequence's plan and rows."""
     x_split = heldout_x_min(scene, cfg)
     # centre lines keep LATERAL_MARGIN_M from the borders: offsets never cross them
     x_inner = x_split - cfg.heldout_buffer_m - LATERAL_MARGIN_M
@@ -148,13 +195,19 @@ def build_dataset(
     for i in range(n + nh):
         sc = outer if split_of[i] == "heldout" else inner
         plans.append((sc, plan_sequence(sc, i, nf)))
-
     rows: dict[str, int] = dict.fromkeys(SPLITS, 0)
     row_of: dict[int, tuple[str, int]] = {}
     for i, (_, p) in enumerate(plans):
         s = split_of[i]
         row_of[i] = (s, rows[s])
         rows[s] += p.n_frames
+    return _Layout(plans, split_of, row_of, rows, x_split)
+
+
+def _open_arrays(
+    work: Path, cfg: DatasetConfig, rows: dict[str, int], resume: bool
+) -> dict[str, dict[str, np.ndarray]]:
+    """The memory-mapped ``.npy`` arrays of every split (reopened when resuming)."""
     nv, hh, ww = len(cfg.variations), cfg.height, cfg.width
     arrays: dict[str, dict[str, np.ndarray]] = {}
     for s in SPLITS:
@@ -175,58 +228,55 @@ def build_dataset(
         arrays[s] = {}
         for name, (shape, dt) in specs.items():
             f = d / f"{name}.npy"
-            mode = "r+" if f.exists() and done else "w+"
+            mode = "r+" if f.exists() and resume else "w+"
             arrays[s][name] = open_memmap(f, mode=mode, dtype=dt, shape=shape)
+    return arrays
 
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        todo = sum(p.n_frames for i, (_, p) in enumerate(plans) if i not in done)
-        bar = tqdm(total=todo, unit="frame", desc=f"dataset {out.name}")
-    for i, (sc, p) in enumerate(plans):
-        if i in done:
-            continue
-        s, r0 = row_of[i]
-        a = arrays[s]
-        tr = p.trajectory
-        for k in range(p.n_frames):
-            pano = render_frame(sc, p, k)
-            for j, v in enumerate(cfg.variations):
-                a["images"][r0 + k, j] = (
-                    pano.image if v == "clean" else apply_variation(sc, p, k, v, pano)
-                )
-            if cfg.store_depth:
-                a["depth"][r0 + k] = pano.depth.astype(np.float16)
-            if bar is not None:
-                bar.update(1)
-        sl = slice(r0, r0 + p.n_frames)
-        a["poses"][sl] = tr.poses
-        a["gps"][sl] = tr.poses[:, :2] + p.gps.errors
-        a["odom"][sl] = p.odom.poses
-        a["camera_height"][sl] = tr.camera_height_m
-        a["sequence"][sl] = i
-        a["frame"][sl] = np.arange(p.n_frames)
-        a["timestamp_ns"][sl] = tr.timestamps_ns
-        for arr in a.values():
-            if isinstance(arr, np.memmap):
-                arr.flush()
-        done.add(i)
-        atomic_write_text(state_path, json.dumps({"key": key, "done": sorted(done)}))
-    if bar is not None:
-        bar.close()
-    for s in SPLITS:
-        for arr in arrays[s].values():
-            if isinstance(arr, np.memmap):
-                arr.flush()
-    arrays.clear()
+def _render_sequence(
+    sc: SynthScene,
+    p: SequencePlan,
+    i: int,
+    cfg: DatasetConfig,
+    a: dict[str, np.ndarray],
+    r0: int,
+    bar: Any,
+) -> None:
+    """Render sequence ``i`` (every frame in every variation) into rows ``r0 ...`` of its
+    split's arrays, then flush them."""
+    tr = p.trajectory
+    for k in range(p.n_frames):
+        pano = render_frame(sc, p, k)
+        for j, v in enumerate(cfg.variations):
+            a["images"][r0 + k, j] = (
+                pano.image if v == "clean" else apply_variation(sc, p, k, v, pano)
+            )
+        if cfg.store_depth:
+            a["depth"][r0 + k] = pano.depth.astype(np.float16)
+        if bar is not None:
+            bar.update(1)
+    sl = slice(r0, r0 + p.n_frames)
+    a["poses"][sl] = tr.poses
+    a["gps"][sl] = tr.poses[:, :2] + p.gps.errors
+    a["odom"][sl] = p.odom.poses
+    a["camera_height"][sl] = tr.camera_height_m
+    a["sequence"][sl] = i
+    a["frame"][sl] = np.arange(p.n_frames)
+    a["timestamp_ns"][sl] = tr.timestamps_ns
+    for arr in a.values():
+        if isinstance(arr, np.memmap):
+            arr.flush()
 
-    m = scene.map
-    np.save(work / "map_canvas.npy", m.canvas)
-    g = m.grid
+
+def _dataset_info(
+    osm: str | os.PathLike[str], seed: int, cfg: DatasetConfig, scene: SynthScene, lay: _Layout
+) -> dict[str, Any]:
+    """``dataset.json``: the config, image convention, map grid, held-out region, splits
+    and every sequence's draws."""
+    m, g = scene.map, scene.map.grid
     seqs = []
-    for i, (_, p) in enumerate(plans):
-        s, r0 = row_of[i]
+    for i, (_, p) in enumerate(lay.plans):
+        s, r0 = lay.row_of[i]
         tr = p.trajectory
         seqs.append(
             {
@@ -243,15 +293,16 @@ def build_dataset(
                 "odom_heading_sigma_deg": p.odom.heading_sigma_deg,
             }
         )
-    info = {
+    n_seq = len(lay.plans)
+    return {
         "format": FORMAT,
         "seed": seed,
         "osm": str(osm),
         "config": asdict(cfg),
         "variations": list(cfg.variations),
         "image": {
-            "width": ww,
-            "height": hh,
+            "width": cfg.width,
+            "height": cfg.height,
             "camera_model": "equirectangular",
             "convention": "rho_track.camera: column j centre at azimuth -180 + (j + 0.5) * "
             "360 / W deg relative to the heading (clockwise), row i centre at elevation "
@@ -270,21 +321,20 @@ def build_dataset(
             },
         },
         "heldout_region": {
-            "x_min": x_split,
+            "x_min": lay.x_split,
             "buffer_m": cfg.heldout_buffer_m,
-            "train_val_x_max": x_split - cfg.heldout_buffer_m,
+            "train_val_x_max": lay.x_split - cfg.heldout_buffer_m,
         },
         "splits": {
-            s: {"frames": rows[s], "sequences": [i for i in range(n + nh) if split_of[i] == s]}
+            s: {
+                "frames": lay.rows[s],
+                "sequences": [i for i in range(n_seq) if lay.split_of[i] == s],
+            }
             for s in SPLITS
         },
         "sequences": seqs,
         "world": {k: int(v) for k, v in sorted(scene.world.stats.items())},
     }
-    atomic_write_text(work / "dataset.json", json.dumps(info, indent=1, default=str))
-    state_path.unlink()
-    os.replace(work, out)
-    return out
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Build a 2.5D world from a real OSM extract (issue 4, deliverable 1).
+"""Build a 2.5D world from a real OSM extract.
 
 Ground first (area textures, sidewalks, paths, roads, lane markings, zebra crossings),
 then buildings extruded to ``height`` or ``building:levels`` x 3 m (else a seeded

@@ -1,6 +1,6 @@
-"""Equirectangular panoramas of a 2.5D world, with per-pixel depth (issue 4, deliverable 2).
+"""Equirectangular panoramas of a 2.5D world, with per-pixel depth.
 
-Image convention (DESIGN.md section 2, ``sequences.frame.CameraInfo``, and the one
+Image convention (docs/ARCHITECTURE.md, Conventions; ``sequences.frame.CameraInfo``, and the one
 remap implementation, ``rho_track.camera``): a ``W x H`` equirectangular panorama whose
 
 - column ``c`` has its centre at compass yaw ``heading - 180 + (c + 0.5) * 360 / W``

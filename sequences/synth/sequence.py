@@ -237,7 +237,7 @@ def write_synth_log(
     progress: Callable[[int], None] | None = None,
 ) -> Path:
     """Render one synthetic sequence of ``n_frames`` from ``osm`` and write it as an MCAP
-    log (DESIGN.md section 4, with /ground_truth/pose); returns the path written."""
+    log (docs/ARCHITECTURE.md, Sequence logs, with /ground_truth/pose); returns the path written."""
     from sequences import LogWriter
 
     variations.get(variation)

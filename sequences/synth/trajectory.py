@@ -1,4 +1,4 @@
-"""Camera trajectories on the OSM road graph (issue 4, deliverable 3).
+"""Camera trajectories on the OSM road graph.
 
 The graph's vertices are OSM nodes where ways meet or end; its edges are the way pieces
 between them, each with its surface width (``osm_world.way_width_m``). A trajectory is a

@@ -6,7 +6,6 @@ import pytest
 from gtsam.symbol_shorthand import X
 
 from filters import (
-    OnlineSmoother,
     ParticleFilter,
     VolumeLikelihood,
     VolumeMode,
@@ -126,26 +125,12 @@ def test_max_mixture_beats_the_single_mode_on_multimodal_volumes() -> None:
     assert ate["max_mixture"] < ate["mode"]
 
 
-def test_isam2_matches_batch() -> None:
+def test_batch_covariances_are_better_than_one_measurement() -> None:
     rng = np.random.default_rng(3)
     truth, deltas, modes = _multimodal(80, rng, wrong_fraction=0.0)
     initial = simulate.dead_reckoning(truth[0], deltas)
-    conf = smoother_config(measurement="mode", optimizer="lm")  # iSAM2 uses the kernels
+    conf = smoother_config(measurement="mode", optimizer="lm")
     batch = smooth_batch(initial, list(deltas), modes, config=conf, covariances=True)
-    online = OnlineSmoother(conf)
-    latest = []
-    for i in range(len(truth)):
-        guess = (
-            initial[i]
-            if i == 0
-            else simulate.dead_reckoning(online.estimate()[-1], deltas[i - 1 : i])[-1]
-        )
-        latest.append(online.add_frame(guess, deltas[i - 1] if i else None, modes[i]))
-    final = online.estimate()
-    assert len(final) == len(truth) and online.num_frames == len(truth)
-    assert np.max(simulate.position_errors(final, batch.poses)) < 0.02
-    assert np.max(simulate.yaw_errors(final, batch.poses)) < 0.1
-    np.testing.assert_allclose(latest[-1], final[-1], atol=1e-9)
     assert batch.covariances is not None and batch.covariances.shape == (len(truth), 3, 3)
     sd = np.sqrt(batch.covariances[:, :2, :2].diagonal(axis1=1, axis2=2))
     assert np.all(sd < 0.3) and np.all(sd > 0.02)  # better than one measurement, not zero

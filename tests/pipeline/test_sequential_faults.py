@@ -278,7 +278,7 @@ def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> N
     """The regression of the one-frame lag: a model whose scores fall off within 16 m of
     the tile border (where its BEV reaches past the tile; measured on the shipped model at
     two tile sizes, docs/ARCHITECTURE.md), odometry 8 % short. Small tiles centred on the
-    prediction with a scale-free odometry model (the code before issue 11, reproduced by
+    prediction with a scale-free odometry model (the earlier code, reproduced by
     its config) lag behind the camera: the band makes the volume favour the prediction.
     Filter volumes cropped by the band and the per-particle odometry scale do not lag."""
     rng = np.random.default_rng(5)

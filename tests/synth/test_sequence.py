@@ -1,4 +1,5 @@
-"""Synthetic logs: the DESIGN.md section 4 contract, noise in the metadata, same seed same
+"""Synthetic logs: the docs/ARCHITECTURE.md, Sequence logs contract, noise in the metadata,
+same seed same
 bytes, and the ``rho-track synth`` command."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The pictures of docs/SYNTHETIC_DATA.md: sample renders, variations, a trajectory.
 
-    .venv/bin/python -m sequences.synth.pictures [--out docs] [--seed 0]
+    .venv/bin/python scripts/synth_pictures.py [--out docs] [--seed 0]
 
 Writes ``synth_clean.png`` (one 1024 x 512 panorama with its depth map), ``synth_variations.png``
 (the same frame in all eight variations, 512 x 256 each) and ``synth_trajectory.png`` (a

@@ -448,6 +448,24 @@ class ParticleFilter:
         w = np.exp(self.log_weights)
         return np.asarray(w @ self.velocity)
 
+    def velocity_increment(self, dt_s: float) -> F64:
+        """``[3]`` the increment of the particles' mean velocity over ``dt_s`` (the
+        smoother's motion link on a frame without odometry)."""
+        v, w = self.mean_velocity()
+        return np.array([v * dt_s, 0.0, w * dt_s])
+
+    def odometry_scale(self) -> float:
+        """The filter's estimate of the odometry's scale factor (``mean_odometry_scale``)."""
+        return self.mean_odometry_scale()
+
+    def sample_poses(self, n: int) -> F64 | None:
+        """``n`` particles drawn by weight (systematic), for the /rho/particles topic."""
+        if not self.initialized:
+            return None
+        idx = systematic_resample(np.exp(self.log_weights), self.rng)
+        step = max(1, len(idx) // n)
+        return np.asarray(self.particles[idx[::step][:n]])
+
     def mean_odometry_scale(self) -> float:
         """The weighted mean of the particles' odometry scale factors (1 before any
         odometry has been seen)."""

@@ -1,6 +1,6 @@
 """The online estimators ``localize`` drives, behind one small interface.
 
-- ``particle``: ``filters.ParticleFilter`` as it is (the default).
+- ``particle``: ``filters.ParticleFilter`` itself (the default; it is a ``Tracker``).
 - ``grid``: ``filters.GridFilter`` on a window that follows the estimate. The exact
   histogram filter needs a bounded region; here it is a square of ``window_half_m`` around
   the current estimate on a lattice fixed in the world, re-centred (an exact integer-cell
@@ -31,7 +31,6 @@ from filters import (
     VolumeLikelihood,
     course_log_likelihood,
     particle_config,
-    systematic_resample,
 )
 from filters.motion import SensorNoise, scaled_noise
 from rho_track.geo import between
@@ -76,73 +75,6 @@ class Tracker(Protocol):
     ) -> Estimate: ...
 
     def sample_poses(self, n: int) -> F64 | None: ...
-
-
-class ParticleTracker:
-    """``filters.ParticleFilter`` (preset ``default``, the run's odometry noise)."""
-
-    def __init__(
-        self,
-        rng: np.random.Generator,
-        num_particles: int = 5000,
-        noise: SensorNoise | None = None,
-    ) -> None:
-        noise = noise or SensorNoise()
-        conf = particle_config(num_particles=num_particles, odometry=noise.odometry)
-        self.pf = ParticleFilter(conf, rng)
-
-    @property
-    def initialized(self) -> bool:
-        return self.pf.initialized
-
-    def initialize(
-        self,
-        likelihood: VolumeLikelihood | None,
-        gps_xy: ArrayLike | None,
-        gps_cov: ArrayLike | None,
-        speed_hint_mps: float | None = None,
-    ) -> None:
-        self.pf.initialize(likelihood, gps_xy, gps_cov, speed_hint_mps)
-
-    def predict(
-        self,
-        delta: ArrayLike | None,
-        dt_s: float | None = None,
-        speed: tuple[float, float] | None = None,
-        course: tuple[float, float] | None = None,
-    ) -> Estimate:
-        return self.pf.predict(delta, dt_s, speed, course)
-
-    @property
-    def log_ml(self) -> float | None:
-        return self.pf.log_ml
-
-    def velocity_increment(self, dt_s: float) -> F64:
-        """``[3]`` the increment of the particles' mean velocity over ``dt_s``."""
-        v, w = self.pf.mean_velocity()
-        return np.array([v * dt_s, 0.0, w * dt_s])
-
-    def odometry_scale(self) -> float:
-        """The filter's estimate of the odometry's scale factor (its particles' mean)."""
-        return self.pf.mean_odometry_scale()
-
-    def update(
-        self,
-        likelihood: VolumeLikelihood | None,
-        gps_xy: ArrayLike | None,
-        gps_cov: ArrayLike | None,
-        proposal: VolumeLikelihood | None = None,
-    ) -> Estimate:
-        return self.pf.update(likelihood, gps_xy, gps_cov, proposal)
-
-    def sample_poses(self, n: int) -> F64 | None:
-        """``n`` particles drawn by weight (systematic), for the /rho/particles topic."""
-        if not self.pf.initialized:
-            return None
-        w = np.exp(self.pf.log_weights)
-        idx = systematic_resample(w, self.pf.rng)
-        step = max(1, len(idx) // n)
-        return np.asarray(self.pf.particles[idx[::step][:n]])
 
 
 def _window(centre: ArrayLike, half_m: float, res: float) -> RasterGrid:
@@ -290,11 +222,13 @@ def make_tracker(
     noise: SensorNoise | None = None,
 ) -> Tracker:
     """``particle`` or ``grid``, assuming the run's sensor ``noise``."""
+    noise = noise or SensorNoise()
     if kind == "particle":
-        return ParticleTracker(rng, num_particles, noise)
+        conf = particle_config(num_particles=num_particles, odometry=noise.odometry)
+        return ParticleFilter(conf, rng)
     if kind == "grid":
         return GridTracker(noise=noise)
     raise ValueError(f"unknown filter {kind!r}")
 
 
-__all__ = ["GridTracker", "ParticleTracker", "Tracker", "make_tracker"]
+__all__ = ["GridTracker", "Tracker", "make_tracker"]

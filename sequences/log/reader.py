@@ -215,15 +215,7 @@ class LogReader:
         asm = FrameAssembler(aux, self.max_gap_ns)
         undecodable = 0
         index = 0
-        for role, rec in self._messages():
-            for a in asm.push(role, rec):
-                frame = self._frame(a, index)
-                if frame is None:
-                    undecodable += 1
-                    continue
-                index += 1
-                yield frame
-        for a in asm.finish():
+        for a in self._assembled(asm):
             frame = self._frame(a, index)
             if frame is None:
                 undecodable += 1
@@ -233,6 +225,12 @@ class LogReader:
         asm.stats.skipped["image: does not decode"] += undecodable
         self.stats = asm.stats
         self._report(asm.stats, index, undecodable)
+
+    def _assembled(self, asm: FrameAssembler) -> Iterator[Assembled]:
+        """The frames ``asm`` assembles from the messages, then the ones it holds back."""
+        for role, rec in self._messages():
+            yield from asm.push(role, rec)
+        yield from asm.finish()
 
     def _report(self, stats: AssembleStats, frames: int, undecodable: int) -> None:
         if self._index.truncated or self._prefix_ended:

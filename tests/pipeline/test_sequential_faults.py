@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from filters import particle_config, simulate
-from filters.trackers import ParticleTracker, make_tracker
+from filters.particle import ParticleFilter
+from filters.trackers import make_tracker
 from rho_track.geo import between, yaw_difference
 from rho_track.osm.map import Tile
 from rho_track.pipeline.sequential import SequentialConfig, SequentialEstimator
@@ -133,10 +134,8 @@ def _frames(
     return out
 
 
-def _tracker(rng: np.random.Generator, **pf: Any) -> ParticleTracker:
-    tr = ParticleTracker(rng, 2000)
-    tr.pf.config = particle_config(num_particles=2000, **pf)
-    return tr
+def _tracker(rng: np.random.Generator, **pf: Any) -> ParticleFilter:
+    return ParticleFilter(particle_config(num_particles=2000, **pf), rng)
 
 
 def _run(
@@ -422,7 +421,7 @@ def test_filter_and_smoother_share_the_runs_sensor_noise() -> None:
     assert default.no_odometry_inflation == SmootherConfig().no_odometry_inflation
     noise = SensorNoise(OdometryNoise(sigma_xy_m=0.77, sigma_scale=0.2), 4.5, 6.0)
     pt = make_tracker("particle", np.random.default_rng(0), 1000, noise)
-    assert isinstance(pt, ParticleTracker) and pt.pf.config.odometry == noise.odometry
+    assert isinstance(pt, ParticleFilter) and pt.config.odometry == noise.odometry
     gt = make_tracker("grid", np.random.default_rng(0), noise=noise)
     assert gt.cfg.odometry == noise.odometry and gt.no_odometry_inflation == 4.5  # type: ignore[attr-defined]
     seq = SequentialEstimator(

@@ -96,7 +96,7 @@ Per frame (``SequentialEstimator.step``):
    walks away from the camera at the camera's speed, gates out the GPS and is lost
    (measured on the Helsinki no-odometry walk, frames 81-112: 180 deg off, up to 160 m
    away). Without odometry the direction of the accepted fixes' displacement over the
-   speed window is therefore a soft heading measurement (``_gps_course``,
+   speed window is therefore a soft heading measurement (``filters.gps_motion``,
    ``filters.course_log_likelihood``: a wrapped Gaussian of at least 15 deg with a 5 %
    uniform share), used only where it is a heading: the window spans >= 10 m, its two
    halves agree within 30 deg (no turn), its newest fix is <= 10 s old.
@@ -128,13 +128,14 @@ from filters import (
     suggest_tile,
 )
 from filters.factor_graph import SmootherConfig, smoother_config
+from filters.gps_motion import GpsMotion, GpsMotionConfig
 from filters.likelihood import logsumexp
 from filters.motion import SensorNoise
 from filters.particle import gps_nis
 from filters.trackers import Tracker
 from rho_track._logger import logger
 from rho_track.errors import TileError
-from rho_track.geo import between, compose, yaw_difference
+from rho_track.geo import between, compose
 from rho_track.osm.map import OsmMap, Tile
 from rho_track.pipeline.volumes import (
     EncodedFrame,
@@ -175,14 +176,8 @@ class SequentialConfig:
     relocalize_frames: int = 8  # ... and gives up (keeps the filter) after this many
     relocalize_margin_nats: float = 3.0  # the GPS hypothesis wins by this much (0: never)
     relocalize_reject_nats: float = 6.0  # ... and loses early below minus this much
-    speed_hint_max_mps: float = 40.0  # GPS displacements faster than this are no hint
-    speed_window: int = 6  # fixes the GPS speed is measured over (without odometry)
-    gps_course: bool = True  # their direction is a soft heading measurement (11.)
-    course_min_travel_m: float = 10.0  # ... once they span this distance
-    course_min_sd_deg: float = 15.0
-    course_max_turn_deg: float = 30.0  # ... and the window's halves agree to this
-    course_max_sd_deg: float = 45.0  # ... and is no vaguer than this (fix noise)
-    course_max_age_s: float = 10.0  # ... and its newest fix is this recent
+    # without odometry: speed and course from the accepted fixes (11.)
+    gps_motion: GpsMotionConfig = field(default_factory=GpsMotionConfig)
     inject_from_gps_tile: bool = True  # half the filter's recovery samples from the GPS tile
 
 
@@ -263,10 +258,13 @@ class SequentialEstimator:
     _prev_odom: F64 | None = None
     _prev_t: int | None = None
     _last_fix_t: int | None = None
-    _fixes: list[tuple[int, F64, float]] = field(default_factory=list)  # (t_ns, xy, sd_m)
     _gated: int = 0  # consecutive fresh fixes the gate rejected
     _hyp: _Hypothesis | None = None
+    _gps_motion: GpsMotion = field(init=False)  # speed and course from accepted fixes
     _temperature: float = 3.0  # the current frame's likelihood temperature
+
+    def __post_init__(self) -> None:
+        self._gps_motion = GpsMotion(self.config.gps_motion)
 
     # ------------------------------------------------------------ inputs
 
@@ -296,61 +294,6 @@ class SequentialEstimator:
             d = between(self._prev_odom, odom)
         self._prev_odom = odom
         return d
-
-    def _accept_fix(self, t: int, fix: tuple[F64, F64]) -> None:
-        """Keep a fix the gate passed, for the GPS speed (``speed_window`` of them)."""
-        sd = float(np.sqrt(max(np.linalg.eigvalsh(fix[1]).max(), 0.0)))
-        self._fixes = [*self._fixes, (t, fix[0], sd)][-self.config.speed_window :]
-
-    def _gps_speed(self) -> tuple[float, float] | None:
-        """Speed ``(mean_mps, sd_mps)`` from the displacement over the last accepted fixes
-        (a straight-line fit; the slowly varying GPS bias cancels), its sd from the fixes'
-        std over the time span; None with fewer than 2. Fixes the gate rejected never
-        count, so a GPS jump is no speed."""
-        if len(self._fixes) < 2:
-            return None
-        ts = np.array([f[0] for f in self._fixes], np.float64) * 1e-9
-        xy = np.stack([f[1] for f in self._fixes])
-        span = float(ts[-1] - ts[0])
-        if span <= 0:
-            return None
-        tc = ts - ts.mean()
-        vel = (tc @ (xy - xy.mean(0))) / float(tc @ tc)
-        v = float(np.hypot(*vel))
-        sd = max(0.2, np.sqrt(2.0) * float(np.mean([f[2] for f in self._fixes])) / span)
-        return (v, sd) if v <= self.config.speed_hint_max_mps else None
-
-    def _gps_course(self, t_ns: int, sp: tuple[float, float] | None) -> tuple[float, float] | None:
-        """Direction of travel ``(compass_deg, sd_deg)`` over the same accepted fixes as
-        ``_gps_speed``, for frames without odometry; None unless they span
-        ``course_min_travel_m`` and their newest is at most ``course_max_age_s`` old (fixes
-        the gate rejects do not enter: a stale course would hold a turning filter back)
-        and the courses of the window's two halves agree within ``course_max_turn_deg``
-        (on a turn the window's mean direction is no heading; measured: widening the sd
-        by the turn instead cost bavaria's no-odometry walk 12 points of filtered PR@5m).
-        Its sd: the speed's sd over the speed (the fixes' noise), at least
-        ``course_min_sd_deg``; None above ``course_max_sd_deg``."""
-        c = self.config
-        if not c.gps_course or len(self._fixes) < 3:
-            return None
-        ts = np.array([f[0] for f in self._fixes], np.float64) * 1e-9
-        if t_ns * 1e-9 - ts[-1] > c.course_max_age_s:
-            return None
-        xy = np.stack([f[1] for f in self._fixes])
-        d = xy[-1] - xy[0]
-        if float(np.hypot(*d)) < c.course_min_travel_m:
-            return None
-        mid = len(xy) // 2
-        first, second = xy[mid] - xy[0], xy[-1] - xy[mid]
-        courses = np.degrees(np.arctan2([first[0], second[0], d[0]], [first[1], second[1], d[1]]))
-        if abs(float(yaw_difference(courses[0], courses[1]))) > c.course_max_turn_deg:
-            return None  # a turn: the window's mean direction is no heading
-        if sp is None or sp[0] <= 0:  # sp: this frame's _gps_speed()
-            return None
-        sd = float(np.degrees(np.arctan2(sp[1], sp[0])))  # the fixes' noise
-        if sd > c.course_max_sd_deg:
-            return None
-        return float(courses[2]) % 360.0, max(c.course_min_sd_deg, sd)
 
     def _tile(self, x: float, y: float, half: float) -> Tile | None:
         try:
@@ -466,8 +409,8 @@ class SequentialEstimator:
                 fresh_gps = None
                 self.counts["gps_reused"] += 1
             self._last_fix_t = frame.gps.timestamp_ns
-        speed = self._gps_speed() if delta is None else None
-        course = self._gps_course(t, speed) if delta is None else None
+        speed = self._gps_motion.speed() if delta is None else None
+        course = self._gps_motion.course(t, speed) if delta is None else None
         if course is not None:
             self.counts["gps_course"] += 1
         return _Inputs(t, gps, fresh_gps, delta, dt, speed, course)
@@ -490,7 +433,7 @@ class SequentialEstimator:
             else:
                 self._gated = 0
         if use_gps is not None and frame.gps is not None:
-            self._accept_fix(frame.gps.timestamp_ns, use_gps)
+            self._gps_motion.accept(frame.gps.timestamp_ns, *use_gps)
         return prediction, use_gps
 
     def _tiles(self, inp: _Inputs, prediction: Estimate | None) -> tuple[Tile | None, Tile | None]:

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from filters import particle_config, simulate
+from filters.gps_motion import GpsMotionConfig
 from filters.particle import ParticleFilter
 from filters.trackers import make_tracker
 from rho_track.geo import between, yaw_difference
@@ -378,7 +379,9 @@ def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -
     matcher = FakeMatcher(
         seed=5, reverse=True, reverse_lead=dict.fromkeys(range(20, 28), 3.0), along_sd_m=200.0
     )
-    res = {on: _run(frames, matcher, 5, gps_course=on) for on in (True, False)}
+    res = {
+        on: _run(frames, matcher, 5, gps_motion=GpsMotionConfig(course=on)) for on in (True, False)
+    }
     flipped = {
         on: int((np.abs(yaw_difference(r["filtered"][5:, 2], truth[5:, 2])) > 90).sum())
         for on, r in res.items()

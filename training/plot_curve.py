@@ -6,9 +6,10 @@ validation NLL and recall against optimizer steps, written to docs/training_curv
 Runs, in order: the first run (docs/train_tiny_metrics.csv, steps 0-1186, validated on the
 first machine's render of the dataset) and the continued run training/tiny_v2 (one
 metrics_session*.csv per sitting, its steps counted on from 1,187; validated on this
-machine's render, where the starting weights score init_val.json). A render change moves
-the level of the curve (the same weights: 10.34 vs 8.83 nats), so the runs are drawn as
-separate series.
+machine's render, where the starting weights score init_val.json), then training/tiny_v3
+(warm-started from tiny_v2's epoch 2 with per-frame input normalization, its steps counted
+on from tiny_v2's 2,042). A render change moves the level of the curve (the same weights:
+10.34 vs 8.83 nats), so the runs are drawn as separate series.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from rho_track.pipeline.plots import Series, line_chart, stack  # noqa: E402
 FIRST = ROOT / "docs" / "train_tiny_metrics.csv"
 RUN = ROOT / "training" / "tiny_v2"
 OFFSET = 1187  # steps of the first run
+RUN3 = ROOT / "training" / "tiny_v3"
+OFFSET3 = OFFSET + 855  # ... and of tiny_v2 up to the epoch tiny_v3 starts from
 
 
 def val_rows(path: Path, offset: int) -> list[dict[str, float]]:
@@ -50,6 +53,12 @@ def main() -> None:
     for p in sorted(RUN.glob("metrics_session*.csv")):
         cont += val_rows(p, OFFSET)
     cont.sort(key=lambda r: r["step"])
+    third = []
+    if (RUN3 / "init_val.json").exists():
+        third = [{"step": OFFSET3, **json.loads((RUN3 / "init_val.json").read_text())}]
+        for p in sorted(RUN3.glob("metrics_session*.csv")):
+            third += val_rows(p, OFFSET3)
+        third.sort(key=lambda r: r["step"])
 
     def series(rows, key, colour, style="line"):
         return Series(
@@ -63,6 +72,11 @@ def main() -> None:
         {
             "first run (render 1)": series(first, "val/loss", (200, 120, 40)),
             "continued run tiny_v2 (render 2)": series(cont, "val/loss", (40, 40, 200)),
+            **(
+                {"tiny_v3, per-frame normalization": series(third, "val/loss", (40, 160, 40))}
+                if third
+                else {}
+            ),
         },
         "validation NLL of the true pose (nats, 120 frames, all variations)",
         "optimizer steps (batch 4)",
@@ -75,6 +89,14 @@ def main() -> None:
             "OR@5deg first run": series(first, "val/OR@5deg", (200, 120, 40), "dots"),
             "PR@5m tiny_v2": series(cont, "val/PR@5m", (40, 40, 200)),
             "OR@5deg tiny_v2": series(cont, "val/OR@5deg", (40, 40, 200), "dots"),
+            **(
+                {
+                    "PR@5m tiny_v3": series(third, "val/PR@5m", (40, 160, 40)),
+                    "OR@5deg tiny_v3": series(third, "val/OR@5deg", (40, 160, 40), "dots"),
+                }
+                if third
+                else {}
+            ),
         },
         "validation recall (%)",
         "optimizer steps (batch 4)",
@@ -84,7 +106,7 @@ def main() -> None:
     ok, png = cv2.imencode(".png", stack([nll, rec]))
     assert ok
     out = atomic_write_bytes(ROOT / "docs" / "training_curve.png", png.tobytes())
-    print("wrote", out, "last:", cont[-1])
+    print("wrote", out, "last:", (third or cont)[-1])
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -10,10 +11,15 @@ from rho_track.cli import main
 from rho_track.pipeline.localize import LocalizeResult
 from tests.pipeline.conftest import rewrite, shift_gps
 
+# a tqdm progress bar: localize shows one when a log takes longer than its delay, which a
+# loaded machine makes happen on these short logs; it is progress, not an error line
+_PROGRESS = re.compile(r"^[\w .-]+: +\d+%\|")
+
 
 def one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], what: str) -> None:
     assert main(argv) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    lines = capsys.readouterr().err.strip().splitlines()
+    err = [ln for ln in lines if ln.strip() and not _PROGRESS.match(ln)]
     assert len(err) == 1 and err[0].startswith("rho-track: error:"), err
     assert what in err[0]
 

@@ -43,6 +43,8 @@ from typing import Any
 
 import numpy as np
 
+from rho_track.config import override
+from rho_track.errors import RhoTrackError
 from rho_track.geo import between, compose
 from rho_track.io_utils import atomic_write_text
 from rho_track.metrics import pose_errors, summarize, time_to_localize
@@ -199,13 +201,14 @@ def run_region(
     cases: list[str],
     progress: Callable[[str], None],
     save: Callable[[dict[str, Any]], None] = lambda r: None,
+    config: LocalizeConfig | None = None,
 ) -> dict[str, Any]:
     """Every case on one region; ``save`` gets the results after each case."""
     scene = _scene(region)
     plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(8)]  # kidnap targets
     plan = plans[0]
     jump = jump_direction(scene, plan)
-    loc = Localizer(region, LocalizeConfig())
+    loc = Localizer(region, config or LocalizeConfig())
     out: dict[str, Any] = {
         "region": region, "frames": n, "sequence": sequence,
         "travel_mode": plan.trajectory.travel_mode, "speed_mps": float(plan.trajectory.speed_mps),
@@ -280,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--out", type=Path)
     ap.add_argument("--table", nargs="+", type=Path, help="print the table of result files")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="LocalizeConfig override, as localize --set")  # fmt: skip
     a = ap.parse_args(argv)
     if a.table:
         print(table([json.loads(p.read_text()) for p in a.table]))
@@ -296,7 +301,14 @@ def main(argv: list[str] | None = None) -> int:
             a.out.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_text(a.out, json.dumps({**r, "machine": machine}, indent=1))
 
-    res = run_region(a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True), save)
+    try:
+        cfg = override(LocalizeConfig(), a.set)
+    except RhoTrackError as e:
+        print(f"bench_faults: {e}", file=sys.stderr)
+        return 2
+    res = run_region(
+        a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True), save, cfg
+    )
     save(res)
     print(table([res]))
     return 0

@@ -218,13 +218,14 @@ class GridTracker:
 def make_tracker(
     kind: str,
     rng: np.random.Generator,
-    num_particles: int = 5000,
+    num_particles: int | None = None,
     noise: SensorNoise | None = None,
 ) -> Tracker:
     """``particle`` or ``grid``, assuming the run's sensor ``noise``."""
     noise = noise or SensorNoise()
     if kind == "particle":
-        conf = particle_config(num_particles=num_particles, odometry=noise.odometry)
+        n = num_particles or particle_config().num_particles
+        conf = particle_config(num_particles=n, odometry=noise.odometry)
         return ParticleFilter(conf, rng)
     if kind == "grid":
         return GridTracker(noise=noise)

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
+from filters.particle import ParticleFilterConfig
 from filters.trackers import Tracker, make_tracker
 from rho_track import __version__
 from rho_track._logger import logger
@@ -77,7 +78,7 @@ class LocalizeConfig:
     filter: str = "particle"  # particle | grid | none
     smooth: str = "gtsam"  # gtsam | none
     num_rotations: int = 64  # yaw bins of every volume (multiple of 4)
-    num_particles: int = 5000
+    num_particles: int = ParticleFilterConfig.num_particles  # the filter's own default
     particles_topic: int = 0  # particles per frame on /rho/particles (0: off)
     likelihood_topic: bool = False  # /rho/likelihood
     seed: int = 0  # the filter's Generator

@@ -48,25 +48,22 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _localize(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from rho_track.config import override
     from rho_track.pipeline.localize import LocalizeConfig, localize_logs
 
-    cfg = LocalizeConfig(
-        filter=args.filter,
-        smooth=args.smooth,
-        num_rotations=args.rotations,
-        num_particles=args.particles,
-        particles_topic=args.particles_topic,
-        likelihood_topic=args.likelihood_topic,
-        seed=args.seed,
-        threads=args.threads,
-    )
-    tracking = dataclasses.replace(
-        cfg.tracking, adaptive_tile=not args.fixed_tile, initial_xy=args.initial_xy
-    )
-    cfg = override(dataclasses.replace(cfg, tracking=tracking), args.set or ())
+    options = {
+        "filter": args.filter,
+        "smooth": args.smooth,
+        "num_rotations": args.rotations,
+        "num_particles": args.particles,
+        "particles_topic": args.particles_topic,
+        "likelihood_topic": args.likelihood_topic,
+        "seed": args.seed,
+        "threads": args.threads,
+        "tracking.adaptive_tile": not args.fixed_tile,
+        "tracking.initial_xy": args.initial_xy,
+    }
+    cfg = override(override(LocalizeConfig(), options), args.set or ())  # --set applies last
     results = localize_logs(
         args.logs, args.osm, args.out, cfg, args.checkpoint, args.workers, progress=True
     )

@@ -128,9 +128,7 @@ def make_config(
         if preset not in PRESETS:
             raise ConfigError(f"unknown model preset {preset!r} (known: {', '.join(PRESETS)})")
         base = ModelConfig(name=preset, **PRESETS[preset])
-    if isinstance(overrides, dict):
-        return override(base, overrides)
-    return override(base, list(overrides or ()))
+    return override(base, overrides)
 
 
 def config_to_dict(cfg: ModelConfig) -> dict[str, Any]:

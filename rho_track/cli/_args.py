@@ -19,6 +19,36 @@ def parse_xy(text: str) -> tuple[float, float]:
     return x, y
 
 
+def parse_latlon(text: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'LAT,LON' in degrees, got {text!r}") from None
+    if not (abs(lat) <= 90 and abs(lon) <= 180):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a latitude,longitude")
+    return lat, lon
+
+
+def add_log_input_args(sp: argparse.ArgumentParser, origin: bool = True) -> None:
+    """``--topic ROLE=TOPIC`` (repeatable) and ``--origin LAT,LON``: how a log is read."""
+    sp.add_argument(
+        "--topic",
+        type=parse_topic,
+        action="append",
+        default=[],
+        metavar="ROLE=TOPIC",
+        help="topic of a role (image, calibration, gps, odom, ground_truth); repeatable",
+    )
+    if origin:
+        sp.add_argument(
+            "--origin",
+            type=parse_latlon,
+            metavar="LAT,LON",
+            help="ENU origin of a log without rho_track metadata (default: its first GPS "
+            "fix, with a warning); also the origin of its ground truth's 'map' frame",
+        )
+
+
 def parse_topic(text: str) -> tuple[str, str]:
     role, sep, topic = text.partition("=")
     if not sep or not role or not topic:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rho_track.cli._args import default, parse_xy
+from rho_track.cli._args import add_log_input_args, default, parse_xy
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -65,8 +65,9 @@ def _localize(args: argparse.Namespace) -> int:
     }
     cfg = override(override(LocalizeConfig(), options), args.set or ())  # --set applies last
     results = localize_logs(
-        args.logs, args.osm, args.out, cfg, args.checkpoint, args.workers, progress=True
-    )
+        args.logs, args.osm, args.out, cfg, args.checkpoint, args.workers, progress=True,
+        topics=dict(args.topic) or None, origin=args.origin,
+    )  # fmt: skip
     for r in results:
         for line in r.lines():
             print(line)
@@ -74,11 +75,26 @@ def _localize(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from rho_track.pipeline.keys import TRACKS
     from rho_track.pipeline.report import recall_table, report
 
-    rep = report(args.results, args.out, osm=args.osm)
-    print(recall_table(rep), end="")
-    print(f"time to localize (frames): {rep['time_to_localize_frames']}")
+    rep = report(args.results, args.out, osm=args.osm, topics=dict(args.topic) or None)
+    if rep["sequences"]:
+        print(recall_table(rep), end="")
+        ttl = rep["time_to_localize_frames"]
+        print("time to localize (frames): " + ", ".join(f"{k} {v}" for k, v in ttl.items()))
+    for name, e in rep.get("without_ground_truth", {}).items():
+        parts = []
+        for k in (k for k in TRACKS if k in e):
+            off = e[k]["offset_to_gps_m"]
+            med = "-" if off is None else f"{off['median']:.2f} m"
+            parts.append(
+                f"{k} {e[k]['frames_estimated']}/{e['frames']} frames, offset to GPS {med}"
+            )
+        print(f"{name}: no ground truth; " + "; ".join(parts))
+    for name, notes in rep.get("notes", {}).items():
+        for n in notes:
+            print(f"note: {name}: {n}")
     print(f"wrote {Path(args.out) / 'report.json'}, report.md and the PNG plots")
     return 0
 
@@ -87,7 +103,9 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     from rho_track.pipeline.localize import FILTERS, SMOOTHERS, LocalizeConfig
 
     c = LocalizeConfig()
-    sp.add_argument("logs", nargs="+", metavar="LOG", help="MCAP sequence logs")
+    sp.add_argument("logs", nargs="+", metavar="LOG",
+                    help="sequence logs: MCAP files or rosbag2 folders")  # fmt: skip
+    add_log_input_args(sp)
     sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
     sp.add_argument("--out", required=True, help="output .mcap (one log) or folder")
     sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
@@ -134,3 +152,4 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("results", nargs="+", metavar="RESULT", help="logs written by localize")
         sp.add_argument("--out", required=True, help="output folder")
         sp.add_argument("--osm", help="map for the plots (default: the one localize used)")
+        add_log_input_args(sp, origin=False)

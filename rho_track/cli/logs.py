@@ -6,13 +6,13 @@ from __future__ import annotations
 import argparse
 import json
 
-from rho_track.cli._args import default, parse_topic
+from rho_track.cli._args import add_log_input_args, default
 
 
 def _log_info(args: argparse.Namespace) -> int:
     from sequences.log.info import format_log_info, log_info
 
-    info = log_info(args.log, topics=dict(args.topic) or None)
+    info = log_info(args.log, topics=dict(args.topic) or None, origin=args.origin)
     print(json.dumps(info.to_json(), indent=2) if args.json else format_log_info(info))
     return 0
 
@@ -26,6 +26,7 @@ def _import_mapillary(args: argparse.Namespace) -> int:
         args.out,
         odom_noise=ODOM_PRESETS[args.odom_noise],
         odom_seed=args.seed,
+        simulate_odometry=args.simulate_odometry,
         gps_sigma_m=args.gps_sigma,
         camera_height_m=args.camera_height,
     )
@@ -37,16 +38,11 @@ def _import_mapillary(args: argparse.Namespace) -> int:
 def register(name: str, sp: argparse.ArgumentParser) -> None:
     if name == "log-info":
         sp.set_defaults(handler=_log_info)
-        sp.add_argument("log", help="MCAP sequence log (Foxglove protobuf or ROS 2)")
-        sp.add_argument("--json", action="store_true", help="print JSON")
         sp.add_argument(
-            "--topic",
-            type=parse_topic,
-            action="append",
-            default=[],
-            metavar="ROLE=TOPIC",
-            help="topic of a role (image, calibration, gps, odom, ground_truth); repeatable",
+            "log", help="sequence log: MCAP file (Foxglove protobuf or ROS 2) or rosbag2 folder"
         )
+        sp.add_argument("--json", action="store_true", help="print JSON")
+        add_log_input_args(sp)
     elif name == "import-mapillary":
         from sequences.importers.mapillary import import_mapillary
         from sequences.noise import ODOM_PRESETS
@@ -57,10 +53,16 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("dir", help="folder of images and their Mapillary API v4 metadata (JSON)")
         sp.add_argument("--out", required=True, help="output .mcap (one sequence) or name stem")
         sp.add_argument(
+            "--simulate-odometry",
+            action="store_true",
+            help="write an /odom simulated from the computed (SfM) poses, the ground truth's "
+            "source; the log is marked so (default: no /odom, as Mapillary gives none)",
+        )
+        sp.add_argument(
             "--odom-noise",
             default="none",
             choices=list(ODOM_PRESETS),
-            help="noise on the odometry simulated from computed poses (default: none)",
+            help="noise on the simulated odometry (default: none; needs --simulate-odometry)",
         )
         sp.add_argument("--seed", type=int, default=0, help="seed of the odometry noise (0)")
         sp.add_argument(

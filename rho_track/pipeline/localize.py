@@ -37,7 +37,7 @@ import multiprocessing as mp
 import os
 import queue
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +65,7 @@ from rho_track.pipeline.keys import (
 from rho_track.pipeline.sequential import FrameResult, SequentialConfig, SequentialEstimator
 from rho_track.pipeline.volumes import VolumeMatcher, position_marginal
 from sequences import LogWriter, SequenceMeta, open_log
+from sequences.log.bag import BAG_METADATA
 from sequences.log.schema import poses_in_frame_msg, raw_image_msg, timestamp_msg
 
 Progress = Callable[[int], None]
@@ -119,7 +120,7 @@ class LocalizeResult:
 def output_paths(logs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str]) -> list[Path]:
     """OUT.mcap for one log; otherwise OUT is a folder receiving ``<stem>.rho.mcap`` each."""
     o = Path(out)
-    ins = [Path(p) for p in logs]
+    ins = [Path(p).parent if Path(p).name == BAG_METADATA else Path(p) for p in logs]
     if o.suffix == ".mcap":
         if len(ins) != 1:
             raise ConfigError(f"{o}: several logs need an output folder, not a .mcap file")
@@ -191,9 +192,13 @@ class Localizer:
         log: str | os.PathLike[str],
         out: str | os.PathLike[str],
         progress: Progress | None = None,
+        topics: Mapping[str, str] | None = None,
+        origin: tuple[float, float] | None = None,
     ) -> LocalizeResult:
+        """Localize ``log`` into ``out``; ``topics`` (role -> topic) and ``origin`` (lat,
+        lon) say how to read it (sequences.open_log)."""
         t_start = time.perf_counter()
-        reader = open_log(log)
+        reader = open_log(log, topics=topics, origin=origin)
         osm_map = self.map_for(reader.meta)
         c = self.config
         tracker = None
@@ -320,9 +325,11 @@ def localize(
     config: LocalizeConfig = LocalizeConfig(),
     checkpoint: str | os.PathLike[str] | None = None,
     progress: Progress | None = None,
+    topics: Mapping[str, str] | None = None,
+    origin: tuple[float, float] | None = None,
 ) -> LocalizeResult:
     """Localize one log (see the module docstring); returns what was written."""
-    return Localizer(osm, config, checkpoint).run(log, out, progress)
+    return Localizer(osm, config, checkpoint).run(log, out, progress, topics, origin)
 
 
 def _worker(
@@ -332,8 +339,10 @@ def _worker(
     config: LocalizeConfig,
     checkpoint: str | None,
     q: Any,
+    topics: Mapping[str, str] | None,
+    origin: tuple[float, float] | None,
 ) -> LocalizeResult:
-    return localize(log, osm, out, config, checkpoint, lambda n: q.put(n))
+    return localize(log, osm, out, config, checkpoint, lambda n: q.put(n), topics, origin)
 
 
 def localize_logs(
@@ -344,6 +353,8 @@ def localize_logs(
     checkpoint: str | os.PathLike[str] | None = None,
     workers: int = 1,
     progress: bool = True,
+    topics: Mapping[str, str] | None = None,
+    origin: tuple[float, float] | None = None,
 ) -> list[LocalizeResult]:
     """Localize several logs (``output_paths`` names the outputs), ``workers`` at a time.
     Every log is checked before any work starts; a log that fails later does not stop
@@ -353,7 +364,7 @@ def localize_logs(
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
     outs = output_paths(logs, out)
-    metas = [open_log(p, decode_images=False) for p in logs]
+    metas = [open_log(p, decode_images=False, topics=topics, origin=origin) for p in logs]
     total = sum(len(r) for r in metas)
     ckpt = None if checkpoint is None else str(checkpoint)
     loc = Localizer(osm, config, ckpt)  # checks the checkpoint and the map before any work
@@ -365,7 +376,7 @@ def localize_logs(
         if workers == 1 or len(logs) == 1:
             for p, o in zip(logs, outs, strict=True):
                 try:
-                    results.append(loc.run(p, o, bar.update))
+                    results.append(loc.run(p, o, bar.update, topics, origin))
                 except RhoTrackError as e:
                     errors.append(e)
         else:
@@ -373,7 +384,7 @@ def localize_logs(
             with ctx.Manager() as mgr, ProcessPoolExecutor(workers, mp_context=ctx) as ex:
                 q = mgr.Queue()
                 futs: list[Future[LocalizeResult]] = [
-                    ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q)
+                    ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q, topics, origin)
                     for p, o in zip(logs, outs, strict=True)
                 ]
                 while not all(f.done() for f in futs) or not q.empty():

@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +48,7 @@ from rho_track.pipeline.keys import (
     RECALL_KEYS,
     REPORT_TRACKS,
     TRACKS,
+    fix_topic,
     pose_topic,
 )
 from rho_track.pipeline.plots import (
@@ -60,7 +61,7 @@ from rho_track.pipeline.plots import (
 )
 from sequences import open_log
 from sequences.log.reader import DATA_ERRORS
-from sequences.log.schema import FOXGLOVE_TOPICS, quaternion_to_yaw
+from sequences.log.schema import fix_covariance, quaternion_to_yaw
 
 F64 = NDArray[np.float64]
 _GPS_MAX_AGE_NS = 1_000_000_000  # a frame's fix: the latest at or before it, this recent
@@ -80,6 +81,12 @@ class ResultLog:
     settings: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)  # the /rho/log record
     origin: tuple[float, float] = (0.0, 0.0)
+    sigma_m: dict[str, F64] = field(default_factory=dict)  # track -> [N] fix 1-sigma, m
+    notes: list[str] = field(default_factory=list)  # what a reader of the numbers must know
+
+    @property
+    def has_truth(self) -> bool:
+        return bool(np.isfinite(self.truth).all(axis=1).any())
 
 
 def _pose(data: bytes) -> F64:
@@ -88,24 +95,56 @@ def _pose(data: bytes) -> F64:
     return np.array([m.pose.position.x, m.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
 
 
-def read_result(path: str | os.PathLike[str]) -> ResultLog:
-    """The frames, truth, GPS and tracks of a log written by ``localize``."""
+def _sigma(data: bytes) -> float:
+    """The horizontal 1-sigma (RMS of east and north) of a LocationFix, NaN if unknown."""
+    fx = LocationFix.FromString(data)
+    cov = fix_covariance(fx.position_covariance, int(fx.position_covariance_type))
+    return float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
+
+
+def result_notes(extra: dict[str, str]) -> list[str]:
+    """What the metadata says a reader of a result's numbers must know."""
+    notes = []
+    if extra.get("origin_source") == "first_gps_fix":
+        notes.append(
+            "ENU origin at the first GPS fix (no rho_track metadata in the log, no --origin)"
+        )
+    elif extra.get("origin_source") == "given":
+        notes.append("ENU origin as given with --origin (no rho_track metadata in the log)")
+    if extra.get("ground_truth_refused"):
+        notes.append(f"ground truth refused: {extra['ground_truth_refused']}")
+    if extra.get("odometry_source") == "simulated_from_ground_truth":
+        notes.append(
+            "odometry simulated from the ground truth (import --simulate-odometry): the "
+            "filtered and smoothed numbers are optimistic"
+        )
+    return notes
+
+
+def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None = None) -> ResultLog:
+    """The frames, truth, GPS and tracks of a log written by ``localize`` (``topics``:
+    role -> topic where its input topics have other names)."""
     p = Path(path)
-    meta = open_log(p, decode_images=False).meta  # checks it is a sequence log
+    reader = open_log(p, decode_images=False, topics=topics)  # checks it is a sequence log
+    meta, tp = reader.meta, reader.topics
     frame_t: list[int] = []
     poses: dict[str, dict[int, F64]] = {k: {} for k in ("truth", *TRACKS)}
-    topic_of = {FOXGLOVE_TOPICS.ground_truth: "truth", **{pose_topic(k): k for k in TRACKS}}
+    sigmas: dict[str, dict[int, float]] = {k: {} for k in TRACKS}
+    topic_of = {tp.ground_truth: "truth", **{pose_topic(k): k for k in TRACKS}}
+    fix_of = {fix_topic(k): k for k in TRACKS}
     fixes: list[tuple[float, float]] = []
     fix_t: list[int] = []
     summary: dict[str, Any] = {}
     try:
         with open(p, "rb") as f:
             for _, ch, msg in make_reader(f).iter_messages(log_time_order=True):
-                if ch.topic == "/camera/image":
+                if ch.topic == tp.image:
                     frame_t.append(msg.log_time)
                 elif ch.topic in topic_of:
                     poses[topic_of[ch.topic]][msg.log_time] = _pose(msg.data)
-                elif ch.topic == "/gps":
+                elif ch.topic in fix_of:
+                    sigmas[fix_of[ch.topic]][msg.log_time] = _sigma(msg.data)
+                elif ch.topic == tp.gps:
                     fx = LocationFix.FromString(msg.data)
                     fixes.append((fx.latitude, fx.longitude))
                     fix_t.append(msg.log_time)
@@ -126,9 +165,11 @@ def read_result(path: str | os.PathLike[str]) -> ResultLog:
     settings = json.loads(meta.extra.get("localize", "{}"))
     tracks = {k: column(poses[k]) for k in TRACKS if poses[k]}
     tracks[GPS_TRACK] = _gps_track(t, np.asarray(fix_t, np.int64), gps.reshape(-1, 2))
+    sigma = {k: np.array([sigmas[k].get(int(ti), np.nan) for ti in t]) for k in TRACKS if poses[k]}
     return ResultLog(
         p, meta.name or p.name.removesuffix(".mcap"), t, column(poses["truth"]),
         tracks, gps.reshape(-1, 2), settings, summary, (meta.origin_lat, meta.origin_lon),
+        sigma, result_notes(meta.extra),
     )  # fmt: skip
 
 
@@ -167,17 +208,66 @@ def _ttl(est: F64, gt: F64) -> int:
     return time_to_localize(pose_errors(est, gt)["position_m"])
 
 
+def _stats(v: F64) -> dict[str, float] | None:
+    if not len(v):
+        return None
+    return {
+        "median": round(float(np.median(v)), 3),
+        "p90": round(float(np.percentile(v, 90)), 3),
+        "max": round(float(np.max(v)), 3),
+    }
+
+
+def offsets_to_gps(r: ResultLog, track: str) -> F64:
+    """Per frame, the distance (m) from ``track``'s position to the frame's GPS fix; NaN
+    where either is missing."""
+    d = r.tracks[track][:, :2] - r.tracks[GPS_TRACK][:, :2]
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+def no_truth_summary(r: ResultLog) -> dict[str, Any]:
+    """What can be said of a log without ground truth: per track, the frames estimated,
+    the distribution of its offsets to the GPS fixes and of its own 1-sigma."""
+    gps_ok = np.isfinite(r.tracks[GPS_TRACK][:, :2]).all(axis=1)
+    out: dict[str, Any] = {"frames": len(r.timestamps_ns), "frames_with_gps": int(gps_ok.sum())}
+    for k in TRACKS:
+        if k not in r.tracks:
+            continue
+        ok = np.isfinite(r.tracks[k]).all(axis=1)
+        d = offsets_to_gps(r, k)
+        sig = r.sigma_m.get(k, np.full(len(r.timestamps_ns), np.nan))[ok]
+        out[k] = {
+            "frames_estimated": int(ok.sum()),
+            "offset_to_gps_m": _stats(d[np.isfinite(d)]),
+            "sigma_m": _stats(sig[np.isfinite(sig)]),
+        }
+    return out
+
+
 def build_report(results: Sequence[ResultLog]) -> dict[str, Any]:
-    """report.json's content (docs/ARCHITECTURE.md, plus per_sequence, counts, timings)."""
-    with_gt = [r for r in results if np.isfinite(r.truth).all(axis=1).any()]
-    if not with_gt:
-        raise LogError(f"{results[0].path}: no /ground_truth/pose, nothing to evaluate")
-    for r in results:
-        if r not in with_gt:
-            logger.warning("%s: no ground truth; left out of the metrics", r.path)
+    """report.json's content (docs/ARCHITECTURE.md): the recall of the logs with ground
+    truth (aggregated frame by frame, and ``per_sequence``), ``without_ground_truth`` for
+    the others, ``notes`` (what a reader must know, per log), ``counts``, ``timings_s``."""
+    with_gt = [r for r in results if r.has_truth]
+    no_gt = [r for r in results if not r.has_truth]
+    rep: dict[str, Any] = {"sequences": [r.name for r in with_gt], "frames": 0}
+    if with_gt:
+        rep.update(_recall(with_gt))
+    else:
+        rep["time_to_localize_frames"] = {}
+        rep["per_sequence"] = {}
+    if no_gt:
+        rep["without_ground_truth"] = {r.name: no_truth_summary(r) for r in no_gt}
+    rep["notes"] = {r.name: r.notes for r in results if r.notes}
+    rep["counts"] = {r.name: r.summary.get("counts", {}) for r in results}
+    rep["timings_s"] = {r.name: r.summary.get("timings_s", {}) for r in results}
+    return rep
+
+
+def _recall(with_gt: Sequence[ResultLog]) -> dict[str, Any]:
     tracks = [k for k in REPORT_TRACKS if any(k in r.tracks for r in with_gt)]
     nan = np.full(3, np.nan)
-    rep: dict[str, Any] = {"sequences": [r.name for r in with_gt]}
+    rep: dict[str, Any] = {}
     per_seq: dict[str, Any] = {}
     gts, ests = [], {k: [] for k in tracks}  # type: ignore[var-annotated]
     for r in with_gt:
@@ -201,8 +291,6 @@ def build_report(results: Sequence[ResultLog]) -> dict[str, Any]:
         ttl[k] = -1 if min(vals) < 0 else max(vals)
     rep["time_to_localize_frames"] = ttl
     rep["per_sequence"] = per_seq
-    rep["counts"] = {r.name: r.summary.get("counts", {}) for r in with_gt}
-    rep["timings_s"] = {r.name: r.summary.get("timings_s", {}) for r in with_gt}
     return rep
 
 
@@ -212,25 +300,62 @@ def recall_table(rep: dict[str, Any]) -> str:
     return markdown_table(rows, [*KEYS, "median_position_error_m", "ate_m"])
 
 
-def _markdown(rep: dict[str, Any], pngs: list[str]) -> str:
-    ttl = rep["time_to_localize_frames"]
+def _no_truth_table(e: dict[str, Any]) -> str:
+    def fmt(st: dict[str, float] | None) -> str:
+        return "-" if st is None else f"{st['median']:.2f} / {st['p90']:.2f}"
+
     lines = [
-        "# rho-track report",
-        "",
-        f"Sequences: {', '.join(rep['sequences'])} ({rep['frames']} frames with ground truth).",
-        "Recall in % (error strictly below the threshold; a frame without an estimate is a "
-        "failure); median position error and ATE (RMSE, no alignment) in metres.",
-        "",
-        recall_table(rep),
-        "Time to localize (first frame after which the position error stays below 5 m; "
-        "-1: never): " + ", ".join(f"{k} {v}" for k, v in ttl.items()) + ".",
-        "",
+        "| track | frames estimated | offset to GPS, median / p90 (m) "
+        "| 1-sigma, median / p90 (m) |",
+        "|---|---|---|---|",
     ]
-    if len(rep["per_sequence"]) > 1:
-        lines += ["## Per sequence", ""]
-        for name, e in rep["per_sequence"].items():
-            rows = {k: e[k] for k in REPORT_TRACKS if k in e}
-            lines += [f"### {name}", "", markdown_table(rows, [*KEYS, "ate_m"])]
+    for k in TRACKS:
+        if k in e:
+            t = e[k]
+            lines.append(
+                f"| {k} | {t['frames_estimated']} / {e['frames']} | {fmt(t['offset_to_gps_m'])} "
+                f"| {fmt(t['sigma_m'])} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _markdown(rep: dict[str, Any], pngs: list[str]) -> str:
+    lines = ["# rho-track report", ""]
+    if rep["sequences"]:
+        ttl = rep["time_to_localize_frames"]
+        lines += [
+            f"Sequences with ground truth: {', '.join(rep['sequences'])} ({rep['frames']} frames).",
+            "Recall in % (error strictly below the threshold; a frame without an estimate is "
+            "a failure); median position error and ATE (RMSE, no alignment) in metres.",
+            "",
+            recall_table(rep),
+            "Time to localize (first frame after which the position error stays below 5 m; "
+            "-1: never): " + ", ".join(f"{k} {v}" for k, v in ttl.items()) + ".",
+            "",
+        ]
+        if len(rep["per_sequence"]) > 1:
+            lines += ["## Per sequence", ""]
+            for name, e in rep["per_sequence"].items():
+                rows = {k: e[k] for k in REPORT_TRACKS if k in e}
+                lines += [f"### {name}", "", markdown_table(rows, [*KEYS, "ate_m"])]
+    no_gt = rep.get("without_ground_truth", {})
+    if no_gt:
+        lines += [
+            "## Without ground truth",
+            "",
+            "No recall for these logs: what they show is how far each track is from the GPS "
+            "fixes (which have their own errors) and how confident the localizer was "
+            "(the 1-sigma of its position; unknown for smoothed).",
+            "",
+        ]
+        for name, e in no_gt.items():
+            lines += [f"### {name}", "", f"{e['frames']} frames, {e['frames_with_gps']} with "
+                      "a GPS fix.", "", _no_truth_table(e)]  # fmt: skip
+    if rep.get("notes"):
+        lines += ["## Notes", ""]
+        for name, notes in rep["notes"].items():
+            lines += [f"- {name}: {n}" for n in notes]
+        lines.append("")
     lines += ["## Plots", ""] + [f"![{p}]({p})" for p in pngs] + [""]
     return "\n".join(lines)
 
@@ -261,6 +386,9 @@ def _plots(results: Sequence[ResultLog], out: Path, osm: str | None) -> list[str
         write_png(out / fn, img)
         names.append(fn)
         idx = np.arange(len(r.timestamps_ns), dtype=np.float64)
+        if not r.has_truth:
+            names.append(_no_truth_plot(r, idx, out))
+            continue
         pos, yaw = {}, {}
         for k, v in r.tracks.items():
             err = pose_errors(v, r.truth)
@@ -275,6 +403,31 @@ def _plots(results: Sequence[ResultLog], out: Path, osm: str | None) -> list[str
         write_png(out / fn, img)
         names.append(fn)
     return names
+
+
+def _no_truth_plot(r: ResultLog, idx: F64, out: Path) -> str:
+    """Offsets to GPS and 1-sigma vs frame, and the distribution of the offsets."""
+    off, sig, cdf = {}, {}, {}
+    th = np.linspace(0.0, 30.0, 121)
+    for k in TRACKS:
+        if k not in r.tracks:
+            continue
+        d = offsets_to_gps(r, k)
+        off[k] = Series(idx, d, COLOURS[k])
+        if k in r.sigma_m and np.isfinite(r.sigma_m[k]).any():
+            sig[k] = Series(idx, r.sigma_m[k], COLOURS[k])
+        if np.isfinite(d).any():
+            cdf[k] = Series(th, np.array([100 * np.mean(d < t) for t in th]), COLOURS[k])
+    charts = [
+        line_chart(off, f"{r.name}: offset to the GPS fix (no ground truth)", "frame", "m",
+                   (0.0, 30.0)),
+        line_chart(sig, f"{r.name}: 1-sigma of the position", "frame", "m", (0.0, 10.0)),
+        line_chart(cdf, f"{r.name}: frames with offset to GPS below", "offset (m)", "%",
+                   (0, 100)),
+    ]  # fmt: skip
+    fn = f"gps_offsets_{_safe(r.name)}.png"
+    write_png(out / fn, stack(charts))
+    return fn
 
 
 def _recall_plot(results: Sequence[ResultLog], out: Path) -> str:
@@ -302,10 +455,11 @@ def report(
     out: str | os.PathLike[str],
     osm: str | None = None,
     plots: bool = True,
+    topics: Mapping[str, str] | None = None,
 ) -> dict[str, Any]:
     """Write report.json, report.md and the plots of ``logs`` into ``out``; returns the
     report dict. ``osm`` overrides the map recorded by ``localize`` (for the plots)."""
-    results = [read_result(p) for p in logs]
+    results = [read_result(p, topics) for p in logs]
     names = [r.name for r in results]
     for r in results:  # unique names
         if names.count(r.name) > 1:
@@ -313,7 +467,12 @@ def report(
     rep = build_report(results)
     o = Path(out)
     o.mkdir(parents=True, exist_ok=True)
-    pngs = [*_plots(results, o, osm), _recall_plot(results, o)] if plots else []
+    pngs = []
+    if plots:
+        pngs = _plots(results, o, osm)
+        with_gt = [r for r in results if r.has_truth]
+        if with_gt:
+            pngs.append(_recall_plot(with_gt, o))
     atomic_write_text(o / "report.json", json.dumps(rep, indent=2) + "\n")
     atomic_write_text(o / "report.md", _markdown(rep, pngs))
     return rep

@@ -20,8 +20,12 @@ GPS position:
 - /ground_truth/pose from ``computed_geometry`` + ``computed_compass_angle`` (or, when that
   is missing, the heading of the camera's optical axis from ``computed_rotation``); frames
   without a computed pose have no ground truth.
-- /odom: Mapillary has no odometry. It is simulated from consecutive computed poses: the
-  odometry frame starts at (0, 0, 0) and each relative motion ``(forward, left, dyaw)`` =
+- /odom: Mapillary has no odometry, and by default the log has none (images and GPS, as
+  Mapillary gives them). With ``simulate_odometry`` (``--simulate-odometry``) it is
+  simulated from consecutive computed poses, the same poses the ground truth comes from, so
+  the metadata marks it (``odometry_source = simulated_from_ground_truth``) and ``report``
+  says so beside every number made with it. The odometry frame starts at (0, 0, 0) and
+  each relative motion ``(forward, left, dyaw)`` =
   ``between(gt[i-1], gt[i])`` gets optional noise from the one simulated-odometry model of
   ``sequences.noise`` (``OdomNoiseModel``, presets ``ODOM_PRESETS``: none, low, high):
   ``sigma_fwd = sigma_left = translation_sigma_m + translation_sigma * |step|``,
@@ -30,8 +34,11 @@ GPS position:
   computed poses around the gap). The noise model is stored in the metadata record.
 - camera_type perspective -> pinhole (K from the focal, cx, cy = ((w-1)/2, (h-1)/2), D =
   (k1, k2, 0, 0)); spherical / equirectangular -> equirectangular panorama (its centre
-  column is the compass heading, matching rho-track's convention). Fisheye images are
-  skipped (counted): rho-track's CameraInfo has no fisheye model yet.
+  column is the compass heading, matching rho-track's convention); fisheye -> undistorted
+  to a pinhole image of the same size through OpenCV's fisheye model (OpenSfM's fisheye
+  ``theta_d = theta (1 + k1 theta^2 + k2 theta^4)`` is OpenCV's with k3 = k4 = 0; the new
+  K keeps only valid pixels, ``balance`` 0) and re-encoded as JPEG; the log then holds
+  the undistorted K and no distortion.
 
 Nothing is dropped silently: every skipped image is counted by reason in the report.
 """
@@ -50,7 +57,7 @@ import cv2
 import numpy as np
 
 from rho_track._logger import logger
-from rho_track.errors import LogError
+from rho_track.errors import ConfigError, LogError
 from rho_track.geo import LocalFrame, between, compose, wrap_yaw
 from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
 from sequences.log.schema import image_size
@@ -62,11 +69,11 @@ from sequences.noise import (
     perturb_increments,
 )
 
-CAMERA_MODELS: dict[str, CameraModel | None] = {
+CAMERA_MODELS: dict[str, CameraModel] = {
     "perspective": "pinhole",
     "spherical": "equirectangular",
     "equirectangular": "equirectangular",
-    "fisheye": None,
+    "fisheye": "pinhole",  # undistorted on import
 }
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
@@ -84,6 +91,7 @@ class _Image:
     model: CameraModel
     params: tuple[float, ...]
     path: Path
+    fisheye: bool = False
 
 
 @dataclass
@@ -184,14 +192,11 @@ def _parse(rec: dict[str, Any], images: dict[str, Path], report: ImportReport) -
         report.skipped[f"unknown camera_type {cam!r}"] += 1
         return None
     model = CAMERA_MODELS[cam]
-    if model is None:
-        report.skipped["fisheye camera (not supported yet)"] += 1
-        return None
     params: tuple[float, ...] = ()
     if model == "pinhole":
         cp = rec.get("camera_parameters")
         if not isinstance(cp, list | tuple) or not cp or not _finite(*cp) or cp[0] <= 0:
-            report.skipped["perspective camera without valid camera_parameters"] += 1
+            report.skipped[f"{cam} camera without valid camera_parameters"] += 1
             return None
         params = tuple(float(v) for v in cp) + (0.0,) * max(0, 3 - len(cp))
     path = images.get(sid)
@@ -215,6 +220,7 @@ def _parse(rec: dict[str, Any], images: dict[str, Path], report: ImportReport) -
         model=model,
         params=params,
         path=path,
+        fisheye=cam == "fisheye",
     )
 
 
@@ -230,6 +236,50 @@ def _camera(img: _Image, w: int, h: int) -> CameraInfo:
     return CameraInfo("pinhole", w, h, K, (img.params[1], img.params[2], 0.0, 0.0))
 
 
+def undistort_fisheye(
+    rgb: np.ndarray, K: np.ndarray, k1: float, k2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A fisheye image (OpenCV's model, D = (k1, k2, 0, 0)) -> the pinhole image of the
+    same size and its K (only valid pixels: ``balance`` 0)."""
+    h, w = rgb.shape[:2]
+    D = np.array([k1, k2, 0.0, 0.0])
+    K_new = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
+        K, D, (w, h), np.eye(3), balance=0.0
+    )
+    m1, m2 = cv2.fisheye.initUndistortRectifyMap(K, D, np.eye(3), K_new, (w, h), cv2.CV_16SC2)
+    out = cv2.remap(rgb, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    return np.ascontiguousarray(out), np.asarray(K_new, np.float64)
+
+
+def _meta(
+    seq: str,
+    imgs: list[_Image],
+    noise: OdomNoiseModel,
+    seed: int,
+    gps_sigma: tuple[float, float],
+    camera_height_m: float,
+    simulate_odometry: bool,
+) -> SequenceMeta:
+    extra = {"gps_sigma_m": json.dumps(list(gps_sigma))}
+    if simulate_odometry:
+        extra.update({
+            "odometry_source": "simulated_from_ground_truth",
+            "odom_noise": json.dumps({**asdict(noise), "seed": seed}),
+            "odom_model": "between consecutive computed poses, odom frame starts at (0, 0, 0)",
+        })  # fmt: skip
+    if any(i.fisheye for i in imgs):
+        extra["fisheye"] = "undistorted to pinhole on import (OpenCV fisheye model, balance 0)"
+    return SequenceMeta(
+        origin_lat=imgs[0].lat,
+        origin_lon=imgs[0].lon,
+        camera_model=imgs[0].model,
+        camera_height_m=camera_height_m,
+        source="mapillary",
+        name=seq,
+        extra=extra,
+    )
+
+
 def _write_sequence(
     seq: str,
     imgs: list[_Image],
@@ -238,28 +288,20 @@ def _write_sequence(
     seed: int,
     gps_sigma: tuple[float, float],
     camera_height_m: float,
+    simulate_odometry: bool,
     report: ImportReport,
 ) -> int:
     enu = LocalFrame(imgs[0].lat, imgs[0].lon)
     cov = np.diag([gps_sigma[0] ** 2, gps_sigma[0] ** 2, gps_sigma[1] ** 2])
-    meta = SequenceMeta(
-        origin_lat=imgs[0].lat,
-        origin_lon=imgs[0].lon,
-        camera_model=imgs[0].model,
-        camera_height_m=camera_height_m,
-        source="mapillary",
-        name=seq,
-        extra={
-            "odom_noise": json.dumps({**asdict(noise), "seed": seed}),
-            "gps_sigma_m": json.dumps(list(gps_sigma)),
-            "odom_model": "between consecutive computed poses, odom frame starts at (0, 0, 0)",
-        },
-    )
+    meta = _meta(seq, imgs, noise, seed, gps_sigma, camera_height_m, simulate_odometry)
     rng = np.random.default_rng(seed)
     s, sh = draw_odometry_errors(noise, rng)
     prev_gt: np.ndarray | None = None
     odom: np.ndarray = np.zeros(3)
     n = 0
+    missing = "without computed pose (no ground truth" + (
+        ", no odometry)" if simulate_odometry else ")"
+    )
     with LogWriter(out, meta) as w:
         for img in imgs:
             try:
@@ -268,8 +310,9 @@ def _write_sequence(
                 report.skipped["image file unreadable"] += 1
                 continue
             size = image_size(data)
-            small = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_8)
-            if size is None or small is None:
+            flag = cv2.IMREAD_COLOR if img.fisheye else cv2.IMREAD_REDUCED_GRAYSCALE_8
+            decoded = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+            if size is None or decoded is None:
                 report.skipped["image does not decode"] += 1
                 continue
             t_ns = img.t_ms * 1_000_000
@@ -284,14 +327,23 @@ def _write_sequence(
                     if not noise.is_zero:
                         d = perturb_increments(d, s, sh, noise, rng)[0]
                     odom = compose(odom, d)
-                prev_gt, odom_i = gt, odom.copy()
+                prev_gt = gt
+                odom_i = odom.copy() if simulate_odometry else None
             else:
-                report.notes["without computed pose (no ground truth, no odometry)"] += 1
+                report.notes[missing] += 1
             gxy = enu.to_enu_xy(img.lat, img.lon)
             gps = GpsFix(t_ns, img.lat, img.lon, img.alt, (float(gxy[0]), float(gxy[1])), cov)
-            frame = Frame(n, t_ns, None, _camera(img, *size), gps, odom_i, gt)
-            fmt = "png" if data[:4] == b"\x89PNG" else "jpeg"
-            w.write(frame, image_bytes=data, image_format=fmt)
+            camera = _camera(img, *size)
+            if img.fisheye:
+                assert camera.K is not None
+                rgb, K = undistort_fisheye(decoded[:, :, ::-1], camera.K, *camera.D[:2])
+                camera = CameraInfo("pinhole", size[0], size[1], K, ())
+                w.write(Frame(n, t_ns, rgb, camera, gps, odom_i, gt))
+                report.notes["fisheye, undistorted to pinhole"] += 1
+            else:
+                frame = Frame(n, t_ns, None, camera, gps, odom_i, gt)
+                fmt = "png" if data[:4] == b"\x89PNG" else "jpeg"
+                w.write(frame, image_bytes=data, image_format=fmt)
             n += 1
         if n == 0:
             w.abort()
@@ -304,12 +356,17 @@ def import_mapillary(
     *,
     odom_noise: OdomNoiseModel | None = None,
     odom_seed: int = 0,
+    simulate_odometry: bool = False,
     gps_sigma_m: float = 5.0,
     gps_sigma_up_m: float = 10.0,
     camera_height_m: float = 1.5,
 ) -> ImportReport:
     """Import every sequence in ``folder``. A single sequence goes to ``out``; several go
-    to ``<out stem>_<sequence id><suffix>`` beside it. Raises LogError if nothing usable."""
+    to ``<out stem>_<sequence id><suffix>`` beside it. No /odom unless
+    ``simulate_odometry`` (then with ``odom_noise``, seeded by ``odom_seed``). Raises
+    LogError if nothing usable."""
+    if odom_noise is not None and not odom_noise.is_zero and not simulate_odometry:
+        raise ConfigError("odometry noise needs simulated odometry (--simulate-odometry)")
     d = Path(folder)
     if not d.is_dir():
         raise LogError(f"{d}: not a folder")
@@ -352,7 +409,7 @@ def import_mapillary(
         target = out if len(by_seq) == 1 else out.with_name(f"{out.stem}_{_safe(seq)}{out.suffix}")
         n = _write_sequence(
             seq, kept, target, odom_noise or ODOM_PRESETS["none"], odom_seed,
-            (gps_sigma_m, gps_sigma_up_m), camera_height_m, report,
+            (gps_sigma_m, gps_sigma_up_m), camera_height_m, simulate_odometry, report,
         )  # fmt: skip
         if n:
             report.outputs.append((target, seq, n))

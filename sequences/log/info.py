@@ -11,6 +11,12 @@ from typing import Any
 from sequences.log.reader import open_log
 from sequences.log.schema import LogTopics
 
+ORIGIN_SOURCES = {
+    "metadata": "from the log's metadata",
+    "given": "as given (--origin)",
+    "first_gps_fix": "WARNING: the first GPS fix (no metadata, no --origin)",
+}
+
 
 @dataclass(frozen=True)
 class LogInfo:
@@ -25,6 +31,9 @@ class LogInfo:
     camera_model: str
     image_size: tuple[int, int] | None  # (width, height) of the first frame
     origin: tuple[float, float]  # (lat, lon) of the ENU frame
+    origin_source: str  # metadata | given | first_gps_fix
+    files: list[str]  # the MCAP files (several for a split rosbag2)
+    ground_truth_refused: str | None  # why the ground truth was left out, when it was
     bbox_latlon: (
         tuple[float, float, float, float] | None
     )  # GPS (lat_min, lon_min, lat_max, lon_max)
@@ -40,11 +49,13 @@ class LogInfo:
 
 
 def log_info(
-    path: str | os.PathLike[str], topics: LogTopics | Mapping[str, str] | None = None
+    path: str | os.PathLike[str],
+    topics: LogTopics | Mapping[str, str] | None = None,
+    origin: tuple[float, float] | None = None,
 ) -> LogInfo:
     """One streaming pass over the log without decoding images (image sizes come from the
-    JPEG/PNG headers)."""
-    reader = open_log(path, decode_images=False, topics=topics)
+    JPEG/PNG headers or the raw layout)."""
+    reader = open_log(path, decode_images=False, topics=topics, origin=origin)
     n = fixes = 0
     start = end = None
     size = None
@@ -84,6 +95,9 @@ def log_info(
         camera_model=m.camera_model,
         image_size=size,
         origin=(m.origin_lat, m.origin_lon),
+        origin_source=reader.origin_source,
+        files=[str(f) for f in reader.files],
+        ground_truth_refused=reader.ground_truth_refused,
         bbox_latlon=(lat_lo, lon_lo, lat_hi, lon_hi) if fixes else None,
         bbox_enu_m=(x_lo, y_lo, x_hi, y_hi) if fixes else None,
         gps_fixes=fixes,
@@ -107,8 +121,11 @@ def format_log_info(info: LogInfo) -> str:
         f"frames:       {info.frames}, duration {info.duration_s:.2f} s",
         f"camera:       {info.camera_model}"
         + (f", {info.image_size[0]} x {info.image_size[1]} px" if info.image_size else ""),
-        f"origin:       {info.origin[0]:.7f}, {info.origin[1]:.7f} (lat, lon)",
+        f"origin:       {info.origin[0]:.7f}, {info.origin[1]:.7f} (lat, lon), "
+        + ORIGIN_SOURCES.get(info.origin_source, info.origin_source),
     ]
+    if len(info.files) > 1:
+        lines.insert(1, f"files:        {len(info.files)} ({', '.join(info.files)})")
     if info.bbox_latlon and info.bbox_enu_m:
         a, b, c, d = info.bbox_latlon
         x0, y0, x1, y1 = info.bbox_enu_m
@@ -119,8 +136,14 @@ def format_log_info(info: LogInfo) -> str:
         )
     else:
         lines.append("GPS bbox:     no GPS fixes")
-    lines.append(f"odometry:     {'yes' if info.has_odometry else 'no'}")
-    lines.append(f"ground truth: {'yes' if info.has_ground_truth else 'no'}")
+    odom = "yes" if info.has_odometry else "no"
+    if info.has_odometry and info.meta.get("odometry_source"):
+        odom += f" ({info.meta['odometry_source'].replace('_', ' ')})"
+    lines.append(f"odometry:     {odom}")
+    gt = "yes" if info.has_ground_truth else "no"
+    if info.ground_truth_refused:
+        gt = f"REFUSED: {info.ground_truth_refused}"
+    lines.append(f"ground truth: {gt}")
     lines.append(
         f"source:       {info.meta.get('source', '')} {info.meta.get('name', '')}".rstrip()
     )

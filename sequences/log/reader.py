@@ -1,11 +1,18 @@
 """Read sequence logs (docs/ARCHITECTURE.md, Sequence logs): Foxglove protobuf or ROS 2 (cdr)
-MCAP files,
-streamed as :class:`~sequences.frame.Frame` records in time order.
+MCAP files or rosbag2 folders of them, streamed as :class:`~sequences.frame.Frame`
+records in time order.
 
 ``open_log(path)`` reads the header, the summary and the ``rho_track.sequence`` metadata
-and checks the topics; iterating over the reader streams the messages (each pass reopens
-the file) through :class:`~sequences.log.assemble.FrameAssembler`, so memory does not grow
-with the length of the log.
+of every file and checks the topics; iterating over the reader streams the messages (each
+pass reopens the files) through :class:`~sequences.log.assemble.FrameAssembler`, so memory
+does not grow with the length of the log.
+
+Where the log's ENU frame is: the metadata's origin; else ``origin`` (``--origin
+LAT,LON``); else the first GPS fix, with a warning, ``SequenceMeta.extra["origin_source"]``
+saying which (``given`` or ``first_gps_fix``), which log-info and the report repeat.
+Ground truth must be in that ENU frame ("map", REP 105): a ground-truth topic in another
+frame, or (without metadata) one whose positions are far from the GPS fixes, is refused
+with a warning and left out (``extra["ground_truth_refused"]`` says why), never misread.
 
 A log without a readable summary (a truncated file, a recording that was cut off) is read
 linearly: the valid prefix is used and a warning gives the number of frames recovered.
@@ -14,12 +21,13 @@ Any other damage (a corrupt chunk, a message that does not decode) raises LogErr
 
 from __future__ import annotations
 
+import heapq
 import os
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-import cv2
 import numpy as np
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Schema
@@ -29,28 +37,34 @@ from rho_track.errors import GeoError, LogError, RhoTrackError
 from rho_track.geo import LocalFrame
 from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
 from sequences.log.assemble import Assembled, AssembleStats, FrameAssembler
-from sequences.log.index import DATA_ERRORS, linear_records, read_index, schema_name
+from sequences.log.bag import log_files
+from sequences.log.images import decode_image, image_dims
+from sequences.log.index import DATA_ERRORS, LogIndex, linear_records, read_index, schema_name
 from sequences.log.ros2 import Ros2Decoders
 from sequences.log.schema import (
     METADATA_NAME,
     AuxMsg,
+    FixMsg,
     ImageMsg,
     LogTopics,
+    PoseMsg,
     decode_foxglove,
-    image_size,
     meta_from_record,
 )
-from sequences.log.topics import check_topics, select_topics
+from sequences.log.topics import ChannelView, check_topics, select_topics
+
+MAP_FRAME = "map"  # the frame_id of poses in the log's ENU frame
+_GT_CHECK_SAMPLES = 300  # ground-truth samples compared with GPS when there is no metadata
+_GT_MAX_OFFSET_M = 30.0  # ... refused when the median distance is above this (or 5 sigma)
 
 
-def decode_image(data: bytes) -> np.ndarray | None:
-    """JPEG/PNG bytes -> RGB ``[H x W x 3]`` uint8, None if they do not decode."""
-    if not data:
-        return None
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None or bgr.ndim != 3:
-        return None
-    return np.ascontiguousarray(bgr[:, :, ::-1])
+@dataclass
+class _Part:
+    """One MCAP file of the log."""
+
+    path: Path
+    size: int
+    index: LogIndex
 
 
 class LogReader:
@@ -64,20 +78,21 @@ class LogReader:
         decode_images: bool = True,
         topics: LogTopics | Mapping[str, str] | None = None,
         max_gap_s: float = 1.0,
+        origin: tuple[float, float] | None = None,
     ) -> None:
         self.path = Path(path)
         self.decode_images = decode_images
         self.max_gap_ns = round(max_gap_s * 1e9)
         self.stats: AssembleStats | None = None  # of the last complete pass
+        self.ground_truth_refused: str | None = None  # why, when it was
         self._prefix_ended = False  # a linear read stopped at damaged bytes
-        if not self.path.is_file():
-            raise LogError(f"{self.path}: no such file")
-        self._size = self.path.stat().st_size
-        with open(self.path, "rb") as f:
-            self._index = read_index(f, self.path, self._size)
-        self.family, self.topics = select_topics(self._index, topics, self.path)
-        self._roles = check_topics(self._index, self.family, self.topics, self.path)
-        self.meta = self._read_meta()
+        self.files = log_files(self.path)
+        self._parts = [self._open_part(f) for f in self.files]
+        self._channels = self._merge_channels()
+        self.family, self.topics = select_topics(self._channels, topics, self.path)
+        self._roles = check_topics(self._channels, self.family, self.topics, self.path)
+        self.meta = self._read_meta(origin)
+        self._check_ground_truth()
         self._enu = LocalFrame(self.meta.origin_lat, self.meta.origin_lon)
         if self.meta.camera_model == "pinhole" and not self.has_role("calibration"):
             logger.warning(
@@ -93,88 +108,200 @@ class LogReader:
     def _on_prefix_end(self) -> None:
         self._prefix_ended = True
 
-    def _schema_name(self, ch: Channel) -> str:
-        return schema_name(self._index, ch)
+    def _open_part(self, path: Path) -> _Part:
+        try:
+            size = path.stat().st_size
+            with open(path, "rb") as f:
+                return _Part(path, size, read_index(f, path, size))
+        except OSError as e:
+            raise LogError(f"{path}: cannot read ({e.strerror or e})") from None
 
-    def _read_meta(self) -> SequenceMeta:
-        rec = self._index.metadata
+    def _merge_channels(self) -> list[ChannelView]:
+        """One view per topic over all files (counts summed; None if a file has none)."""
+        views: dict[str, ChannelView] = {}
+        for part in self._parts:
+            idx = part.index
+            for cid, ch in sorted(idx.channels.items()):
+                n = None if idx.counts is None else idx.counts.get(cid, 0)
+                v = ChannelView(ch.topic, schema_name(idx, ch), ch.message_encoding, n)
+                old = views.get(ch.topic)
+                if old is None:
+                    views[ch.topic] = v
+                    continue
+                if (old.schema, old.encoding) != (v.schema, v.encoding):
+                    raise LogError(
+                        f"{part.path}: topic {ch.topic} has schema {v.schema!r} here and "
+                        f"{old.schema!r} in an earlier file of the log"
+                    )
+                total = None if old.messages is None or n is None else old.messages + n
+                views[ch.topic] = ChannelView(old.topic, old.schema, old.encoding, total)
+        return list(views.values())
+
+    def _read_meta(self, origin: tuple[float, float] | None) -> SequenceMeta:
+        rec = next((p.index.metadata for p in self._parts if p.index.metadata is not None), None)
         if rec is not None:
             try:
-                return meta_from_record(rec)
+                meta = meta_from_record(rec)
             except ValueError as e:
                 raise self._err(str(e)) from None
-        # No metadata (e.g. a ROS 2 recording): origin at the first GPS fix.
-        fix = next((m for role, m in self._messages() if role == "gps" and _valid_fix(m)), None)
-        if fix is None:
-            raise self._err(
-                f"no {METADATA_NAME!r} metadata record and no GPS fix: cannot place the log"
-            )
-        has_calib = "calibration" in self._roles.values()
+            if origin is not None and tuple(origin) != (meta.origin_lat, meta.origin_lon):
+                logger.warning(
+                    "%s: --origin ignored: the log's %s metadata places its ENU frame at "
+                    "%.7f, %.7f", self.path, METADATA_NAME, meta.origin_lat, meta.origin_lon,
+                )  # fmt: skip
+            return meta
+        has_calib = self.has_role("calibration")
         model: CameraModel = "pinhole" if has_calib else "equirectangular"
-        logger.warning(
-            "%s: no %s metadata; origin at the first GPS fix, camera model %s (%s)",
-            self.path, METADATA_NAME, model,
-            "a calibration topic is present" if has_calib else "no calibration topic",
-        )  # fmt: skip
+        cam = "a calibration topic is present" if has_calib else "no calibration topic"
+        if origin is not None:
+            lat, lon, source = float(origin[0]), float(origin[1]), "given"
+            logger.info("%s: no %s metadata; origin %.7f, %.7f as given", self.path,
+                        METADATA_NAME, lat, lon)  # fmt: skip
+        else:
+            fix = next((m for role, m in self._messages(roles={"gps"}) if _valid_fix(m)), None)
+            if fix is None:
+                raise self._err(
+                    f"no {METADATA_NAME!r} metadata record and no GPS fix: cannot place the "
+                    "log (give its ENU origin with --origin LAT,LON)"
+                )
+            assert isinstance(fix, FixMsg)
+            lat, lon, source = float(fix.lat), float(fix.lon), "first_gps_fix"
+            logger.warning(
+                "%s: no %s metadata and no --origin; origin at the first GPS fix "
+                "(%.7f, %.7f), camera model %s (%s)",
+                self.path, METADATA_NAME, lat, lon, model, cam,
+            )  # fmt: skip
         return SequenceMeta(
-            origin_lat=float(fix.lat),  # type: ignore[union-attr]
-            origin_lon=float(fix.lon),  # type: ignore[union-attr]
+            origin_lat=lat,
+            origin_lon=lon,
             camera_model=model,
             camera_height_m=float("nan"),
             source=self.family,
-            name=self.path.stem,
+            name=self.path.name.removesuffix(".mcap"),
+            extra={"origin_source": source},
         )
+
+    def _check_ground_truth(self) -> None:
+        """Refuse ground truth that is not in the log's ENU frame (see the docstring)."""
+        if not self.has_role("ground_truth"):
+            return
+        frames: set[str] = set()
+        gt: list[PoseMsg] = []
+        fixes: list[FixMsg] = []
+        for role, m in self._messages(roles={"ground_truth", "gps"}):
+            if role == "ground_truth" and isinstance(m, PoseMsg):
+                frames.add(m.frame_id)
+                gt.append(m)
+                if len(gt) >= _GT_CHECK_SAMPLES:
+                    break
+            elif isinstance(m, FixMsg) and _valid_fix(m):
+                fixes.append(m)
+        map_frame = self.meta.extra.get("map_frame", MAP_FRAME)
+        other = sorted(frames - {map_frame})
+        if other:
+            self._refuse_ground_truth(
+                f"ground truth {self.topics.ground_truth} is in frame {other[0]!r}, not the "
+                f"log's ENU frame {map_frame!r}"
+            )
+            return
+        source = self.meta.extra.get("origin_source")
+        if source is None or not gt or not fixes:
+            return
+        fixes.sort(key=lambda f: f.timestamp_ns)
+        ft = np.array([f.timestamp_ns for f in fixes], np.int64)
+        gt_t = np.array([g.timestamp_ns for g in gt], np.int64)
+        j = _nearest(ft, gt_t)
+        close = np.abs(ft[j] - gt_t) <= self.max_gap_ns
+        if not close.any():
+            return
+        enu = LocalFrame(self.meta.origin_lat, self.meta.origin_lon)
+        lat = np.array([fixes[i].lat for i in j[close]])
+        lon = np.array([fixes[i].lon for i in j[close]])
+        fxy = np.asarray(enu.to_enu_xy(lat, lon), np.float64).reshape(-1, 2)
+        gxy = np.array([g.pose[:2] for g in gt])[close]
+        med = float(np.median(np.hypot(*(gxy - fxy).T)))
+        sig = [float(np.sqrt(np.mean(np.diag(f.covariance_enu)[:2]))) for f in fixes]
+        sig_ok = [v for v in sig if np.isfinite(v)]
+        limit = max(_GT_MAX_OFFSET_M, 5.0 * float(np.median(sig_ok)) if sig_ok else 0.0)
+        if med > limit:
+            where = "the first GPS fix" if source == "first_gps_fix" else "the given --origin"
+            self._refuse_ground_truth(
+                f"ground truth is {med:.0f} m (median) from the GPS fixes: its {map_frame!r} "
+                f"frame is not centred at {where}; give that frame's origin with --origin LAT,LON"
+            )
+
+    def _refuse_ground_truth(self, why: str) -> None:
+        self.ground_truth_refused = why
+        kept = {t: tuple(r for r in rs if r != "ground_truth") for t, rs in self._roles.items()}
+        self._roles = {t: rs for t, rs in kept.items() if rs}
+        self.meta.extra["ground_truth_refused"] = why
+        logger.warning("%s: %s; ground truth left out", self.path, why)
 
     # ------------------------------------------------------------ properties
 
     @property
     def truncated(self) -> bool:
-        return self._index.truncated
+        return any(p.index.truncated for p in self._parts)
 
     @property
     def header_profile(self) -> str:
-        return self._index.header.profile
+        return self._parts[0].index.header.profile
+
+    @property
+    def origin_source(self) -> str:
+        """metadata | given | first_gps_fix: where the ENU origin came from."""
+        return self.meta.extra.get("origin_source", "metadata")
 
     @property
     def frame_count(self) -> int:
         """Number of image messages in the log (frames dropped while reading, e.g. images
         that do not decode, are counted in ``stats`` after a pass)."""
-        image_ids = [cid for cid, role in self._roles.items() if role == "image"]
-        if self._index.counts is not None:
-            return sum(self._index.counts.get(cid, 0) for cid in image_ids)
+        counts = [c.messages for c in self._channels if "image" in self._roles.get(c.topic, ())]
+        if all(n is not None for n in counts):
+            return sum(n for n in counts if n is not None)
         return sum(1 for role, _ in self._messages(roles={"image"}))
 
     def __len__(self) -> int:
         return self.frame_count
 
     def channels(self) -> list[tuple[str, str, str, int | None]]:
-        """(topic, schema, message encoding, message count or None) of every channel."""
-        out = []
-        for cid, ch in sorted(self._index.channels.items()):
-            n = None if self._index.counts is None else self._index.counts.get(cid, 0)
-            out.append((ch.topic, self._schema_name(ch), ch.message_encoding, n))
-        return out
+        """(topic, schema, message encoding, message count or None) of every topic."""
+        return [(c.topic, c.schema, c.encoding, c.messages) for c in self._channels]
 
     def has_role(self, role: str) -> bool:
-        return role in self._roles.values()
+        return any(role in rs for rs in self._roles.values())
 
     # ------------------------------------------------------------ streaming
 
     def _messages(self, roles: set[str] | None = None) -> Iterator[tuple[str, ImageMsg | AuxMsg]]:
-        """(role, neutral record) of the selected topics, in log-time order (file order for
-        a log read linearly)."""
-        wanted = {cid: r for cid, r in self._roles.items() if roles is None or r in roles}
-        ros2 = Ros2Decoders() if self.family == "ros2" else None
+        """(role, neutral record) of the selected roles, in log-time order over all files
+        (file order for a file read linearly)."""
         self._prefix_ended = False
-        with open(self.path, "rb") as f:
-            if self._index.summary is not None:
-                reader = SeekingReader(f, validate_crcs=True, record_size_limit=self._size)
-                topics = [self._index.channels[cid].topic for cid in wanted]
+        streams = [self._part_messages(p, roles) for p in self._parts]
+        merged = streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda x: x[0])
+        for _, role, rec in merged:
+            yield role, rec
+
+    def _part_messages(
+        self, part: _Part, roles: set[str] | None
+    ) -> Iterator[tuple[int, str, ImageMsg | AuxMsg]]:
+        wanted: dict[int, tuple[str, ...]] = {}
+        for cid, ch in part.index.channels.items():
+            rs = tuple(r for r in self._roles.get(ch.topic, ()) if roles is None or r in roles)
+            if rs:
+                wanted[cid] = rs
+        if not wanted:
+            return
+        ros2 = Ros2Decoders() if self.family == "ros2" else None  # per file: schema ids repeat
+        with open(part.path, "rb") as f:
+            if part.index.summary is not None:
+                reader = SeekingReader(f, validate_crcs=True, record_size_limit=part.size)
+                topics = [part.index.channels[cid].topic for cid in wanted]
                 stream: Iterator[tuple[Schema | None, Channel, Message]] = reader.iter_messages(
                     topics=topics, log_time_order=True
                 )
             else:
-                stream = self._linear(f, wanted)
+                stream = self._linear(f, part, wanted)
             n = 0
             while True:
                 try:
@@ -182,25 +309,28 @@ class LogReader:
                     if item is None:
                         return
                     schema, channel, message = item
-                    role = wanted[channel.id]
-                    if ros2 is not None:
-                        assert schema is not None
-                        rec = ros2.decoder(role, schema)(message.data)
-                    else:
-                        rec = decode_foxglove(role, message.data)
+                    recs: list[tuple[str, ImageMsg | AuxMsg]] = []
+                    for role in wanted[channel.id]:
+                        if ros2 is not None:
+                            assert schema is not None
+                            recs += [(role, r) for r in ros2.decoder(role, schema)(message.data)]
+                        else:
+                            name = schema.name if schema is not None else ""
+                            recs.append((role, decode_foxglove(role, message.data, name)))
                 except DATA_ERRORS as e:
-                    raise self._err(
-                        f"corrupt log after {n} message(s) ({type(e).__name__}: {e})"
+                    raise LogError(
+                        f"{part.path}: corrupt log after {n} message(s) ({type(e).__name__}: {e})"
                     ) from None
                 n += 1
-                yield role, rec
+                for role, rec in recs:
+                    yield message.log_time, role, rec
 
     def _linear(
-        self, f: IO[bytes], wanted: dict[int, str]
+        self, f: IO[bytes], part: _Part, wanted: dict[int, Any]
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        for rec in linear_records(f, self._size, self._on_prefix_end):
+        for rec in linear_records(f, part.size, self._on_prefix_end):
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
@@ -211,7 +341,7 @@ class LogReader:
                     yield schemas.get(ch.schema_id), ch, rec
 
     def __iter__(self) -> Iterator[Frame]:
-        aux = {r for r in self._roles.values() if r != "image"}
+        aux = {r for rs in self._roles.values() for r in rs if r != "image"}
         asm = FrameAssembler(aux, self.max_gap_ns)
         undecodable = 0
         index = 0
@@ -233,7 +363,7 @@ class LogReader:
         yield from asm.finish()
 
     def _report(self, stats: AssembleStats, frames: int, undecodable: int) -> None:
-        if self._index.truncated or self._prefix_ended:
+        if self.truncated or self._prefix_ended:
             logger.warning(
                 "%s: truncated log; recovered %d frame(s) from its valid prefix", self.path, frames
             )
@@ -254,15 +384,15 @@ class LogReader:
             raise self._err("no usable frames")
 
     def _frame(self, a: Assembled, index: int) -> Frame | None:
-        data = a.image.data
+        msg = a.image
         if self.decode_images:
-            image = decode_image(data)
+            image = decode_image(msg)
             if image is None:
                 return None
             h, w = image.shape[:2]
         else:
             image = None
-            size = image_size(data)
+            size = image_dims(msg)
             if size is None:
                 return None
             w, h = size
@@ -292,12 +422,21 @@ class LogReader:
             gps=gps,
             odom=a.odom,
             ground_truth=a.ground_truth,
-            extra={"image_bytes": data, "image_format": a.image.format},
+            # compressed bytes to copy as they are; a raw image is re-encoded by a writer
+            extra={"image_bytes": msg.data, "image_format": msg.format} if msg.raw is None else {},
         )
 
 
 def _valid_fix(m: Any) -> bool:
     return bool(np.isfinite(getattr(m, "lat", np.nan)) and np.isfinite(getattr(m, "lon", np.nan)))
+
+
+def _nearest(sorted_t: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the element of ``sorted_t`` nearest to each ``t`` (the earlier on a tie)."""
+    j = np.clip(np.searchsorted(sorted_t, t), 0, len(sorted_t) - 1)
+    prev = np.maximum(j - 1, 0)
+    earlier = np.abs(sorted_t[prev] - t) <= np.abs(sorted_t[j] - t)
+    return np.where(earlier, prev, j)
 
 
 def open_log(
@@ -306,17 +445,21 @@ def open_log(
     decode_images: bool = True,
     topics: LogTopics | Mapping[str, str] | None = None,
     max_gap_s: float = 1.0,
+    origin: tuple[float, float] | None = None,
 ) -> LogReader:
-    """Open a sequence log (Foxglove protobuf or ROS 2 MCAP).
+    """Open a sequence log: a Foxglove protobuf or ROS 2 MCAP file, or a rosbag2 folder.
 
     ``topics`` overrides topic names per role (``{"image": "/cam/compressed"}``) on top of
     the defaults of the family found in the file; ``decode_images=False`` leaves
     ``Frame.image`` None (the compressed bytes are in ``frame.extra["image_bytes"]``);
     ``max_gap_s`` bounds how far in time GPS, odometry and ground truth may be from a frame
-    (see sequences.log.assemble). Raises LogError for anything unusable.
+    (see sequences.log.assemble); ``origin`` (lat, lon) places a log without metadata.
+    Raises LogError for anything unusable.
     """
     try:
-        return LogReader(path, decode_images=decode_images, topics=topics, max_gap_s=max_gap_s)
+        return LogReader(
+            path, decode_images=decode_images, topics=topics, max_gap_s=max_gap_s, origin=origin
+        )
     except RhoTrackError:
         raise
     except OSError as e:

@@ -1,14 +1,17 @@
 """ROS 2 input (profile ros2, cdr encoding) without ROS installed, through mcap-ros2-support.
 
-Roles and their message types:
+Roles and the message types each may have:
 
-| role | type |
-|---|---|
-| image | sensor_msgs/msg/CompressedImage |
-| calibration | sensor_msgs/msg/CameraInfo (optional) |
-| gps | sensor_msgs/msg/NavSatFix (a fix with status STATUS_NO_FIX is no fix) |
-| odom | nav_msgs/msg/Odometry (pose.pose, drifting "odom" frame) |
-| ground_truth | nav_msgs/msg/Odometry (pose.pose in the ENU "map" frame; optional) |
+- image: sensor_msgs/msg/CompressedImage, or sensor_msgs/msg/Image (raw, common
+  encodings: sequences.log.images);
+- calibration: sensor_msgs/msg/CameraInfo (optional);
+- gps: sensor_msgs/msg/NavSatFix (STATUS_NO_FIX is no fix; the covariance as its type
+  says: unknown, diagonal known, approximated or known);
+- odom: nav_msgs/msg/Odometry, geometry_msgs/msg/PoseStamped or PoseWithCovarianceStamped
+  (the pose), or tf2_msgs/msg/TFMessage (/tf: the ``odom -> base_link`` transform, or
+  ``odom -> base_footprint``);
+- ground_truth: nav_msgs/msg/Odometry, PoseStamped or PoseWithCovarianceStamped in the
+  log's ENU "map" frame (optional).
 
 Timestamps are the messages' ``header.stamp``. The message definitions below are the
 standard ones (ROS 2 Humble, comments dropped) in the concatenated form that rosbag2 writes
@@ -30,6 +33,8 @@ from sequences.log.schema import (
     FixMsg,
     ImageMsg,
     PoseMsg,
+    RawLayout,
+    fix_covariance,
     quaternion_to_yaw,
 )
 
@@ -98,43 +103,119 @@ CAMERA_INFO_DEF = _concat(
     },
 )
 
-ROS2_SCHEMAS = {
-    "image": "sensor_msgs/msg/CompressedImage",
-    "calibration": "sensor_msgs/msg/CameraInfo",
-    "gps": "sensor_msgs/msg/NavSatFix",
-    "odom": "nav_msgs/msg/Odometry",
-    "ground_truth": "nav_msgs/msg/Odometry",
+IMAGE_DEF = _concat(
+    "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
+    "uint8 is_bigendian\nuint32 step\nuint8[] data\n",
+    {"std_msgs/Header": _HEADER, "builtin_interfaces/Time": _TIME},
+)
+_POSE_DEPS = {
+    "std_msgs/Header": _HEADER,
+    "builtin_interfaces/Time": _TIME,
+    "geometry_msgs/Pose": _POSE,
+    "geometry_msgs/Point": _VECTOR3,
+    "geometry_msgs/Quaternion": _QUATERNION,
+}
+POSE_STAMPED_DEF = _concat("std_msgs/Header header\ngeometry_msgs/Pose pose\n", _POSE_DEPS)
+POSE_WITH_COVARIANCE_STAMPED_DEF = _concat(
+    "std_msgs/Header header\ngeometry_msgs/PoseWithCovariance pose\n",
+    {
+        **_POSE_DEPS,
+        "geometry_msgs/PoseWithCovariance": "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
+    },
+)
+TF_MESSAGE_DEF = _concat(
+    "geometry_msgs/TransformStamped[] transforms\n",
+    {
+        "geometry_msgs/TransformStamped": "std_msgs/Header header\nstring child_frame_id\n"
+        "geometry_msgs/Transform transform\n",
+        "std_msgs/Header": _HEADER,
+        "builtin_interfaces/Time": _TIME,
+        "geometry_msgs/Transform": "geometry_msgs/Vector3 translation\n"
+        "geometry_msgs/Quaternion rotation\n",
+        "geometry_msgs/Vector3": _VECTOR3,
+        "geometry_msgs/Quaternion": _QUATERNION,
+    },
+)
+
+_POSES = (
+    "nav_msgs/msg/Odometry",
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+)
+ROS2_SCHEMAS: dict[str, tuple[str, ...]] = {
+    "image": ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image"),
+    "calibration": ("sensor_msgs/msg/CameraInfo",),
+    "gps": ("sensor_msgs/msg/NavSatFix",),
+    "odom": (*_POSES, "tf2_msgs/msg/TFMessage"),
+    "ground_truth": _POSES,
 }
 MESSAGE_DEFINITIONS = {
     "sensor_msgs/msg/CompressedImage": COMPRESSED_IMAGE_DEF,
+    "sensor_msgs/msg/Image": IMAGE_DEF,
     "sensor_msgs/msg/CameraInfo": CAMERA_INFO_DEF,
     "sensor_msgs/msg/NavSatFix": NAVSATFIX_DEF,
     "nav_msgs/msg/Odometry": ODOMETRY_DEF,
+    "geometry_msgs/msg/PoseStamped": POSE_STAMPED_DEF,
+    "geometry_msgs/msg/PoseWithCovarianceStamped": POSE_WITH_COVARIANCE_STAMPED_DEF,
+    "tf2_msgs/msg/TFMessage": TF_MESSAGE_DEF,
 }
 STATUS_NO_FIX = -1
+ODOM_FRAME = "odom"  # the parent frame of the odometry transform in /tf (REP 105)
+BASE_FRAMES = ("base_link", "base_footprint")  # its child, the first present
 
 
 def _stamp_ns(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def _to_neutral(role: str, m: Any) -> ImageMsg | AuxMsg:
+def _pose_of(schema: str, m: Any) -> Any:
+    """The geometry_msgs/Pose inside a pose-carrying message."""
+    return m.pose if schema == "geometry_msgs/msg/PoseStamped" else m.pose.pose
+
+
+def _pose2(t: int, frame_id: str, pose: Any) -> PoseMsg:
+    p, o = pose.position, pose.orientation
+    yaw = quaternion_to_yaw(o.x, o.y, o.z, o.w)
+    return PoseMsg(t, str(frame_id), np.array([p.x, p.y, yaw], np.float64))
+
+
+def _to_neutral(role: str, schema: str, m: Any) -> list[ImageMsg | AuxMsg]:
+    """The neutral records of one decoded message (a /tf message holds 0 or 1 odometry
+    transform)."""
+    if schema == "tf2_msgs/msg/TFMessage":
+        out: list[ImageMsg | AuxMsg] = []
+        for base in BASE_FRAMES:
+            for tr in m.transforms:
+                if tr.header.frame_id == ODOM_FRAME and tr.child_frame_id == base:
+                    tv, q = tr.transform.translation, tr.transform.rotation
+                    yaw = quaternion_to_yaw(q.x, q.y, q.z, q.w)
+                    pose = np.array([tv.x, tv.y, yaw], np.float64)
+                    out.append(PoseMsg(_stamp_ns(tr.header), ODOM_FRAME, pose))
+            if out:
+                return out[:1]
+        return out
     t = _stamp_ns(m.header)
     if role == "image":
-        return ImageMsg(t, str(m.format), bytes(m.data))
+        if schema == "sensor_msgs/msg/Image":
+            layout = RawLayout(
+                int(m.width), int(m.height), str(m.encoding), int(m.step), bool(m.is_bigendian)
+            )
+            return [ImageMsg(t, "raw", bytes(m.data), layout)]
+        return [ImageMsg(t, str(m.format), bytes(m.data))]
     if role == "calibration":
         k = np.array(m.k, np.float64).reshape(3, 3)
-        return CalibrationMsg(
-            t, int(m.width), int(m.height), k, tuple(float(d) for d in m.d), m.distortion_model
-        )
+        return [
+            CalibrationMsg(
+                t, int(m.width), int(m.height), k, tuple(float(d) for d in m.d),
+                m.distortion_model,
+            )
+        ]  # fmt: skip
     if role == "gps":
-        cov = np.array(m.position_covariance, np.float64).reshape(3, 3)
+        cov = fix_covariance(m.position_covariance, int(m.position_covariance_type))
         if int(m.status.status) == STATUS_NO_FIX:
-            return FixMsg(t, float("nan"), float("nan"), float("nan"), cov)
-        return FixMsg(t, float(m.latitude), float(m.longitude), float(m.altitude), cov)
-    p, o = m.pose.pose.position, m.pose.pose.orientation
-    yaw = quaternion_to_yaw(o.x, o.y, o.z, o.w)
-    return PoseMsg(t, str(m.header.frame_id), np.array([p.x, p.y, yaw], np.float64))
+            return [FixMsg(t, float("nan"), float("nan"), float("nan"), cov)]
+        return [FixMsg(t, float(m.latitude), float(m.longitude), float(m.altitude), cov)]
+    return [_pose2(t, m.header.frame_id, _pose_of(schema, m))]
 
 
 class Ros2Decoders:
@@ -143,10 +224,10 @@ class Ros2Decoders:
 
     def __init__(self) -> None:
         self._factory = DecoderFactory()
-        self._cache: dict[tuple[str, int], Callable[[bytes], Any]] = {}
+        self._cache: dict[tuple[str, str, bytes], Callable[[bytes], list[ImageMsg | AuxMsg]]] = {}
 
-    def decoder(self, role: str, schema: Schema) -> Callable[[bytes], ImageMsg | AuxMsg]:
-        key = (role, schema.id)
+    def decoder(self, role: str, schema: Schema) -> Callable[[bytes], list[ImageMsg | AuxMsg]]:
+        key = (role, schema.name, bytes(schema.data))  # ids repeat across a bag's files
         fn = self._cache.get(key)
         if fn is None:
             # The schema text and the cdr bytes come from the file: the vendored rosidl
@@ -160,9 +241,9 @@ class Ros2Decoders:
                 raise ValueError(f"schema {schema.name!r} is not a ros2msg schema")
             dec = raw
 
-            def fn(data: bytes, _role: str = role) -> ImageMsg | AuxMsg:
+            def fn(data: bytes, _role: str = role) -> list[ImageMsg | AuxMsg]:
                 try:
-                    return _to_neutral(_role, dec(data))
+                    return _to_neutral(_role, schema.name, dec(data))
                 except Exception as e:
                     raise ValueError(f"cannot decode a {schema.name} message: {e}") from e
 

@@ -173,10 +173,23 @@ def pose2_array(x: float, y: float, yaw_deg: float) -> NDArray[np.float64]:
 
 
 @dataclass(frozen=True)
+class RawLayout:
+    """How the bytes of an uncompressed image are laid out (sensor_msgs/Image,
+    foxglove.RawImage)."""
+
+    width: int
+    height: int
+    encoding: str  # rgb8, bgr8, mono8, mono16, bayer_rggb8, yuv422, ... (ROS names)
+    step: int  # bytes per row
+    big_endian: bool = False
+
+
+@dataclass(frozen=True)
 class ImageMsg:
     timestamp_ns: int
-    format: str  # "jpeg" | "png" | a ROS format string such as "rgb8; jpeg compressed bgr8"
+    format: str  # "jpeg" | "png" | a ROS format string | "raw" (uncompressed, see raw)
     data: bytes
+    raw: RawLayout | None = None  # set for uncompressed images
 
 
 @dataclass(frozen=True)
@@ -252,7 +265,8 @@ def location_fix_msg(
     frame_id: str = "gps",
     covariance_type: int = LocationFix.PositionCovarianceType.KNOWN,
 ) -> LocationFix:
-    """A foxglove.LocationFix; ``covariance_enu`` [3 x 3] m^2 (None: type UNKNOWN)."""
+    """A foxglove.LocationFix; ``covariance_enu`` [3 x 3] m^2 (None or not finite: type
+    UNKNOWN)."""
     msg = LocationFix(
         timestamp=timestamp_msg(timestamp_ns),
         frame_id=frame_id,
@@ -260,7 +274,7 @@ def location_fix_msg(
         longitude=float(lon),
         altitude=float(alt),
     )
-    if covariance_enu is None:
+    if covariance_enu is None or not np.all(np.isfinite(np.asarray(covariance_enu, float))):
         msg.position_covariance.extend([0.0] * 9)
         msg.position_covariance_type = LocationFix.PositionCovarianceType.UNKNOWN
     else:
@@ -319,18 +333,42 @@ def raw_image_msg(
     )
 
 
-# Foxglove protobuf schema of each role, and the decoders to neutral records.
-FOXGLOVE_SCHEMAS = {
-    "image": "foxglove.CompressedImage",
-    "calibration": "foxglove.CameraCalibration",
-    "gps": "foxglove.LocationFix",
-    "odom": "foxglove.PoseInFrame",
-    "ground_truth": "foxglove.PoseInFrame",
+# Foxglove protobuf schemas each role may have, and the decoders to neutral records.
+FOXGLOVE_SCHEMAS: dict[str, tuple[str, ...]] = {
+    "image": ("foxglove.CompressedImage", "foxglove.RawImage"),
+    "calibration": ("foxglove.CameraCalibration",),
+    "gps": ("foxglove.LocationFix",),
+    "odom": ("foxglove.PoseInFrame",),
+    "ground_truth": ("foxglove.PoseInFrame",),
 }
+# position_covariance_type of foxglove.LocationFix and sensor_msgs/NavSatFix (same values)
+COVARIANCE_UNKNOWN, COVARIANCE_APPROXIMATED, COVARIANCE_DIAGONAL_KNOWN, COVARIANCE_KNOWN = range(4)
 
 
-def decode_foxglove(role: str, data: bytes) -> ImageMsg | AuxMsg:
-    """Protobuf bytes of a role's message -> a neutral record (raises on bad bytes)."""
+def fix_covariance(values: ArrayLike, covariance_type: int) -> NDArray[np.float64]:
+    """The [3 x 3] ENU covariance (m^2) a fix states: NaN where its type says unknown (or
+    it has not 9 values), the diagonal alone for DIAGONAL_KNOWN; APPROXIMATED and KNOWN
+    as given."""
+    flat = np.asarray(values, np.float64).reshape(-1)
+    if flat.size != 9 or covariance_type == COVARIANCE_UNKNOWN:
+        return np.full((3, 3), np.nan)
+    cov = flat.reshape(3, 3)
+    if covariance_type == COVARIANCE_DIAGONAL_KNOWN:
+        return np.diag(np.diag(cov))
+    return cov
+
+
+def decode_foxglove(role: str, data: bytes, schema: str = "") -> ImageMsg | AuxMsg:
+    """Protobuf bytes of a role's message (``schema``: its name, for the image role's
+    two) -> a neutral record (raises on bad bytes)."""
+    if role == "image" and schema == "foxglove.RawImage":
+        r = RawImage.FromString(data)
+        layout = RawLayout(int(r.width), int(r.height), r.encoding, int(r.step))
+        return ImageMsg(timestamp_ns_of(r.timestamp), "raw", r.data, layout)
+    return _decode_foxglove(role, data)
+
+
+def _decode_foxglove(role: str, data: bytes) -> ImageMsg | AuxMsg:
     if role == "image":
         im = CompressedImage.FromString(data)
         return ImageMsg(timestamp_ns_of(im.timestamp), im.format, im.data)
@@ -348,8 +386,7 @@ def decode_foxglove(role: str, data: bytes) -> ImageMsg | AuxMsg:
         )
     if role == "gps":
         f = LocationFix.FromString(data)
-        cov = np.array(f.position_covariance, np.float64)
-        cov = cov.reshape(3, 3) if cov.size == 9 else np.full((3, 3), np.nan)
+        cov = fix_covariance(f.position_covariance, int(f.position_covariance_type))
         return FixMsg(timestamp_ns_of(f.timestamp), f.latitude, f.longitude, f.altitude, cov)
     p = PoseInFrame.FromString(data)
     o = p.pose.orientation

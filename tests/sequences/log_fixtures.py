@@ -158,3 +158,127 @@ def write_ros2_log(
             )
         w.finish()
     return path
+
+
+def write_rosbag2(
+    folder: Path,
+    frames: list[Frame],
+    *,
+    topics: dict[str, str],
+    encoding: str = "rgb8",
+    gt_offset: tuple[float, float] = (0.0, 0.0),
+    gt_frame: str = "map",
+    covariance_type: int = 2,
+    split_at: int | None = None,
+) -> Path:
+    """The frames as a rosbag2 folder written by ``rosbags`` (what ``ros2 bag record``
+    writes, MCAP storage, no rho_track metadata): raw ``sensor_msgs/Image`` on
+    ``topics["image"]``, CameraInfo, NavSatFix, odometry as ``/tf`` odom -> base_link, and
+    ground truth as ``PoseStamped`` in ``gt_frame`` shifted by ``gt_offset`` metres.
+    ``split_at``: frames from that index on go to a second file, listed in metadata.yaml
+    (as a size-split recording)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+
+    def header(t: int, frame_id: str):
+        return Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=frame_id)
+
+    def quat(yaw: float):
+        th = float(yaw_to_enu_angle(yaw))
+        return T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=np.sin(th / 2), w=np.cos(th / 2))
+
+    def image(t: int, rgb: np.ndarray):
+        arr = {"rgb8": rgb, "bgr8": rgb[:, :, ::-1], "mono8": rgb[:, :, 1]}[encoding]
+        arr = np.ascontiguousarray(arr)
+        h, w = arr.shape[:2]
+        return T["sensor_msgs/msg/Image"](
+            header=header(t, "camera"), height=h, width=w, encoding=encoding, is_bigendian=0,
+            step=arr.strides[0], data=arr.reshape(-1).view(np.uint8),
+        )  # fmt: skip
+
+    chunks = [frames] if split_at is None else [frames[:split_at], frames[split_at:]]
+    folder.mkdir(parents=True)
+    names = []
+    for k, part in enumerate(chunks):
+        sub = folder / f"part{k}"
+        with Writer(sub, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+            conns = {
+                "image": (topics["image"], "sensor_msgs/msg/Image"),
+                "calibration": (topics["calibration"], "sensor_msgs/msg/CameraInfo"),
+                "gps": (topics["gps"], "sensor_msgs/msg/NavSatFix"),
+                "odom": ("/tf", "tf2_msgs/msg/TFMessage"),
+                "ground_truth": (topics["ground_truth"], "geometry_msgs/msg/PoseStamped"),
+            }
+            if frames[0].camera.K is None:  # a panorama: no camera info
+                del conns["calibration"]
+            c = {r: w.add_connection(tp, mt, typestore=ts) for r, (tp, mt) in conns.items()}
+            for fr in part:
+                t = fr.timestamp_ns
+                cam, g = fr.camera, fr.gps
+                assert g is not None and fr.odom is not None and fr.ground_truth is not None
+                p = np.zeros((3, 4))
+                p[:, :3] = cam.K if cam.K is not None else 0.0
+                info = T["sensor_msgs/msg/CameraInfo"](
+                    header=header(t, "camera"), height=cam.height, width=cam.width,
+                    distortion_model="plumb_bob", d=np.array(cam.D, np.float64),
+                    k=p[:, :3].reshape(9).copy(), r=np.eye(3).reshape(9),
+                    p=p.reshape(12), binning_x=0, binning_y=0,
+                    roi=T["sensor_msgs/msg/RegionOfInterest"](
+                        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                    ),
+                )  # fmt: skip
+                fix = T["sensor_msgs/msg/NavSatFix"](
+                    header=header(g.timestamp_ns, "gps"),
+                    status=T["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+                    latitude=g.lat, longitude=g.lon, altitude=g.alt,
+                    position_covariance=g.covariance_enu.reshape(9).astype(np.float64),
+                    position_covariance_type=covariance_type,
+                )  # fmt: skip
+                o = fr.odom
+                tf = T["tf2_msgs/msg/TFMessage"](transforms=[
+                    T["geometry_msgs/msg/TransformStamped"](
+                        header=header(t, "map"), child_frame_id="odom",
+                        transform=T["geometry_msgs/msg/Transform"](
+                            translation=T["geometry_msgs/msg/Vector3"](x=5.0, y=0.0, z=0.0),
+                            rotation=quat(90.0),
+                        ),
+                    ),
+                    T["geometry_msgs/msg/TransformStamped"](
+                        header=header(t, "odom"), child_frame_id="base_link",
+                        transform=T["geometry_msgs/msg/Transform"](
+                            translation=T["geometry_msgs/msg/Vector3"](x=o[0], y=o[1], z=0.0),
+                            rotation=quat(o[2]),
+                        ),
+                    ),
+                ])  # fmt: skip
+                gt = fr.ground_truth
+                pose = T["geometry_msgs/msg/PoseStamped"](
+                    header=header(t, gt_frame),
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](
+                            x=gt[0] + gt_offset[0], y=gt[1] + gt_offset[1], z=0.0
+                        ),
+                        orientation=quat(gt[2]),
+                    ),
+                )  # fmt: skip
+                msgs = {"calibration": info, "gps": fix, "odom": tf, "ground_truth": pose}
+                for role, m in msgs.items():
+                    if role not in c:
+                        continue
+                    w.write(c[role], t, ts.serialize_cdr(m, conns[role][1]))
+                w.write(c["image"], t, ts.serialize_cdr(image(t, fr.image), conns["image"][1]))
+        (mcap,) = sub.glob("*.mcap")
+        name = f"{folder.name}_{k}.mcap"
+        mcap.rename(folder / name)
+        names.append(name)
+        meta_k = (sub / "metadata.yaml").read_text()
+        (sub / "metadata.yaml").unlink()
+        sub.rmdir()
+    # one metadata.yaml listing every file, as rosbag2 writes for a split recording
+    text = meta_k.replace(f"- {mcap.name}", "\n".join(f"  - {n}" for n in names).lstrip())
+    (folder / "metadata.yaml").write_text(text)
+    return folder

@@ -112,14 +112,20 @@ def test_missing_image_topic_and_unknown_schema(tmp_path: Path) -> None:
     p = _raw_log(tmp_path / "noimg.mcap", [("/gps", fix, T0)])
     with pytest.raises(LogError, match=r"no image topic \(looked for /camera/image"):
         open_log(p)
+    p = _raw_log(tmp_path / "fiximg.mcap", [("/camera/image", fix, T0)])
+    with pytest.raises(
+        LogError,
+        match=r"schema 'foxglove\.LocationFix'.*expected foxglove\.CompressedImage or "
+        r"foxglove\.RawImage",
+    ):
+        open_log(p)
+    # a raw image is an image: 1 x 1 rgb8 reads as its three bytes
     raw = RawImage(
         timestamp=timestamp_msg(T0), width=1, height=1, encoding="rgb8", step=3, data=b"abc"
     )
     p = _raw_log(tmp_path / "raw.mcap", [("/camera/image", raw, T0)])
-    with pytest.raises(
-        LogError, match=r"schema 'foxglove\.RawImage'.*expected foxglove\.CompressedImage"
-    ):
-        open_log(p)
+    (frame,) = open_log(p, origin=(60.0, 25.0))
+    assert frame.image is not None and frame.image.tolist() == [[[97, 98, 99]]]
     img = compressed_image_msg(T0, b"\xff\xd8")
     p = _raw_log(tmp_path / "gpsimg.mcap", [("/camera/image", img, T0), ("/gps", img, T0)])
     with pytest.raises(LogError, match=r"topic /gps has schema 'foxglove\.CompressedImage'"):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rho_track.cli import main
-from rho_track.errors import LogError
+from rho_track.errors import ConfigError, LogError
 from rho_track.geo import LocalFrame, between, yaw_error
 from sequences import ODOM_PRESETS, import_mapillary, open_log
 from sequences.importers.mapillary import yaw_from_rotation
@@ -86,20 +86,21 @@ def folder(tmp_path: Path) -> Path:
 
 
 def test_import_both_layouts(folder: Path, tmp_path: Path) -> None:
-    report = import_mapillary(folder, tmp_path / "out.mcap")
+    report = import_mapillary(folder, tmp_path / "out.mcap", simulate_odometry=True)
     outs = {seq: (p, n) for p, seq, n in report.outputs}
     assert {s: n for s, (_, n) in outs.items()} == {"persp": 5, "pano": 3}
     assert outs["persp"][0] == tmp_path / "out_persp.mcap"
     assert report.skipped == {
         "image file missing": 1,
         "image file without metadata": 1,
-        "fisheye camera (not supported yet)": 1,
+        "fisheye camera without valid camera_parameters": 1,
         "metadata without valid raw geometry (NaN or missing coordinates)": 1,
     }
     assert report.notes == {"without computed pose (no ground truth, no odometry)": 1}
 
     r = open_log(outs["persp"][0])
     assert r.meta.source == "mapillary" and r.meta.camera_model == "pinhole"
+    assert r.meta.extra["odometry_source"] == "simulated_from_ground_truth"
     assert (r.meta.origin_lat, r.meta.origin_lon) == (LAT0 - 1e-5, LON0 + 2e-5)
     frames = list(r)
     ids = [0, 1, 2, 3, 5]
@@ -138,8 +139,9 @@ def test_import_both_layouts(folder: Path, tmp_path: Path) -> None:
 
 def test_odometry_noise_is_seeded_and_documented(folder: Path, tmp_path: Path) -> None:
     noise = ODOM_PRESETS["high"]  # the one simulated-odometry model (sequences.noise)
-    a = import_mapillary(folder, tmp_path / "a.mcap", odom_noise=noise, odom_seed=3).outputs[0][0]
-    b = import_mapillary(folder, tmp_path / "b.mcap", odom_noise=noise, odom_seed=3).outputs[0][0]
+    kw = {"odom_noise": noise, "odom_seed": 3, "simulate_odometry": True}
+    a = import_mapillary(folder, tmp_path / "a.mcap", **kw).outputs[0][0]
+    b = import_mapillary(folder, tmp_path / "b.mcap", **kw).outputs[0][0]
     fa, fb = list(open_log(a)), list(open_log(b))
     assert json.loads(open_log(a).meta.extra["odom_noise"]) == {
         "scale_error": [0.0, 0.0],
@@ -157,6 +159,59 @@ def test_odometry_noise_is_seeded_and_documented(folder: Path, tmp_path: Path) -
     d_gt = between(np.array(gt[:-1]), np.array(gt[1:]))
     assert np.abs(d_odo - d_gt).max() > 1e-3  # noise was applied ...
     assert np.abs(d_odo[:, :2] - d_gt[:, :2]).max() < 5.0  # ... at a plausible scale
+
+
+def test_imports_have_no_odometry_unless_asked(folder: Path, tmp_path: Path) -> None:
+    """Mapillary gives images and GPS: by default the log has no /odom (odometry simulated
+    from the computed poses would be derived from the ground truth itself)."""
+    report = import_mapillary(folder, tmp_path / "out.mcap")
+    assert report.notes["without computed pose (no ground truth)"] == 1
+    for path, _, _ in report.outputs:
+        r = open_log(path)
+        assert not r.has_role("odom") and "odometry_source" not in r.meta.extra
+        frames = list(r)
+        assert all(f.odom is None for f in frames)
+        assert sum(f.ground_truth is not None for f in frames) >= 2
+    with pytest.raises(ConfigError, match="--simulate-odometry"):
+        import_mapillary(folder, tmp_path / "x.mcap", odom_noise=ODOM_PRESETS["low"])
+
+
+def test_fisheye_images_are_undistorted_to_pinhole(tmp_path: Path) -> None:
+    """Bright dots drawn where OpenCV's fisheye model projects known 3D points land, after
+    the import, where the pinhole model with the log's K projects them."""
+    d = tmp_path / "fish"
+    d.mkdir()
+    w, h, focal, k1, k2 = 256, 192, 0.45, 0.05, -0.01
+    f = focal * max(w, h)
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    D = np.array([k1, k2, 0.0, 0.0])
+    pts = np.array([[x, y, 1.0] for x in (-0.5, 0.0, 0.45) for y in (-0.3, 0.0, 0.35)])
+    uv = cv2.fisheye.projectPoints(pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)[0]
+    img = np.zeros((h * 4, w * 4, 3), np.uint8)  # drawn at 4x, then downsampled: sub-pixel
+    for u, v in uv.reshape(-1, 2):
+        cv2.circle(img, (round(u * 4 + 1.5), round(v * 4 + 1.5)), 6, (255, 255, 255), -1)
+    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(d / "fe000.png"), img)
+    rec = {**_record(0, "fe", "fisheye", 1_670_000_000_000, w, h),
+           "camera_parameters": [focal, k1, k2]}  # fmt: skip
+    (d / "fe000.json").write_text(json.dumps(rec))
+    report = import_mapillary(d, tmp_path / "fe.mcap")
+    assert report.notes["fisheye, undistorted to pinhole"] == 1
+    r = open_log(tmp_path / "fe.mcap")
+    assert r.meta.camera_model == "pinhole" and "fisheye" in r.meta.extra
+    (frame,) = list(r)
+    assert frame.camera.D == () and frame.camera.K is not None
+    Kn = frame.camera.K
+    want = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), Kn, np.zeros(4))[0].reshape(-1, 2)
+    grey = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
+    n, _, _, cents = cv2.connectedComponentsWithStats((grey > 100).astype(np.uint8))
+    got = cents[1:]
+    assert n - 1 == len(pts)
+    dist = np.linalg.norm(got[:, None] - want[None], axis=2).min(axis=0)
+    assert dist.max() < 1.0, dist  # px
+    # the undistortion is not the identity: the dots moved
+    moved = np.linalg.norm(uv.reshape(-1, 2) - want, axis=1).max()
+    assert moved > 5.0
 
 
 def test_yaw_from_rotation() -> None:

@@ -77,7 +77,13 @@ def test_ros2_without_metadata_and_with_a_no_fix(tmp_path: Path, caplog) -> None
     assert strict[0].gps is None and strict[1].gps is not None
 
 
-def test_topic_names_are_configurable(tmp_path: Path) -> None:
+def test_topic_names_are_configurable(tmp_path: Path, caplog) -> None:
     frames, _, ros, _ = _pair(tmp_path, n=3)
-    r = open_log(ros, topics={"ground_truth": "/odom"})
-    np.testing.assert_allclose([f.ground_truth for f in r], [f.odom for f in frames], atol=1e-9)
+    r = open_log(ros, topics={"odom": "/ground_truth/odom"})
+    np.testing.assert_allclose([f.odom for f in r], [f.ground_truth for f in frames], atol=1e-9)
+    # Ground truth must be in the log's ENU "map" frame: an odometry topic is refused.
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        r = open_log(ros, topics={"ground_truth": "/odom"})
+    assert [f.ground_truth for f in r] == [None] * 3
+    assert "frame 'odom', not the log's ENU frame 'map'" in (r.ground_truth_refused or "")
+    assert "ground truth left out" in caplog.text

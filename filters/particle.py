@@ -459,10 +459,15 @@ class ParticleFilter:
         return self.mean_odometry_scale()
 
     def sample_poses(self, n: int) -> F64 | None:
-        """``n`` particles drawn by weight (systematic), for the /rho/particles topic."""
+        """``n`` particles drawn by weight (systematic, with a fixed offset: drawing them
+        does not touch the filter's random stream, so writing /rho/particles does not
+        change the estimates)."""
         if not self.initialized:
             return None
-        idx = systematic_resample(np.exp(self.log_weights), self.rng)
+        w = np.exp(self.log_weights)
+        cdf = np.cumsum(w / w.sum())
+        cdf[-1] = 1.0
+        idx = np.searchsorted(cdf, (np.arange(len(w)) + 0.5) / len(w))
         step = max(1, len(idx) // n)
         return np.asarray(self.particles[idx[::step][:n]])
 

@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import-mapillary": ("logs", "Mapillary images + JSON -> MCAP logs"),
     "synth": ("synth", "render a synthetic sequence log from an OSM extract"),
     "synth-dataset": ("synth", "render a training dataset from an OSM extract"),
+    "dataset": ("logs", "a training dataset from logs with ground truth (imports, bags)"),
     "train": ("learn", "train a RHO model (PyTorch Lightning) on a synthetic dataset"),
     "evaluate": ("learn", "single-frame recall per variation and split (JSON + MD)"),
     "calibrate": ("learn", "fit the volume temperature on validation data"),

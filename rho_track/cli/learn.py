@@ -8,6 +8,8 @@ from pathlib import Path
 
 from rho_track.cli._args import default
 
+DATASET_HELP = "folder written by synth-dataset or dataset"
+
 
 def _train(args: argparse.Namespace) -> int:
     from rho_track.learn.train import TrainConfig, export_run, train
@@ -89,7 +91,7 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     def d(name: str) -> object:
         return default(TrainConfig, name)
 
-    sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+    sp.add_argument("--dataset", required=True, help=DATASET_HELP)
     sp.add_argument("--out", default=d("out"), help="run folder (checkpoints, logs, model.pt)")
     sp.add_argument("--preset", default=d("preset"), help="tiny, paper, orienternet_90/120/raw360")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override")
@@ -111,8 +113,9 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--strategy", default=d("strategy"), help="auto, ddp, ...")
     sp.add_argument("--resume", action="store_true",
                     help="continue from <out>/checkpoints/last.ckpt")  # fmt: skip
-    sp.add_argument("--init-from", default=d("init_from"),
-                    help="warm start from a rho-track checkpoint's weights")  # fmt: skip
+    sp.add_argument("--init-from", "--init", dest="init_from", default=d("init_from"),
+                    metavar="CHECKPOINT", help="warm start (fine-tune) from a rho-track "
+                    "checkpoint's weights, e.g. the shipped model")  # fmt: skip
     sp.add_argument("--threads", type=int, default=d("threads"),
                     help="torch threads (default: all)")  # fmt: skip
     sp.add_argument("--val-seed", type=int, default=d("val_seed"),
@@ -133,7 +136,9 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
 
         sp.set_defaults(handler=_evaluate)
         sp.add_argument("--checkpoint", default=None, help=ckpt_help)
-        sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+        sp.add_argument(
+            "--dataset", required=True, help="folder written by synth-dataset or dataset"
+        )
         sp.add_argument("--splits", default=",".join(default(evaluate, "splits")),
                         help="comma list of val, heldout, train")  # fmt: skip
         sp.add_argument("--variations", default=",".join(default(evaluate, "variations")),
@@ -149,7 +154,9 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         frames = default(calibrate, "max_frames")
         sp.set_defaults(handler=_calibrate)
         sp.add_argument("--checkpoint", default=None, help=ckpt_help)
-        sp.add_argument("--dataset", required=True, help="folder written by synth-dataset")
+        sp.add_argument(
+            "--dataset", required=True, help="folder written by synth-dataset or dataset"
+        )
         sp.add_argument("--out", default=None,
                         help="calibrated .pt (default: overwrite --checkpoint)")  # fmt: skip
         sp.add_argument("--variations", default=",".join(default(calibrate, "variations")),

@@ -35,6 +35,28 @@ def _import_mapillary(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset(args: argparse.Namespace) -> int:
+    from rho_track.errors import ConfigError
+    from sequences.log_dataset import LogDatasetConfig, build_log_dataset
+
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size: expected WxH, got {args.size!r}") from None
+    cfg = LogDatasetConfig(
+        stride=args.stride, val_fraction=args.val_fraction, width=w, height=h, seed=args.seed
+    )
+    out = build_log_dataset(
+        args.logs, args.osm, args.out, cfg, progress=True,
+        topics=dict(args.topic) or None, origin=args.origin,
+    )  # fmt: skip
+    info = json.loads((out / "dataset.json").read_text())
+    n = {s: v["frames"] for s, v in info["splits"].items()}
+    print(f"wrote {out} (train {n['train']} frames, val {n['val']} frames, "
+          f"{len(info['sequences'])} logs)")  # fmt: skip
+    return 0
+
+
 def register(name: str, sp: argparse.ArgumentParser) -> None:
     if name == "log-info":
         sp.set_defaults(handler=_log_info)
@@ -42,6 +64,23 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
             "log", help="sequence log: MCAP file (Foxglove protobuf or ROS 2) or rosbag2 folder"
         )
         sp.add_argument("--json", action="store_true", help="print JSON")
+        add_log_input_args(sp)
+    elif name == "dataset":
+        from sequences.log_dataset import LogDatasetConfig
+
+        c = LogDatasetConfig()
+        sp.set_defaults(handler=_dataset)
+        sp.add_argument("--logs", nargs="+", required=True, metavar="LOG",
+                        help="logs with ground truth (MCAP files or rosbag2 folders)")  # fmt: skip
+        sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
+        sp.add_argument("--out", required=True, help="dataset folder (must not exist)")
+        sp.add_argument("--stride", type=int, default=c.stride,
+                        help=f"every N-th frame with ground truth ({c.stride})")  # fmt: skip
+        sp.add_argument("--val-fraction", type=float, default=c.val_fraction,
+                        help=f"share of the logs for validation ({c.val_fraction})")  # fmt: skip
+        sp.add_argument("--size", default=f"{c.width}x{c.height}",
+                        help=f"panorama size WxH ({c.width}x{c.height})")  # fmt: skip
+        sp.add_argument("--seed", type=int, default=c.seed, help=f"train/val draw ({c.seed})")
         add_log_input_args(sp)
     elif name == "import-mapillary":
         from sequences.importers.mapillary import import_mapillary

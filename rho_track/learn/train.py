@@ -46,7 +46,7 @@ class TrainConfig:
     out: str = "runs/tiny"
     preset: str = "tiny"
     overrides: tuple[str, ...] = ()  # model config key=value
-    variations: str = "all"  # clean | all | a comma-separated list
+    variations: str = "all"  # clean | all (the dataset's) | a comma-separated list
     batch_size: int = 4
     lr: float = 1e-3
     max_epochs: int = 30
@@ -183,7 +183,12 @@ class _EpochSeed(Callback):
 
 
 def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], DataLoader[Any]]:
-    vars_ = variations.parse_names(cfg.variations)
+    if cfg.variations == "all":  # all of the dataset's (a dataset of logs has only clean)
+        from sequences.synth.dataset import SynthDataset
+
+        vars_ = SynthDataset(cfg.dataset).variations
+    else:
+        vars_ = variations.parse_names(cfg.variations)
     val_seed = cfg.seed + 1 if cfg.val_seed is None else cfg.val_seed
     train = TrainingSamples(
         cfg.dataset, mcfg, SampleConfig("train", vars_, cfg.max_offset_m, cfg.seed)

@@ -16,6 +16,9 @@ each with the frame's own timestamp,
                                                pose of its pixel (0, 0) (likelihood_topic)
     /rho/log                                   foxglove.Log: the run's counts and timings
 
+(``output_format="ros2"``, ``--output-format ros2``: the same topics as ROS 2 messages and
+a map -> odom -> base_link transform tree, ``rho_track.pipeline.outputs``).
+
 Fix covariances: per_frame the spread of the volume's position marginal about the
 estimate, filtered the filter's, smoothed unknown; altitude variance 1e4 m^2 (not estimated).
 The ``rho_track.sequence`` metadata keeps the input's and adds ``localize`` (JSON: map,
@@ -45,7 +48,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from foxglove_schemas_protobuf.Log_pb2 import Log
 
 from filters.particle import ParticleFilterConfig
 from filters.trackers import Tracker, make_tracker
@@ -54,24 +56,15 @@ from rho_track._logger import logger
 from rho_track.errors import ConfigError, RhoTrackError
 from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.osm.map import OsmMap, load_map
-from rho_track.pipeline.keys import (
-    LIKELIHOOD_ORIGIN_TOPIC,
-    LIKELIHOOD_TOPIC,
-    LOG_TOPIC,
-    PARTICLES_TOPIC,
-    fix_topic,
-    pose_topic,
-)
+from rho_track.pipeline.outputs import OUTPUT_FORMATS, ResultWriter, open_result
 from rho_track.pipeline.sequential import FrameResult, SequentialConfig, SequentialEstimator
 from rho_track.pipeline.volumes import VolumeMatcher, position_marginal
-from sequences import LogWriter, SequenceMeta, open_log
+from sequences import SequenceMeta, open_log
 from sequences.log.bag import BAG_METADATA
-from sequences.log.schema import poses_in_frame_msg, raw_image_msg, timestamp_msg
 
 Progress = Callable[[int], None]
 FILTERS = ("particle", "grid", "none")
 SMOOTHERS = ("gtsam", "none")
-_ALT_VAR = 1e4  # m^2: altitude is not estimated
 
 
 @dataclass(frozen=True)
@@ -84,6 +77,7 @@ class LocalizeConfig:
     likelihood_topic: bool = False  # /rho/likelihood
     seed: int = 0  # the filter's Generator
     threads: int = 1  # torch threads per process (0: torch's default); see the docstring
+    output_format: str = "foxglove"  # foxglove | ros2 (rho_track.pipeline.outputs)
     tracking: SequentialConfig = field(default_factory=SequentialConfig)
 
     def __post_init__(self) -> None:
@@ -94,6 +88,10 @@ class LocalizeConfig:
         if self.num_rotations <= 0 or self.num_rotations % 4:
             raise ConfigError(
                 f"num_rotations must be a positive multiple of 4: {self.num_rotations}"
+            )
+        if self.output_format not in OUTPUT_FORMATS:
+            raise ConfigError(
+                f"--output-format {self.output_format!r} not in {', '.join(OUTPUT_FORMATS)}"
             )
         if self.threads < 0:
             raise ConfigError(f"threads must be >= 0: {self.threads}")
@@ -133,15 +131,6 @@ def output_paths(logs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[
         if p.resolve() == i.resolve():
             raise ConfigError(f"{p}: the output would overwrite the input log")
     return paths
-
-
-def _enu_cov(cov2: np.ndarray | None) -> np.ndarray | None:
-    if cov2 is None:
-        return None
-    c = np.zeros((3, 3))
-    c[:2, :2] = cov2
-    c[2, 2] = _ALT_VAR
-    return c
 
 
 class Localizer:
@@ -221,13 +210,7 @@ class Localizer:
         settings = self._settings(osm_map)
         out_meta = dataclasses.replace(meta, extra={**meta.extra, "localize": json.dumps(settings)})
         last_t = 0
-        with LogWriter(out, out_meta) as w:
-
-            def pose_pair(track: str, t: int, pose: np.ndarray, cov2: np.ndarray | None) -> None:
-                w.write_pose(pose_topic(track), t, pose, "map")
-                lat, lon, _ = enu.from_enu(pose[0], pose[1], 0.0)
-                w.write_fix(fix_topic(track), t, float(lat), float(lon), 0.0, _enu_cov(cov2))
-
+        with open_result(c.output_format, out, out_meta, enu) as w:
             frames = iter(reader)
             while True:
                 try:
@@ -242,10 +225,9 @@ class Localizer:
                     break
                 t = frame.timestamp_ns
                 last_t = t
-                w.write(frame, image_bytes=frame.extra.get("image_bytes"),
-                        image_format=frame.extra.get("image_format"))  # fmt: skip
+                w.write_frame(frame)
                 r = seq.step(frame)
-                self._write_frame(w, pose_pair, t, r, seq.tracker)
+                self._write_frame(w, t, r, seq.tracker)
                 if progress is not None:
                     progress(1)
             stats = reader.stats
@@ -261,7 +243,7 @@ class Localizer:
                 sm = seq.smooth()
                 if sm is not None:
                     for ts, pose in zip(*sm, strict=True):
-                        pose_pair("smoothed", ts, pose, None)
+                        w.write_track("smoothed", ts, pose, None)
             wall = time.perf_counter() - t_start
             counts = {k: int(v) for k, v in sorted(seq.counts.items())}
             timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}
@@ -271,33 +253,26 @@ class Localizer:
             if seq.tracker is not None and counts.get("no_odometry", 0) < counts.get("frames", 0):
                 # the filter's estimate of the odometry's scale factor (the smoother uses it)
                 summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
-            log_msg = Log(
-                timestamp=timestamp_msg(last_t),
-                level=Log.INFO,
-                message=json.dumps(summary),
-                name="rho-track localize",
-            )
-            w.write_message(LOG_TOPIC, log_msg, last_t)
+            w.write_summary(last_t, summary)
         _warn(Path(log), counts)
         return LocalizeResult(Path(log), Path(out), counts, timings)
 
-    def _write_frame(
-        self, w: LogWriter, pose_pair: Any, t: int, r: FrameResult, tracker: Any
-    ) -> None:
+    def _write_frame(self, w: ResultWriter, t: int, r: FrameResult, tracker: Any) -> None:
         c = self.config
         if r.per_frame is not None:
-            pose_pair("per_frame", t, r.per_frame, r.per_frame_cov)
+            cov = None
+            if r.per_frame_cov is not None:
+                cov = np.full((3, 3), np.nan)  # position only: the yaw spread is not kept
+                cov[:2, :2] = r.per_frame_cov
+            w.write_track("per_frame", t, r.per_frame, cov)
         if r.filtered is not None:
-            pose_pair("filtered", t, r.filtered.pose, r.filtered.covariance[:2, :2])
+            w.write_track("filtered", t, r.filtered.pose, r.filtered.covariance)
         if c.particles_topic > 0 and tracker is not None:
             ps = tracker.sample_poses(c.particles_topic)
             if ps is not None:
-                w.write_message(PARTICLES_TOPIC, poses_in_frame_msg(t, ps, "map"), t)
+                w.write_particles(t, ps)
         if c.likelihood_topic and r.volume is not None and r.tile is not None:
-            img = np.round(255.0 * position_marginal(r.volume) / position_marginal(r.volume).max())
-            w.write_message(LIKELIHOOD_TOPIC, raw_image_msg(t, img.astype(np.uint8), "mono8"), t)
-            g = r.tile.grid
-            w.write_pose(LIKELIHOOD_ORIGIN_TOPIC, t, np.array([g.x0, g.y0, 0.0]), "map")
+            w.write_likelihood(t, position_marginal(r.volume), r.tile.grid)
 
 
 _WARNINGS = {

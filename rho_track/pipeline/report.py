@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
-from foxglove_schemas_protobuf.Log_pb2 import Log
-from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from mcap.reader import make_reader
+from mcap.records import Channel, Schema
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 from numpy.typing import NDArray
 
 from rho_track._logger import logger
@@ -89,17 +89,36 @@ class ResultLog:
         return bool(np.isfinite(self.truth).all(axis=1).any())
 
 
-def _pose(data: bytes) -> F64:
-    m = PoseInFrame.FromString(data)
-    q = m.pose.orientation
-    return np.array([m.pose.position.x, m.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+def _pose(m: Any) -> F64:
+    """Pose2 of a decoded pose message: foxglove.PoseInFrame, or a ROS 2 message carrying
+    ``pose.pose`` (PoseWithCovarianceStamped, Odometry) or ``pose`` (PoseStamped)."""
+    p = m.pose.pose if hasattr(m.pose, "pose") else m.pose
+    q = p.orientation
+    return np.array([p.position.x, p.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
 
 
-def _sigma(data: bytes) -> float:
-    """The horizontal 1-sigma (RMS of east and north) of a LocationFix, NaN if unknown."""
-    fx = LocationFix.FromString(data)
-    cov = fix_covariance(fx.position_covariance, int(fx.position_covariance_type))
+def _sigma(m: Any) -> float:
+    """The horizontal 1-sigma (RMS of east and north) of a decoded LocationFix or
+    NavSatFix, NaN if unknown."""
+    cov = fix_covariance(list(m.position_covariance), int(m.position_covariance_type))
     return float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
+
+
+class _Decoders:
+    """Decoded messages of either family (mcap-protobuf-support, mcap-ros2-support)."""
+
+    def __init__(self, family: str) -> None:
+        self._factory = Ros2Decoders() if family == "ros2" else ProtobufDecoders()
+        self._cache: dict[int, Any] = {}
+
+    def __call__(self, schema: Schema | None, channel: Channel, data: bytes) -> Any:
+        fn = self._cache.get(channel.id)
+        if fn is None:
+            fn = self._factory.decoder_for(channel.message_encoding, schema)
+            if fn is None:
+                raise LogError(f"no decoder for topic {channel.topic}")
+            self._cache[channel.id] = fn
+        return fn(data)
 
 
 def result_notes(extra: dict[str, str]) -> list[str]:
@@ -135,21 +154,23 @@ def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None =
     fixes: list[tuple[float, float]] = []
     fix_t: list[int] = []
     summary: dict[str, Any] = {}
+    decode = _Decoders(reader.family)
     try:
         with open(p, "rb") as f:
-            for _, ch, msg in make_reader(f).iter_messages(log_time_order=True):
+            for schema, ch, msg in make_reader(f).iter_messages(log_time_order=True):
                 if ch.topic == tp.image:
                     frame_t.append(msg.log_time)
                 elif ch.topic in topic_of:
-                    poses[topic_of[ch.topic]][msg.log_time] = _pose(msg.data)
+                    poses[topic_of[ch.topic]][msg.log_time] = _pose(decode(schema, ch, msg.data))
                 elif ch.topic in fix_of:
-                    sigmas[fix_of[ch.topic]][msg.log_time] = _sigma(msg.data)
+                    sigmas[fix_of[ch.topic]][msg.log_time] = _sigma(decode(schema, ch, msg.data))
                 elif ch.topic == tp.gps:
-                    fx = LocationFix.FromString(msg.data)
+                    fx = decode(schema, ch, msg.data)
                     fixes.append((fx.latitude, fx.longitude))
                     fix_t.append(msg.log_time)
                 elif ch.topic == LOG_TOPIC:
-                    summary = json.loads(Log.FromString(msg.data).message)
+                    m = decode(schema, ch, msg.data)
+                    summary = json.loads(m.data if reader.family == "ros2" else m.message)
     except DATA_ERRORS as e:
         raise LogError(f"{p}: unreadable result log ({type(e).__name__}: {e})") from None
     if not any(poses[k] for k in TRACKS):

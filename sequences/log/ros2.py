@@ -137,6 +137,21 @@ TF_MESSAGE_DEF = _concat(
     },
 )
 
+POSE_ARRAY_DEF = _concat("std_msgs/Header header\ngeometry_msgs/Pose[] poses\n", _POSE_DEPS)
+OCCUPANCY_GRID_DEF = _concat(
+    "std_msgs/Header header\nnav_msgs/MapMetaData info\nint8[] data\n",
+    {
+        "std_msgs/Header": _HEADER,
+        "builtin_interfaces/Time": _TIME,
+        "nav_msgs/MapMetaData": "builtin_interfaces/Time map_load_time\nfloat32 resolution\n"
+        "uint32 width\nuint32 height\ngeometry_msgs/Pose origin\n",
+        "geometry_msgs/Pose": _POSE,
+        "geometry_msgs/Point": _VECTOR3,
+        "geometry_msgs/Quaternion": _QUATERNION,
+    },
+)
+STRING_DEF = "string data\n"
+
 _POSES = (
     "nav_msgs/msg/Odometry",
     "geometry_msgs/msg/PoseStamped",
@@ -158,6 +173,9 @@ MESSAGE_DEFINITIONS = {
     "geometry_msgs/msg/PoseStamped": POSE_STAMPED_DEF,
     "geometry_msgs/msg/PoseWithCovarianceStamped": POSE_WITH_COVARIANCE_STAMPED_DEF,
     "tf2_msgs/msg/TFMessage": TF_MESSAGE_DEF,
+    "geometry_msgs/msg/PoseArray": POSE_ARRAY_DEF,
+    "nav_msgs/msg/OccupancyGrid": OCCUPANCY_GRID_DEF,
+    "std_msgs/msg/String": STRING_DEF,
 }
 STATUS_NO_FIX = -1
 ODOM_FRAME = "odom"  # the parent frame of the odometry transform in /tf (REP 105)

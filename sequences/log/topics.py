@@ -5,9 +5,10 @@ else found by its schema) and a check of its schema.
 A role the user did not name whose default topic is absent is looked up by schema: the
 one topic of an image (CompressedImage or raw Image), GNSS-fix or camera-info schema
 (for camera info, the one beside the image topic when there are several), and ``/tf``
-(tf2_msgs/TFMessage, the ``odom -> base_link`` transform) for odometry. Two candidates
-are an error naming both; odometry and ground truth share a schema and are never guessed
-from it.
+(tf2_msgs/TFMessage, the ``odom -> base_link`` transform) for odometry. Several image
+candidates are an error naming them; several of another role leave it absent with a
+warning; odometry and ground truth share a schema and are never guessed from it; topics
+under /rho/ (rho-track's outputs) are never candidates.
 """
 
 from __future__ import annotations
@@ -58,8 +59,9 @@ def _of_schema(channels: Sequence[ChannelView], family: Family, role: str) -> li
 def _found(
     channels: Sequence[ChannelView], family: Family, role: str, near: str, path: Path
 ) -> str | None:
-    """The topic of ``role`` found by schema, None if there is none."""
-    cands = _of_schema(channels, family, role)
+    """The topic of ``role`` found by schema, None if there is none; LogError naming
+    them if there are several. rho-track's own outputs (/rho/...) are never inputs."""
+    cands = [c for c in _of_schema(channels, family, role) if not c.topic.startswith("/rho/")]
     if role == "odom":  # only the tf tree; an Odometry topic could be the ground truth
         cands = [c for c in cands if c.topic in ("/tf", "tf")]
     if role == "calibration" and len(cands) > 1:
@@ -122,7 +124,11 @@ def _complete(
         topic = getattr(t, role)
         if role in given or topic in by_topic:
             continue
-        found = _found(channels, family, role, t.image, path)
+        try:
+            found = _found(channels, family, role, t.image, path)
+        except LogError as e:  # ambiguous: the role stays absent, as without the lookup
+            logger.warning("%s; none used", e)
+            continue
         if found is not None:
             changes[role] = found
     if changes:

@@ -13,7 +13,7 @@ import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 import cv2
 import numpy as np
@@ -53,50 +53,42 @@ def encode_image(image: np.ndarray, fmt: ImageFormat = "jpeg", jpeg_quality: int
     return buf.tobytes()
 
 
-class LogWriter:
-    """Context manager writing Frames (and any extra Foxglove topics) to an MCAP log.
-
-    ``write(frame)`` writes, all with the frame's timestamp: /camera/calibration (pinhole
-    frames with K), /gps (at the fix's own timestamp, each fix once), /odom ("odom"),
-    /ground_truth/pose ("map") when present, and /camera/image. ``write_message`` adds any
-    other topic (e.g. ``/rho/pose/per_frame``), see also ``write_pose`` and ``write_fix``.
-    """
+class AtomicMcapWriter:
+    """What every MCAP writer here shares: the file is written under a temporary name and
+    renamed on a successful close (after an exception nothing exists under the final
+    name), timestamps may not go back in time on a topic, and frames are written in time
+    order with each GPS fix once. Subclasses make their MCAP writer in ``_make(f)``,
+    finish it in ``_finish()`` and write a frame's messages in ``_write_frame``."""
 
     def __init__(
         self,
         path: str | os.PathLike[str],
-        meta: SequenceMeta,
-        *,
-        topics: LogTopics | Mapping[str, str] | None = None,
         image_format: ImageFormat = "jpeg",
         jpeg_quality: int = 90,
-        chunk_size: int = 1 << 20,
     ) -> None:
         self.path = Path(path)
-        self.meta = meta
-        self.topics = resolve_topics("foxglove", topics)
         self.image_format: ImageFormat = image_format
         self.jpeg_quality = int(jpeg_quality)
         self.frames_written = 0
         self._last_t: int | None = None
         self._last_fix_t: int | None = None
         self._last_topic_t: dict[str, int] = {}
-        record = meta_to_record(meta)  # validates before anything is created
         self._stack = contextlib.ExitStack()
         try:
             f = self._stack.enter_context(atomic_open(self.path))
-            self._writer = ProtobufWriter(
-                f, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=True
-            )
-            self._writer.add_metadata(METADATA_NAME, record)
+            self._make(f)
         except BaseException as e:
             self._stack.__exit__(type(e), e, e.__traceback__)
             raise
         self._open = True
 
-    # ------------------------------------------------------------ context manager
+    def _make(self, f: Any) -> None:
+        raise NotImplementedError
 
-    def __enter__(self) -> LogWriter:
+    def _finish(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(
@@ -115,7 +107,7 @@ class LogWriter:
         if self._open:
             self._open = False
             try:
-                self._writer.finish()
+                self._finish()
             except BaseException as e:
                 self._stack.__exit__(type(e), e, e.__traceback__)
                 raise
@@ -130,13 +122,41 @@ class LogWriter:
             with contextlib.suppress(BaseException):
                 self._stack.__exit__(type(err), err, err.__traceback__)
 
-    # ------------------------------------------------------------ messages
+    def write(
+        self, frame: Frame, *, image_bytes: bytes | None = None, image_format: str | None = None
+    ) -> None:
+        """Write one frame: its image (``image_bytes``, already JPEG/PNG, e.g. a Mapillary
+        original or ``frame.extra["image_bytes"]`` of a frame read from a log, is copied as
+        is instead of encoding ``frame.image``), calibration, GPS fix (at its own
+        timestamp, each fix once), odometry and ground truth."""
+        t = int(frame.timestamp_ns)
+        if self._last_t is not None and t <= self._last_t:
+            raise LogError(
+                f"{self.path}: frame {frame.index}: timestamp {t} ns is not after the previous "
+                f"frame's {self._last_t} ns"
+            )
+        if image_bytes is None:
+            if frame.image is None:
+                raise LogError(f"{self.path}: frame {frame.index} has neither image nor bytes")
+            data = encode_image(frame.image, self.image_format, self.jpeg_quality)
+            fmt: str = self.image_format
+        else:
+            data, fmt = image_bytes, image_format or "jpeg"
+        g = frame.gps
+        new_fix = g is not None and (self._last_fix_t is None or g.timestamp_ns > self._last_fix_t)
+        self._write_frame(frame, t, data, fmt, new_fix)
+        if new_fix:
+            assert g is not None
+            self._last_fix_t = g.timestamp_ns
+        self._last_t = t
+        self.frames_written += 1
 
-    def write_message(self, topic: str, message: Any, timestamp_ns: int) -> None:
-        """Write any Foxglove protobuf message with log_time = publish_time = timestamp_ns.
+    def _write_frame(self, frame: Frame, t: int, data: bytes, fmt: str, new_fix: bool) -> None:
+        raise NotImplementedError
 
-        Timestamps must not decrease on a topic (LogError), so readers see time order.
-        """
+    def _check_time(self, topic: str, timestamp_ns: int) -> int:
+        """``timestamp_ns`` as int after checking the writer is open and the topic's time
+        does not go back (LogError)."""
         if not self._open:
             raise LogError(f"{self.path}: writer is closed")
         t = int(timestamp_ns)
@@ -144,6 +164,51 @@ class LogWriter:
         if t < 0 or (last is not None and t < last):
             raise LogError(f"{self.path}: {topic}: timestamp {t} ns goes back in time")
         self._last_topic_t[topic] = t
+        return t
+
+
+class LogWriter(AtomicMcapWriter):
+    """Context manager writing Frames (and any extra Foxglove topics) to an MCAP log.
+
+    ``write(frame)`` writes, all with the frame's timestamp: /camera/calibration (pinhole
+    frames with K), /gps (at the fix's own timestamp, each fix once), /odom ("odom"),
+    /ground_truth/pose ("map") when present, and /camera/image. ``write_message`` adds any
+    other topic (e.g. ``/rho/pose/per_frame``), see also ``write_pose`` and ``write_fix``.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        meta: SequenceMeta,
+        *,
+        topics: LogTopics | Mapping[str, str] | None = None,
+        image_format: ImageFormat = "jpeg",
+        jpeg_quality: int = 90,
+        chunk_size: int = 1 << 20,
+    ) -> None:
+        self.meta = meta
+        self.topics = resolve_topics("foxglove", topics)
+        self._record = meta_to_record(meta)  # validates before anything is created
+        self._chunk_size = chunk_size
+        super().__init__(path, image_format, jpeg_quality)
+
+    def _make(self, f: Any) -> None:
+        self._writer = ProtobufWriter(
+            f, chunk_size=self._chunk_size, compression=CompressionType.ZSTD, enable_crcs=True
+        )
+        self._writer.add_metadata(METADATA_NAME, self._record)
+
+    def _finish(self) -> None:
+        self._writer.finish()
+
+    # ------------------------------------------------------------ messages
+
+    def write_message(self, topic: str, message: Any, timestamp_ns: int) -> None:
+        """Write any Foxglove protobuf message with log_time = publish_time = timestamp_ns.
+
+        Timestamps must not decrease on a topic (LogError), so readers see time order.
+        """
+        t = self._check_time(topic, timestamp_ns)
         try:
             self._writer.write_message(topic, message, log_time=t, publish_time=t)
         except ValueError as e:  # a topic already registered with another schema
@@ -173,41 +238,20 @@ class LogWriter:
         msg = location_fix_msg(timestamp_ns, lat, lon, alt, covariance_enu)
         self.write_message(topic, msg, timestamp_ns)
 
-    def write(
-        self, frame: Frame, *, image_bytes: bytes | None = None, image_format: str | None = None
-    ) -> None:
-        """Write one frame. ``image_bytes`` (already JPEG/PNG, e.g. a Mapillary original or
-        ``frame.extra["image_bytes"]`` of a frame read from a log) is copied as is instead
-        of encoding ``frame.image``."""
-        t = int(frame.timestamp_ns)
-        if self._last_t is not None and t <= self._last_t:
-            raise LogError(
-                f"{self.path}: frame {frame.index}: timestamp {t} ns is not after the previous "
-                f"frame's {self._last_t} ns"
-            )
-        if image_bytes is None:
-            if frame.image is None:
-                raise LogError(f"{self.path}: frame {frame.index} has neither image nor bytes")
-            data = encode_image(frame.image, self.image_format, self.jpeg_quality)
-            fmt: str = self.image_format
-        else:
-            data, fmt = image_bytes, image_format or "jpeg"
+    def _write_frame(self, frame: Frame, t: int, data: bytes, fmt: str, new_fix: bool) -> None:
         tp = self.topics
         cam = frame.camera
         if cam.model == "pinhole" and cam.K is not None:
             msg = camera_calibration_msg(t, cam.width, cam.height, cam.K, cam.D)
             self.write_message(tp.calibration, msg, t)
         g = frame.gps
-        if g is not None and (self._last_fix_t is None or g.timestamp_ns > self._last_fix_t):
+        if g is not None and new_fix:
             self.write_fix(tp.gps, g.timestamp_ns, g.lat, g.lon, g.alt, g.covariance_enu)
-            self._last_fix_t = g.timestamp_ns
         if frame.odom is not None:
             self.write_pose(tp.odom, t, frame.odom, "odom")
         if frame.ground_truth is not None:
             self.write_pose(tp.ground_truth, t, frame.ground_truth, "map")
         self.write_message(tp.image, compressed_image_msg(t, data, fmt), t)
-        self._last_t = t
-        self.frames_written += 1
 
 
 def write_log(

@@ -185,7 +185,39 @@ def test_bad_bags(tmp_path: Path) -> None:
         open_log(empty)
     with pytest.raises(LogError, match="no such file or folder"):
         open_log(tmp_path / "nope")
-    # two image topics: named, not guessed
-    two = _bag(tmp_path, "two", n=2)[1]
     with pytest.raises(LogError, match="no image topic"):
-        open_log(two, topics={"image": "/nope"})
+        open_log(_bag(tmp_path, "two", n=2)[1], topics={"image": "/nope"})
+
+
+def test_several_candidates_are_named_not_guessed(tmp_path: Path, caplog) -> None:
+    from mcap_ros2.writer import Writer
+
+    from sequences.log.ros2 import MESSAGE_DEFINITIONS
+
+    def log(path: Path, images: list[str], fixes: list[str]) -> Path:
+        with open(path, "wb") as f:
+            w = Writer(f)
+            img_t, fix_t = "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/NavSatFix"
+            img = w.register_msgdef(img_t, MESSAGE_DEFINITIONS[img_t])
+            fix = w.register_msgdef(fix_t, MESSAGE_DEFINITIONS[fix_t])
+            h = {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "x"}
+            for topic in images:
+                w.write_message(topic, img, {"header": h, "format": "jpeg", "data": b""}, 1, 1)
+            for topic in fixes:
+                m = {"header": h, "status": {"status": 0, "service": 1}, "latitude": 60.0,
+                     "longitude": 25.0, "altitude": 0.0, "position_covariance": [0.0] * 9,
+                     "position_covariance_type": 0}  # fmt: skip
+                w.write_message(topic, fix, m, 1, 1)
+            w.finish()
+        return path
+
+    two_images = log(tmp_path / "a.mcap", ["/left/compressed", "/right/compressed"], ["/fix"])
+    with pytest.raises(LogError, match=r"several image topics \(/left/compressed, "
+                       r"/right/compressed\); choose one with --topic image=TOPIC"):  # fmt: skip
+        open_log(two_images)
+    r = open_log(two_images, topics={"image": "/right/compressed"})
+    assert r.topics.gps == "/fix"  # the one fix topic is found
+    two_fixes = log(tmp_path / "b.mcap", ["/cam/compressed"], ["/fix1", "/fix2"])
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        r = open_log(two_fixes, origin=ORIGIN)
+    assert not r.has_role("gps") and "several gps topics (/fix1, /fix2)" in caplog.text

@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -41,7 +40,7 @@ from rho_track.io_utils import atomic_write_text
 from rho_track.osm.map import OsmMap, load_map
 from sequences.frame import Frame
 from sequences.log.reader import open_log
-from sequences.synth.dataset import FORMAT, SPLITS
+from sequences.synth.dataset import FORMAT, SPLITS, PartialBuild, map_record
 
 _ARRAYS = ("images", "poses", "gps", "odom", "camera_height", "sequence", "frame",
            "timestamp_ns")  # fmt: skip
@@ -209,20 +208,9 @@ def build_log_dataset(
     paths = [str(p) for p in logs]
     plans = _plan(paths, cfg, read)
     osm_map = load_map(osm)
-    work = out.with_name(out.name + ".partial")
-    key = hashlib.sha256(
-        json.dumps([paths, str(osm_map.path), asdict(cfg), [asdict(p) for p in plans]])
-        .encode()
-    ).hexdigest()  # fmt: skip
-    state_path = work / "progress.json"
-    done: set[int] = set()
-    if state_path.exists():
-        state = json.loads(state_path.read_text())
-        if state.get("key") == key:
-            done = set(state["done"])
-        else:
-            shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
+    key = json.dumps([paths, str(osm_map.path), asdict(cfg), [asdict(p) for p in plans]])
+    build = PartialBuild(out, hashlib.sha256(key.encode()).hexdigest())
+    work, done = build.work, build.done
     rows = dict.fromkeys(SPLITS, 0)
     for p in plans:
         rows[p.split] = max(rows[p.split], p.rows[1])
@@ -238,21 +226,17 @@ def build_log_dataset(
             if i in done:
                 continue
             _write_log(i, p, osm_map, cfg, arrays[p.split], read, bar)
-            done.add(i)
-            atomic_write_text(state_path, json.dumps({"key": key, "done": sorted(done)}))
+            build.mark_done(i)
     finally:
         if bar is not None:
             bar.close()
     arrays.clear()
     np.save(work / "map_canvas.npy", osm_map.canvas)
     atomic_write_text(work / "dataset.json", json.dumps(_info(osm_map, cfg, plans, rows), indent=1))
-    state_path.unlink()
-    os.replace(work, out)
-    return out
+    return build.finish()
 
 
 def _info(osm: OsmMap, cfg: LogDatasetConfig, plans: list[_LogPlan], rows: dict) -> dict:
-    g = osm.grid
     return {
         "format": FORMAT,
         "source": "logs",
@@ -266,18 +250,7 @@ def _info(osm: OsmMap, cfg: LogDatasetConfig, plans: list[_LogPlan], rows: dict)
             "camera_model": "equirectangular",
             "convention": "as the logs' panoramas (rho_track.camera), resized",
         },
-        "map": {
-            "file": osm.path.name,
-            "origin_lat": osm.frame.origin_lat,
-            "origin_lon": osm.frame.origin_lon,
-            "grid": {
-                "x0": g.x0,
-                "y0": g.y0,
-                "resolution": g.resolution,
-                "width": g.width,
-                "height": g.height,
-            },
-        },
+        "map": map_record(osm),
         "heldout_region": None,
         "splits": {
             s: {"frames": rows[s], "sequences": [i for i, p in enumerate(plans) if p.split == s]}

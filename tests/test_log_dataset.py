@@ -12,7 +12,6 @@ import pytest
 from rho_track.cli import main
 from rho_track.errors import ConfigError
 from rho_track.geo import LocalFrame, yaw_error
-from rho_track.model.checkpoint import shipped_checkpoint
 from rho_track.osm.map import load_map
 from sequences import log_dataset, open_log
 from sequences.log_dataset import LogDatasetConfig, _to_map, build_log_dataset
@@ -90,10 +89,10 @@ def test_logs_that_cannot_be_trained_on(logs: list[Path], tmp_path: Path) -> Non
 def test_dataset_then_fine_tune_then_evaluate(logs: list[Path], tmp_path: Path) -> None:
     ds = tmp_path / "ds"
     argv = ["dataset", "--logs", *map(str, logs), "--osm", "helsinki", "--out", str(ds),
-            "--size", "256x128"]  # fmt: skip
+            "--width", "256", "--height", "128"]  # fmt: skip
     assert main(argv) == 0
     run = tmp_path / "run"
-    argv = ["train", "--dataset", str(ds), "--out", str(run), "--init", str(shipped_checkpoint()),
+    argv = ["train", "--dataset", str(ds), "--out", str(run), "--init", "shipped",
             "--max-steps", "2", "--batch-size", "2", "--val-frames", "2", "--threads", "1",
             "--accelerator", "cpu"]  # fmt: skip
     assert main(argv) == 0

@@ -36,16 +36,12 @@ def _import_mapillary(args: argparse.Namespace) -> int:
 
 
 def _dataset(args: argparse.Namespace) -> int:
-    from rho_track.errors import ConfigError
     from sequences.log_dataset import LogDatasetConfig, build_log_dataset
 
-    try:
-        w, h = (int(v) for v in args.size.lower().split("x"))
-    except ValueError:
-        raise ConfigError(f"--size: expected WxH, got {args.size!r}") from None
     cfg = LogDatasetConfig(
-        stride=args.stride, val_fraction=args.val_fraction, width=w, height=h, seed=args.seed
-    )
+        stride=args.stride, val_fraction=args.val_fraction, width=args.width,
+        height=args.height, seed=args.seed,
+    )  # fmt: skip
     out = build_log_dataset(
         args.logs, args.osm, args.out, cfg, progress=True,
         topics=dict(args.topic) or None, origin=args.origin,
@@ -78,8 +74,10 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
                         help=f"every N-th frame with ground truth ({c.stride})")  # fmt: skip
         sp.add_argument("--val-fraction", type=float, default=c.val_fraction,
                         help=f"share of the logs for validation ({c.val_fraction})")  # fmt: skip
-        sp.add_argument("--size", default=f"{c.width}x{c.height}",
-                        help=f"panorama size WxH ({c.width}x{c.height})")  # fmt: skip
+        sp.add_argument("--width", type=int, default=c.width,
+                        help=f"panorama width in the dataset ({c.width})")  # fmt: skip
+        sp.add_argument("--height", type=int, default=c.height,
+                        help=f"panorama height ({c.height})")  # fmt: skip
         sp.add_argument("--seed", type=int, default=c.seed, help=f"train/val draw ({c.seed})")
         add_log_input_args(sp)
     elif name == "import-mapillary":

@@ -34,7 +34,7 @@ from rho_track.geo import yaw_error
 from rho_track.io_utils import atomic_write_text
 from rho_track.learn.data import SampleConfig, TrainingSamples
 from rho_track.metrics import recall
-from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
+from rho_track.model.checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint
 from rho_track.model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
 from rho_track.model.rho import RhoModel, readout
 from sequences import variations
@@ -296,9 +296,10 @@ def train(cfg: TrainConfig) -> Path:
 
 
 def _warm_start(path: str) -> RhoModel:
-    """The model of a rho-track checkpoint, to continue training from (its config wins over
-    ``preset``/``overrides``; a resumed run takes its weights from last.ckpt instead)."""
-    model, _ = load_checkpoint(path)
+    """The model of a rho-track checkpoint (``shipped``: the bundled one), to continue
+    training from (its config wins over ``preset``/``overrides``; a resumed run takes its
+    weights from last.ckpt instead)."""
+    model, _ = load_checkpoint(shipped_checkpoint() if path == "shipped" else path)
     return model
 
 

@@ -1,22 +1,29 @@
 """``rho-track report``: metrics and plots of localized logs (docs/ARCHITECTURE.md, Metrics;
 Command line and reports).
 
-Reads the MCAP logs ``localize`` wrote: frames are the /camera/image timestamps, truth is
-/ground_truth/pose, tracks are /rho/pose/{per_frame,filtered,smoothed}, joined 1:1 on the
-frame timestamp, plus ``gps``: each frame's /gps fix (the latest at or before it, at most
-1 s old) as a position-only track, so a user sees what the localizer gains over raw GPS
-(its orientation entries are null). A frame a track has no pose for counts as a failure
-in every recall (PR, OR, LatR, LonR) and as "not localized" in time-to-localize; median
+Reads the MCAP logs ``localize`` wrote (either output format): frames are the image
+timestamps, truth is the ground-truth topic, tracks are /rho/pose/{per_frame,filtered,
+smoothed} (and their 1-sigma from /rho/fix/*), joined 1:1 on the frame timestamp, plus
+``gps``: each frame's fix (the latest at or before it, at most 1 s old) as a
+position-only track, so a user sees what the localizer gains over raw GPS (its
+orientation entries are null). A frame a track has no pose for counts as a failure in
+every recall (PR, OR, LatR, LonR) and as "not localized" in time-to-localize; median
 errors and ATE are over the frames the track estimated (``frames_estimated`` says how
 many). Several logs are aggregated frame by frame; time-to-localize is the worst over the
 sequences (-1 if one never stays below 5 m), with each sequence's value in
-``per_sequence``.
+``per_sequence``. Logs without ground truth (the normal case for real data) are described
+per log instead (``without_ground_truth``): the frames each track estimated, the
+distribution of its offsets to the GPS fixes and of its own 1-sigma; ``notes`` carry
+what the logs' metadata says a reader must know (origin at the first fix, refused ground
+truth, odometry simulated from the ground truth).
 
 Writes into DIR: ``report.json`` (docs/ARCHITECTURE.md, Command line and reports, plus
-``per_sequence``, ``counts``, ``timings_s``), ``report.md`` (the recall table), and PNGs:
+``per_sequence``, ``without_ground_truth``, ``notes``, ``counts``, ``timings_s``),
+``report.md`` (the recall table, the no-truth tables, the notes), and PNGs:
 ``trajectory_<seq>.png`` (truth, GPS, per_frame, filtered, smoothed over the OSM raster),
-``errors_<seq>.png`` (position and yaw error vs frame) and ``recall.png`` (recall vs
-threshold)."""
+``errors_<seq>.png`` (position and yaw error vs frame) or, without truth,
+``gps_offsets_<seq>.png`` (offset to GPS and 1-sigma vs frame, offset distribution), and
+``recall.png`` (recall vs threshold, logs with truth)."""
 
 from __future__ import annotations
 

@@ -185,6 +185,8 @@ class LogReader:
         """Refuse ground truth that is not in the log's ENU frame (see the docstring)."""
         if not self.has_role("ground_truth"):
             return
+        source = self.meta.extra.get("origin_source")  # None: from the metadata
+        limit = 1 if source is None else _GT_CHECK_SAMPLES  # metadata: check the frame only
         frames: set[str] = set()
         gt: list[PoseMsg] = []
         fixes: list[FixMsg] = []
@@ -192,7 +194,7 @@ class LogReader:
             if role == "ground_truth" and isinstance(m, PoseMsg):
                 frames.add(m.frame_id)
                 gt.append(m)
-                if len(gt) >= _GT_CHECK_SAMPLES:
+                if len(gt) >= limit:
                     break
             elif isinstance(m, FixMsg) and _valid_fix(m):
                 fixes.append(m)
@@ -204,7 +206,6 @@ class LogReader:
                 f"log's ENU frame {map_frame!r}"
             )
             return
-        source = self.meta.extra.get("origin_source")
         if source is None or not gt or not fixes:
             return
         fixes.sort(key=lambda f: f.timestamp_ns)
@@ -222,8 +223,8 @@ class LogReader:
         med = float(np.median(np.hypot(*(gxy - fxy).T)))
         sig = [float(np.sqrt(np.mean(np.diag(f.covariance_enu)[:2]))) for f in fixes]
         sig_ok = [v for v in sig if np.isfinite(v)]
-        limit = max(_GT_MAX_OFFSET_M, 5.0 * float(np.median(sig_ok)) if sig_ok else 0.0)
-        if med > limit:
+        max_offset = max(_GT_MAX_OFFSET_M, 5.0 * float(np.median(sig_ok)) if sig_ok else 0.0)
+        if med > max_offset:
             where = "the first GPS fix" if source == "first_gps_fix" else "the given --origin"
             self._refuse_ground_truth(
                 f"ground truth is {med:.0f} m (median) from the GPS fixes: its {map_frame!r} "

@@ -20,8 +20,7 @@ roll, pitch, yaw) in m and rad, with z, roll and pitch unknown (variance 1e4, RE
 from __future__ import annotations
 
 import math
-import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -30,18 +29,15 @@ from mcap_ros2.writer import Writer as Ros2Writer
 from numpy.typing import ArrayLike, NDArray
 
 from rho_track.errors import LogError
-from sequences.frame import Frame, SequenceMeta
+from sequences.frame import Frame
 from sequences.log.ros2 import MESSAGE_DEFINITIONS
 from sequences.log.schema import (
     COVARIANCE_KNOWN,
     COVARIANCE_UNKNOWN,
     METADATA_NAME,
-    LogTopics,
-    meta_to_record,
-    resolve_topics,
     yaw_to_quaternion,
 )
-from sequences.log.writer import AtomicMcapWriter, ImageFormat
+from sequences.log.writer import AtomicMcapWriter
 
 UNKNOWN_VARIANCE = 1e4  # z, roll, pitch: not estimated
 
@@ -87,24 +83,10 @@ def ros_covariance(cov3: ArrayLike | None) -> list[float]:
 class Ros2LogWriter(AtomicMcapWriter):
     """Context manager writing Frames and result topics to a ROS 2 MCAP log."""
 
-    def __init__(
-        self,
-        path: str | os.PathLike[str],
-        meta: SequenceMeta,
-        *,
-        topics: LogTopics | Mapping[str, str] | None = None,
-        image_format: ImageFormat = "jpeg",
-        jpeg_quality: int = 90,
-        chunk_size: int = 1 << 20,
-    ) -> None:
-        self.meta = meta
-        self.topics = resolve_topics("ros2", topics)
-        self._record = meta_to_record(meta)
-        self._chunk_size = chunk_size
-        self._schemas: dict[str, Any] = {}
-        super().__init__(path, image_format, jpeg_quality)
+    FAMILY = "ros2"
 
     def _make(self, f: Any) -> None:
+        self._schemas: dict[str, Any] = {}
         self._writer = Ros2Writer(
             f, chunk_size=self._chunk_size, compression=CompressionType.ZSTD, enable_crcs=True
         )

@@ -26,6 +26,7 @@ from rho_track.io_utils import atomic_open
 from sequences.frame import Frame, SequenceMeta
 from sequences.log.schema import (
     METADATA_NAME,
+    Family,
     LogTopics,
     camera_calibration_msg,
     compressed_image_msg,
@@ -60,13 +61,23 @@ class AtomicMcapWriter:
     order with each GPS fix once. Subclasses make their MCAP writer in ``_make(f)``,
     finish it in ``_finish()`` and write a frame's messages in ``_write_frame``."""
 
+    FAMILY: Family = "foxglove"  # the topic names (sequences.log.schema.DEFAULT_TOPICS)
+
     def __init__(
         self,
         path: str | os.PathLike[str],
+        meta: SequenceMeta,
+        *,
+        topics: LogTopics | Mapping[str, str] | None = None,
         image_format: ImageFormat = "jpeg",
         jpeg_quality: int = 90,
+        chunk_size: int = 1 << 20,
     ) -> None:
         self.path = Path(path)
+        self.meta = meta
+        self.topics = resolve_topics(self.FAMILY, topics)
+        self._record = meta_to_record(meta)  # validates before anything is created
+        self._chunk_size = chunk_size
         self.image_format: ImageFormat = image_format
         self.jpeg_quality = int(jpeg_quality)
         self.frames_written = 0
@@ -176,21 +187,7 @@ class LogWriter(AtomicMcapWriter):
     other topic (e.g. ``/rho/pose/per_frame``), see also ``write_pose`` and ``write_fix``.
     """
 
-    def __init__(
-        self,
-        path: str | os.PathLike[str],
-        meta: SequenceMeta,
-        *,
-        topics: LogTopics | Mapping[str, str] | None = None,
-        image_format: ImageFormat = "jpeg",
-        jpeg_quality: int = 90,
-        chunk_size: int = 1 << 20,
-    ) -> None:
-        self.meta = meta
-        self.topics = resolve_topics("foxglove", topics)
-        self._record = meta_to_record(meta)  # validates before anything is created
-        self._chunk_size = chunk_size
-        super().__init__(path, image_format, jpeg_quality)
+    FAMILY = "foxglove"
 
     def _make(self, f: Any) -> None:
         self._writer = ProtobufWriter(

@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_text
-from rho_track.osm.map import cut_tile
+from rho_track.osm.map import OsmMap, cut_tile
 from rho_track.osm.raster import RasterGrid
 from sequences import variations
 from sequences.synth.sequence import (
@@ -122,17 +122,8 @@ def build_dataset(
         cfg.synth.gps,
         cfg.synth.odom,
     )
-    work = out.with_name(out.name + ".partial")
-    key = _config_hash(str(osm), seed, cfg)
-    state_path = work / "progress.json"
-    done: set[int] = set()
-    if state_path.exists():
-        state = json.loads(state_path.read_text())
-        if state.get("key") == key:
-            done = set(state["done"])
-        else:
-            shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
+    build = PartialBuild(out, _config_hash(str(osm), seed, cfg))
+    work, done = build.work, build.done
 
     scene = SynthScene.build(osm, seed, synth)
     layout = _plan(scene, cfg, seed)
@@ -148,8 +139,7 @@ def build_dataset(
             continue
         s, r0 = layout.row_of[i]
         _render_sequence(sc, p, i, cfg, arrays[s], r0, bar)
-        done.add(i)
-        atomic_write_text(state_path, json.dumps({"key": key, "done": sorted(done)}))
+        build.mark_done(i)
     if bar is not None:
         bar.close()
     for s in SPLITS:
@@ -161,9 +151,54 @@ def build_dataset(
     np.save(work / "map_canvas.npy", scene.map.canvas)
     info = _dataset_info(osm, seed, cfg, scene, layout)
     atomic_write_text(work / "dataset.json", json.dumps(info, indent=1, default=str))
-    state_path.unlink()
-    os.replace(work, out)
-    return out
+    return build.finish()
+
+
+def map_record(m: OsmMap) -> dict[str, Any]:
+    """dataset.json's ``map``: the file, its ENU origin and the canvas grid."""
+    g = m.grid
+    return {
+        "file": m.path.name,
+        "origin_lat": m.frame.origin_lat,
+        "origin_lon": m.frame.origin_lon,
+        "grid": {
+            "x0": g.x0,
+            "y0": g.y0,
+            "resolution": g.resolution,
+            "width": g.width,
+            "height": g.height,
+        },
+    }
+
+
+class PartialBuild:
+    """A folder built in ``<out>.partial`` and renamed to ``out`` when done. The units
+    (sequences, logs) finished before an interruption are in ``done`` when the build is
+    started again with the same ``key`` (a hash of everything that shapes the result);
+    another key starts afresh."""
+
+    def __init__(self, out: Path, key: str) -> None:
+        self.out = out
+        self.key = key
+        self.work = out.with_name(out.name + ".partial")
+        self._state = self.work / "progress.json"
+        self.done: set[int] = set()
+        if self._state.exists():
+            state = json.loads(self._state.read_text())
+            if state.get("key") == key:
+                self.done = set(state["done"])
+            else:
+                shutil.rmtree(self.work)
+        self.work.mkdir(parents=True, exist_ok=True)
+
+    def mark_done(self, unit: int) -> None:
+        self.done.add(unit)
+        atomic_write_text(self._state, json.dumps({"key": self.key, "done": sorted(self.done)}))
+
+    def finish(self) -> Path:
+        self._state.unlink()
+        os.replace(self.work, self.out)
+        return self.out
 
 
 @dataclass(frozen=True)
@@ -273,7 +308,7 @@ def _dataset_info(
 ) -> dict[str, Any]:
     """``dataset.json``: the config, image convention, map grid, held-out region, splits
     and every sequence's draws."""
-    m, g = scene.map, scene.map.grid
+    m = scene.map
     seqs = []
     for i, (_, p) in enumerate(lay.plans):
         s, r0 = lay.row_of[i]
@@ -308,18 +343,7 @@ def _dataset_info(
             "360 / W deg relative to the heading (clockwise), row i centre at elevation "
             "90 - (i + 0.5) * 180 / H deg",
         },
-        "map": {
-            "file": m.path.name,
-            "origin_lat": m.frame.origin_lat,
-            "origin_lon": m.frame.origin_lon,
-            "grid": {
-                "x0": g.x0,
-                "y0": g.y0,
-                "resolution": g.resolution,
-                "width": g.width,
-                "height": g.height,
-            },
-        },
+        "map": map_record(m),
         "heldout_region": {
             "x_min": lay.x_split,
             "buffer_m": cfg.heldout_buffer_m,

@@ -208,7 +208,10 @@ def run_region(
     plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(8)]  # kidnap targets
     plan = plans[0]
     jump = jump_direction(scene, plan)
-    loc = Localizer(region, config or LocalizeConfig())
+    cfg = config or LocalizeConfig()
+    if cfg.odometry == "auto":  # no_odom means the motion model alone (--set odometry=vo: VO)
+        cfg = dataclasses.replace(cfg, odometry="log")
+    loc = Localizer(region, cfg)
     out: dict[str, Any] = {
         "region": region, "frames": n, "sequence": sequence,
         "travel_mode": plan.trajectory.travel_mode, "speed_mps": float(plan.trajectory.speed_mps),

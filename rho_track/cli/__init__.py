@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "rasterize": ("maps", "draw an OSM extract (or one tile) as a PNG"),
     "log-info": ("logs", "family, topics, frames, duration, extent of a log"),
     "import-mapillary": ("logs", "Mapillary images + JSON -> MCAP logs"),
+    "odometry": ("logs", "a log with /odom computed from its images (visual odometry)"),
     "synth": ("synth", "render a synthetic sequence log from an OSM extract"),
     "synth-dataset": ("synth", "render a training dataset from an OSM extract"),
     "dataset": ("logs", "a training dataset from logs with ground truth (imports, bags)"),

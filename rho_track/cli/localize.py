@@ -61,6 +61,7 @@ def _localize(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "threads": args.threads,
         "output_format": args.output_format,
+        "odometry": args.odometry,
         "tracking.adaptive_tile": not args.fixed_tile,
         "tracking.initial_xy": args.initial_xy,
     }
@@ -101,7 +102,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _localize_args(sp: argparse.ArgumentParser) -> None:
-    from rho_track.pipeline.localize import FILTERS, SMOOTHERS, LocalizeConfig
+    from rho_track.pipeline.localize import FILTERS, ODOMETRY, SMOOTHERS, LocalizeConfig
     from rho_track.pipeline.outputs import OUTPUT_FORMATS
 
     c = LocalizeConfig()
@@ -114,6 +115,9 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--filter", default=c.filter, choices=FILTERS)
     sp.add_argument("--smooth", default=c.smooth, choices=SMOOTHERS)
     sp.add_argument("--workers", type=int, default=1, help="logs localized in parallel (1)")
+    sp.add_argument("--odometry", default=c.odometry, choices=ODOMETRY,
+                    help="log: the log's /odom; vo: visual odometry (images); none: the "
+                    f"motion model only; auto: log if present, else vo ({c.odometry})")  # fmt: skip
     sp.add_argument("--output-format", default=c.output_format, choices=OUTPUT_FORMATS,
                     help="result MCAP: Foxglove protobuf, or ROS 2 (cdr, with /tf) for "
                     f"ros2 bag play and RViz ({c.output_format})")  # fmt: skip

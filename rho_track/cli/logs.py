@@ -53,6 +53,26 @@ def _dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _odometry(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from rho_track.config import override
+    from sequences import open_log
+    from sequences.visual_odometry import VoConfig, write_vo_log
+
+    cfg = override(VoConfig(), args.set or ())
+    n = len(open_log(args.log, decode_images=False, topics=dict(args.topic) or None,
+                     origin=args.origin))  # fmt: skip
+    with tqdm(total=n, unit="frame", desc="odometry", delay=0.5) as bar:
+        out, stats = write_vo_log(args.log, args.out, cfg, bar.update,
+                                  dict(args.topic) or None, args.origin)  # fmt: skip
+    kept = stats.get("increments", 0)
+    dropped = {k: v for k, v in sorted(stats.items()) if k not in ("increments", "first frame")}
+    print(f"wrote {out} ({n} frames, {kept} visual-odometry increments"
+          + (f"; no increment: {dropped}" if dropped else "") + ")")  # fmt: skip
+    return 0
+
+
 def register(name: str, sp: argparse.ArgumentParser) -> None:
     if name == "log-info":
         sp.set_defaults(handler=_log_info)
@@ -79,6 +99,14 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--height", type=int, default=c.height,
                         help=f"panorama height ({c.height})")  # fmt: skip
         sp.add_argument("--seed", type=int, default=c.seed, help=f"train/val draw ({c.seed})")
+        add_log_input_args(sp)
+    elif name == "odometry":
+        sp.set_defaults(handler=_odometry)
+        sp.add_argument("log", help="sequence log with images (MCAP file or rosbag2 folder)")
+        sp.add_argument("--out", required=True, help="output .mcap")
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="a VoConfig field (sequences/visual_odometry.py), e.g. "
+                        "hfov_deg=90; repeatable")  # fmt: skip
         add_log_input_args(sp)
     elif name == "import-mapillary":
         from sequences.importers.mapillary import import_mapillary

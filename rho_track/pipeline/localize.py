@@ -61,9 +61,11 @@ from rho_track.pipeline.sequential import FrameResult, SequentialConfig, Sequent
 from rho_track.pipeline.volumes import VolumeMatcher, position_marginal
 from sequences import SequenceMeta, open_log
 from sequences.log.bag import BAG_METADATA
+from sequences.visual_odometry import VisualOdometry, VoConfig
 
 Progress = Callable[[int], None]
 FILTERS = ("particle", "grid", "none")
+ODOMETRY = ("auto", "log", "vo", "none")
 SMOOTHERS = ("gtsam", "none")
 
 
@@ -78,6 +80,8 @@ class LocalizeConfig:
     seed: int = 0  # the filter's Generator
     threads: int = 1  # torch threads per process (0: torch's default); see the docstring
     output_format: str = "foxglove"  # foxglove | ros2 (rho_track.pipeline.outputs)
+    odometry: str = "auto"  # auto (the log's /odom, else VO) | log | vo | none
+    vo: VoConfig = field(default_factory=VoConfig)  # visual odometry (sequences.visual_odometry)
     tracking: SequentialConfig = field(default_factory=SequentialConfig)
 
     def __post_init__(self) -> None:
@@ -93,6 +97,8 @@ class LocalizeConfig:
             raise ConfigError(
                 f"--output-format {self.output_format!r} not in {', '.join(OUTPUT_FORMATS)}"
             )
+        if self.odometry not in ODOMETRY:
+            raise ConfigError(f"--odometry {self.odometry!r} not in {', '.join(ODOMETRY)}")
         if self.threads < 0:
             raise ConfigError(f"threads must be >= 0: {self.threads}")
         if self.num_particles < 100:
@@ -207,8 +213,15 @@ class Localizer:
         )  # fmt: skip
         enu = osm_map.frame
         meta = reader.meta
-        settings = self._settings(osm_map)
-        out_meta = dataclasses.replace(meta, extra={**meta.extra, "localize": json.dumps(settings)})
+        odometry = c.odometry
+        if odometry == "auto":
+            odometry = "log" if reader.has_role("odom") else "vo"
+        vo = VisualOdometry(c.vo) if odometry == "vo" else None
+        settings = {**self._settings(osm_map), "odometry": odometry}
+        extra = {**meta.extra, "localize": json.dumps(settings)}
+        if odometry != "log":  # the result's /odom is what the filter used
+            extra["odometry_source"] = "visual_odometry" if vo else "none"
+        out_meta = dataclasses.replace(meta, extra=extra)
         last_t = 0
         with open_result(c.output_format, out, out_meta, enu) as w:
             frames = iter(reader)
@@ -223,6 +236,8 @@ class Localizer:
                     break
                 if frame is None:
                     break
+                if odometry != "log":
+                    frame = dataclasses.replace(frame, odom=vo.step(frame) if vo else None)
                 t = frame.timestamp_ns
                 last_t = t
                 w.write_frame(frame)
@@ -250,6 +265,8 @@ class Localizer:
             timings["wall_s"] = round(wall, 3)
             timings["frames_per_s"] = round(counts.get("frames", 0) / max(wall, 1e-9), 3)
             summary: dict[str, Any] = {"counts": counts, "timings_s": timings, "settings": settings}
+            if vo is not None:
+                summary["visual_odometry"] = dict(sorted(vo.stats.items()))
             if seq.tracker is not None and counts.get("no_odometry", 0) < counts.get("frames", 0):
                 # the filter's estimate of the odometry's scale factor (the smoother uses it)
                 summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}

@@ -97,7 +97,8 @@ def test_no_odometry_uses_constant_velocity(
 ) -> None:
     log = rewrite(seq_log, tmp_path / "noodom.mcap", _strip(odom=None))
     with caplog.at_level(logging.WARNING, logger="rho_track"):
-        res = localize(log, "helsinki", tmp_path / "out.mcap", LocalizeConfig(), checkpoint)
+        cfg = LocalizeConfig(odometry="none")  # the motion model alone (auto would run VO)
+        res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
     assert res.counts["no_odometry"] == FRAMES
     assert res.counts["filtered"] == res.counts["smoothed"] == FRAMES
     assert any("no odometry" in m for m in caplog.messages)

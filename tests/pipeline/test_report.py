@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from rho_track.errors import LogError
 from rho_track.metrics import time_to_localize
 from rho_track.pipeline.localize import LocalizeResult
 from rho_track.pipeline.plots import Series, line_chart, trajectory_plot
@@ -80,11 +79,14 @@ def test_two_logs_are_aggregated_frame_by_frame(localized: LocalizeResult, tmp_p
         assert np.isclose(two["filtered"][k], one["filtered"][k])
 
 
-def test_logs_without_ground_truth_cannot_be_evaluated(localized: LocalizeResult) -> None:
+def test_logs_without_ground_truth_are_described_not_scored(localized: LocalizeResult) -> None:
     r = read_result(localized.path)
     r.truth[:] = np.nan
-    with pytest.raises(LogError, match="no /ground_truth/pose"):
-        build_report([r])
+    rep = build_report([r])
+    assert rep["sequences"] == [] and rep["frames"] == 0 and "per_frame" not in rep
+    e = rep["without_ground_truth"][r.name]
+    d = np.hypot(*(r.tracks["filtered"][:, :2] - r.tracks["gps"][:, :2]).T)
+    assert e["filtered"]["offset_to_gps_m"]["p90"] == pytest.approx(np.percentile(d, 90), abs=1e-3)
 
 
 def test_plots_without_a_map_and_with_gaps() -> None:

@@ -245,16 +245,21 @@ class VisualOdometry:
     # ------------------------------------------------------------ scale
 
     def _scale(self, gps_xy: F64 | None) -> tuple[float, bool]:
-        """The current step length (m) and whether it comes from GPS."""
-        w = self.cfg.scale_window
+        """The current step length (m per frame) and whether it comes from GPS: the chord
+        ratio over the longest window (``scale_window``, halved down to 4 frames) whose
+        VO chord is at least half its length (a window around a U-turn says nothing),
+        the median over the recent ones."""
         self._gps.append(gps_xy)
         self._unit_path.append(self._unit_pose[:2].copy())
-        if len(self._unit_path) > w:
-            g0, g1 = self._gps[-1 - w], self._gps[-1]
-            p0, p1 = self._unit_path[-1 - w], self._unit_path[-1]
-            vo = float(np.linalg.norm(p1 - p0))
-            if g0 is not None and g1 is not None and vo > 0.5 * w:
-                self._ratios.append(float(np.linalg.norm(g1 - g0)) / vo)
+        w = self.cfg.scale_window
+        while w >= 4:
+            if len(self._unit_path) > w:
+                g0, g1 = self._gps[-1 - w], self._gps[-1]
+                vo = float(np.linalg.norm(self._unit_path[-1] - self._unit_path[-1 - w]))
+                if g0 is not None and g1 is not None and vo > 0.5 * w:
+                    self._ratios.append(float(np.linalg.norm(g1 - g0)) / vo)
+                    break
+            w //= 2
         if self._ratios:
             return float(np.median(self._ratios)), True
         return self.cfg.default_step_m, False

@@ -122,7 +122,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--sequences", default="100,101", help="demo sequence indices")
-    ap.add_argument("--variations", default="clean,rain,night,motion_blur")
+    ap.add_argument("--variations", default="clean,rain,night,mb")
     ap.add_argument("--width", type=int, default=1024, help="panorama width for part 1")
     ap.add_argument("--localize-frames", type=int, default=60, help="0: skip part 2")
     ap.add_argument("--modes", default="log,vo,none")

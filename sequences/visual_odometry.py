@@ -77,10 +77,15 @@ class VoConfig:
     # the camera travels forward (a vehicle, a walker facing ahead): a translation pointing
     # backwards is the sign ambiguity of a far-field view, flipped; False for free motion
     forward_motion: bool = True
+    # CLAHE on the grey image: on, off, or auto (frames whose p1-p99 range is below 100
+    # grey levels: night, fog; measured to help there and to cost turns on clean frames)
+    equalize: str = "auto"
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.hfov_deg <= 150.0:
             raise ConfigError(f"VO hfov_deg must be in [10, 150], got {self.hfov_deg}")
+        if self.equalize not in ("auto", "on", "off"):
+            raise ConfigError(f"VO equalize must be auto, on or off, got {self.equalize!r}")
         if self.width < 64 or self.min_inliers < 8 or self.scale_window < 2 or self.max_skip < 1:
             raise ConfigError(
                 "VO needs width >= 64, min_inliers >= 8, scale_window >= 2, max_skip >= 1"
@@ -124,6 +129,7 @@ class VisualOdometry:
         self._unit_pose = np.zeros(3)
         self._ratios: deque[float] = deque(maxlen=self.cfg.scale_windows)
         self.last: VoIncrement | None = None
+        self._clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8))
 
     # ------------------------------------------------------------ views
 
@@ -136,6 +142,8 @@ class VisualOdometry:
         cam = frame.camera
         grey_full = np.asarray(cv2.cvtColor(np.ascontiguousarray(frame.image),
                                             cv2.COLOR_RGB2GRAY), np.uint8)  # fmt: skip
+        if c.equalize == "on" or (c.equalize == "auto" and _low_contrast(grey_full)):
+            grey_full = np.asarray(self._clahe.apply(grey_full), np.uint8)
         if cam.model == "equirectangular":
             crop, K = self._crop(grey_full, 0.0)
             return _Prev(crop, K, pano=grey_full)
@@ -307,6 +315,11 @@ class VisualOdometry:
         self.pose = compose(self.pose, inc)
         self.stats["increments"] += 1
         return self.pose.copy()
+
+
+def _low_contrast(grey: NDArray[np.uint8]) -> bool:
+    lo, hi = np.percentile(grey[::4, ::4], (1, 99))
+    return bool(hi - lo < 100)
 
 
 def write_vo_log(

@@ -157,13 +157,16 @@ class VisualOdometry:
             img = np.asarray(cv2.undistort(img, K, np.asarray(cam.D, np.float64)), np.uint8)
         return _Prev(img, K)
 
-    def _crop(self, pano: NDArray[np.uint8], yaw_deg: float) -> tuple[NDArray[np.uint8], F64]:
-        """The forward pinhole crop of a grey panorama, looking ``yaw_deg`` (clockwise)
-        off its heading."""
+    def _crop(
+        self, pano: NDArray[np.uint8], yaw_deg: float, turn_deg: float = 0.0
+    ) -> tuple[NDArray[np.uint8], F64]:
+        """The pinhole crop of a grey panorama looking ``yaw_deg`` (clockwise) off its
+        heading, after turning the panorama by ``turn_deg`` (a column roll, to the
+        nearest column: the remap tables stay those of the few fixed ``yaw_deg``)."""
         c = self.cfg
-        img, K = pinhole_from_equirect(
-            pano, (c.width, c.width * 3 // 4), c.hfov_deg, round(yaw_deg, 1)
-        )  # fmt: skip (rounded: cached maps)
+        if turn_deg:
+            pano = np.roll(pano, -round(turn_deg * pano.shape[1] / 360.0), axis=1)
+        img, K = pinhole_from_equirect(pano, (c.width, c.width * 3 // 4), c.hfov_deg, yaw_deg)
         return np.asarray(img, np.uint8), K
 
     @staticmethod
@@ -232,11 +235,12 @@ class VisualOdometry:
         of travel of the first that works turned into the body frame."""
         if prev.pano is None or cur.pano is None:
             return self.relative_motion(prev.grey, cur.grey, cur.K), 0.0
-        coarse = self.panorama_yaw(prev.pano, cur.pano)
+        w = cur.pano.shape[1]  # the turn to the nearest column: the one the crops apply
+        coarse = round(self.panorama_yaw(prev.pano, cur.pano) * w / 360.0) * 360.0 / w
         why = ""
         for yaw in self.cfg.view_yaws_deg:
             a = prev.grey if yaw == 0.0 else self._crop(prev.pano, yaw)[0]
-            b, K = self._crop(cur.pano, yaw - coarse)
+            b, K = self._crop(cur.pano, yaw, -coarse)
             rel = self.relative_motion(a, b, K)
             if isinstance(rel, str):
                 why = why or rel

@@ -116,8 +116,9 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--smooth", default=c.smooth, choices=SMOOTHERS)
     sp.add_argument("--workers", type=int, default=1, help="logs localized in parallel (1)")
     sp.add_argument("--odometry", default=c.odometry, choices=ODOMETRY,
-                    help="log: the log's /odom; vo: visual odometry (images); none: the "
-                    f"motion model only; auto: log if present, else vo ({c.odometry})")  # fmt: skip
+                    help="log: the log's /odom (else the motion model); vo: visual "
+                    "odometry from the images; auto: log if present, else vo; none "
+                    f"({c.odometry})")  # fmt: skip
     sp.add_argument("--output-format", default=c.output_format, choices=OUTPUT_FORMATS,
                     help="result MCAP: Foxglove protobuf, or ROS 2 (cdr, with /tf) for "
                     f"ros2 bag play and RViz ({c.output_format})")  # fmt: skip

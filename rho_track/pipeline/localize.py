@@ -80,7 +80,10 @@ class LocalizeConfig:
     seed: int = 0  # the filter's Generator
     threads: int = 1  # torch threads per process (0: torch's default); see the docstring
     output_format: str = "foxglove"  # foxglove | ros2 (rho_track.pipeline.outputs)
-    odometry: str = "auto"  # auto (the log's /odom, else VO) | log | vo | none
+    # log: the log's /odom (none: the motion model) | vo: visual odometry from the images |
+    # auto: log if the log has /odom, else vo | none. Not auto by default: at the model's
+    # 512 x 256 VO is too rough to beat the motion model (bench/README.md, Visual odometry)
+    odometry: str = "log"
     vo: VoConfig = field(default_factory=VoConfig)  # visual odometry (sequences.visual_odometry)
     tracking: SequentialConfig = field(default_factory=SequentialConfig)
 

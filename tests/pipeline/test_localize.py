@@ -5,6 +5,7 @@ undecodable paths, the grid and no-filter paths, several logs in worker processe
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import math
 from pathlib import Path
@@ -75,6 +76,29 @@ def _strip(**fields: object):
         return dataclasses.replace(f, **fields)
 
     return edit
+
+
+def test_auto_odometry_runs_visual_odometry_on_a_log_without_odom(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    """``--odometry auto`` on a log without /odom runs visual odometry on its images: the
+    result says so, carries VO's poses as its /odom, and counts every frame pair VO
+    measured or could not. (How much it helps is measured in bench/bench_vo.py.)"""
+    log = rewrite(seq_log, tmp_path / "noodom.mcap", _strip(odom=None))
+    cfg = LocalizeConfig(odometry="auto")
+    res = localize(log, "helsinki", tmp_path / "vo.mcap", cfg, checkpoint)
+    out = open_log(res.path, decode_images=False)
+    assert out.meta.extra["odometry_source"] == "visual_odometry"
+    assert json.loads(out.meta.extra["localize"])["odometry"] == "vo"
+    vo = read_result(res.path).summary["visual_odometry"]
+    measured = vo.get("increments", 0)
+    failed = sum(v for k, v in vo.items() if k not in ("first frame", "increments",
+                                                        "side view used"))  # fmt: skip
+    assert vo["first frame"] == 1 and measured + failed == FRAMES - 1 and measured > 0
+    assert res.counts.get("no_odometry", 0) == failed  # the frames VO left without one
+    odom = [f.odom for f in out]
+    assert sum(o is not None for o in odom) >= measured  # written as the result's /odom
+    np.testing.assert_allclose(odom[0], 0.0, atol=1e-9)  # the chain starts at the origin
 
 
 def test_no_gps_initializes_from_a_search_tile(

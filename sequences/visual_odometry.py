@@ -124,8 +124,9 @@ class VisualOdometry:
         self.stats: Counter[str] = Counter()
         self.pose = np.zeros(3)
         self._prev: _Prev | None = None
-        self._unit_path: deque[F64] = deque(maxlen=self.cfg.scale_window * 4)  # VO positions
-        self._gps: deque[F64 | None] = deque(maxlen=self.cfg.scale_window * 4)
+        n = self.cfg.scale_window + 1  # the windows' ends: VO positions and fixes per frame
+        self._unit_path: deque[F64] = deque(maxlen=n)
+        self._gps: deque[F64 | None] = deque(maxlen=n)
         self._unit_pose = np.zeros(3)
         self._ratios: deque[float] = deque(maxlen=self.cfg.scale_windows)
         self.last: VoIncrement | None = None
@@ -240,7 +241,7 @@ class VisualOdometry:
         why = ""
         for yaw in self.cfg.view_yaws_deg:
             a = prev.grey if yaw == 0.0 else self._crop(prev.pano, yaw)[0]
-            b, K = self._crop(cur.pano, yaw, -coarse)
+            b, K = (cur.grey, cur.K) if yaw == coarse == 0.0 else self._crop(cur.pano, yaw, -coarse)
             rel = self.relative_motion(a, b, K)
             if isinstance(rel, str):
                 why = why or rel

@@ -72,8 +72,7 @@ def decode_raw(data: bytes, layout: RawLayout) -> RGB | None:
     c, code = spec
     if step < c * w:
         return None
-    px = np.ascontiguousarray(rows[:, : c * w]).reshape(h, w, c) if c > 1 else rows[:, :w]
-    px = np.ascontiguousarray(px)
+    px = np.ascontiguousarray(rows[:, : c * w]).reshape((h, w, c) if c > 1 else (h, w))
     rgb = px if code is None else cv2.cvtColor(px, code)
     return np.ascontiguousarray(rgb)
 

@@ -201,17 +201,14 @@ def _to_neutral(role: str, schema: str, m: Any) -> list[ImageMsg | AuxMsg]:
     """The neutral records of one decoded message (a /tf message holds 0 or 1 odometry
     transform)."""
     if schema == "tf2_msgs/msg/TFMessage":
-        out: list[ImageMsg | AuxMsg] = []
-        for base in BASE_FRAMES:
-            for tr in m.transforms:
-                if tr.header.frame_id == ODOM_FRAME and tr.child_frame_id == base:
-                    tv, q = tr.transform.translation, tr.transform.rotation
-                    yaw = quaternion_to_yaw(q.x, q.y, q.z, q.w)
-                    pose = np.array([tv.x, tv.y, yaw], np.float64)
-                    out.append(PoseMsg(_stamp_ns(tr.header), ODOM_FRAME, pose))
-            if out:
-                return out[:1]
-        return out
+        for base in BASE_FRAMES:  # in order of preference
+            tr = next((tr for tr in m.transforms if tr.header.frame_id == ODOM_FRAME
+                       and tr.child_frame_id == base), None)  # fmt: skip
+            if tr is not None:
+                tv, q = tr.transform.translation, tr.transform.rotation
+                pose = np.array([tv.x, tv.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)], np.float64)
+                return [PoseMsg(_stamp_ns(tr.header), ODOM_FRAME, pose)]
+        return []
     t = _stamp_ns(m.header)
     if role == "image":
         if schema == "sensor_msgs/msg/Image":

@@ -35,6 +35,7 @@ from sequences.log.schema import (
     COVARIANCE_KNOWN,
     COVARIANCE_UNKNOWN,
     METADATA_NAME,
+    known_covariance,
     yaw_to_quaternion,
 )
 from sequences.log.writer import AtomicMcapWriter
@@ -119,9 +120,7 @@ class Ros2LogWriter(AtomicMcapWriter):
         covariance: ArrayLike | None = None,
     ) -> None:
         """A Pose2 as geometry_msgs/PoseWithCovarianceStamped (see the module docstring)."""
-        p = np.asarray(pose, np.float64).reshape(3)
-        if not np.all(np.isfinite(p)):
-            raise LogError(f"{self.path}: {topic}: NaN or infinite pose at {t} ns")
+        p = self._require_finite(topic, t, pose, "pose")
         msg = {
             "header": header(t, frame_id),
             "pose": {"pose": pose_dict(p), "covariance": ros_covariance(covariance)},
@@ -139,20 +138,17 @@ class Ros2LogWriter(AtomicMcapWriter):
         frame_id: str = "gps",
     ) -> None:
         """sensor_msgs/NavSatFix (covariance ENU m^2; None or not finite: UNKNOWN)."""
-        if not (np.isfinite(lat) and np.isfinite(lon)):
-            raise LogError(f"{self.path}: {topic}: NaN coordinates at {t} ns")
-        cov = None if covariance_enu is None else np.asarray(covariance_enu, np.float64)
-        known = cov is not None and bool(np.all(np.isfinite(cov)))
+        self._require_finite(topic, t, (lat, lon), "coordinates")
+        cov = known_covariance(covariance_enu)
         msg = {
             "header": header(t, frame_id),
             "status": {"status": 0, "service": 1},
             "latitude": float(lat),
             "longitude": float(lon),
             "altitude": float(alt),
-            "position_covariance": cov.reshape(9).tolist() if known and cov is not None
-            else [0.0] * 9,
-            "position_covariance_type": COVARIANCE_KNOWN if known else COVARIANCE_UNKNOWN,
-        }  # fmt: skip
+            "position_covariance": [0.0] * 9 if cov is None else cov.tolist(),
+            "position_covariance_type": COVARIANCE_UNKNOWN if cov is None else COVARIANCE_KNOWN,
+        }
         self.write_message(topic, "sensor_msgs/msg/NavSatFix", msg, t)
 
     def write_transforms(

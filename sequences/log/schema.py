@@ -256,6 +256,15 @@ def poses_in_frame_msg(timestamp_ns: int, poses: ArrayLike, frame_id: str) -> Po
     )
 
 
+def known_covariance(covariance_enu: ArrayLike | None) -> NDArray[np.float64] | None:
+    """The row-major 9 values of a fix's ENU covariance to write with type KNOWN, or None
+    (to write zeros of type UNKNOWN) when there is none or it is not finite."""
+    if covariance_enu is None:
+        return None
+    cov = np.asarray(covariance_enu, np.float64).reshape(9)
+    return cov if bool(np.all(np.isfinite(cov))) else None
+
+
 def location_fix_msg(
     timestamp_ns: int,
     lat: float,
@@ -274,11 +283,12 @@ def location_fix_msg(
         longitude=float(lon),
         altitude=float(alt),
     )
-    if covariance_enu is None or not np.all(np.isfinite(np.asarray(covariance_enu, float))):
+    cov = known_covariance(covariance_enu)
+    if cov is None:
         msg.position_covariance.extend([0.0] * 9)
         msg.position_covariance_type = LocationFix.PositionCovarianceType.UNKNOWN
     else:
-        msg.position_covariance.extend(np.asarray(covariance_enu, np.float64).reshape(9).tolist())
+        msg.position_covariance.extend(cov.tolist())
         msg.position_covariance_type = covariance_type  # type: ignore[assignment]
     return msg
 

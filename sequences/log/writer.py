@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from mcap.writer import CompressionType
 from mcap_protobuf.writer import Writer as ProtobufWriter
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from rho_track.errors import LogError
 from rho_track.io_utils import atomic_open
@@ -165,6 +165,15 @@ class AtomicMcapWriter:
     def _write_frame(self, frame: Frame, t: int, data: bytes, fmt: str, new_fix: bool) -> None:
         raise NotImplementedError
 
+    def _require_finite(
+        self, topic: str, timestamp_ns: int, values: ArrayLike, what: str
+    ) -> NDArray[np.float64]:
+        """``values`` as a float array; LogError when one is NaN or infinite."""
+        v = np.asarray(values, np.float64).reshape(-1)
+        if not np.all(np.isfinite(v)):
+            raise LogError(f"{self.path}: {topic}: NaN or infinite {what} at {timestamp_ns} ns")
+        return v
+
     def _check_time(self, topic: str, timestamp_ns: int) -> int:
         """``timestamp_ns`` as int after checking the writer is open and the topic's time
         does not go back (LogError)."""
@@ -215,9 +224,7 @@ class LogWriter(AtomicMcapWriter):
         self, topic: str, timestamp_ns: int, pose: ArrayLike, frame_id: str = "map"
     ) -> None:
         """A Pose2 ``[3] (x_m, y_m, yaw_deg)`` as foxglove.PoseInFrame."""
-        p = np.asarray(pose, np.float64).reshape(3)
-        if not np.all(np.isfinite(p)):
-            raise LogError(f"{self.path}: {topic}: NaN or infinite pose at {timestamp_ns} ns")
+        p = self._require_finite(topic, timestamp_ns, pose, "pose")
         self.write_message(topic, pose_in_frame_msg(timestamp_ns, p, frame_id), timestamp_ns)
 
     def write_fix(
@@ -230,8 +237,7 @@ class LogWriter(AtomicMcapWriter):
         covariance_enu: ArrayLike | None = None,
     ) -> None:
         """A geodetic position as foxglove.LocationFix (covariance ENU, m^2)."""
-        if not (np.isfinite(lat) and np.isfinite(lon)):
-            raise LogError(f"{self.path}: {topic}: NaN coordinates at {timestamp_ns} ns")
+        self._require_finite(topic, timestamp_ns, (lat, lon), "coordinates")
         msg = location_fix_msg(timestamp_ns, lat, lon, alt, covariance_enu)
         self.write_message(topic, msg, timestamp_ns)
 

@@ -314,13 +314,14 @@ class SmoothResult:
 
 def _optimize(
     graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, config: SmootherConfig
-) -> gtsam.Values:
+) -> tuple[gtsam.Values, F64 | None]:
+    """The optimized values and, for GNC, the final weight of every factor."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(config.max_iterations)
     params.setRelativeErrorTol(config.relative_error_tol)
     params.setAbsoluteErrorTol(0.0)
     if config.optimizer == "lm":
-        return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+        return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize(), None
     # GNC with the truncated least squares loss: the anchor and the motion links (the
     # first N factors, build_graph) are known inliers; a measurement whose whitened
     # residual stays beyond the chi-square quantile gets weight 0 (a 40-frame GPS jump).
@@ -330,7 +331,27 @@ def _optimize(
     gnc.setKnownInliers(list(range(n)))
     opt = gtsam.GncLMOptimizer(graph, values, gnc)
     opt.setInlierCostThresholdsAtProbability(config.gnc_inlier_probability)
-    return opt.optimize()
+    result = opt.optimize()
+    return result, np.asarray(opt.getWeights(), np.float64)
+
+
+def marginal_covariances(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, weights: F64 | None = None
+) -> F64:
+    """Per pose, the world ``[3 x 3]`` (x_m, y_m, yaw_deg) marginal covariance of the
+    graph linearized at ``values`` (GTSAM's Marginals, Cholesky); with GNC ``weights``,
+    of the graph without the factors it rejected (weight < 0.5)."""
+    g = graph
+    if weights is not None:
+        g = gtsam.NonlinearFactorGraph()
+        for i in range(graph.size()):
+            if weights[i] >= 0.5:
+                g.add(graph.at(i))
+    marg = gtsam.Marginals(g, values)
+    poses = _poses(values)
+    return np.stack(
+        [local_cov_to_world(poses[i], marg.marginalCovariance(X(i))) for i in range(len(poses))]
+    )
 
 
 def smooth_batch(
@@ -347,7 +368,7 @@ def smooth_batch(
     ``initial`` (the filter's estimates). See ``build_graph`` for the inputs."""
     sel = [0] * len(modes)
     graph, values = build_graph(initial, deltas, modes, gps, config, sel, motions, breaks)
-    result = _optimize(graph, values, config)
+    result, weights = _optimize(graph, values, config)
     rounds = 1
     if config.measurement == "max_mixture":
         for _ in range(config.max_mixture_iterations):
@@ -356,13 +377,7 @@ def smooth_batch(
                 break
             sel = new
             graph, _ = build_graph(initial, deltas, modes, gps, config, sel, motions, breaks)
-            result = _optimize(graph, result, config)
+            result, weights = _optimize(graph, result, config)
             rounds += 1
-    covs = None
-    if covariances:
-        marg = gtsam.Marginals(graph, result)
-        poses = _poses(result)
-        covs = np.stack(
-            [local_cov_to_world(poses[i], marg.marginalCovariance(X(i))) for i in range(len(poses))]
-        )
+    covs = marginal_covariances(graph, result, weights) if covariances else None
     return SmoothResult(_poses(result), covs, sel, float(graph.error(result)), rounds)

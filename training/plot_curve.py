@@ -19,14 +19,12 @@ import json
 import sys
 from pathlib import Path
 
-import cv2
-import numpy as np
+from matplotlib.figure import Figure
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rho_track.io_utils import atomic_write_bytes  # noqa: E402
-from rho_track.pipeline.plots import Series, line_chart, stack  # noqa: E402
+from rho_track.pipeline.plots import save_png  # noqa: E402
 
 FIRST = ROOT / "docs" / "train_tiny_metrics.csv"
 RUN = ROOT / "training" / "tiny_v2"
@@ -60,52 +58,29 @@ def main() -> None:
             third += val_rows(p, OFFSET3)
         third.sort(key=lambda r: r["step"])
 
-    def series(rows, key, colour, style="line"):
-        return Series(
-            np.array([r["step"] for r in rows], float),
-            np.array([r[key] for r in rows]),
-            colour,
-            style,
-        )
-
-    nll = line_chart(
-        {
-            "first run (render 1)": series(first, "val/loss", (200, 120, 40)),
-            "continued run tiny_v2 (render 2)": series(cont, "val/loss", (40, 40, 200)),
-            **(
-                {"tiny_v3, per-frame normalization": series(third, "val/loss", (40, 160, 40))}
-                if third
-                else {}
-            ),
-        },
-        "validation NLL of the true pose (nats, 120 frames, all variations)",
-        "optimizer steps (batch 4)",
-        "NLL",
-        ylim=(6.0, 14.0),
-    )
-    rec = line_chart(
-        {
-            "PR@5m first run": series(first, "val/PR@5m", (200, 120, 40)),
-            "OR@5deg first run": series(first, "val/OR@5deg", (200, 120, 40), "dots"),
-            "PR@5m tiny_v2": series(cont, "val/PR@5m", (40, 40, 200)),
-            "OR@5deg tiny_v2": series(cont, "val/OR@5deg", (40, 40, 200), "dots"),
-            **(
-                {
-                    "PR@5m tiny_v3": series(third, "val/PR@5m", (40, 160, 40)),
-                    "OR@5deg tiny_v3": series(third, "val/OR@5deg", (40, 160, 40), "dots"),
-                }
-                if third
-                else {}
-            ),
-        },
-        "validation recall (%)",
-        "optimizer steps (batch 4)",
-        "%",
-        ylim=(0.0, 100.0),
-    )
-    ok, png = cv2.imencode(".png", stack([nll, rec]))
-    assert ok
-    out = atomic_write_bytes(ROOT / "docs" / "training_curve.png", png.tobytes())
+    runs = [("first run (render 1)", first, "#c87828"),
+            ("continued run tiny_v2 (render 2)", cont, "#2828c8"),
+            ("tiny_v3, per-frame normalization", third, "#28a028")]  # fmt: skip
+    fig = Figure(figsize=(9.0, 7.5), layout="constrained")
+    ax0, ax1 = fig.subplots(2, 1, sharex=True)
+    for name, rows, colour in runs:
+        if not rows:
+            continue
+        steps = [r["step"] for r in rows]
+        ax0.plot(steps, [r["val/loss"] for r in rows], "-o", color=colour, markersize=3,
+                 label=name)  # fmt: skip
+        ax1.plot(steps, [r["val/PR@5m"] for r in rows], "-o", color=colour, markersize=3,
+                 label=f"PR@5m {name.split(',')[0]}")  # fmt: skip
+        ax1.plot(steps, [r["val/OR@5deg"] for r in rows], ":s", color=colour, markersize=3,
+                 label=f"OR@5deg {name.split(',')[0]}")  # fmt: skip
+    ax0.set(ylabel="NLL (nats)",
+            title="validation NLL of the true pose (120 frames, all variations)")  # fmt: skip
+    ax1.set(ylabel="recall (%)", ylim=(0, 100), xlabel="optimizer steps (batch 4)",
+            title="validation recall")  # fmt: skip
+    for ax in (ax0, ax1):
+        ax.grid(True, color="#e0e0e0")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    out = save_png(fig, ROOT / "docs" / "training_curve.png")
     print("wrote", out, "last:", (third or cont)[-1])
 
 

@@ -36,7 +36,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("learn", "single-frame recall per variation and split (JSON + MD)"),
     "calibrate": ("learn", "fit the volume temperature on validation data"),
     "localize": ("localize", "localize sequence logs on OSM (RHO, filter, smoother)"),
-    "report": ("localize", "recall table, report.json and plots of localized logs"),
+    "report": ("localize", "recall, evo metrics, report.json/md/html and plots of localized logs"),
+    "export": ("localize", "tracks of a localized log as TUM, KITTI, CSV, GeoJSON or GPX"),
 }
 
 

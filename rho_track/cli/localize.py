@@ -42,7 +42,7 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"time: render {t['render']:.1f} s, localize {t['localize']:.1f} s "
           f"({t['localize_frames_per_s']:.2f} frames/s), report {t['report']:.1f} s, "
           f"total {t['total']:.1f} s")  # fmt: skip
-    print(f"wrote {o['folder']}/: report.md, report.json, {', '.join(o['plots'])}, "
+    print(f"wrote {o['folder']}/: report.html, report.md, report.json, {', '.join(o['plots'])}, "
           f"sequence.mcap (input), result.mcap (localized), demo.json")  # fmt: skip
     return 0
 
@@ -80,7 +80,8 @@ def _report(args: argparse.Namespace) -> int:
     from rho_track.pipeline.keys import TRACKS
     from rho_track.pipeline.report import recall_table, report
 
-    rep = report(args.results, args.out, osm=args.osm, topics=dict(args.topic) or None)
+    rep = report(args.results, args.out, osm=args.osm, topics=dict(args.topic) or None,
+                 align=args.align)  # fmt: skip
     if rep["sequences"]:
         print(recall_table(rep), end="")
         ttl = rep["time_to_localize_frames"]
@@ -97,7 +98,16 @@ def _report(args: argparse.Namespace) -> int:
     for name, notes in rep.get("notes", {}).items():
         for n in notes:
             print(f"note: {name}: {n}")
-    print(f"wrote {Path(args.out) / 'report.json'}, report.md and the PNG plots")
+    print(f"wrote {Path(args.out) / 'report.json'}, report.md, report.html and the PNG plots")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from rho_track.pipeline.export import export
+
+    tracks = [t.strip() for t in args.track.split(",") if t.strip()]
+    for p in export(args.result, args.out, args.format, tracks):
+        print(f"wrote {p}")
     return 0
 
 
@@ -162,4 +172,17 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("results", nargs="+", metavar="RESULT", help="logs written by localize")
         sp.add_argument("--out", required=True, help="output folder")
         sp.add_argument("--osm", help="map for the plots (default: the one localize used)")
+        sp.add_argument("--align", action="store_true",
+                        help="evo's APE / RPE after an SE(3) alignment to the truth (Umeyama, "
+                        "no scale); default: none, the map fixes the frame")  # fmt: skip
         add_log_input_args(sp, origin=False)
+    elif name == "export":
+        from rho_track.pipeline.export import EXPORT_TRACKS, FORMATS
+
+        sp.set_defaults(handler=_export)
+        sp.add_argument("result", metavar="RESULT", help="a log written by localize")
+        sp.add_argument("--format", required=True, choices=FORMATS)
+        sp.add_argument("--track", default="smoothed",
+                        help=f"{', '.join(EXPORT_TRACKS)}, a comma list of them, or all "
+                        "(smoothed); TUM / KITTI: OUT_<track>.ext per track")  # fmt: skip
+        sp.add_argument("--out", required=True, help="output file")

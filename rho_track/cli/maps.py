@@ -19,7 +19,7 @@ def _map_info(args: argparse.Namespace) -> int:
 
 def _rasterize(args: argparse.Namespace) -> int:
     from rho_track.osm import load_map
-    from rho_track.osm.render import colourize, with_legend, write_png
+    from rho_track.osm.render import colourize, with_credit, with_legend, write_png
 
     m = load_map(args.map)
     if args.center is None:
@@ -30,7 +30,7 @@ def _rasterize(args: argparse.Namespace) -> int:
         raster = t.raster
         what = f"tile at ({args.center[0]:.1f}, {args.center[1]:.1f}) m, {t.size} x {t.size} px"
     rgb = colourize(raster, node_radius=args.node_radius)
-    out = write_png(args.out, rgb if args.no_legend else with_legend(rgb, raster))
+    out = write_png(args.out, with_credit(rgb) if args.no_legend else with_legend(rgb, raster))
     print(f"wrote {out} ({what}, {m.grid.resolution} m/px)")
     return 0
 

@@ -74,6 +74,11 @@ def colourize(raster: NDArray[np.uint8], node_radius: int = 0) -> NDArray[np.uin
     return rgb
 
 
+# The credit the OpenStreetMap licence (ODbL) requires on every picture of its data
+OSM_CREDIT = "\u00a9 OpenStreetMap contributors"
+OSM_CREDIT_ASCII = "(c) OpenStreetMap contributors"  # for OpenCV's Hershey fonts
+
+
 def with_legend(rgb: NDArray[np.uint8], raster: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """Append a legend panel listing the classes present in ``raster``."""
     entries: list[tuple[str, tuple[int, int, int]]] = []
@@ -99,7 +104,7 @@ def with_legend(rgb: NDArray[np.uint8], raster: NDArray[np.uint8]) -> NDArray[np
         )
     cv2.putText(
         out,
-        "(c) OpenStreetMap contributors",
+        OSM_CREDIT_ASCII,
         (x, h - 8),
         cv2.FONT_HERSHEY_SIMPLEX,
         0.38,
@@ -107,6 +112,21 @@ def with_legend(rgb: NDArray[np.uint8], raster: NDArray[np.uint8]) -> NDArray[np
         1,
         cv2.LINE_AA,
     )
+    return out
+
+
+CREDIT_BAND_PX = 16
+
+
+def with_credit(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """The picture above a white band holding the OpenStreetMap credit (widened to fit
+    the text when the picture is narrower)."""
+    (tw, _), base = cv2.getTextSize(OSM_CREDIT_ASCII, cv2.FONT_HERSHEY_SIMPLEX, 0.38, 1)
+    h, w = rgb.shape[:2]
+    out = np.full((h + CREDIT_BAND_PX, max(w, tw + 8), 3), 255, np.uint8)
+    out[:h, :w] = rgb
+    cv2.putText(out, OSM_CREDIT_ASCII, (4, h + CREDIT_BAND_PX - base - 1),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.38, (80, 80, 80), 1, cv2.LINE_AA)  # fmt: skip
     return out
 
 

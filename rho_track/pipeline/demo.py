@@ -6,7 +6,7 @@
    network, ``sequences.synth.dataset``), and write it as an MCAP log.
 2. Localize it with the shipped checkpoint: per-frame RHO volumes, the particle filter,
    GTSAM smoothing (``rho_track.pipeline.localize``).
-3. Report: report.json, report.md, PNG plots (``rho_track.pipeline.report``).
+3. Report: report.json, report.md, report.html, PNG plots (``rho_track.pipeline.report``).
 Everything lands in one folder, with ``demo.json`` (settings, timings, outputs).
 """
 
@@ -128,6 +128,7 @@ def run_demo(
             "result_log": str(res.path),
             "report_json": str(out / "report.json"),
             "report_md": str(out / "report.md"),
+            "report_html": str(out / "report.html"),
             "plots": sorted(p.name for p in out.glob("*.png")),
         },
         "report": {k: rep[k] for k in ("frames", "per_frame", "filtered", "smoothed") if k in rep}

@@ -11,8 +11,9 @@ REPORT_TRACKS: tuple[str, ...] = (*TRACKS, GPS_TRACK)
 
 LOG_TOPIC = "/rho/log"  # one JSON record: config, counts, timings
 PARTICLES_TOPIC = "/rho/particles"  # PosesInFrame, a sample of the filter's particles
-LIKELIHOOD_TOPIC = "/rho/likelihood"  # RawImage, the filter volume's max over yaw
-LIKELIHOOD_ORIGIN_TOPIC = "/rho/likelihood/origin"  # PoseInFrame, its top-left corner
+LIKELIHOOD_TOPIC = "/rho/likelihood"  # Grid, the filter volume's max over yaw (map frame)
+MAP_TOPIC = "/rho/map"  # Grid, the OSM raster around the result (Foxglove results)
+TF_TOPIC = "/tf"  # the transform tree map -> odom -> base_link -> camera, gps
 
 
 def pose_topic(track: str) -> str:
@@ -27,12 +28,13 @@ def fix_topic(track: str) -> str:
 
 __all__ = [
     "GPS_TRACK",
-    "LIKELIHOOD_ORIGIN_TOPIC",
     "LIKELIHOOD_TOPIC",
     "LOG_TOPIC",
+    "MAP_TOPIC",
     "PARTICLES_TOPIC",
     "RECALL_KEYS",
     "REPORT_TRACKS",
+    "TF_TOPIC",
     "TRACKS",
     "fix_topic",
     "pose_topic",

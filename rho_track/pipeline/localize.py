@@ -11,16 +11,20 @@ each with the frame's own timestamp,
     /rho/pose/filtered,  /rho/fix/filtered     the online filter's estimate
     /rho/pose/smoothed,  /rho/fix/smoothed     the GTSAM smoother's (unless smooth="none")
     /rho/particles                             foxglove.PosesInFrame (particles_topic > 0)
-    /rho/likelihood, /rho/likelihood/origin    foxglove.RawImage mono8 of the filter volume's
-                                               position marginal (max = 255) and the world
-                                               pose of its pixel (0, 0) (likelihood_topic)
+    /rho/likelihood                            foxglove.Grid (map frame) of the filter
+                                               volume's position marginal, max 1
+                                               (likelihood_topic)
+    /tf                                        foxglove.FrameTransforms map -> odom ->
+                                               base_link per frame, base_link -> camera, gps
+    /rho/map                                   foxglove.Grid, the OSM raster around the result
     /rho/log                                   foxglove.Log: the run's counts and timings
 
 (``output_format="ros2"``, ``--output-format ros2``: the same topics as ROS 2 messages and
 a map -> odom -> base_link transform tree, ``rho_track.pipeline.outputs``).
 
 Fix covariances: per_frame the spread of the volume's position marginal about the
-estimate, filtered the filter's, smoothed unknown; altitude variance 1e4 m^2 (not estimated).
+estimate, filtered the filter's, smoothed GTSAM's marginal covariance at the solution;
+altitude variance 1e4 m^2 (not estimated).
 The ``rho_track.sequence`` metadata keeps the input's and adds ``localize`` (JSON: map,
 checkpoint, settings), which ``rho-track report`` reads.
 
@@ -260,8 +264,9 @@ class Localizer:
             if self.tracking.smooth:
                 sm = seq.smooth()
                 if sm is not None:
-                    for ts, pose in zip(*sm, strict=True):
-                        w.write_track("smoothed", ts, pose, None)
+                    for ts, pose, cov in zip(*sm, strict=True):
+                        w.write_track("smoothed", ts, pose, cov)
+            w.write_map(osm_map)
             wall = time.perf_counter() - t_start
             counts = {k: int(v) for k, v in sorted(seq.counts.items())}
             timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}

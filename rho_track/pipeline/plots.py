@@ -1,209 +1,268 @@
-"""Plots of ``rho-track report``, drawn with OpenCV (no plotting library needed).
+"""The pictures of ``rho-track report``, drawn with matplotlib (object API and the Agg
+canvas: no pyplot state, no display needed).
 
-- ``trajectory_plot``: tracks over the colourized OSM raster (north up), with a legend
-  and a scale bar;
-- ``line_chart``: series on linear axes with ticks, grid and a legend (errors vs frame,
-  recall vs threshold).
-Images are RGB ``[H, W, 3]`` uint8; ``rho_track.osm.render.write_png`` writes them.
+- ``trajectory_figure``: tracks over the colourized OSM raster (north up, ENU metres),
+  start and end markers, heading ticks and 95 % uncertainty ellipses every few frames,
+  the OpenStreetMap credit the licence requires;
+- ``errors_figure``: position and heading error against time (s), values beyond the
+  plotted range drawn on its top edge as triangles and counted in the legend;
+- ``offsets_figure`` (logs without ground truth), ``recall_figure`` (recall vs threshold).
+Every figure is written with ``save_png`` (atomically).
 """
 
 from __future__ import annotations
 
+import io
+import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from pathlib import Path
 
-import cv2
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Ellipse
 from numpy.typing import NDArray
 
+from rho_track.geo import yaw_to_enu_angle
+from rho_track.io_utils import atomic_write_bytes
 from rho_track.osm.raster import RasterGrid
-from rho_track.osm.render import colourize
+from rho_track.osm.render import OSM_CREDIT, colourize
 
-Image = NDArray[np.uint8]
 F64 = NDArray[np.float64]
-FONT = cv2.FONT_HERSHEY_SIMPLEX
-# RGB colours of the tracks
-COLOURS: dict[str, tuple[int, int, int]] = {
-    "truth": (0, 0, 0),
-    "gps": (150, 150, 150),
-    "per_frame": (220, 40, 40),
-    "filtered": (30, 90, 230),
-    "smoothed": (0, 160, 60),
+COLOURS: dict[str, str] = {
+    "truth": "#000000",
+    "gps": "#969696",
+    "per_frame": "#dc2828",
+    "filtered": "#1e5ae6",
+    "smoothed": "#00a03c",
 }
+_STYLE = {  # track -> (linestyle, marker, linewidth, marker size, z order)
+    "truth": ("-", "", 2.5, 0, 3),
+    "gps": ("", ".", 0, 3, 1),
+    "per_frame": ("", ".", 0, 3, 2),
+    "filtered": ("-", "", 1.4, 0, 4),
+    "smoothed": ("-", "", 1.4, 0, 5),
+}
+CHI2_2DOF_95 = 5.991464547107979
 
 
-@dataclass(frozen=True)
-class Series:
-    x: F64
-    y: F64
-    colour: tuple[int, int, int]
-    style: str = "line"  # line | dots
+def save_png(
+    fig: Figure, path: str | os.PathLike[str], osm_credit: bool = False, dpi: int = 110
+) -> Path:
+    """Render ``fig`` to PNG bytes and write them atomically; ``osm_credit`` (a picture of
+    OSM data) also puts the credit in the PNG's Copyright text chunk."""
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    meta = {"Software": "rho-track", **({"Copyright": OSM_CREDIT} if osm_credit else {})}
+    fig.savefig(buf, format="png", dpi=dpi, metadata=meta)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
-def _text(img: Image, s: str, org: tuple[int, int], scale: float = 0.5, colour=(0, 0, 0)) -> None:
-    cv2.putText(img, s, org, FONT, scale, colour, 1, cv2.LINE_AA)
+def _credit(ax: Axes) -> None:
+    ax.text(0.995, 0.005, OSM_CREDIT, transform=ax.transAxes, ha="right", va="bottom",
+            fontsize=7, color="#333333",
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none", "pad": 1.5})  # fmt: skip
 
 
-def _legend(img: Image, items: list[tuple[str, tuple[int, int, int], str]], x: int, y: int) -> None:
-    w = 14 + max(cv2.getTextSize(n, FONT, 0.5, 1)[0][0] for n, _, _ in items) + 36
-    h = 10 + 20 * len(items)
-    sub = img[y : y + h, x : x + w]
-    sub[:] = (0.25 * sub + 0.75 * 255).astype(np.uint8)
-    cv2.rectangle(img, (x, y), (x + w, y + h), (90, 90, 90), 1)
-    for i, (name, col, style) in enumerate(items):
-        yy = y + 16 + 20 * i
-        if style == "dots":
-            for dx in (8, 16, 24):
-                cv2.circle(img, (x + dx, yy - 4), 2, col, -1, cv2.LINE_AA)
-        else:
-            cv2.line(img, (x + 6, yy - 4), (x + 28, yy - 4), col, 3, cv2.LINE_AA)
-        _text(img, name, (x + 36, yy))
+def _runs(ok: NDArray[np.bool_]) -> list[NDArray[np.int64]]:
+    """Index runs of consecutive True values."""
+    idx = np.flatnonzero(ok)
+    if not len(idx):
+        return []
+    return np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
 
 
-def _polyline(
-    img: NDArray[np.uint8], pts: F64, col: tuple[int, int, int], style: str, width: int
-) -> None:
-    ok = np.all(np.isfinite(pts), axis=1)
-    if style == "dots":
-        for p in np.round(pts[ok]).astype(int):
-            cv2.circle(img, (int(p[0]), int(p[1])), width, col, -1, cv2.LINE_AA)
-        return
-    # break the line where points are missing
-    runs = np.split(np.arange(len(pts)), np.nonzero(~ok)[0])
-    for r in runs:
-        r = r[ok[r]]
-        if len(r) >= 2:
-            q = np.round(pts[r] * 16).astype(np.int32).reshape(-1, 1, 2)
-            cv2.polylines(img, [q], False, col, width, cv2.LINE_AA, shift=4)
+def ellipse_95(xy: F64, cov: F64, colour: str) -> Ellipse:
+    """The 95 % confidence ellipse of a 2-D Gaussian (``cov`` [2 x 2], m^2) at ``xy``."""
+    vals, vecs = np.linalg.eigh(np.asarray(cov, np.float64))
+    vals = np.maximum(vals, 0.0)
+    angle = float(np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1])))
+    w, h = 2.0 * np.sqrt(CHI2_2DOF_95 * vals[1]), 2.0 * np.sqrt(CHI2_2DOF_95 * vals[0])
+    return Ellipse((float(xy[0]), float(xy[1])), w, h, angle=angle, fill=False,
+                   edgecolor=colour, linewidth=0.8, alpha=0.8)  # fmt: skip
 
 
-def trajectory_plot(
-    canvas: NDArray[np.uint8] | None,
-    grid: RasterGrid | None,
+def _map_background(ax: Axes, canvas: NDArray[np.uint8], grid: RasterGrid,
+                    lo: F64, hi: F64) -> None:  # fmt: skip
+    """The raster crop covering [lo, hi] (ENU m), faded, north up."""
+    r = grid.resolution
+    uv0 = np.floor(grid.world_to_pixel((lo[0], hi[1]))).astype(int)
+    uv1 = np.ceil(grid.world_to_pixel((hi[0], lo[1]))).astype(int) + 1
+    crop = np.zeros((3, uv1[1] - uv0[1], uv1[0] - uv0[0]), np.uint8)
+    su0, sv0 = max(uv0[0], 0), max(uv0[1], 0)
+    su1, sv1 = min(uv1[0], grid.width), min(uv1[1], grid.height)
+    if su1 > su0 and sv1 > sv0:
+        crop[:, sv0 - uv0[1] : sv1 - uv0[1], su0 - uv0[0] : su1 - uv0[0]] = canvas[
+            :, sv0:sv1, su0:su1
+        ]
+    rgb = (0.55 * colourize(crop, node_radius=0) + 0.45 * 255).astype(np.uint8)
+    # pixel (u, v) is centred at (x0 + u r, y0 - v r): the crop's outer edges
+    left = grid.x0 + (uv0[0] - 0.5) * r
+    top = grid.y0 - (uv0[1] - 0.5) * r
+    extent = (left, left + rgb.shape[1] * r, top - rgb.shape[0] * r, top)
+    ax.imshow(rgb, extent=extent, interpolation="nearest", origin="upper", zorder=0)
+
+
+def trajectory_figure(
     tracks: Mapping[str, F64],
     title: str,
+    canvas: NDArray[np.uint8] | None = None,
+    grid: RasterGrid | None = None,
+    covariances: Mapping[str, F64] | None = None,
+    every: int = 10,
     margin_m: float = 25.0,
-    max_side_px: int = 1000,
-) -> Image:
-    """Tracks ``name -> [N x 2] (x_m, y_m)`` (names of ``COLOURS``) over the map raster
-    ``canvas [3, H, W]`` on ``grid`` (None: a white background). The view covers the
-    truth and the estimates; GPS fixes far outside it are left out."""
-    main = [v for k, v in tracks.items() if k != "gps" and len(v)]
-    allp = np.concatenate(main or list(tracks.values()))
-    allp = allp[np.all(np.isfinite(allp), axis=1)]
+) -> Figure:
+    """Tracks ``name -> [N x 3] (x_m, y_m, yaw_deg)`` or ``[N x 2]`` (names of
+    ``COLOURS``; NaN rows are gaps) over the map raster ``canvas [3, H, W]`` on ``grid``
+    (None: no map). Every ``every`` frames: a heading tick on tracks with headings and the
+    95 % ellipse of ``covariances[name]`` ``[N x 2 x 2]``. The view covers the truth and
+    the estimates; GPS fixes far outside it are left out."""
+    fig = Figure(figsize=(8.0, 7.6), layout="constrained")
+    ax = fig.add_subplot()
+    main = [np.asarray(v)[:, :2] for k, v in tracks.items() if k != "gps" and len(v)]
+    allp = np.concatenate(main or [np.asarray(v)[:, :2] for v in tracks.values()])
+    allp = allp[np.isfinite(allp).all(axis=1)]
+    if not len(allp):
+        allp = np.zeros((1, 2))
     lo, hi = allp.min(0) - margin_m, allp.max(0) + margin_m
     span = float(max(hi - lo))
-    scale = max_side_px / span  # px per metre
-    w = int(np.ceil((hi[0] - lo[0]) * scale))
-    h = int(np.ceil((hi[1] - lo[1]) * scale))
+    mid = 0.5 * (lo + hi)
+    lo, hi = mid - 0.5 * span, mid + 0.5 * span  # square view
     if canvas is not None and grid is not None:
-        uv0 = np.floor(grid.world_to_pixel((lo[0], hi[1]))).astype(int)
-        uv1 = np.ceil(grid.world_to_pixel((hi[0], lo[1]))).astype(int) + 1
-        crop = np.zeros((3, uv1[1] - uv0[1], uv1[0] - uv0[0]), np.uint8)
-        su0, sv0 = max(uv0[0], 0), max(uv0[1], 0)
-        su1, sv1 = min(uv1[0], grid.width), min(uv1[1], grid.height)
-        if su1 > su0 and sv1 > sv0:
-            crop[:, sv0 - uv0[1] : sv1 - uv0[1], su0 - uv0[0] : su1 - uv0[0]] = canvas[
-                :, sv0:sv1, su0:su1
-            ]
-        rgb = colourize(crop, node_radius=0)
-        rgb = (0.55 * rgb + 0.45 * 255).astype(np.uint8)  # faded, so tracks stand out
-        img = np.asarray(cv2.resize(rgb, (w, h), interpolation=cv2.INTER_NEAREST), np.uint8)
-        # world of the crop's pixel (0, 0) corner
-        x_origin = grid.x0 + (uv0[0] - 0.5) * grid.resolution
-        y_origin = grid.y0 - (uv0[1] - 0.5) * grid.resolution
-        sx = w / ((uv1[0] - uv0[0]) * grid.resolution)  # output px per metre
-        sy = h / ((uv1[1] - uv0[1]) * grid.resolution)
-    else:
-        img = np.full((h, w, 3), 255, np.uint8)
-        x_origin, y_origin, sx, sy = float(lo[0]), float(hi[1]), scale, scale
-    img = np.ascontiguousarray(img, dtype=np.uint8)
-
-    def px(xy: F64) -> F64:
-        return np.column_stack([(xy[:, 0] - x_origin) * sx, (y_origin - xy[:, 1]) * sy])
-
-    order = [("gps", "dots", 2), ("truth", "line", 4), ("per_frame", "dots", 2),
-             ("filtered", "line", 2), ("smoothed", "line", 2)]  # fmt: skip
-    items = []
-    for name, style, width in order:
-        if name in tracks and len(tracks[name]):
-            _polyline(img, px(np.asarray(tracks[name], np.float64)), COLOURS[name], style, width)
-            items.append((name, COLOURS[name], style))
-    out = np.full((h + 40, w, 3), 255, np.uint8)
-    out[40:] = img
-    _text(out, title, (8, 26), 0.6)
-    if items:
-        _legend(out, items, 8, 48)
-    mag = float(10 ** np.floor(np.log10(span / 4)))
-    bar_m = max(m * mag for m in (1, 2, 5) if m * mag <= span / 4)
-    bar_px = int(bar_m * sx)
-    y0 = h + 40 - 16
-    cv2.line(out, (w - 16 - bar_px, y0), (w - 16, y0), (0, 0, 0), 3)
-    _text(out, f"{bar_m:g} m", (w - 16 - bar_px, y0 - 8))
-    return out
-
-
-def _ticks(lo: float, hi: float, n: int = 5) -> F64:
-    step = (hi - lo) / n
-    mag = 10 ** np.floor(np.log10(step))
-    step = min((m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= step), default=step)
-    return np.arange(np.ceil(lo / step) * step, hi + 1e-9, step)
+        _map_background(ax, canvas, grid, lo, hi)
+    tick = 0.025 * span
+    for name in ("gps", "truth", "per_frame", "filtered", "smoothed"):
+        if name not in tracks or not len(tracks[name]):
+            continue
+        p = np.asarray(tracks[name], np.float64)
+        col = COLOURS[name]
+        ls, mk, lw, ms, z = _STYLE[name]
+        ok = np.asarray(np.isfinite(p[:, :2]).all(axis=1), bool)
+        label = name
+        for i, run in enumerate(_runs(ok)):
+            ax.plot(p[run, 0], p[run, 1], linestyle=ls or "none", marker=mk or None,
+                    linewidth=lw, markersize=ms, color=col, zorder=z,
+                    label=label if i == 0 else None)  # fmt: skip
+        if not ok.any():
+            continue
+        first, last = np.flatnonzero(ok)[[0, -1]]
+        if name != "gps":
+            ax.plot(*p[first, :2], marker="o", markersize=7, markerfacecolor="white",
+                    markeredgecolor=col, markeredgewidth=1.8, zorder=z + 1)  # fmt: skip
+            ax.plot(*p[last, :2], marker="s", markersize=7, markerfacecolor=col,
+                    markeredgecolor="white", zorder=z + 1)  # fmt: skip
+        sel = np.flatnonzero(ok)[::every]
+        if p.shape[1] > 2 and name != "gps":
+            th = yaw_to_enu_angle(p[sel, 2])
+            good = np.isfinite(th)
+            for (x, y), a in zip(p[sel][good, :2], th[good], strict=True):
+                ax.plot([x, x + tick * np.cos(a)], [y, y + tick * np.sin(a)], color=col,
+                        linewidth=1.2, zorder=z)  # fmt: skip
+        cov = (covariances or {}).get(name)
+        if cov is not None and name in ("filtered", "smoothed"):
+            for i in sel:
+                if np.isfinite(cov[i]).all():
+                    ax.add_patch(ellipse_95(p[i, :2], cov[i], col))
+    ax.plot([], [], marker="o", linestyle="none", markerfacecolor="white",
+            markeredgecolor="black", label="start")  # fmt: skip
+    ax.plot([], [], marker="s", linestyle="none", color="black", label="end")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(f"{title}\nheading ticks and 95 % ellipses every {every} frames", fontsize=10)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    if canvas is not None:
+        _credit(ax)
+    return fig
 
 
-def line_chart(
-    series: Mapping[str, Series],
+def _clipped_lines(ax: Axes, x: F64, y: F64, colour: str, label: str, ymax: float,
+                   dots: bool = False) -> None:  # fmt: skip
+    """``y`` against ``x`` on [0, ymax]: values above it on the top edge as triangles,
+    their count in the legend label."""
+    over = np.isfinite(y) & (y > ymax)
+    if over.any():
+        label = f"{label} ({int(over.sum())} above {ymax:g}, max {np.nanmax(y):.3g})"
+    yc = np.where(over, ymax, y)
+    style = {"linestyle": "none", "marker": ".", "markersize": 3} if dots else {"linewidth": 1.2}
+    ax.plot(x, yc, color=colour, label=label, **style)
+    if over.any():
+        ax.plot(x[over], np.full(over.sum(), ymax), linestyle="none", marker="^",
+                markersize=5, color=colour, clip_on=False)  # fmt: skip
+
+
+def errors_figure(
+    t_s: F64,
+    position_m: Mapping[str, F64],
+    yaw_deg: Mapping[str, F64],
     title: str,
-    xlabel: str,
-    ylabel: str,
-    ylim: tuple[float, float] | None = None,
-    size: tuple[int, int] = (900, 360),
-) -> Image:
-    """Series on linear axes; y values above the limit are drawn at the top edge."""
-    w, h = size
-    left, right, top, bottom = 70, 20, 36, 50
-    img = np.full((h, w, 3), 255, np.uint8)
-    xs = np.concatenate([s.x for s in series.values()]) if series else np.zeros(1)
-    x0, x1 = float(np.nanmin(xs)), float(np.nanmax(xs))
-    x1 = x1 if x1 > x0 else x0 + 1
-    if ylim is None:
-        ys = np.concatenate([s.y[np.isfinite(s.y)] for s in series.values()] + [np.zeros(1)])
-        ylim = (0.0, float(max(ys.max(), 1e-6)) * 1.05)
-    y0, y1 = ylim
-    pw, ph = w - left - right, h - top - bottom
-
-    def to_px(x: F64, y: F64) -> F64:
-        yc = np.clip(y, y0, y1)
-        return np.column_stack([left + (x - x0) / (x1 - x0) * pw, top + (y1 - yc) / (y1 - y0) * ph])
-
-    for t in _ticks(y0, y1):
-        yy = round(top + (y1 - t) / (y1 - y0) * ph)
-        cv2.line(img, (left, yy), (left + pw, yy), (225, 225, 225), 1)
-        _text(img, f"{t:g}", (8, yy + 5), 0.45)
-    for t in _ticks(x0, x1):
-        xx = round(left + (t - x0) / (x1 - x0) * pw)
-        cv2.line(img, (xx, top), (xx, top + ph), (235, 235, 235), 1)
-        _text(img, f"{t:g}", (xx - 10, top + ph + 18), 0.45)
-    cv2.rectangle(img, (left, top), (left + pw, top + ph), (0, 0, 0), 1)
-    for s in series.values():
-        _polyline(img, to_px(s.x, s.y), s.colour, s.style, 2)
-    _text(img, title, (left, 24), 0.6)
-    _text(img, xlabel, (left + pw // 2 - 40, h - 10), 0.5)
-    _text(img, ylabel, (8, top - 8), 0.45)
-    if series:
-        items = [(n, s.colour, s.style) for n, s in series.items()]
-        lw = 14 + max(cv2.getTextSize(n, FONT, 0.5, 1)[0][0] for n in series) + 36
-        _legend(img, items, left + pw - lw - 6, top + 6)
-    return img
+    limits: tuple[float, float] = (20.0, 30.0),
+) -> Figure:
+    """Position and heading error against time since the first frame."""
+    fig = Figure(figsize=(9.0, 6.4), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    panels = ((axes[0], position_m, limits[0], "position error", "m"),
+              (axes[1], yaw_deg, limits[1], "heading error", "deg"))  # fmt: skip
+    for ax, errs, lim, what, unit in panels:
+        for k, e in errs.items():
+            _clipped_lines(ax, t_s, e, COLOURS[k], k, lim, dots=k in ("gps", "per_frame"))
+        ax.set_ylim(0.0, lim)
+        ax.set_ylabel(f"{what} ({unit})")
+        ax.grid(True, color="#e0e0e0")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    axes[1].set_xlabel("time since the first frame (s)")
+    axes[0].set_title(f"{title}: errors against the ground truth (range clipped: triangles "
+                      "mark values above it)", fontsize=10)  # fmt: skip
+    return fig
 
 
-def stack(images: list[Image]) -> Image:
-    """Images one above the other (padded to the widest)."""
-    w = max(i.shape[1] for i in images)
-    rows = [np.pad(i, ((0, 0), (0, w - i.shape[1]), (0, 0)), constant_values=255) for i in images]
-    return np.concatenate(rows, axis=0)
+def offsets_figure(
+    t_s: F64, offsets_m: Mapping[str, F64], sigmas_m: Mapping[str, F64], title: str,
+    limit_m: float = 30.0,
+) -> Figure:  # fmt: skip
+    """Without ground truth: each track's offset to the frame's GPS fix and its own
+    1-sigma against time, and the distribution of the offsets."""
+    fig = Figure(figsize=(9.0, 9.0), layout="constrained")
+    ax0, ax1, ax2 = fig.subplots(3, 1)
+    for k, d in offsets_m.items():
+        _clipped_lines(ax0, t_s, d, COLOURS[k], k, limit_m, dots=k == "per_frame")
+    for k, s in sigmas_m.items():
+        _clipped_lines(ax1, t_s, s, COLOURS[k], k, 10.0)
+    th = np.linspace(0.0, limit_m, 241)
+    for k, d in offsets_m.items():
+        d = d[np.isfinite(d)]
+        if len(d):
+            ax2.plot(th, [100.0 * np.mean(d < v) for v in th], color=COLOURS[k], label=k)
+    ax0.set(ylim=(0, limit_m), ylabel="offset to GPS (m)", xlabel="time since the first frame (s)",
+            title=f"{title}: no ground truth; offset of each track to the GPS fix")  # fmt: skip
+    ax1.set(ylim=(0, 10.0), ylabel="1-sigma (m)", xlabel="time since the first frame (s)",
+            title="the track's own position 1-sigma")  # fmt: skip
+    ax2.set(ylim=(0, 100), xlim=(0, limit_m), xlabel="offset to GPS (m)", ylabel="% of frames",
+            title="frames with an offset below")  # fmt: skip
+    for ax in (ax0, ax1, ax2):
+        ax.grid(True, color="#e0e0e0")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
 
 
-def side_by_side(images: list[Image]) -> Image:
-    h = max(i.shape[0] for i in images)
-    cols = [np.pad(i, ((0, h - i.shape[0]), (0, 0), (0, 0)), constant_values=255) for i in images]
-    return np.concatenate(cols, axis=1)
+def recall_figure(position: Mapping[str, F64], yaw: Mapping[str, F64], th_m: F64,
+                  th_deg: F64) -> Figure:  # fmt: skip
+    """Recall (%) against the threshold: position (m) and heading (deg)."""
+    fig = Figure(figsize=(10.0, 4.2), layout="constrained")
+    ax0, ax1 = fig.subplots(1, 2)
+    for k, c in position.items():
+        ax0.plot(th_m, c, color=COLOURS[k], label=k)
+    for k, c in yaw.items():
+        ax1.plot(th_deg, c, color=COLOURS[k], label=k)
+    ax0.set(xlabel="position threshold (m)", ylabel="recall (%)", ylim=(0, 100),
+            xlim=(0, th_m[-1]), title="position recall")  # fmt: skip
+    ax1.set(xlabel="heading threshold (deg)", ylabel="recall (%)", ylim=(0, 100),
+            xlim=(0, th_deg[-1]), title="heading recall")  # fmt: skip
+    for ax in (ax0, ax1):
+        ax.grid(True, color="#e0e0e0")
+        ax.legend(loc="lower right", fontsize=8)
+    return fig

@@ -671,9 +671,10 @@ class SequentialEstimator:
             no_odometry_inflation=n.no_odometry_inflation,
         )
 
-    def smooth(self) -> tuple[list[int], F64] | None:
-        """Batch smoothing: (timestamps_ns, poses ``[N x 3]``) from the first frame with an
-        estimate on, or None (nothing to smooth)."""
+    def smooth(self) -> tuple[list[int], F64, F64] | None:
+        """Batch smoothing: (timestamps_ns, poses ``[N x 3]``, their marginal covariances
+        ``[N x 3 x 3]`` (x_m, y_m, yaw_deg)) from the first frame with an estimate on, or
+        None (nothing to smooth)."""
         t0 = time.perf_counter()
         recs = self.records
         first = next((i for i, r in enumerate(recs) if r.initial is not None), None)
@@ -703,11 +704,12 @@ class SequentialEstimator:
         cfg = self.smoother_config(max(1, *(len(m) for m in modes)))  # every one of them
         res = smooth_batch(
             np.stack(init), deltas, modes, [r.gps for r in recs], cfg,
-            motions=motions, breaks=[r.break_before for r in recs[1:]],
+            covariances=True, motions=motions, breaks=[r.break_before for r in recs[1:]],
         )  # fmt: skip
         self.timings["smooth_s"] += time.perf_counter() - t0
         self.counts["smoothed"] = len(recs)
-        return [r.timestamp_ns for r in recs], res.poses
+        assert res.covariances is not None
+        return [r.timestamp_ns for r in recs], res.poses, res.covariances
 
 
 def _scaled(delta: F64 | None, scale: float) -> F64 | None:

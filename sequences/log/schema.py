@@ -8,26 +8,32 @@ or writing.
 - Family-neutral message records (:class:`ImageMsg`, :class:`CalibrationMsg`,
   :class:`FixMsg`, :class:`PoseMsg`) that both the Foxglove and the ROS 2 decoders produce.
 - Builders of Foxglove protobuf messages, for the writer and for output topics
-  (``/rho/pose/*``, ``/rho/fix/*``, ``/rho/particles``, ``/rho/likelihood``).
+  (``/rho/pose/*``, ``/rho/fix/*``, ``/rho/particles``, ``/rho/likelihood``, ``/rho/map``,
+  ``/tf``).
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Literal
 
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.PosesInFrame_pb2 import PosesInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.Vector2_pb2 import Vector2
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from numpy.typing import ArrayLike, NDArray
@@ -254,6 +260,56 @@ def poses_in_frame_msg(timestamp_ns: int, poses: ArrayLike, frame_id: str) -> Po
         frame_id=frame_id,
         poses=[_pose_msg(p) for p in arr],
     )
+
+
+def frame_transforms_msg(
+    timestamp_ns: int, transforms: Sequence[tuple[str, str, ArrayLike, float]]
+) -> FrameTransforms:
+    """(parent, child, Pose2 of the child in the parent, z) as one foxglove.FrameTransforms."""
+    out = []
+    for parent, child, pose, z in transforms:
+        p = _pose_msg(pose)
+        out.append(FrameTransform(
+            timestamp=timestamp_msg(timestamp_ns), parent_frame_id=parent, child_frame_id=child,
+            translation=Vector3(x=p.position.x, y=p.position.y, z=float(z)),
+            rotation=p.orientation,
+        ))  # fmt: skip
+    return FrameTransforms(transforms=out)
+
+
+_GRID_TYPES = {np.dtype(np.uint8): PackedElementField.UINT8,
+               np.dtype(np.float32): PackedElementField.FLOAT32}  # fmt: skip
+
+
+def grid_msg(
+    timestamp_ns: int,
+    cells: NDArray[np.generic],
+    fields: Sequence[str],
+    resolution_m: float,
+    corner_xy: tuple[float, float],
+    frame_id: str = "map",
+) -> Grid:
+    """A raster ``cells [H x W x C]`` (uint8 or float32; row 0 at the north edge, raster
+    order) as a foxglove.Grid in the x-y plane of ``frame_id``: named fields, one per
+    channel; Grid rows run along +y, so row 0 of the message is the raster's south row and
+    ``corner_xy`` is that row's first cell's outer corner (world m)."""
+    a = np.asarray(cells)
+    if a.ndim == 2:
+        a = a[:, :, None]
+    if a.dtype not in _GRID_TYPES or a.shape[2] != len(fields):
+        raise ValueError(f"grid cells {a.dtype} {a.shape} do not match fields {list(fields)}")
+    _, w, c = a.shape
+    size = a.dtype.itemsize
+    data = np.ascontiguousarray(a[::-1]).astype(a.dtype.newbyteorder("<"), copy=False)
+    return Grid(
+        timestamp=timestamp_msg(timestamp_ns), frame_id=frame_id,
+        pose=_pose_msg((corner_xy[0], corner_xy[1], 90.0)),  # yaw 90: the grid's x is east
+        column_count=w, cell_size=Vector2(x=float(resolution_m), y=float(resolution_m)),
+        row_stride=w * c * size, cell_stride=c * size,
+        fields=[PackedElementField(name=n, offset=i * size, type=_GRID_TYPES[a.dtype])
+                for i, n in enumerate(fields)],
+        data=data.tobytes(),
+    )  # fmt: skip
 
 
 def known_covariance(covariance_enu: ArrayLike | None) -> NDArray[np.float64] | None:

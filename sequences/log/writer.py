@@ -10,15 +10,17 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal, Self
 
 import cv2
 import numpy as np
-from mcap.writer import CompressionType
-from mcap_protobuf.writer import Writer as ProtobufWriter
+from mcap.well_known import MessageEncoding
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
+from mcap.writer import Writer as McapWriter
+from mcap_protobuf.schema import register_schema
 from numpy.typing import ArrayLike, NDArray
 
 from rho_track.errors import LogError
@@ -30,6 +32,8 @@ from sequences.log.schema import (
     LogTopics,
     camera_calibration_msg,
     compressed_image_msg,
+    frame_transforms_msg,
+    grid_msg,
     location_fix_msg,
     meta_to_record,
     pose_in_frame_msg,
@@ -187,6 +191,42 @@ class AtomicMcapWriter:
         return t
 
 
+class ProtobufMcap:
+    """Protobuf messages into an MCAP file with **one schema record per message type**
+    (mcap-protobuf-support's Writer registers one per topic: a result with 15 PoseInFrame
+    and LocationFix topics would carry 15 copies of 3 schemas) and one channel per topic."""
+
+    def __init__(self, output: Any, chunk_size: int) -> None:
+        self._writer = McapWriter(output, chunk_size=chunk_size,
+                                  compression=CompressionType.ZSTD, enable_crcs=True)  # fmt: skip
+        self._writer.start(profile="", library=f"{LIBRARY_IDENTIFIER} rho-track")
+        self._schemas: dict[str, int] = {}  # message type -> schema id
+        self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, type)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+
+    def write_message(self, topic: str, message: Any, log_time: int, publish_time: int) -> None:
+        typename: str = type(message).DESCRIPTOR.full_name
+        if topic in self._channels:
+            channel_id, known = self._channels[topic]
+            if typename != known:
+                raise ValueError(f"topic '{topic}' has type {known}, cannot write a {typename}")
+        else:
+            if typename not in self._schemas:
+                self._schemas[typename] = register_schema(self._writer, type(message))
+            channel_id = self._writer.register_channel(
+                topic=topic, message_encoding=MessageEncoding.Protobuf,
+                schema_id=self._schemas[typename],
+            )  # fmt: skip
+            self._channels[topic] = (channel_id, typename)
+        data = message.SerializeToString()
+        self._writer.add_message(channel_id, log_time, data, publish_time)
+
+    def finish(self) -> None:
+        self._writer.finish()
+
+
 class LogWriter(AtomicMcapWriter):
     """Context manager writing Frames (and any extra Foxglove topics) to an MCAP log.
 
@@ -199,9 +239,7 @@ class LogWriter(AtomicMcapWriter):
     FAMILY = "foxglove"
 
     def _make(self, f: Any) -> None:
-        self._writer = ProtobufWriter(
-            f, chunk_size=self._chunk_size, compression=CompressionType.ZSTD, enable_crcs=True
-        )
+        self._writer = ProtobufMcap(f, self._chunk_size)
         self._writer.add_metadata(METADATA_NAME, self._record)
 
     def _finish(self) -> None:
@@ -240,6 +278,26 @@ class LogWriter(AtomicMcapWriter):
         self._require_finite(topic, timestamp_ns, (lat, lon), "coordinates")
         msg = location_fix_msg(timestamp_ns, lat, lon, alt, covariance_enu)
         self.write_message(topic, msg, timestamp_ns)
+
+    def write_transforms(
+        self, t: int, transforms: Sequence[tuple[str, str, ArrayLike, float]], topic: str = "/tf"
+    ) -> None:
+        """(parent, child, Pose2 of the child in the parent, z) as one
+        foxglove.FrameTransforms."""
+        self.write_message(topic, frame_transforms_msg(t, transforms), t)
+
+    def write_grid(
+        self,
+        topic: str,
+        t: int,
+        cells: NDArray[np.generic],
+        fields: Sequence[str],
+        resolution_m: float,
+        corner_xy: tuple[float, float],
+        frame_id: str = "map",
+    ) -> None:
+        """A raster ``[H x W x C]`` (row 0 north) as a foxglove.Grid (schema.grid_msg)."""
+        self.write_message(topic, grid_msg(t, cells, fields, resolution_m, corner_xy, frame_id), t)
 
     def _write_frame(self, frame: Frame, t: int, data: bytes, fmt: str, new_fix: bool) -> None:
         tp = self.topics

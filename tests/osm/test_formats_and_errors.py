@@ -102,7 +102,11 @@ def test_rasterize_writes_tile_and_whole_map(tmp_path, capsys) -> None:
         )
         == 0
     )
-    assert cv2.imread(str(tmp_path / "t.png")).shape == (128, 128, 3)
+    from rho_track.osm.render import CREDIT_BAND_PX
+
+    tile = cv2.imread(str(tmp_path / "t.png"))
+    assert tile.shape[0] == 128 + CREDIT_BAND_PX and tile.shape[1] >= 128
+    assert (tile[128:] < 200).any()  # the OSM credit is written under the tile
     assert main(["rasterize", "bavaria_small", "--out", str(tmp_path / "m.png")]) == 0
     m = load_map("bavaria_small")
     img = cv2.imread(str(tmp_path / "m.png"))

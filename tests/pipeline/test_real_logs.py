@@ -79,7 +79,7 @@ def test_no_metadata_no_origin_warns_and_reports_without_truth(
         assert e[k]["frames_estimated"] == e["frames"]
         off = np.hypot(*(r.tracks[k][:, :2] - r.tracks["gps"][:, :2]).T)
         assert e[k]["offset_to_gps_m"]["median"] == pytest.approx(np.median(off), abs=1e-3)
-    assert e["per_frame"]["sigma_m"]["median"] > 0 and e["smoothed"]["sigma_m"] is None
+    assert e["per_frame"]["sigma_m"]["median"] > 0 and e["smoothed"]["sigma_m"]["median"] > 0
     files = {p.name for p in (tmp_path / "rep").iterdir()}
     assert f"gps_offsets_{r.name}.png" in files and f"trajectory_{r.name}.png" in files
     md = (tmp_path / "rep" / "report.md").read_text()

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from rho_track.metrics import time_to_localize
+from rho_track.osm.render import OSM_CREDIT
 from rho_track.pipeline.localize import LocalizeResult
-from rho_track.pipeline.plots import Series, line_chart, trajectory_plot
+from rho_track.pipeline.plots import errors_figure, save_png, trajectory_figure
 from rho_track.pipeline.report import build_report, read_result, report, track_summary
 from sequences import open_log
 
@@ -43,6 +44,7 @@ def test_report_json_has_the_design_shape(localized: LocalizeResult, tmp_path: P
         img = cv2.imread(str(tmp_path / png))
         assert img is not None and img.shape[0] > 200 and img.shape[1] > 200
     assert len(list(tmp_path.glob("*.png"))) == 3
+    assert set(on_disk["evo"]) == set(on_disk["consistency"]) == set(ttl)
 
 
 def test_smoothed_is_at_least_per_frame_on_pr5(localized: LocalizeResult) -> None:
@@ -89,14 +91,54 @@ def test_logs_without_ground_truth_are_described_not_scored(localized: LocalizeR
     assert e["filtered"]["offset_to_gps_m"]["p90"] == pytest.approx(np.percentile(d, 90), abs=1e-3)
 
 
-def test_plots_without_a_map_and_with_gaps() -> None:
-    xy = np.column_stack([np.linspace(0, 100, 20), np.linspace(0, 40, 20)])
+def test_plots_without_a_map_and_with_gaps(tmp_path: Path) -> None:
+    xy = np.column_stack([np.linspace(0, 100, 20), np.linspace(0, 40, 20), np.full(20, 70.0)])
     gappy = xy.copy()
     gappy[5:8] = np.nan
-    img = trajectory_plot(None, None, {"truth": xy, "filtered": gappy, "gps": xy + 3}, "t")
-    assert img.ndim == 3 and img.shape[2] == 3 and max(img.shape[:2]) >= 1000
-    assert (img != 255).any(axis=2).mean() > 0.005  # something was drawn
-    chart = line_chart(
-        {"filtered": Series(np.arange(20.0), gappy[:, 0], (0, 0, 255))}, "c", "x", "y"
-    )
-    assert chart.shape == (360, 900, 3)
+    fig = trajectory_figure({"truth": xy, "filtered": gappy, "gps": xy[:, :2] + 3}, "t")
+    ax = fig.axes[0]
+    filtered = [ln for ln in ax.lines if ln.get_label() == "filtered"]
+    assert len(filtered) == 1  # the first run carries the label ...
+    runs = [ln for ln in ax.lines if ln.get_color() == "#1e5ae6" and len(ln.get_xdata()) > 2]
+    assert sorted(len(ln.get_xdata()) for ln in runs) == [5, 12]  # ... the gap splits it
+    assert OSM_CREDIT not in [t.get_text() for t in ax.texts]  # no map, no credit
+    img = cv2.imread(str(save_png(fig, tmp_path / "t.png")))
+    assert img is not None and min(img.shape[:2]) > 500
+
+
+def test_error_chart_marks_values_beyond_its_range() -> None:
+    t = np.arange(10.0)
+    err = np.full(10, 2.0)
+    err[[3, 7]] = [45.0, 80.0]
+    fig = errors_figure(t, {"filtered": err}, {"filtered": np.zeros(10)}, "x", (20.0, 30.0))
+    ax = fig.axes[0]
+    assert ax.get_ylim() == (0.0, 20.0)
+    labels = [ln.get_label() for ln in ax.lines]
+    assert "filtered (2 above 20, max 80)" in labels
+    tri = [ln for ln in ax.lines if ln.get_marker() == "^"]
+    assert len(tri) == 1 and list(tri[0].get_xdata()) == [3.0, 7.0]
+    assert ax.get_xlabel() == "" and "time" in fig.axes[1].get_xlabel()
+
+
+def test_report_html_links_only_files_that_exist_and_maps_carry_the_credit(
+    localized: LocalizeResult, tmp_path: Path
+) -> None:
+    import re
+
+    from PIL import Image
+
+    report([localized.path], tmp_path)
+    page = (tmp_path / "report.html").read_text()
+    refs = re.findall(r'(?:href|src)="([^"]+)"', page)
+    local = [r for r in refs if not r.startswith("data:")]
+    assert local and all((tmp_path / r).is_file() for r in local), local
+    assert "report.json" in local and "recall.png" in local
+    assert len([r for r in refs if r.startswith("data:image/png;base64,")]) == 3
+    for table in ("| smoothed |", "| gps |"):
+        assert table in (tmp_path / "report.md").read_text()
+    assert "<td>gps</td>" in page and "APE rmse (m)" in page
+    maps = list(tmp_path.glob("trajectory_*.png"))
+    assert maps
+    for png in tmp_path.glob("*.png"):
+        meta = Image.open(png).text
+        assert (meta.get("Copyright") == OSM_CREDIT) == (png in maps), png.name

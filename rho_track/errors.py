@@ -29,3 +29,8 @@ class TileError(RhoTrackError):
 
 class LogError(RhoTrackError):
     """An MCAP sequence log that is missing, unreadable or violates the log contract."""
+
+
+class OutputError(RhoTrackError):
+    """An output that cannot be written (a read-only folder, a full disk, a file where a
+    folder must be)."""

@@ -9,27 +9,57 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
+from rho_track.errors import OutputError
+
 
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     """Open a temporary file beside ``path`` for binary writing; rename it on success.
 
-    On any exception the temporary file is removed and ``path`` is left untouched.
+    On any exception the temporary file is removed and ``path`` is left untouched. A file
+    that cannot be created, written or renamed is an ``OutputError`` naming it.
     """
     final = Path(path)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=final.parent)
+    if final.is_dir():
+        raise OutputError(f"{final}: is a folder; give a file name")
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=final.parent)
+    except OSError as e:
+        raise OutputError(f"{final}: cannot write here ({e.strerror or e})") from None
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
     try:
         with os.fdopen(fd, "wb") as f:
             yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
+            try:
+                f.flush()
+                os.fsync(f.fileno())
+            except OSError as e:
+                raise OutputError(f"{final}: cannot write ({e.strerror or e})") from None
+        try:
+            os.replace(tmp, final)
+        except OSError as e:
+            raise OutputError(f"{final}: cannot rename into place ({e.strerror or e})") from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def writable_folder(path: str | os.PathLike[str]) -> Path:
+    """Make the folder ``path`` (and its parents) or fail with an ``OutputError``: checked
+    before long work starts, so nothing is left behind by a run that cannot finish."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{p}: exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".rho-track-probe.", dir=p)
+    except OSError as e:
+        raise OutputError(f"{p}: cannot write here ({e.strerror or e})") from None
+    os.close(fd)
+    os.unlink(probe)
+    return p
 
 
 def _umask() -> int:

@@ -217,10 +217,10 @@ def build_log_dataset(
     arrays = _open(work, rows, cfg, resume=bool(done))
     bar = None
     if progress:
-        from tqdm import tqdm
+        from rho_track._progress import progress_bar
 
         todo = sum(p.rows[1] - p.rows[0] for i, p in enumerate(plans) if i not in done)
-        bar = tqdm(total=todo, unit="frame", desc=f"dataset {out.name}", delay=0.5)
+        bar = progress_bar(todo, f"dataset {out.name}")
     try:
         for i, p in enumerate(plans):
             if i in done:

@@ -11,6 +11,28 @@ from typing import Any
 Handler = Callable[[argparse.Namespace], int]
 
 
+def int_at_least(low: int, why: str = "") -> Callable[[str], int]:
+    """An argparse type: an integer >= ``low`` (``why`` is added to the error)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {v}{why}")
+        return v
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+SEED = int_at_least(0)  # numpy seeds are non-negative (also any count that may be 0)
+THREADS = int_at_least(1, " (torch's default of one thread per core was measured 13x slower "
+                       "on 2 cores under load: bench/README.md)")  # fmt: skip
+COUNT = int_at_least(1)
+
+
 def parse_xy(text: str) -> tuple[float, float]:
     try:
         x, y = (float(v) for v in text.split(","))

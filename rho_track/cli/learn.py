@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rho_track.cli._args import default
+from rho_track.cli._args import COUNT, SEED, THREADS, default
 
 DATASET_HELP = "folder written by synth-dataset or dataset"
 
@@ -96,9 +96,9 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--preset", default=d("preset"), help="tiny, paper, orienternet_90/120/raw360")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override")
     sp.add_argument("--variations", default=d("variations"), help="clean, all, or a comma list")
-    sp.add_argument("--batch-size", type=int, default=d("batch_size"))
+    sp.add_argument("--batch-size", type=COUNT, default=d("batch_size"))
     sp.add_argument("--lr", type=float, default=d("lr"))
-    sp.add_argument("--max-epochs", type=int, default=d("max_epochs"))
+    sp.add_argument("--max-epochs", type=COUNT, default=d("max_epochs"))
     sp.add_argument("--max-time-min", type=float, default=d("max_time_min"),
                     help="stop after this many minutes")  # fmt: skip
     sp.add_argument("--max-steps", type=int, default=d("max_steps"))
@@ -106,8 +106,8 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
                     help="early stopping patience (epochs)")  # fmt: skip
     sp.add_argument("--val-frames", type=int, default=d("val_frames"),
                     help="validation frames per epoch")  # fmt: skip
-    sp.add_argument("--seed", type=int, default=d("seed"))
-    sp.add_argument("--workers", type=int, default=d("num_workers"), help="data loader workers")
+    sp.add_argument("--seed", type=SEED, default=d("seed"))
+    sp.add_argument("--workers", type=SEED, default=d("num_workers"), help="data loader workers")
     sp.add_argument("--accelerator", default=d("accelerator"), help="auto, cpu, gpu")
     sp.add_argument("--devices", default=d("devices"), help="auto or a number")
     sp.add_argument("--strategy", default=d("strategy"), help="auto, ddp, ...")
@@ -116,9 +116,9 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--init-from", "--init", dest="init_from", default=d("init_from"),
                     metavar="CHECKPOINT", help="warm start (fine-tune) from a rho-track "
                     "checkpoint's weights ('shipped': the bundled model)")  # fmt: skip
-    sp.add_argument("--threads", type=int, default=d("threads"),
+    sp.add_argument("--threads", type=THREADS, default=d("threads"),
                     help="torch threads (default: all)")  # fmt: skip
-    sp.add_argument("--val-seed", type=int, default=d("val_seed"),
+    sp.add_argument("--val-seed", type=SEED, default=d("val_seed"),
                     help="validation draws (default: seed + 1)")  # fmt: skip
     sp.add_argument("--limit-train-batches", type=int, default=d("limit_train_batches"),
                     help="batches per epoch")  # fmt: skip

@@ -6,27 +6,26 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rho_track.cli._args import add_log_input_args, default, parse_xy
+from rho_track.cli._args import COUNT, SEED, THREADS, add_log_input_args, default, parse_xy
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+    from rho_track._progress import Bar, progress_bar
     from rho_track.metrics import markdown_table
     from rho_track.pipeline.demo import DemoConfig, fresh_dir, run_demo
     from rho_track.pipeline.keys import RECALL_KEYS, TRACKS
 
+    cfg = DemoConfig(frames=args.frames)  # checked before any folder is made
     out = Path(args.out) if args.out else fresh_dir("rho-demo")
-    bars: dict[str, tqdm] = {}
+    bars: dict[str, Bar] = {}
 
     def progress(stage: str, done: int, total: int) -> None:
         if stage not in bars:
             for b in bars.values():
                 b.close()
-            bars[stage] = tqdm(total=total, unit="frame", desc=stage)
+            bars[stage] = progress_bar(total, stage)
         bars[stage].update(done - bars[stage].n)
 
-    cfg = DemoConfig(frames=args.frames)
     try:
         s = run_demo(out, cfg, args.checkpoint, progress)
     finally:
@@ -38,7 +37,8 @@ def _demo(args: argparse.Namespace) -> int:
     rows = {k: rep[k] for k in TRACKS if k in rep}
     keys = [*RECALL_KEYS, "ate_m"]
     print(markdown_table(rows, keys), end="")
-    print(f"time to localize (frames): {rep['time_to_localize_frames']}")
+    ttl = rep["time_to_localize_frames"]
+    print("time to localize (frames): " + ", ".join(f"{k} {v}" for k, v in ttl.items()))
     print(f"time: render {t['render']:.1f} s, localize {t['localize']:.1f} s "
           f"({t['localize_frames_per_s']:.2f} frames/s), report {t['report']:.1f} s, "
           f"total {t['total']:.1f} s")  # fmt: skip
@@ -124,7 +124,7 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
     sp.add_argument("--filter", default=c.filter, choices=FILTERS)
     sp.add_argument("--smooth", default=c.smooth, choices=SMOOTHERS)
-    sp.add_argument("--workers", type=int, default=1, help="logs localized in parallel (1)")
+    sp.add_argument("--workers", type=COUNT, default=1, help="logs localized in parallel (1)")
     sp.add_argument("--odometry", default=c.odometry, choices=ODOMETRY,
                     help="log: the log's /odom (else the motion model); vo: visual "
                     "odometry from the images; auto: log if present, else vo; none "
@@ -134,7 +134,7 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
                     f"ros2 bag play and RViz ({c.output_format})")  # fmt: skip
     sp.add_argument("--rotations", type=int, default=c.num_rotations,
                     help=f"yaw bins per volume ({c.num_rotations})")  # fmt: skip
-    sp.add_argument("--particles", type=int, default=c.num_particles,
+    sp.add_argument("--particles", type=COUNT, default=c.num_particles,
                     help=f"particle filter size ({c.num_particles})")  # fmt: skip
     sp.add_argument("--particles-topic", type=int, default=c.particles_topic, metavar="N",
                     help="write N particles per frame to /rho/particles (0: off)")  # fmt: skip
@@ -143,8 +143,8 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
                     help="filter tiles always of the model's size (no adaptive size)")  # fmt: skip
     sp.add_argument("--initial-xy", type=parse_xy, metavar="X,Y",
                     help="prior position (log ENU metres) for a log without GPS")  # fmt: skip
-    sp.add_argument("--seed", type=int, default=c.seed, help=f"seed of the filter ({c.seed})")
-    sp.add_argument("--threads", type=int, default=c.threads,
+    sp.add_argument("--seed", type=SEED, default=c.seed, help=f"seed of the filter ({c.seed})")
+    sp.add_argument("--threads", type=THREADS, default=c.threads,
                     help=f"torch threads per worker ({c.threads})")  # fmt: skip
     sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="any LocalizeConfig field, e.g. tracking.gps_gate_chi2=20 or "
@@ -161,7 +161,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
             "--out", help="output folder (default: ./rho-demo, or rho-demo-2, ... if it is taken)"
         )
-        sp.add_argument("--frames", type=int, default=frames,
+        sp.add_argument("--frames", type=COUNT, default=frames,
                         help=f"frames of the sequence ({frames})")  # fmt: skip
         sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
     elif name == "localize":

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from rho_track.cli._args import add_log_input_args, default
+from rho_track.cli._args import COUNT, SEED, add_log_input_args, default
 
 
 def _log_info(args: argparse.Namespace) -> int:
@@ -54,8 +54,7 @@ def _dataset(args: argparse.Namespace) -> int:
 
 
 def _odometry(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+    from rho_track._progress import progress_bar
     from rho_track.config import override
     from sequences import open_log
     from sequences.visual_odometry import VoConfig, write_vo_log
@@ -63,7 +62,7 @@ def _odometry(args: argparse.Namespace) -> int:
     cfg = override(VoConfig(), args.set or ())
     n = len(open_log(args.log, decode_images=False, topics=dict(args.topic) or None,
                      origin=args.origin))  # fmt: skip
-    with tqdm(total=n, unit="frame", desc="odometry", delay=0.5) as bar:
+    with progress_bar(n, "odometry") as bar:
         out, stats = write_vo_log(args.log, args.out, cfg, bar.update,
                                   dict(args.topic) or None, args.origin)  # fmt: skip
     kept = stats.get("increments", 0)
@@ -90,7 +89,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
                         help="logs with ground truth (MCAP files or rosbag2 folders)")  # fmt: skip
         sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
         sp.add_argument("--out", required=True, help="dataset folder (must not exist)")
-        sp.add_argument("--stride", type=int, default=c.stride,
+        sp.add_argument("--stride", type=COUNT, default=c.stride,
                         help=f"every N-th frame with ground truth ({c.stride})")  # fmt: skip
         sp.add_argument("--val-fraction", type=float, default=c.val_fraction,
                         help=f"share of the logs for validation ({c.val_fraction})")  # fmt: skip
@@ -98,7 +97,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
                         help=f"panorama width in the dataset ({c.width})")  # fmt: skip
         sp.add_argument("--height", type=int, default=c.height,
                         help=f"panorama height ({c.height})")  # fmt: skip
-        sp.add_argument("--seed", type=int, default=c.seed, help=f"train/val draw ({c.seed})")
+        sp.add_argument("--seed", type=SEED, default=c.seed, help=f"train/val draw ({c.seed})")
         add_log_input_args(sp)
     elif name == "odometry":
         sp.set_defaults(handler=_odometry)
@@ -129,7 +128,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
             choices=list(ODOM_PRESETS),
             help="noise on the simulated odometry (default: none; needs --simulate-odometry)",
         )
-        sp.add_argument("--seed", type=int, default=0, help="seed of the odometry noise (0)")
+        sp.add_argument("--seed", type=SEED, default=0, help="seed of the odometry noise (0)")
         sp.add_argument(
             "--gps-sigma", type=float, default=gps_sigma, help=f"assumed GPS sigma, m ({gps_sigma})"
         )

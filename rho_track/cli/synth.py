@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import argparse
 
-from rho_track.cli._args import default
+from rho_track.cli._args import COUNT, SEED, default
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+    from rho_track._progress import progress_bar
     from rho_track.errors import ConfigError
     from sequences.synth import SynthConfig, write_synth_log
 
@@ -19,7 +18,7 @@ def _synth(args: argparse.Namespace) -> int:
     if args.width < 16 or args.height < 8:
         raise ConfigError(f"panorama size {args.width} x {args.height} is too small")
     cfg = SynthConfig(width=args.width, height=args.height)
-    with tqdm(total=args.frames, unit="frame", desc="synth", delay=1.0) as bar:
+    with progress_bar(args.frames, "synth", delay=1.0) as bar:
         out = write_synth_log(
             args.osm, args.out, args.frames, args.seed, args.variation, cfg, bar.update
         )
@@ -59,8 +58,8 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.set_defaults(handler=_synth)
         sp.add_argument("--osm", required=True, help="OSM file or a bundled map name (helsinki)")
         sp.add_argument("--out", required=True, help="output .mcap")
-        sp.add_argument("--frames", type=int, default=frames, help=f"number of frames ({frames})")
-        sp.add_argument("--seed", type=int, default=0, help="seed of world, path, noise (0)")
+        sp.add_argument("--frames", type=COUNT, default=frames, help=f"number of frames ({frames})")
+        sp.add_argument("--seed", type=SEED, default=0, help="seed of world, path, noise (0)")
         sp.add_argument("--variation", choices=NAMES, default="clean", help="image variation")
         sp.add_argument("--width", type=int, default=w, help=f"panorama width ({w})")
         sp.add_argument("--height", type=int, default=h, help=f"panorama height ({h})")
@@ -71,13 +70,13 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.set_defaults(handler=_synth_dataset)
         sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
         sp.add_argument("--out", required=True, help="output folder (must not exist)")
-        sp.add_argument("--sequences", type=int, default=d.sequences,
+        sp.add_argument("--sequences", type=COUNT, default=d.sequences,
                         help=f"train + val sequences ({d.sequences})")  # fmt: skip
         sp.add_argument("--heldout", type=int, default=d.heldout_sequences,
                         help=f"held-out region sequences ({d.heldout_sequences})")  # fmt: skip
-        sp.add_argument("--frames", type=int, default=d.frames_per_sequence,
+        sp.add_argument("--frames", type=COUNT, default=d.frames_per_sequence,
                         help=f"frames per sequence ({d.frames_per_sequence})")  # fmt: skip
-        sp.add_argument("--seed", type=int, default=0, help="seed (0)")
+        sp.add_argument("--seed", type=SEED, default=0, help="seed (0)")
         sp.add_argument("--width", type=int, default=d.width, help=f"panorama width ({d.width})")
         sp.add_argument("--height", type=int, default=d.height,
                         help=f"panorama height ({d.height})")  # fmt: skip

@@ -96,9 +96,9 @@ def evaluate(
     results: dict[str, Any] = {}
     bar = None
     if progress:
-        from tqdm import tqdm
+        from rho_track._progress import progress_bar
 
-        bar = tqdm(total=len(splits) * len(variations), unit="set", desc="evaluate")
+        bar = progress_bar(len(splits) * len(variations), "evaluate", unit="set")
     for split in splits:
         results[split] = {}
         for var in variations:

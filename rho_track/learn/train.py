@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader
 from rho_track._logger import logger
 from rho_track.errors import ConfigError
 from rho_track.geo import yaw_error
-from rho_track.io_utils import atomic_write_text
+from rho_track.io_utils import atomic_write_text, writable_folder
 from rho_track.learn.data import SampleConfig, TrainingSamples
 from rho_track.metrics import recall
 from rho_track.model.checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint
@@ -232,9 +232,8 @@ def train(cfg: TrainConfig) -> Path:
                 f"--set {' '.join(cfg.overrides)} changes the shapes of {cfg.init_from}'s "
                 "weights: cannot warm start from it"
             ) from None
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    train_loader, val_loader = make_loaders(cfg, mcfg)
+    train_loader, val_loader = make_loaders(cfg, mcfg)  # checks the dataset first
+    out = writable_folder(cfg.out)
     module = RhoLightning(config_to_dict(mcfg), cfg.lr)
     resume = out / "checkpoints" / "last.ckpt"
     if init is not None and not (cfg.resume and resume.exists()):

@@ -76,6 +76,9 @@ class Tile:
         return self.grid.width
 
 
+MAX_TILE_PX = 16384  # a tile's side at most (3 x 16384^2 bytes = 768 MiB)
+
+
 @dataclass
 class OsmMap:
     """An extract rasterized in its ENU frame."""
@@ -98,6 +101,13 @@ class OsmMap:
             raise TileError(f"{self.path}: tile centre ({x}, {y}) is not finite")
         if not half_size_m > 0:
             raise TileError(f"tile half-size must be positive, got {half_size_m}")
+        side = 2.0 * half_size_m / self.grid.resolution
+        if side > MAX_TILE_PX:
+            most = MAX_TILE_PX * self.grid.resolution / 2
+            raise TileError(
+                f"tile half-size {half_size_m:g} m is a {side:.3g} px square; at most "
+                f"{most:g} m ({MAX_TILE_PX} px at {self.grid.resolution} m/px)"
+            )
         if not self.grid.contains((x, y)):
             xmin, ymin, xmax, ymax = self.grid.extent
             raise TileError(

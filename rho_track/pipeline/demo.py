@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_text
 from rho_track.osm import DEFAULT_MAP
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
@@ -39,6 +40,12 @@ class DemoConfig:
     width: int = 512  # panorama size (the training dataset's)
     height: int = 256
     variation: str = "clean"
+
+    def __post_init__(self) -> None:
+        if self.frames < 2:
+            raise ConfigError(f"--frames must be at least 2 (a sequence), got {self.frames}")
+        if self.seed < 0 or self.sequence < 0:
+            raise ConfigError(f"seed and sequence must be >= 0: {self.seed}, {self.sequence}")
 
 
 def fresh_dir(base: str | os.PathLike[str] = "rho-demo") -> Path:

@@ -58,6 +58,7 @@ from filters.trackers import Tracker, make_tracker
 from rho_track import __version__
 from rho_track._logger import logger
 from rho_track.errors import ConfigError, RhoTrackError
+from rho_track.io_utils import writable_folder
 from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.osm.map import OsmMap, load_map
 from rho_track.pipeline.outputs import OUTPUT_FORMATS, ResultWriter, open_result
@@ -129,9 +130,15 @@ class LocalizeResult:
 
 
 def output_paths(logs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str]) -> list[Path]:
-    """OUT.mcap for one log; otherwise OUT is a folder receiving ``<stem>.rho.mcap`` each."""
+    """OUT.mcap for one log; otherwise OUT is a folder (an existing one, or a name without
+    a suffix) receiving ``<stem>.rho.mcap`` each."""
     o = Path(out)
     ins = [Path(p).parent if Path(p).name == BAG_METADATA else Path(p) for p in logs]
+    if o.suffix != ".mcap" and o.suffix and not o.is_dir():
+        raise ConfigError(
+            f"--out {o}: a result is a .mcap file (one log) or a folder (an existing one, or "
+            "a name without a suffix)"
+        )
     if o.suffix == ".mcap":
         if len(ins) != 1:
             raise ConfigError(f"{o}: several logs need an output folder, not a .mcap file")
@@ -359,12 +366,14 @@ def localize_logs(
     """Localize several logs (``output_paths`` names the outputs), ``workers`` at a time.
     Every log is checked before any work starts; a log that fails later does not stop
     the others, and its error is raised once they are done."""
-    from tqdm import tqdm
+    from rho_track._progress import progress_bar
 
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
     outs = output_paths(logs, out)
     metas = [open_log(p, decode_images=False, topics=topics, origin=origin) for p in logs]
+    for folder in sorted({o.parent for o in outs}):
+        writable_folder(folder)  # before any work: a read-only folder fails here, in one line
     total = sum(len(r) for r in metas)
     ckpt = None if checkpoint is None else str(checkpoint)
     loc = Localizer(osm, config, ckpt)  # checks the checkpoint and the map before any work
@@ -372,7 +381,7 @@ def localize_logs(
         loc.map_for(r.meta)
     results: list[LocalizeResult] = []
     errors: list[RhoTrackError] = []
-    with tqdm(total=total, unit="frame", desc="localize", disable=not progress, delay=0.5) as bar:
+    with progress_bar(total, "localize", disable=not progress) as bar:
         if workers == 1 or len(logs) == 1:
             for p, o in zip(logs, outs, strict=True):
                 try:

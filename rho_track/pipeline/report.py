@@ -8,8 +8,9 @@ sees what the localizer gains over raw GPS (its orientation entries are null). A
 track has no pose for counts as a failure in every recall (PR, OR, LatR, LonR) and as
 "not localized" in time-to-localize; median errors and ATE are over the frames the track
 estimated (``frames_estimated`` says how many). Several logs are aggregated frame by
-frame; time-to-localize is the worst over the sequences (-1 if one never stays below
-5 m), with each sequence's value in ``per_sequence``.
+frame; time-to-localize is the worst over the sequences that localized (-1 if none did),
+``never_localized`` names per track the sequences whose error never stays below 5 m, and
+``per_sequence`` has each sequence's value.
 
 Next to the recall: ``evo`` (APE and RPE per 10 m and per frame, computed with the evo
 library, no alignment unless ``align``; ``rho_track.pipeline.trajectory_metrics``) and
@@ -44,7 +45,7 @@ from numpy.typing import NDArray
 from rho_track import __version__
 from rho_track._logger import logger
 from rho_track.errors import RhoTrackError
-from rho_track.io_utils import atomic_write_text
+from rho_track.io_utils import atomic_write_text, writable_folder
 from rho_track.metrics import markdown_table, pose_errors, summarize, time_to_localize
 from rho_track.osm.map import OsmMap, load_map
 from rho_track.pipeline.keys import GPS_TRACK, RECALL_KEYS, REPORT_TRACKS, TRACKS
@@ -188,11 +189,14 @@ def _recall(with_gt: Sequence[ResultLog], align: bool) -> dict[str, Any]:
     rep["frames"] = len(gt_all)
     for k in tracks:
         rep[k] = track_summary(np.concatenate(ests[k]), gt_all, k == GPS_TRACK)
-    ttl = {}
+    ttl, never = {}, {}
     for k in tracks:
-        vals = [e["time_to_localize_frames"][k] for e in per_seq.values()]
-        ttl[k] = -1 if min(vals) < 0 else max(vals)
+        vals = {n: e["time_to_localize_frames"][k] for n, e in per_seq.items()}
+        done = [v for v in vals.values() if v >= 0]
+        ttl[k] = max(done) if done else -1  # the worst of the logs it localized
+        never[k] = [n for n, v in vals.items() if v < 0]
     rep["time_to_localize_frames"] = ttl
+    rep["never_localized"] = never
     rep["evo"] = {k: join(evo_parts[k]).statistics() for k in tracks}
     rep["consistency"] = {
         k: consistency(np.concatenate(nees_parts[k])) if nees_parts[k] else None for k in tracks
@@ -282,8 +286,9 @@ def _blocks(rep: dict[str, Any], pngs: list[str]) -> list[Block]:
                   "them (they have no heading)."),
             ("table", recall_table(rep)),
             ("p", "Time to localize (first frame after which the position error stays "
-                  "below 5 m; -1: never): " + ", ".join(f"{k} {v}" for k, v in ttl.items())
-                  + "."),
+                  "below 5 m, the worst of the sequences that localized; -1: none did): "
+                  + ", ".join(f"{k} {v}" for k, v in ttl.items()) + "."
+                  + _never_text(rep.get("never_localized", {}))),
             ("h2", "Trajectory metrics (evo)"),
             ("p", "Absolute (APE) and relative pose errors (RPE between frames 10 m apart "
                   "along the ground truth, and between consecutive frames), computed with "
@@ -325,6 +330,15 @@ def _blocks(rep: dict[str, Any], pngs: list[str]) -> list[Block]:
 
 
 _CREDIT_TEXT = "map data \u00a9 OpenStreetMap contributors (ODbL)"
+
+
+def _never_text(never: dict[str, list[str]]) -> str:
+    parts = [f"{k}: {', '.join(v)}" for k, v in never.items() if v]
+    return (
+        (" Never localized (error never stays below 5 m): " + "; ".join(parts) + ".")
+        if parts
+        else ""
+    )
 
 
 def _aligned(rep: dict[str, Any]) -> bool:
@@ -472,13 +486,14 @@ def report(
     returns the report dict. ``osm`` overrides the map recorded by ``localize`` (for the
     plots); ``align``: evo's metrics after an SE(3) alignment to the truth."""
     results = [read_result(p, topics) for p in logs]
+    if osm is not None:
+        load_map(osm)  # a map the user names must load (the recorded one may be gone: a warning)
+    o = writable_folder(out)  # before the pictures: a read-only folder fails here
     names = [r.name for r in results]
     for r in results:  # unique names
         if names.count(r.name) > 1:
             r.name = f"{r.name}-{r.path.name.removesuffix('.mcap')}"
     rep = build_report(results, align)
-    o = Path(out)
-    o.mkdir(parents=True, exist_ok=True)
     pngs = []
     if plots:
         pngs = _plots(results, o, osm)

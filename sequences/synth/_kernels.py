@@ -3,14 +3,54 @@
 
 Compiled on first use and cached on disk (``cache=True``). Pure functions of their
 arguments: the same inputs give the same bytes, so seeded renders are reproducible.
+
+The cache goes where numba puts it (``NUMBA_CACHE_DIR``, else ``__pycache__`` beside this
+file); for a user who can write neither (an installed package, a read-only HOME) it goes
+to a per-user folder in the temporary directory, and where nothing is writable the kernels
+compile without caching (``cache_setting``), instead of numba's "cannot cache function"
+error.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
 
+import numba
 import numpy as np
 from numba import njit, prange
+
+
+def _writable(folder: Path) -> bool:
+    """Whether a file can be created in ``folder`` (made if missing): tried, not
+    inferred from permission bits."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".probe.", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return True
+
+
+def cache_setting(
+    here: Path, cache_dir: str, writable: Callable[[Path], bool] = _writable
+) -> tuple[bool, str]:
+    """(cache?, the cache folder numba should use) given numba's configured
+    ``cache_dir`` ("" = beside the sources in ``here/__pycache__``)."""
+    if cache_dir:
+        return (True, cache_dir) if writable(Path(cache_dir)) else (False, cache_dir)
+    if writable(here / "__pycache__"):
+        return True, ""
+    tmp = Path(tempfile.gettempdir()) / f"rho-track-numba-{os.getuid()}"
+    return (True, str(tmp)) if writable(tmp) else (False, "")
+
+
+CACHE, numba.config.CACHE_DIR = cache_setting(Path(__file__).parent, numba.config.CACHE_DIR)
 
 SKY = 255  # label of sky pixels
 FAR_GROUND = 254  # label of ground beyond the world raster / the marching range
@@ -21,7 +61,7 @@ _M_HEDGE = 18
 _GROUND_MAX_M = 0.3  # cells up to this height count as ground for the camera's own z
 
 
-@njit(cache=True, inline="always")
+@njit(cache=CACHE, inline="always")
 def _hash01(a: int, b: int, c: int) -> float:
     """Deterministic pseudo-random number in [0, 1) from three integers."""
     h = (a * 73856093) ^ (b * 19349663) ^ (c * 83492791)
@@ -34,13 +74,13 @@ def _hash01(a: int, b: int, c: int) -> float:
     return (h & 0xFFFFFF) / 16777216.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=CACHE, inline="always")
 def _row(z: float, d: float, cam_z: float, rows_per_deg: float) -> float:
     """Continuous image row of a point at height ``z`` and horizontal distance ``d``."""
     return (90.0 - math.degrees(math.atan2(z - cam_z, d))) * rows_per_deg - 0.5
 
 
-@njit(cache=True, inline="always")
+@njit(cache=CACHE, inline="always")
 def _surface_colour(
     out_rgb, r, c, mat, is_face, floating, face_shade, top_shade, zp, z, along, s_i, zb,
     albedo, iv, iu, facade, roof, window, layout, sky, seed, lit_frac,
@@ -86,7 +126,7 @@ def _surface_colour(
             out_rgb[r, c, ch] = albedo[iv, iu, ch] * shade * tex
 
 
-@njit(cache=True, inline="always")
+@njit(cache=CACHE, inline="always")
 def _crown(
     out_rgb, out_depth, out_label, filled, c, iu, iv, z, zb, d_in, d_out, cam_z,
     rows_per_deg, hi, isec_t, albedo, ambient, diffuse, sz, haze, sky, seed,
@@ -113,7 +153,7 @@ def _crown(
         out_label[r, c] = _M_CROWN
 
 
-@njit(cache=True, inline="always")
+@njit(cache=CACHE, inline="always")
 def _beyond(
     out_rgb, out_depth, out_label, filled, c, az, hi, elev_t, tan_t, isec_t, cam_z, haze,
     sx, sy, sz, sky,
@@ -144,7 +184,7 @@ def _beyond(
             out_label[r, c] = SKY
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=CACHE, parallel=True)
 def render_columns(
     height,  # f32 [H, W]
     base,  # f32 [H, W]
@@ -296,7 +336,7 @@ def render_columns(
         )  # fmt: skip
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=CACHE, parallel=True)
 def bake_albedo_kernel(material, coarse, palette, amplitude, paint_id, seed, out):
     """``out[v, u] = palette[m] * (1 + amp[m] * (0.8 coarse + 0.6 fine))``, fine noise from
     a hash of (u, v, seed); paint cells get a small fixed amplitude."""

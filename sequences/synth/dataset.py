@@ -130,10 +130,10 @@ def build_dataset(
     arrays = _open_arrays(work, cfg, layout.rows, resume=bool(done))
     bar = None
     if progress:
-        from tqdm import tqdm
+        from rho_track._progress import progress_bar
 
         todo = sum(p.n_frames for i, (_, p) in enumerate(layout.plans) if i not in done)
-        bar = tqdm(total=todo, unit="frame", desc=f"dataset {out.name}")
+        bar = progress_bar(todo, f"dataset {out.name}")
     for i, (sc, p) in enumerate(layout.plans):
         if i in done:
             continue

@@ -106,5 +106,5 @@ def progress_bar(
     if sys.stderr.isatty():
         from tqdm import tqdm
 
-        return tqdm(total=total, desc=desc, unit=unit, delay=delay)  # type: ignore[return-value]
+        return tqdm(total=total, desc=desc, unit=unit, delay=delay)
     return LineProgress(total, desc, unit)

@@ -134,6 +134,16 @@ class VisualOdometry:
 
     # ------------------------------------------------------------ views
 
+    def __getstate__(self) -> dict[str, object]:
+        """Picklable (a resumable ``localize`` saves it): OpenCV's CLAHE is rebuilt."""
+        state = dict(self.__dict__)
+        state.pop("_clahe", None)
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8))
+
     def view(self, frame: Frame) -> _Prev:
         """What VO keeps of a frame: the grey forward view and its K, and for a panorama
         the grey panorama (further crops are rendered from it)."""

@@ -4,6 +4,7 @@ identical parameters, and the checkpoint round trip."""
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -221,3 +222,41 @@ def test_warm_start_takes_shape_keeping_overrides_and_refuses_others(tmp_path) -
     )  # fmt: skip
     with pytest.raises(ConfigError, match="changes the shapes"):
         train(bad)
+
+
+class _Worsening(L.LightningModule):
+    """A tiny module whose validation loss grows every epoch (the best stays epoch 0)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(1))
+
+    def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
+        return (self.w - 1.0).pow(2).sum()
+
+    def validation_step(self, batch: Any, batch_idx: int) -> None:
+        self.log("val/loss", float(self.current_epoch))
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+def test_last_checkpoint_is_written_after_every_epoch_not_only_the_best(tmp_path) -> None:
+    """Lightning 2.6 writes last.ckpt only when the monitored metric improves: an
+    interruption then loses every epoch since the best. Ours writes it every epoch."""
+    from rho_track.learn.train import _PortableCheckpoint
+
+    data = DataLoader(torch.zeros(4, 1), batch_size=2)
+    for on_epoch_end in (None, False):  # both of Lightning's saving paths
+        shutil.rmtree(tmp_path, ignore_errors=True)
+        ckpt = _PortableCheckpoint(dirpath=str(tmp_path), monitor="val/loss", save_last=True,
+                                   filename="best",
+                                   save_on_train_epoch_end=on_epoch_end)  # fmt: skip
+        trainer = L.Trainer(max_epochs=3, callbacks=[ckpt], logger=False,
+                            enable_progress_bar=False, enable_model_summary=False,
+                            accelerator="cpu", num_sanity_val_steps=0)  # fmt: skip
+        trainer.fit(_Worsening(), data, data)
+        last = torch.load(tmp_path / "last.ckpt", weights_only=False, map_location="cpu")
+        best = torch.load(tmp_path / "best.ckpt", weights_only=False, map_location="cpu")
+        assert best["epoch"] == 0 and last["epoch"] == 2, on_epoch_end
+        assert last["global_step"] == 6  # all three epochs' steps, ready to resume after them

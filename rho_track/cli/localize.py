@@ -48,8 +48,11 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _localize(args: argparse.Namespace) -> int:
+    import sys
+
     from rho_track.config import override
-    from rho_track.pipeline.localize import LocalizeConfig, localize_logs
+    from rho_track.pipeline.batch import expand_logs
+    from rho_track.pipeline.localize import LocalizeConfig, localize_batch
 
     options = {
         "filter": args.filter,
@@ -66,21 +69,42 @@ def _localize(args: argparse.Namespace) -> int:
         "tracking.initial_xy": args.initial_xy,
     }
     cfg = override(override(LocalizeConfig(), options), args.set or ())  # --set applies last
-    results = localize_logs(
-        args.logs, args.osm, args.out, cfg, args.checkpoint, args.workers, progress=True,
-        topics=dict(args.topic) or None, origin=args.origin,
+    logs = expand_logs(args.logs, args.manifest or ())
+    b = localize_batch(
+        logs, args.osm, args.out, cfg, args.checkpoint, args.workers, progress=True,
+        topics=dict(args.topic) or None, origin=args.origin, skip_done=args.skip_done,
+        engine=args.engine, ray_address=args.ray_address,
     )  # fmt: skip
-    for r in results:
+    if len(logs) == 1 and b.failed:
+        raise b.failed[0][1]  # one log: its error is the command's one line
+    for r in b.results:
         for line in r.lines():
             print(line)
-    return 0
+    for log, res in b.skipped:
+        print(f"skipped {log}: {res} is complete (--skip-done)")
+    for _, e in b.failed:
+        print(f"rho-track: error: {e}", file=sys.stderr)
+    if len(logs) > 1:
+        print(f"batch: {len(b.results)} localized, {len(b.skipped)} skipped as done, "
+              f"{len(b.failed)} failed, of {len(logs)} logs")  # fmt: skip
+    if args.report and b.outputs:
+        from rho_track.pipeline.report import recall_table, report
+
+        rep = report(b.outputs, args.report, plots=True)
+        if rep["sequences"]:
+            print(recall_table(rep), end="")
+        print(f"wrote {args.report}/report.json, report.md, report.html over "
+              f"{len(b.outputs)} results")  # fmt: skip
+    return 2 if b.failed else 0
 
 
 def _report(args: argparse.Namespace) -> int:
+    from rho_track.pipeline.batch import expand_logs
     from rho_track.pipeline.keys import TRACKS
     from rho_track.pipeline.report import recall_table, report
 
-    rep = report(args.results, args.out, osm=args.osm, topics=dict(args.topic) or None,
+    results = expand_logs(args.results)
+    rep = report(results, args.out, osm=args.osm, topics=dict(args.topic) or None,
                  align=args.align)  # fmt: skip
     if rep["sequences"]:
         print(recall_table(rep), end="")
@@ -116,8 +140,26 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     from rho_track.pipeline.outputs import OUTPUT_FORMATS
 
     c = LocalizeConfig()
-    sp.add_argument("logs", nargs="+", metavar="LOG",
-                    help="sequence logs: MCAP files or rosbag2 folders")  # fmt: skip
+    from rho_track.pipeline.localize import ENGINES
+
+    sp.add_argument("logs", nargs="*", metavar="LOG",
+                    help="sequence logs: MCAP files, rosbag2 folders, folders of them, glob "
+                    "patterns ('drives/**/*.mcap')")  # fmt: skip
+    sp.add_argument("--manifest", action="append", metavar="FILE",
+                    help="a file listing logs, one path or pattern per line (relative to "
+                    "the file; # comments); repeatable")  # fmt: skip
+    sp.add_argument("--skip-done", action="store_true",
+                    help="skip logs whose result exists and is complete (checked: a full "
+                    "MCAP whose summary counts all the log's frames); redo the others")  # fmt: skip
+    sp.add_argument("--engine", default="local", choices=ENGINES,
+                    help="local: --workers processes on this machine; ray: one Ray actor "
+                    "per worker (pip install 'rho-track[ray]') (local)")  # fmt: skip
+    sp.add_argument("--ray-address", metavar="ADDR",
+                    help="a running Ray cluster (ray://head:10001, auto); default: a local "
+                    "Ray with --workers CPUs")  # fmt: skip
+    sp.add_argument("--report", metavar="DIR",
+                    help="also write the report of the whole batch (done and skipped logs) "
+                    "into DIR")  # fmt: skip
     add_log_input_args(sp)
     sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
     sp.add_argument("--out", required=True, help="output .mcap (one log) or folder")
@@ -169,7 +211,8 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         _localize_args(sp)
     elif name == "report":
         sp.set_defaults(handler=_report)
-        sp.add_argument("results", nargs="+", metavar="RESULT", help="logs written by localize")
+        sp.add_argument("results", nargs="+", metavar="RESULT",
+                        help="logs written by localize: files, folders of them, globs")  # fmt: skip
         sp.add_argument("--out", required=True, help="output folder")
         sp.add_argument("--osm", help="map for the plots (default: the one localize used)")
         sp.add_argument("--align", action="store_true",

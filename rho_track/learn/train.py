@@ -147,10 +147,21 @@ class _PortableCheckpoint(ModelCheckpoint):
     checkout elsewhere, the folder committed to the repository): Lightning stores the
     absolute ``dirpath`` and, when it differs on resume, forgets the best score and
     writes ``last-v1.ckpt`` beside the old ``last.ckpt``. Here the saved paths are moved
-    into the current folder, and ``last.ckpt`` is always overwritten."""
+    into the current folder, and ``last.ckpt`` is always overwritten.
+
+    And ``last.ckpt`` is written after *every* validation: Lightning 2.6 writes it only
+    when the monitored metric improved (a top-k save), so an interrupted run lost every
+    epoch since its best one (session 8: two epochs, ~35 min of CPU)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(enable_version_counter=False, **kwargs)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # after this epoch's own saves (the validation's, or the epoch end's): last.ckpt
+        # unless one was written at this step already
+        super().on_train_epoch_end(trainer, pl_module)
+        if self.save_last and not self._should_skip_saving_checkpoint(trainer):
+            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
 
     @property
     def state_key(self) -> str:  # the plain ModelCheckpoint's key: old runs resume too

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from filters.particle import ParticleFilterConfig
 from filters.trackers import Tracker, make_tracker
@@ -62,12 +63,14 @@ from rho_track.io_utils import writable_folder
 from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.osm.map import OsmMap, load_map
 from rho_track.pipeline.outputs import OUTPUT_FORMATS, ResultWriter, open_result
+from rho_track.pipeline.resume import FrameOutputs, ResumeState, fingerprint
 from rho_track.pipeline.sequential import FrameResult, SequentialConfig, SequentialEstimator
 from rho_track.pipeline.volumes import VolumeMatcher, position_marginal
 from sequences import SequenceMeta, open_log
 from sequences.log.bag import BAG_METADATA
 from sequences.visual_odometry import VisualOdometry, VoConfig
 
+F64 = NDArray[np.float64]
 Progress = Callable[[int], None]
 FILTERS = ("particle", "grid", "none")
 ODOMETRY = ("auto", "log", "vo", "none")
@@ -81,6 +84,8 @@ class LocalizeConfig:
     num_rotations: int = 64  # yaw bins of every volume (multiple of 4)
     num_particles: int = ParticleFilterConfig.num_particles  # the filter's own default
     particles_topic: int = 0  # particles per frame on /rho/particles (0: off)
+    # frames between checkpoints beside the output (an interrupted log resumes; 0: off)
+    checkpoint_every: int = 50
     likelihood_topic: bool = False  # /rho/likelihood
     seed: int = 0  # the filter's Generator
     threads: int = 1  # torch threads per process (0: torch's default); see the docstring
@@ -109,6 +114,8 @@ class LocalizeConfig:
             raise ConfigError(f"--odometry {self.odometry!r} not in {', '.join(ODOMETRY)}")
         if self.threads < 0:
             raise ConfigError(f"threads must be >= 0: {self.threads}")
+        if self.checkpoint_every < 0:
+            raise ConfigError(f"checkpoint_every must be >= 0: {self.checkpoint_every}")
         if self.num_particles < 100:
             raise ConfigError(f"num_particles must be at least 100: {self.num_particles}")
 
@@ -144,9 +151,17 @@ def output_paths(logs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[
             raise ConfigError(f"{o}: several logs need an output folder, not a .mcap file")
         paths = [o]
     else:
-        paths = [o / f"{p.name.removesuffix('.mcap')}.rho.mcap" for p in ins]
+        names = [f"{p.name.removesuffix('.mcap')}.rho.mcap" for p in ins]
+        if len(set(names)) == len(names):
+            paths = [o / n for n in names]
+        else:  # same names in different folders: keep the folders below their common one
+            absolute = [p.resolve() for p in ins]
+            root = Path(os.path.commonpath([str(a.parent) for a in absolute]))
+            paths = [
+                o / a.parent.relative_to(root) / n for a, n in zip(absolute, names, strict=True)
+            ]
     if len(set(paths)) != len(paths):
-        raise ConfigError("two input logs have the same name; their outputs would collide")
+        raise ConfigError("two input logs are the same log; their outputs would collide")
     for i, p in zip(ins, paths, strict=True):
         if p.resolve() == i.resolve():
             raise ConfigError(f"{p}: the output would overwrite the input log")
@@ -205,22 +220,19 @@ class Localizer:
         origin: tuple[float, float] | None = None,
     ) -> LocalizeResult:
         """Localize ``log`` into ``out``; ``topics`` (role -> topic) and ``origin`` (lat,
-        lon) say how to read it (sequences.open_log)."""
+        lon) say how to read it (sequences.open_log). With ``config.checkpoint_every``
+        > 0 the run is checkpointed beside ``out`` and an interrupted run of the same log
+        and settings resumes from its last checkpoint (``rho_track.pipeline.resume``)."""
         t_start = time.perf_counter()
         reader = open_log(log, topics=topics, origin=origin)
         osm_map = self.map_for(reader.meta)
         c = self.config
         tracker = None
+        spawn = None
         if c.filter != "none":
             rng = np.random.default_rng(np.random.SeedSequence([c.seed, 7]))
             tracker = make_tracker(c.filter, rng, c.num_particles, c.tracking.noise)
-        spawn = None
-        if c.filter != "none":
-            spawn_rng = np.random.default_rng(np.random.SeedSequence([c.seed, 8]))
-
-            def spawn() -> Tracker:
-                return make_tracker(c.filter, spawn_rng, c.num_particles, c.tracking.noise)
-
+            spawn = _Spawner(c, np.random.default_rng(np.random.SeedSequence([c.seed, 8])))
         seq = SequentialEstimator(
             osm_map, self.matcher, tracker, self.tracking, spawn,
             np.random.default_rng(np.random.SeedSequence([c.seed, 9])),
@@ -236,75 +248,143 @@ class Localizer:
         if odometry != "log":  # the result's /odom is what the filter used
             extra["odometry_source"] = "visual_odometry" if vo else "none"
         out_meta = dataclasses.replace(meta, extra=extra)
+        key = fingerprint(log, {**settings, "config": dataclasses.asdict(c), "topics": topics,
+                                "origin": origin})  # fmt: skip
+        ckpt = ResumeState(out, key, c.checkpoint_every)
+        saved = ckpt.load() if c.checkpoint_every > 0 else None
+        if saved is not None:
+            logger.info("%s: resuming from frame %d (%s)", log, saved["frames"], ckpt.folder)
         last_t = 0
-        with open_result(c.output_format, out, out_meta, enu) as w:
-            frames = iter(reader)
-            while True:
-                try:
-                    frame = next(frames, None)
-                except RhoTrackError as e:  # damage mid-log: keep what was localized
-                    logger.warning(
-                        "%s; localized the %d frame(s) before it", e, seq.counts["frames"]
+        done = False
+        try:
+            with open_result(c.output_format, out, out_meta, enu) as w:
+                if c.checkpoint_every > 0:
+                    ckpt.open()
+                frames = iter(reader)
+                index = 0
+                while True:
+                    try:
+                        frame = next(frames, None)
+                    except RhoTrackError as e:  # damage mid-log: keep what was localized
+                        logger.warning(
+                            "%s; localized the %d frame(s) before it", e, seq.counts["frames"]
+                        )
+                        seq.counts["stopped_early"] += 1
+                        break
+                    if frame is None:
+                        break
+                    t = frame.timestamp_ns
+                    last_t = t
+                    if index < len(ckpt.replay):  # before the checkpoint: written again
+                        o = ckpt.replay[index]
+                        if o.odom_replaced:
+                            frame = dataclasses.replace(frame, odom=o.odom)
+                        w.write_frame(frame)
+                        _emit(w, t, o)
+                    else:
+                        if index == len(ckpt.replay) and saved is not None:
+                            seq.restore(saved["estimator"])
+                            if spawn is not None:
+                                spawn.rng = saved["spawn_rng"]
+                            vo = saved["vo"]
+                        replaced = odometry != "log"
+                        if replaced:
+                            frame = dataclasses.replace(frame, odom=vo.step(frame) if vo else None)
+                        w.write_frame(frame)
+                        r = seq.step(frame)
+                        o = self._outputs(r, seq.tracker, frame.odom, replaced)
+                        _emit(w, t, o)
+                        if c.checkpoint_every > 0:
+                            ckpt.append(o)
+                            if ckpt.due():
+                                ckpt.save({"estimator": seq.state(), "vo": vo,
+                                           "spawn_rng": spawn.rng if spawn else None})  # fmt: skip
+                    index += 1
+                    if progress is not None:
+                        progress(1)
+                if index <= len(ckpt.replay) and saved is not None:  # checkpoint at the end
+                    seq.restore(saved["estimator"])
+                    vo = saved["vo"]
+                stats = reader.stats
+                if stats is not None:
+                    seq.counts["undecodable"] += stats.skipped.get("image: does not decode", 0)
+                    seq.counts["nan_fix"] += stats.skipped.get("gps: NaN values", 0)
+                if seq.counts["with_volume"] == 0:
+                    raise RhoTrackError(
+                        f"{log}: no frame could be localized on {osm_map.path} "
+                        f"({seq.counts['frames']} frames, {seq.counts['off_map']} off the map)"
                     )
-                    seq.counts["stopped_early"] += 1
-                    break
-                if frame is None:
-                    break
-                if odometry != "log":
-                    frame = dataclasses.replace(frame, odom=vo.step(frame) if vo else None)
-                t = frame.timestamp_ns
-                last_t = t
-                w.write_frame(frame)
-                r = seq.step(frame)
-                self._write_frame(w, t, r, seq.tracker)
-                if progress is not None:
-                    progress(1)
-            stats = reader.stats
-            if stats is not None:
-                seq.counts["undecodable"] += stats.skipped.get("image: does not decode", 0)
-                seq.counts["nan_fix"] += stats.skipped.get("gps: NaN values", 0)
-            if seq.counts["with_volume"] == 0:
-                raise RhoTrackError(
-                    f"{log}: no frame could be localized on {osm_map.path} "
-                    f"({seq.counts['frames']} frames, {seq.counts['off_map']} off the map)"
-                )
-            if self.tracking.smooth:
-                sm = seq.smooth()
-                if sm is not None:
-                    for ts, pose, cov in zip(*sm, strict=True):
-                        w.write_track("smoothed", ts, pose, cov)
-            w.write_map(osm_map)
-            wall = time.perf_counter() - t_start
-            counts = {k: int(v) for k, v in sorted(seq.counts.items())}
-            timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}
-            timings["wall_s"] = round(wall, 3)
-            timings["frames_per_s"] = round(counts.get("frames", 0) / max(wall, 1e-9), 3)
-            summary: dict[str, Any] = {"counts": counts, "timings_s": timings, "settings": settings}
-            if vo is not None:
-                summary["visual_odometry"] = dict(sorted(vo.stats.items()))
-            if seq.tracker is not None and counts.get("no_odometry", 0) < counts.get("frames", 0):
-                # the filter's estimate of the odometry's scale factor (the smoother uses it)
-                summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
-            w.write_summary(last_t, summary)
+                if self.tracking.smooth:
+                    sm = seq.smooth()
+                    if sm is not None:
+                        for ts, pose, cov in zip(*sm, strict=True):
+                            w.write_track("smoothed", ts, pose, cov)
+                w.write_map(osm_map)
+                wall = time.perf_counter() - t_start
+                counts = {k: int(v) for k, v in sorted(seq.counts.items())}
+                timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}
+                timings["wall_s"] = round(wall, 3)
+                timings["frames_per_s"] = round(counts.get("frames", 0) / max(wall, 1e-9), 3)
+                summary: dict[str, Any] = {"counts": counts, "timings_s": timings,
+                                           "settings": settings}  # fmt: skip
+                if saved is not None:
+                    summary["resumed_from_frame"] = int(saved["frames"])
+                if vo is not None:
+                    summary["visual_odometry"] = dict(sorted(vo.stats.items()))
+                no_odom = counts.get("no_odometry", 0)
+                if seq.tracker is not None and no_odom < counts.get("frames", 0):
+                    # the filter's estimate of the odometry's scale factor (the smoother's)
+                    summary["estimates"] = {
+                        "odometry_scale": round(seq.tracker.odometry_scale(), 4)
+                    }
+                w.write_summary(last_t, summary)
+            done = True
+        finally:
+            ckpt.close(done)
         _warn(Path(log), counts)
         return LocalizeResult(Path(log), Path(out), counts, timings)
 
-    def _write_frame(self, w: ResultWriter, t: int, r: FrameResult, tracker: Any) -> None:
+    def _outputs(
+        self, r: FrameResult, tracker: Any, odom: F64 | None, replaced: bool
+    ) -> FrameOutputs:
         c = self.config
+        o = FrameOutputs(odom=odom, odom_replaced=replaced)
         if r.per_frame is not None:
             cov = None
             if r.per_frame_cov is not None:
                 cov = np.full((3, 3), np.nan)  # position only: the yaw spread is not kept
                 cov[:2, :2] = r.per_frame_cov
-            w.write_track("per_frame", t, r.per_frame, cov)
+            o.tracks.append(("per_frame", r.per_frame, cov))
         if r.filtered is not None:
-            w.write_track("filtered", t, r.filtered.pose, r.filtered.covariance)
+            o.tracks.append(("filtered", r.filtered.pose, r.filtered.covariance))
         if c.particles_topic > 0 and tracker is not None:
-            ps = tracker.sample_poses(c.particles_topic)
-            if ps is not None:
-                w.write_particles(t, ps)
+            o.particles = tracker.sample_poses(c.particles_topic)
         if c.likelihood_topic and r.volume is not None and r.tile is not None:
-            w.write_likelihood(t, position_marginal(r.volume), r.tile.grid)
+            o.likelihood = (position_marginal(r.volume), r.tile.grid)
+        return o
+
+
+class _Spawner:
+    """A fresh tracker for the GPS hypothesis, from its own random stream (picklable, so
+    a checkpoint carries the stream)."""
+
+    def __init__(self, config: LocalizeConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self.rng = rng
+
+    def __call__(self) -> Tracker:
+        c = self.config
+        return make_tracker(c.filter, self.rng, c.num_particles, c.tracking.noise)
+
+
+def _emit(w: ResultWriter, t: int, o: FrameOutputs) -> None:
+    """The per-frame outputs of one frame (live or replayed from a checkpoint)."""
+    for track, pose, cov in o.tracks:
+        w.write_track(track, t, pose, cov)
+    if o.particles is not None:
+        w.write_particles(t, o.particles)
+    if o.likelihood is not None:
+        w.write_likelihood(t, *o.likelihood)
 
 
 _WARNINGS = {
@@ -352,6 +432,132 @@ def _worker(
     return localize(log, osm, out, config, checkpoint, lambda n: q.put(n), topics, origin)
 
 
+@dataclass(frozen=True)
+class BatchOutcome:
+    """What a batch did: results written, logs skipped as done, logs that failed."""
+
+    results: list[LocalizeResult]
+    skipped: list[tuple[Path, Path]]  # (log, its complete result)
+    failed: list[tuple[Path, RhoTrackError]]
+
+    @property
+    def outputs(self) -> list[Path]:
+        """Every complete result of the batch, written now or before (for its report)."""
+        return sorted([r.path for r in self.results] + [o for _, o in self.skipped])
+
+
+ENGINES = ("local", "ray")
+
+
+def localize_batch(
+    logs: Sequence[str | os.PathLike[str]],
+    osm: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    config: LocalizeConfig = LocalizeConfig(),
+    checkpoint: str | os.PathLike[str] | None = None,
+    workers: int = 1,
+    progress: bool = True,
+    topics: Mapping[str, str] | None = None,
+    origin: tuple[float, float] | None = None,
+    skip_done: bool = False,
+    engine: str = "local",
+    ray_address: str | None = None,
+) -> BatchOutcome:
+    """Localize a batch of logs (``output_paths`` names the outputs): ``workers`` local
+    processes, or one Ray actor per worker (``engine="ray"``, ``rho_track.pipeline.
+    ray_engine``). The checkpoint, the map, the output folders and every log are checked
+    before any work; a log that cannot be opened or fails later is recorded in the outcome
+    and the batch goes on. ``skip_done``: logs whose result is complete (``batch.is_done``)
+    are not localized again."""
+    from rho_track._progress import progress_bar
+    from rho_track.pipeline.batch import is_done
+
+    if workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
+    if engine not in ENGINES:
+        raise ConfigError(f"--engine {engine!r} not in {', '.join(ENGINES)}")
+    paths = [Path(p) for p in logs]
+    outs = output_paths(paths, out)
+    for folder in sorted({o.parent for o in outs}):
+        writable_folder(folder)  # before any work: a read-only folder fails here, in one line
+    ckpt = None if checkpoint is None else str(checkpoint)
+    loc = Localizer(osm, config, ckpt)  # checks the checkpoint and the map before any work
+    failed: list[tuple[Path, RhoTrackError]] = []
+    skipped: list[tuple[Path, Path]] = []
+    jobs: list[tuple[Path, Path, int]] = []  # (log, result, frames)
+    for p, o in zip(paths, outs, strict=True):
+        try:
+            r = open_log(p, decode_images=False, topics=topics, origin=origin)
+            loc.map_for(r.meta)
+        except RhoTrackError as e:
+            failed.append((p, e))
+            continue
+        if skip_done and is_done(o, len(r)):
+            skipped.append((p, o))
+        else:
+            jobs.append((p, o, len(r)))
+    results: list[LocalizeResult] = []
+    total = sum(n for _, _, n in jobs)
+    with progress_bar(total, "localize", disable=not progress or not jobs) as bar:
+        if engine == "ray":
+            from rho_track.pipeline.ray_engine import localize_on_ray
+
+            done = localize_on_ray(
+                [(p, o) for p, o, _ in jobs], osm, config, ckpt, workers, topics, origin,
+                ray_address, lambda i: bar.update(jobs[i][2]),
+            )  # fmt: skip
+        elif workers == 1 or len(jobs) <= 1:
+            done = []
+            for p, o, _ in jobs:
+                try:
+                    done.append(loc.run(p, o, bar.update, topics, origin))
+                except RhoTrackError as e:
+                    done.append(e)
+        else:
+            done = _in_processes(jobs, osm, config, ckpt, workers, topics, origin, bar.update)
+    for (p, _, _), d in zip(jobs, done, strict=True):
+        if isinstance(d, LocalizeResult):
+            results.append(d)
+        else:
+            failed.append((p, d))
+    return BatchOutcome(results, skipped, sorted(failed, key=lambda f: str(f[0])))
+
+
+def _in_processes(
+    jobs: Sequence[tuple[Path, Path, int]],
+    osm: str | os.PathLike[str],
+    config: LocalizeConfig,
+    ckpt: str | None,
+    workers: int,
+    topics: Mapping[str, str] | None,
+    origin: tuple[float, float] | None,
+    update: Progress,
+) -> list[LocalizeResult | RhoTrackError]:
+    """One job per log in ``workers`` spawned processes (one model each, per job)."""
+    ctx = mp.get_context("spawn")
+    out: list[LocalizeResult | RhoTrackError] = []
+    with ctx.Manager() as mgr, ProcessPoolExecutor(workers, mp_context=ctx) as ex:
+        q = mgr.Queue()
+        futs: list[Future[LocalizeResult]] = [
+            ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q, topics, origin)
+            for p, o, _ in jobs
+        ]
+        while not all(f.done() for f in futs) or not q.empty():
+            try:
+                update(q.get(timeout=0.2))
+            except queue.Empty:
+                pass
+        for f in futs:
+            exc = f.exception()
+            if exc is None:
+                out.append(f.result())
+            elif isinstance(exc, RhoTrackError):
+                out.append(exc)
+            else:
+                raise exc
+    return out
+
+
 def localize_logs(
     logs: Sequence[str | os.PathLike[str]],
     osm: str | os.PathLike[str],
@@ -363,52 +569,9 @@ def localize_logs(
     topics: Mapping[str, str] | None = None,
     origin: tuple[float, float] | None = None,
 ) -> list[LocalizeResult]:
-    """Localize several logs (``output_paths`` names the outputs), ``workers`` at a time.
-    Every log is checked before any work starts; a log that fails later does not stop
-    the others, and its error is raised once they are done."""
-    from rho_track._progress import progress_bar
-
-    if workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {workers}")
-    outs = output_paths(logs, out)
-    metas = [open_log(p, decode_images=False, topics=topics, origin=origin) for p in logs]
-    for folder in sorted({o.parent for o in outs}):
-        writable_folder(folder)  # before any work: a read-only folder fails here, in one line
-    total = sum(len(r) for r in metas)
-    ckpt = None if checkpoint is None else str(checkpoint)
-    loc = Localizer(osm, config, ckpt)  # checks the checkpoint and the map before any work
-    for r in metas:
-        loc.map_for(r.meta)
-    results: list[LocalizeResult] = []
-    errors: list[RhoTrackError] = []
-    with progress_bar(total, "localize", disable=not progress) as bar:
-        if workers == 1 or len(logs) == 1:
-            for p, o in zip(logs, outs, strict=True):
-                try:
-                    results.append(loc.run(p, o, bar.update, topics, origin))
-                except RhoTrackError as e:
-                    errors.append(e)
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Manager() as mgr, ProcessPoolExecutor(workers, mp_context=ctx) as ex:
-                q = mgr.Queue()
-                futs: list[Future[LocalizeResult]] = [
-                    ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q, topics, origin)
-                    for p, o in zip(logs, outs, strict=True)
-                ]
-                while not all(f.done() for f in futs) or not q.empty():
-                    try:
-                        bar.update(q.get(timeout=0.2))
-                    except queue.Empty:
-                        pass
-                for f in futs:
-                    exc = f.exception()
-                    if exc is None:
-                        results.append(f.result())
-                    elif isinstance(exc, RhoTrackError):
-                        errors.append(exc)
-                    else:
-                        raise exc
-    if errors:
-        raise errors[0]
-    return results
+    """``localize_batch`` for callers that want all or nothing: the first failure is
+    raised once the other logs are done."""
+    b = localize_batch(logs, osm, out, config, checkpoint, workers, progress, topics, origin)
+    if b.failed:
+        raise b.failed[0][1]
+    return b.results

@@ -131,7 +131,7 @@ def trajectory_figure(
     lo, hi = mid - 0.5 * span, mid + 0.5 * span  # square view
     if canvas is not None and grid is not None:
         _map_background(ax, canvas, grid, lo, hi)
-    tick = 0.025 * span
+    tick = 0.04 * span
     for name in ("gps", "truth", "per_frame", "filtered", "smoothed"):
         if name not in tracks or not len(tracks[name]):
             continue
@@ -156,9 +156,11 @@ def trajectory_figure(
         if p.shape[1] > 2 and name != "gps":
             th = yaw_to_enu_angle(p[sel, 2])
             good = np.isfinite(th)
-            for (x, y), a in zip(p[sel][good, :2], th[good], strict=True):
-                ax.plot([x, x + tick * np.cos(a)], [y, y + tick * np.sin(a)], color=col,
-                        linewidth=1.2, zorder=z)  # fmt: skip
+            q = p[sel][good]
+            # arrows of length `tick` (m) along the heading, beside the line they sit on
+            ax.quiver(q[:, 0], q[:, 1], np.cos(th[good]), np.sin(th[good]), color=col,
+                      angles="xy", scale_units="xy", scale=1.0 / tick, width=0.004,
+                      headwidth=3.5, headlength=4.0, zorder=z + 1)  # fmt: skip
         cov = (covariances or {}).get(name)
         if cov is not None and name in ("filtered", "smoothed"):
             for i in sel:

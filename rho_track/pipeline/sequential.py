@@ -113,7 +113,7 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -265,6 +265,23 @@ class SequentialEstimator:
 
     def __post_init__(self) -> None:
         self._gps_motion = GpsMotion(self.config.gps_motion)
+
+    # what a checkpoint must not hold: the map, the model, the settings, the spawner (its
+    # random stream is saved by its owner)
+    _NOT_STATE = ("osm", "matcher", "config", "spawn")
+
+    def state(self) -> dict[str, Any]:
+        """Everything the next frames depend on (the filter with its random streams, the
+        GPS hypothesis, the smoother's records, counts, timings), for a checkpoint: pickle
+        it before the next ``step``."""
+        return {
+            f.name: getattr(self, f.name) for f in fields(self) if f.name not in self._NOT_STATE
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """The state of ``state()``, continued from (a resumed log)."""
+        for k, v in state.items():
+            setattr(self, k, v)
 
     # ------------------------------------------------------------ inputs
 

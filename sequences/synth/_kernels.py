@@ -50,7 +50,8 @@ def cache_setting(
     return (True, str(tmp)) if writable(tmp) else (False, "")
 
 
-CACHE, numba.config.CACHE_DIR = cache_setting(Path(__file__).parent, numba.config.CACHE_DIR)
+CACHE, _cache_dir = cache_setting(Path(__file__).parent, getattr(numba.config, "CACHE_DIR", ""))
+setattr(numba.config, "CACHE_DIR", _cache_dir)  # noqa: B010 (numba.config has no stubs)
 
 SKY = 255  # label of sky pixels
 FAR_GROUND = 254  # label of ground beyond the world raster / the marching range

@@ -1,0 +1,144 @@
+"""Checkpointed long logs: ``localize`` resumes a log from its last checkpoint after an
+interruption (``kill -9``, a lost machine) and gives the result an uninterrupted run gives.
+
+Beside the output, ``<out>.resume/`` holds, while the log is being localized:
+
+- ``frames.pkl``: what was written per frame (``FrameOutputs``: the odometry the filter
+  used, each track's pose and covariance, the particles and likelihood drawn), appended
+  frame after frame;
+- ``state.pkl`` (written atomically every ``every`` frames): the frame count and the byte
+  length of ``frames.pkl`` it covers, the estimator's whole state (the filter and its
+  random streams, the GPS hypothesis, the smoother's records, the counts), the visual
+  odometry's, and a fingerprint of the run (the log's path, size and time, the map, the
+  checkpoint, the config): a checkpoint of another run is ignored, never resumed.
+
+On resume the output is written anew: the first frames' input messages copied again and
+their outputs replayed from ``frames.pkl`` (no model needed), then the estimator restored
+and the log continued live from the checkpoint's frame. The folder is removed when the
+result is written. Timings in ``/rho/log`` differ from an uninterrupted run's (wall time);
+everything else is the same.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rho_track._logger import logger
+from rho_track.io_utils import atomic_write_bytes
+from rho_track.osm.raster import RasterGrid
+
+F64 = NDArray[np.float64]
+STATE = "state.pkl"
+FRAMES = "frames.pkl"
+
+
+@dataclass
+class FrameOutputs:
+    """What ``localize`` wrote for one frame besides its input topics."""
+
+    odom: F64 | None = None  # the odometry the filter used (VO's, when computed)
+    odom_replaced: bool = False  # whether ``odom`` replaced the log's
+    tracks: list[tuple[str, F64, F64 | None]] = field(default_factory=list)
+    particles: F64 | None = None
+    likelihood: tuple[F64, RasterGrid] | None = None
+
+
+def resume_folder(out: str | os.PathLike[str]) -> Path:
+    o = Path(out)
+    return o.with_name(o.name + ".resume")
+
+
+def fingerprint(log: str | os.PathLike[str], settings: dict[str, Any]) -> str:
+    """The run a checkpoint belongs to: the input (path, size, time) and the settings."""
+    p = Path(log)
+    files = sorted(p.rglob("*")) if p.is_dir() else [p]
+    stat = [
+        (str(f.resolve()), f.stat().st_size, f.stat().st_mtime_ns) for f in files if f.is_file()
+    ]
+    text = json.dumps({"input": stat, "settings": settings}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class ResumeState:
+    """The ``<out>.resume`` folder of one run (module docstring)."""
+
+    def __init__(self, out: str | os.PathLike[str], key: str, every: int) -> None:
+        self.folder = resume_folder(out)
+        self.key = key
+        self.every = every
+        self.replay: list[FrameOutputs] = []
+        self.saved: dict[str, Any] | None = None
+        self._frames: BinaryIO | None = None
+        self._count = 0
+
+    def load(self) -> dict[str, Any] | None:
+        """The saved state of this run, with ``replay`` filled; None to start afresh."""
+        try:
+            state = pickle.loads((self.folder / STATE).read_bytes())
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+            return None
+        if not isinstance(state, dict) or state.get("key") != self.key:
+            logger.info("%s: a checkpoint of another run; starting afresh", self.folder)
+            return None
+        replay: list[FrameOutputs] = []
+        try:
+            with open(self.folder / FRAMES, "rb") as f:
+                while f.tell() < state["frames_bytes"]:
+                    replay.append(pickle.load(f))
+        except (OSError, pickle.UnpicklingError, EOFError) as e:
+            logger.info("%s: unreadable frames (%s); starting afresh", self.folder, e)
+            return None
+        if len(replay) != state["frames"]:
+            return None
+        self.replay, self.saved = replay, state
+        return state
+
+    def open(self) -> None:
+        """Start appending: after the replayed frames, or from nothing."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        f = open(self.folder / FRAMES, "ab" if self.saved else "wb")
+        if self.saved:
+            f.truncate(self.saved["frames_bytes"])  # frames written after the checkpoint
+            f.seek(self.saved["frames_bytes"])
+        self._frames = f
+        self._count = len(self.replay)
+
+    def append(self, outputs: FrameOutputs) -> None:
+        assert self._frames is not None
+        pickle.dump(outputs, self._frames, protocol=pickle.HIGHEST_PROTOCOL)
+        self._count += 1
+
+    def due(self) -> bool:
+        return self.every > 0 and self._count % self.every == 0
+
+    def save(self, state: dict[str, Any]) -> None:
+        """A checkpoint after the frames appended so far."""
+        assert self._frames is not None
+        self._frames.flush()
+        os.fsync(self._frames.fileno())
+        blob = {
+            **state,
+            "key": self.key,
+            "frames": self._count,
+            "frames_bytes": self._frames.tell(),
+        }
+        atomic_write_bytes(
+            self.folder / STATE, pickle.dumps(blob, protocol=pickle.HIGHEST_PROTOCOL)
+        )
+
+    def close(self, done: bool) -> None:
+        if self._frames is not None:
+            self._frames.close()
+            self._frames = None
+        if done:
+            shutil.rmtree(self.folder, ignore_errors=True)

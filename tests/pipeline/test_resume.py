@@ -1,0 +1,77 @@
+"""A long log killed mid-way (``kill -9``) resumes from its last checkpoint and gives the
+result of an uninterrupted run: the same poses, covariances and counts."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize
+from rho_track.pipeline.results import read_result
+from rho_track.pipeline.resume import STATE, resume_folder
+
+ROOT = Path(__file__).resolve().parents[2]
+TRACKS = ("per_frame", "filtered", "smoothed")
+
+
+def _same(a: Path, b: Path) -> None:
+    ra, rb = read_result(a), read_result(b)
+    np.testing.assert_array_equal(ra.timestamps_ns, rb.timestamps_ns)
+    for k in TRACKS:
+        np.testing.assert_array_equal(ra.tracks[k], rb.tracks[k])
+        np.testing.assert_array_equal(ra.covariance[k], rb.covariance[k])
+    ca, cb = ra.summary["counts"], rb.summary["counts"]
+    assert ca == cb
+
+
+def test_killed_and_resumed_log_equals_the_uninterrupted_run(
+    seq_log: Path, checkpoint: Path, localized: LocalizeResult, tmp_path: Path
+) -> None:
+    out = tmp_path / "seq.rho.mcap"
+    code = "import sys; from rho_track.cli import main; sys.exit(main(sys.argv[1:]))"
+    argv = [sys.executable, "-c", code, "-q", "localize", str(seq_log), "--osm", "helsinki",
+            "--out", str(out), "--checkpoint", str(checkpoint),
+            "--set", "checkpoint_every=4"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env)
+    state = resume_folder(out) / STATE
+    frames = 0
+    t0 = time.monotonic()
+    while proc.poll() is None and time.monotonic() - t0 < 300:
+        try:
+            frames = pickle.loads(state.read_bytes())["frames"]
+        except (OSError, EOFError, pickle.UnpicklingError, KeyError):
+            frames = 0
+        if frames >= 8:
+            proc.send_signal(signal.SIGKILL)  # kill -9, mid-log
+            break
+        time.sleep(0.05)
+    proc.wait()
+    if proc.returncode == 0:
+        pytest.fail("the run finished before it could be killed")
+    assert 8 <= frames < 16 and not out.exists()  # nothing under the final name
+    res = localize(seq_log, "helsinki", out, LocalizeConfig(checkpoint_every=4), checkpoint)
+    assert read_result(out).summary["resumed_from_frame"] == frames
+    assert not resume_folder(out).exists()  # removed once the result is written
+    _same(localized.path, res.path)  # the fixture: an uninterrupted run, default settings
+
+
+def test_a_checkpoint_of_another_run_is_not_resumed(
+    seq_log: Path, checkpoint: Path, localized: LocalizeResult, tmp_path: Path
+) -> None:
+    out = tmp_path / "seq.rho.mcap"
+    folder = resume_folder(out)
+    folder.mkdir()
+    (folder / STATE).write_bytes(pickle.dumps({"key": "another run", "frames": 8}))
+    localize(seq_log, "helsinki", out, LocalizeConfig(), checkpoint)
+    r = read_result(out)
+    assert "resumed_from_frame" not in r.summary
+    _same(localized.path, out)

@@ -216,8 +216,8 @@ def errors_figure(
         ax.grid(True, color="#e0e0e0")
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     axes[1].set_xlabel("time since the first frame (s)")
-    axes[0].set_title(f"{title}: errors against the ground truth (range clipped: triangles "
-                      "mark values above it)", fontsize=10)  # fmt: skip
+    fig.suptitle(f"{title}: errors against the ground truth\n(range clipped: triangles on "
+                 "the top edge mark values above it)", fontsize=10)  # fmt: skip
     return fig
 
 

@@ -14,6 +14,7 @@ from typing import Any, Protocol, Self
 _state = {"quiet": False}
 LINE_EVERY_S = 30.0
 LINE_EVERY_FRACTION = 0.1
+LINE_MIN_INTERVAL_S = 5.0  # a short run gets its last line only, not ten in a second
 
 
 def set_quiet(quiet: bool) -> None:
@@ -58,11 +59,20 @@ class _Silent:
 
 
 class LineProgress(_Silent):
-    """A line on stderr every 10 % of ``total`` or every 30 s, and one at the end."""
+    """A line on stderr every 10 % of ``total`` (at most one per ``min_interval_s``) or
+    every 30 s, and one at the end."""
 
-    def __init__(self, total: int | None, desc: str, unit: str, stream: Any = None) -> None:
+    def __init__(
+        self,
+        total: int | None,
+        desc: str,
+        unit: str,
+        stream: Any = None,
+        min_interval_s: float = LINE_MIN_INTERVAL_S,
+    ) -> None:
         super().__init__()
         self.total, self.desc, self.unit = total, desc, unit
+        self.min_interval_s = min_interval_s
         self.stream = stream if stream is not None else sys.stderr
         self._t0 = self._last_t = time.monotonic()
         self._last_n = 0
@@ -85,8 +95,9 @@ class LineProgress(_Silent):
     def update(self, n: int = 1) -> None:
         super().update(n)
         step = (self.total or 0) * LINE_EVERY_FRACTION
-        due = time.monotonic() - self._last_t >= LINE_EVERY_S
-        if due or (step and self.n - self._last_n >= step):
+        since = time.monotonic() - self._last_t
+        step_due = step and self.n - self._last_n >= step and since >= self.min_interval_s
+        if since >= LINE_EVERY_S or step_due:
             self._line()
 
     def close(self) -> None:

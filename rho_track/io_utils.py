@@ -22,6 +22,11 @@ def atomic_open(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     final = Path(path)
     if final.is_dir():
         raise OutputError(f"{final}: is a folder; give a file name")
+    for up in final.parents:  # the nearest existing ancestor must be a folder
+        if up.exists():
+            if not up.is_dir():
+                raise OutputError(f"{up}: exists and is not a folder")
+            break
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=final.parent)
@@ -50,8 +55,11 @@ def writable_folder(path: str | os.PathLike[str]) -> Path:
     """Make the folder ``path`` (and its parents) or fail with an ``OutputError``: checked
     before long work starts, so nothing is left behind by a run that cannot finish."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise OutputError(f"{p}: exists and is not a folder")
+    for up in (p, *p.parents):  # the nearest existing one must be a folder
+        if up.exists():
+            if not up.is_dir():
+                raise OutputError(f"{up}: exists and is not a folder")
+            break
     try:
         p.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".rho-track-probe.", dir=p)

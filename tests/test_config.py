@@ -107,9 +107,9 @@ def test_localize_set_reaches_nested_configs(monkeypatch, capsys) -> None:
 
     def fake(logs, osm, out, cfg, *args, **kwargs):
         seen.append(cfg)
-        return []
+        return localize.BatchOutcome([], [], [])
 
-    monkeypatch.setattr(localize, "localize_logs", fake)
+    monkeypatch.setattr(localize, "localize_batch", fake)
     base = ["localize", "a.mcap", "--osm", "m", "--out", "o", "--fixed-tile", "--particles", "900"]
     sets = [
         "--set",

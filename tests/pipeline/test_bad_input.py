@@ -36,10 +36,10 @@ CASES: dict[str, tuple[Case, str]] = {
                         str(_a_file(t) / "o.mcap")], "exists and is not a folder"),
     "rasterize into a file's folder": (
         lambda t, log, res: ["rasterize", "helsinki", "--out", str(_a_file(t) / "m.png")],
-        "cannot write here"),
+        "exists and is not a folder"),
     "report into a file's folder": (
         lambda t, log, res: ["report", str(res), "--out", str(_a_file(t) / "rep")],
-        "cannot write here"),
+        "exists and is not a folder"),
     "synth --seed -1": (
         lambda t, log, res: ["synth", "--osm", "helsinki", "--out", str(t / "s.mcap"),
                              "--seed", "-1"],
@@ -147,7 +147,7 @@ def test_progress_is_lines_off_a_terminal_and_silent_when_asked(
     from rho_track import _progress
 
     buf = io.StringIO()
-    bar = _progress.LineProgress(100, "localize", "frame", stream=buf)
+    bar = _progress.LineProgress(100, "localize", "frame", stream=buf, min_interval_s=0.0)
     for _ in range(100):
         bar.update(1)
     bar.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -13,7 +14,7 @@ from tests.pipeline.conftest import rewrite, shift_gps
 
 # a tqdm progress bar: localize shows one when a log takes longer than its delay, which a
 # loaded machine makes happen on these short logs; it is progress, not an error line
-_PROGRESS = re.compile(r"^[\w .-]+: +\d+%\|")
+_PROGRESS = re.compile(r"^[\w .-]+: +\d+%\||^[\w .-]+: \d+/\d+ \w+s \(\d+ %\)")
 
 
 def one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], what: str) -> None:
@@ -41,7 +42,9 @@ def test_bad_outputs_maps_and_checkpoints(
 ) -> None:
     log = str(seq_log)
     ck = ["--checkpoint", str(checkpoint)]
-    one_line_error(capsys, ["localize", log, log, "--osm", "helsinki", "--out",
+    other = tmp_path / "other.mcap"
+    shutil.copy(seq_log, other)
+    one_line_error(capsys, ["localize", log, str(other), "--osm", "helsinki", "--out",
                             str(tmp_path / "x.mcap"), *ck], "output folder")  # fmt: skip
     one_line_error(capsys, ["localize", log, "--osm", "helsinki", "--out", log, *ck], "overwrite")
     out = tmp_path / "far.mcap"

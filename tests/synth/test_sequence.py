@@ -56,8 +56,7 @@ def test_cli_synth(town_osm: Path, tmp_path: Path, capsys: pytest.CaptureFixture
     assert json.loads(log.meta.extra["synth"])["variation"] == "rain"
     assert main(["synth", "--osm", str(tmp_path / "none.osm"), "--out", str(out)]) == 2
     assert main([*argv, "--frames", "0"]) == 2
-    with pytest.raises(SystemExit):
-        main([*argv, "--variation", "hail"])
+    assert main([*argv, "--variation", "hail"]) == 2  # argparse's choice error, one line
 
 
 def test_cli_synth_dataset(town_osm: Path, tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rho_track.geo import compose
-from rho_track.osm.render import colourize, write_png
+from rho_track.osm.render import colourize, with_credit, write_png
 from sequences import variations
 from sequences.synth.sequence import (
     SynthConfig,
@@ -96,7 +96,7 @@ def make_pictures(out: Path, seed: int = 0, osm: str = "helsinki") -> list[Path]
         cv2.putText(
             rgb, text, (10, 24 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.6, col, 2, cv2.LINE_AA
         )
-    paths.append(write_png(out / "synth_trajectory.png", rgb))
+    paths.append(write_png(out / "synth_trajectory.png", with_credit(rgb)))  # ODbL credit
     return paths
 
 

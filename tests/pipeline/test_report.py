@@ -142,3 +142,18 @@ def test_report_html_links_only_files_that_exist_and_maps_carry_the_credit(
     for png in tmp_path.glob("*.png"):
         meta = Image.open(png).text
         assert (meta.get("Copyright") == OSM_CREDIT) == (png in maps), png.name
+
+
+def test_time_to_localize_of_a_batch_with_a_log_that_never_localizes(
+    localized: LocalizeResult,
+) -> None:
+    good, bad = read_result(localized.path), read_result(localized.path)
+    bad.name = "lost"
+    bad.tracks["filtered"][:, 0] += 50.0  # 50 m off on every frame: never localized
+    one = build_report([good])
+    both = build_report([good, bad])
+    assert both["per_sequence"]["lost"]["time_to_localize_frames"]["filtered"] == -1
+    # the worst of the logs that localized, not -1 for the whole batch
+    assert both["time_to_localize_frames"]["filtered"] == one["time_to_localize_frames"]["filtered"]
+    assert both["never_localized"]["filtered"] == ["lost"]
+    assert both["never_localized"]["smoothed"] == []

@@ -15,18 +15,33 @@ from rho_track.errors import ConfigError
 from rho_track.pipeline.batch import expand_logs, is_done, result_frames
 from rho_track.pipeline.localize import LocalizeConfig, localize_batch, output_paths
 from rho_track.pipeline.results import read_result
-from tests.pipeline.conftest import FRAMES, rewrite, shift_gps
+from sequences import LogWriter, open_log
+from tests.pipeline.conftest import shift_gps
+
+FIRST = 8  # frames of each batch log (the sequence's first ones: short, to keep CI fast)
+
+
+def _first_frames(src: Path, dst: Path, edit=lambda f: f) -> Path:
+    reader = open_log(src)
+    with LogWriter(dst, reader.meta) as w:
+        for f in reader:
+            if f.index >= FIRST:
+                break
+            f = edit(f)
+            w.write(f, image_bytes=f.extra["image_bytes"], image_format="jpeg")
+    return dst
 
 
 @pytest.fixture(scope="module")
 def three_logs(seq_log: Path, tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """Three short logs in a folder tree: the sequence, and two with moved GPS fixes."""
+    """Three short logs in a folder tree: the sequence's first frames, and two with moved
+    GPS fixes."""
     root = tmp_path_factory.mktemp("batch")
     (root / "a").mkdir()
     (root / "b").mkdir()
-    shutil.copy(seq_log, root / "a" / "drive.mcap")
-    rewrite(seq_log, root / "b" / "drive.mcap", shift_gps(4, 6.0))
-    rewrite(seq_log, root / "b" / "other.mcap", shift_gps(0, -4.0))
+    _first_frames(seq_log, root / "a" / "drive.mcap")
+    _first_frames(seq_log, root / "b" / "drive.mcap", shift_gps(4, 6.0))
+    _first_frames(seq_log, root / "b" / "other.mcap", shift_gps(0, -4.0))
     return [root / "a" / "drive.mcap", root / "b" / "drive.mcap", root / "b" / "other.mcap"]
 
 
@@ -55,7 +70,7 @@ def test_skip_done_skips_a_complete_result_and_redoes_a_truncated_one(
     first = localize_batch(three_logs[:2], "helsinki", out, cfg, checkpoint, progress=False)
     assert len(first.results) == 2 and not first.failed
     done, cut = first.results[0].path, first.results[1].path
-    assert result_frames(done) == FRAMES and is_done(done, FRAMES)
+    assert result_frames(done) == FIRST and is_done(done, FIRST)
     data = cut.read_bytes()
     cut.write_bytes(data[: len(data) // 2])  # a result cut short (a copy interrupted, say)
     assert result_frames(cut) is None
@@ -64,7 +79,7 @@ def test_skip_done_skips_a_complete_result_and_redoes_a_truncated_one(
                            skip_done=True)  # fmt: skip
     assert [p for p, _ in again.skipped] == [three_logs[0]]
     assert [r.log for r in again.results] == [three_logs[1]]
-    assert done.stat().st_mtime_ns == before and is_done(cut, FRAMES)
+    assert done.stat().st_mtime_ns == before and is_done(cut, FIRST)
 
 
 def test_a_failing_log_is_reported_and_the_batch_goes_on(

@@ -17,7 +17,6 @@ last, after the smoother), and that record counts as many frames as the input lo
 from __future__ import annotations
 
 import glob
-import json
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -26,6 +25,7 @@ from mcap.reader import make_reader
 
 from rho_track.errors import ConfigError
 from rho_track.pipeline.keys import LOG_TOPIC
+from rho_track.pipeline.results import Decoders, summary_record
 from sequences.log.bag import BAG_METADATA
 from sequences.log.reader import DATA_ERRORS
 
@@ -110,19 +110,11 @@ def result_frames(result: str | os.PathLike[str]) -> int | None:
             counts = summary.statistics.channel_message_counts
             if len(ids) != 1 or counts.get(ids[0]) != 1:
                 return None
-            for _, ch, msg in reader.iter_messages(topics=[LOG_TOPIC]):
-                data = msg.data
-                if ch.message_encoding == "protobuf":
-                    from foxglove_schemas_protobuf.Log_pb2 import Log
-
-                    text = Log.FromString(data).message
-                else:
-                    from mcap_ros2.decoder import DecoderFactory
-
-                    schema = summary.schemas[ch.schema_id]
-                    fn = DecoderFactory().decoder_for(ch.message_encoding, schema)
-                    text = fn(data).data if fn is not None else "{}"
-                return int(json.loads(text).get("counts", {}).get("frames", -1))
+            decode = Decoders("ros2" if summary.channels[ids[0]].message_encoding == "cdr"
+                               else "foxglove")  # fmt: skip
+            for schema, ch, msg in reader.iter_messages(topics=[LOG_TOPIC]):
+                record = summary_record(decode(schema, ch, msg.data))
+                return int(record.get("counts", {}).get("frames", -1))
     except _READ_ERRORS:
         return None
     return None

@@ -252,8 +252,12 @@ class Localizer:
                                 "origin": origin})  # fmt: skip
         ckpt = ResumeState(out, key, c.checkpoint_every)
         saved = ckpt.load() if c.checkpoint_every > 0 else None
-        if saved is not None:
+        if saved is not None:  # replaying the first frames touches no state: restore now
             logger.info("%s: resuming from frame %d (%s)", log, saved["frames"], ckpt.folder)
+            seq.restore(saved["estimator"])
+            if spawn is not None:
+                spawn.rng = saved["spawn_rng"]
+            vo = saved["vo"]
         last_t = 0
         done = False
         try:
@@ -282,11 +286,6 @@ class Localizer:
                         w.write_frame(frame)
                         _emit(w, t, o)
                     else:
-                        if index == len(ckpt.replay) and saved is not None:
-                            seq.restore(saved["estimator"])
-                            if spawn is not None:
-                                spawn.rng = saved["spawn_rng"]
-                            vo = saved["vo"]
                         replaced = odometry != "log"
                         if replaced:
                             frame = dataclasses.replace(frame, odom=vo.step(frame) if vo else None)
@@ -302,9 +301,6 @@ class Localizer:
                     index += 1
                     if progress is not None:
                         progress(1)
-                if index <= len(ckpt.replay) and saved is not None:  # checkpoint at the end
-                    seq.restore(saved["estimator"])
-                    vo = saved["vo"]
                 stats = reader.stats
                 if stats is not None:
                     seq.counts["undecodable"] += stats.skipped.get("image: does not decode", 0)

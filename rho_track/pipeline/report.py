@@ -413,8 +413,13 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
-def _plots(results: Sequence[ResultLog], out: Path, osm: str | None) -> list[str]:
-    maps: dict[tuple[str, tuple[float, float]], OsmMap | None] = {}
+def _plots(
+    results: Sequence[ResultLog],
+    out: Path,
+    osm: str | None,
+    maps: dict[tuple[str, tuple[float, float]], OsmMap | None],
+) -> list[str]:
+    """The pictures of ``results``; ``maps`` caches the maps loaded per (map, origin)."""
     names: list[str] = []
     for r in results:
         src = osm or r.settings.get("osm")
@@ -486,8 +491,9 @@ def report(
     returns the report dict. ``osm`` overrides the map recorded by ``localize`` (for the
     plots); ``align``: evo's metrics after an SE(3) alignment to the truth."""
     results = [read_result(p, topics) for p in logs]
-    if osm is not None:
-        load_map(osm)  # a map the user names must load (the recorded one may be gone: a warning)
+    maps: dict[tuple[str, tuple[float, float]], OsmMap | None] = {}
+    if osm is not None and plots:  # a map the user names must load (a recorded one may be gone)
+        maps[(str(osm), results[0].origin)] = load_map(osm, origin=results[0].origin)
     o = writable_folder(out)  # before the pictures: a read-only folder fails here
     names = [r.name for r in results]
     for r in results:  # unique names
@@ -496,7 +502,7 @@ def report(
     rep = build_report(results, align)
     pngs = []
     if plots:
-        pngs = _plots(results, o, osm)
+        pngs = _plots(results, o, osm, maps)
         with_gt = [r for r in results if r.has_truth]
         if with_gt:
             pngs.append(_recall_plot(with_gt, o))

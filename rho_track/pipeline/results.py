@@ -88,7 +88,7 @@ def _cov_xy(m: Any) -> F64:
     return cov[:2, :2]
 
 
-class _Decoders:
+class Decoders:
     """Decoded messages of either family (mcap-protobuf-support, mcap-ros2-support)."""
 
     def __init__(self, family: str) -> None:
@@ -103,6 +103,12 @@ class _Decoders:
                 raise LogError(f"no decoder for topic {channel.topic}")
             self._cache[channel.id] = fn
         return fn(data)
+
+
+def summary_record(message: Any) -> dict[str, Any]:
+    """The JSON record of a decoded /rho/log message (foxglove.Log or std_msgs/String)."""
+    text = message.message if hasattr(message, "message") else message.data
+    return dict(json.loads(text))
 
 
 def result_notes(extra: dict[str, str]) -> list[str]:
@@ -139,7 +145,7 @@ def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None =
     fix_cov: list[F64] = []
     fix_t: list[int] = []
     summary: dict[str, Any] = {}
-    decode = _Decoders(reader.family)
+    decode = Decoders(reader.family)
     try:
         with open(p, "rb") as f:
             for schema, ch, msg in make_reader(f).iter_messages(log_time_order=True):
@@ -155,8 +161,7 @@ def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None =
                     fix_cov.append(_cov_xy(fx))
                     fix_t.append(msg.log_time)
                 elif ch.topic == LOG_TOPIC:
-                    m = decode(schema, ch, msg.data)
-                    summary = json.loads(m.data if reader.family == "ros2" else m.message)
+                    summary = summary_record(decode(schema, ch, msg.data))
     except DATA_ERRORS as e:
         raise LogError(f"{p}: unreadable result log ({type(e).__name__}: {e})") from None
     if not any(poses[k] for k in TRACKS):
@@ -171,16 +176,17 @@ def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None =
     gps = np.asarray(enu.to_enu_xy(*np.array(fixes).T)) if fixes else np.zeros((0, 2))
     gps = gps.reshape(-1, 2)
     gps_t = np.asarray(fix_t, np.int64)
+    fix_of_frame = _fix_index(t, gps_t)
     settings = json.loads(meta.extra.get("localize", "{}"))
     tracks = {k: column(poses[k]) for k in TRACKS if poses[k]}
-    tracks[GPS_TRACK] = _gps_track(t, gps_t, gps)
+    tracks[GPS_TRACK] = _at_frames(fix_of_frame, gps, (3,))
     cov = {
         k: np.array([covs[k].get(int(ti), nan22) for ti in t]).reshape(-1, 2, 2)
         for k in TRACKS
         if poses[k]
     }
     gps_cov = np.array(fix_cov).reshape(-1, 2, 2)
-    cov[GPS_TRACK] = _gps_track_cov(t, gps_t, gps_cov)
+    cov[GPS_TRACK] = _at_frames(fix_of_frame, gps_cov, (2, 2))
     return ResultLog(
         p, meta.name or p.name.removesuffix(".mcap"), t, column(poses["truth"]),
         tracks, gps, settings, summary, (meta.origin_lat, meta.origin_lon),
@@ -202,16 +208,10 @@ def _fix_index(frame_t: NDArray[np.int64], fix_t: NDArray[np.int64]) -> NDArray[
     return out
 
 
-def _gps_track(frame_t: NDArray[np.int64], fix_t: NDArray[np.int64], fix_xy: F64) -> F64:
-    """Per frame ``[N x 3]``: the frame's fix (``_fix_index``), yaw NaN; NaN without one."""
-    out = np.full((len(frame_t), 3), np.nan)
-    j = _fix_index(frame_t, fix_t)
-    out[j >= 0, :2] = fix_xy[j[j >= 0]]
-    return out
-
-
-def _gps_track_cov(frame_t: NDArray[np.int64], fix_t: NDArray[np.int64], cov: F64) -> F64:
-    out = np.full((len(frame_t), 2, 2), np.nan)
-    j = _fix_index(frame_t, fix_t)
-    out[j >= 0] = cov[j[j >= 0]]
+def _at_frames(j: NDArray[np.int64], values: F64, shape: tuple[int, ...]) -> F64:
+    """Per frame the value of its fix ``j`` (``_fix_index``; a position fills the first
+    two of 3 columns, yaw NaN), NaN without one."""
+    out = np.full((len(j), *shape), np.nan)
+    ok = j >= 0
+    out[ok, ..., : values.shape[-1]] = values[j[ok]]
     return out

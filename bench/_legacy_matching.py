@@ -1,9 +1,16 @@
 """The matching of session 4 (commit 1b4902f), kept verbatim as the baseline of
 bench_train_step: templates sampled once per (sample, angle), template spectra by an rfft
 and a strided FFT, gradients by autograd through the forward's FFTs. Not used by the
-package; rho_track/model/matching.py is the maintained version (the same scores)."""
+package; rho_track/model/matching.py is the maintained version (the same scores).
+``installed(rho_track.model.rho)`` makes the model use it (``make_templates`` and
+``correlate`` with this code behind them)."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from types import ModuleType
 
 import torch
 import torch.nn.functional as F
@@ -100,3 +107,43 @@ def exhaustive_scores(
     scores = torch.cat([torch.cat(qs, dim=1) for qs in quads], dim=1)  # B,K,H,W
     norm = weight.sum(dim=(-2, -1)).clamp_min(1.0)  # B,Kq (rotation keeps the sum)
     return scores / norm.repeat(1, 4)[..., None, None]
+
+
+@dataclass
+class LegacyTemplates:
+    """What ``make_templates`` keeps for this path: the BEV and the matching's shape (the
+    session-4 code samples its templates inside ``exhaustive_scores``)."""
+
+    f_bev: Tensor
+    valid: Tensor
+    num_rotations: int
+    camera_rc: tuple[int, int] | None
+    radius: int | None
+
+
+def make_templates(
+    f_bev: Tensor,
+    valid_bev: Tensor,
+    num_rotations: int,
+    camera_rc: tuple[int, int] | None = None,
+    template_radius: int | None = None,
+) -> LegacyTemplates:
+    return LegacyTemplates(f_bev, valid_bev, num_rotations, camera_rc, template_radius)
+
+
+def correlate(
+    f_map: Tensor, t: LegacyTemplates, spectra: list[Tensor] | None = None, **_: object
+) -> Tensor:
+    rc, rad = t.camera_rc, t.radius
+    return exhaustive_scores(f_map, t.f_bev, t.valid, t.num_rotations, rc, rad, spectra)
+
+
+@contextmanager
+def installed(module: ModuleType) -> Iterator[None]:
+    """``module`` (``rho_track.model.rho``) matching with this code inside the block."""
+    saved = module.make_templates, module.correlate
+    module.make_templates, module.correlate = make_templates, correlate  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        module.make_templates, module.correlate = saved  # type: ignore[attr-defined]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import nullcontext
 
 import numpy as np
 import torch
@@ -145,18 +146,14 @@ def forward_table(repeats: int) -> None:
     """The whole tiny forward with today's matching and with session 4's
     (bench/_legacy_matching.py), alternated in one process."""
     from bench import _legacy_matching
-    from rho_track.model import matching, rho
+    from rho_track.model import rho
 
     for k in (64, 256):
         times: dict[str, list[float]] = {"session 4": [], "today": []}
         for _ in range(2):
-            for name, impl in (
-                ("session 4", _legacy_matching.exhaustive_scores),
-                ("today", matching.exhaustive_scores),
-            ):
-                rho.exhaustive_scores = impl  # type: ignore[assignment]
-                times[name].append(tiny_forward(repeats, k))
-        rho.exhaustive_scores = matching.exhaustive_scores
+            for name in ("session 4", "today"):
+                with _legacy_matching.installed(rho) if name == "session 4" else nullcontext():
+                    times[name].append(tiny_forward(repeats, k))
         old, new = (float(np.median(times[n])) for n in ("session 4", "today"))
         print(
             f"tiny forward (3 views + map + 2 matchings + POF), K={k}: "

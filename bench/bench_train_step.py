@@ -28,7 +28,7 @@ import torch
 from bench import _legacy_matching
 from bench._common import machine
 from rho_track.io_utils import atomic_write_text
-from rho_track.model import RhoModel, make_config, matching, rho
+from rho_track.model import RhoModel, make_config, rho
 from rho_track.model.inputs import views_from_panorama
 from rho_track.model.map_encoder import MapEncoder
 
@@ -63,11 +63,13 @@ def train_step(model: RhoModel, opt: torch.optim.Optimizer, batch: dict[str, Any
     return float(loss.detach())
 
 
+_TODAY = rho.make_templates, rho.correlate
+
+
 def use(legacy: bool) -> None:
     """Point the model at the legacy matching or at today's."""
-    rho.exhaustive_scores = (  # type: ignore[assignment]
-        _legacy_matching.exhaustive_scores if legacy else matching.exhaustive_scores
-    )
+    impl = (_legacy_matching.make_templates, _legacy_matching.correlate) if legacy else _TODAY
+    rho.make_templates, rho.correlate = impl  # type: ignore[assignment]
 
 
 def run_path(legacy: bool, batch: dict[str, Any], repeats: int) -> dict[str, Any]:

@@ -33,6 +33,7 @@ sampled from the BEV in one ``grid_sample`` call per sample.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -141,26 +142,39 @@ def _template_spectra(flipped: Tensor, n: int) -> Tensor:
     return torch.fft.rfft2(flipped, s=(n, n))
 
 
+def _channel_dot(ms: Tensor, ts: Tensor) -> Tensor:
+    """``sum_c ms[:, c] * ts[:, :, c]``: map spectra ``[B,C,n,nf]``, template spectra
+    ``[B,k,C,n,nf]`` -> ``[B,k,n,nf]``, accumulated channel by channel in place (5x
+    faster on CPU than the broadcast product and sum, which write and read back a
+    C times larger intermediate)."""
+    out = ts[:, :, 0] * ms[:, None, 0]
+    for c in range(1, ts.shape[2]):
+        out.addcmul_(ts[:, :, c], ms[:, None, c])
+    return out
+
+
 def _correlate(
     maps: list[Tensor],
     flipped: Tensor,
     hw: tuple[int, int],
     rad: int,
     keep: list[Tensor] | None = None,
+    chunks: list[Tensor] | None = None,
 ) -> Tensor:
     """Raw scores ``[B,4k,H,W]`` of flipped templates ``[B,k,C,T,T]`` on the map spectra;
-    ``keep``: a list the template spectra (per chunk) are appended to, for the backward."""
+    ``keep``: a list the template spectra (per chunk) are appended to, for the backward;
+    ``chunks``: those spectra, already computed (``Templates.spectra``)."""
     b, kq, c = flipped.shape[:3]
     n = maps[0].shape[-2]
     chunk = _chunk(b, c, n)
     out = flipped.new_empty(b, 4 * kq, *hw)
-    for k0 in range(0, kq, chunk):
+    for i, k0 in enumerate(range(0, kq, chunk)):
         k1 = min(kq, k0 + chunk)
-        ts = _template_spectra(flipped[:, k0:k1], n)
+        ts = chunks[i] if chunks is not None else _template_spectra(flipped[:, k0:k1], n)
         if keep is not None:
             keep.append(ts)
         for quad, ms in enumerate(maps):
-            prod = (ms[:, None] * ts).sum(dim=2)  # channel reduction: B,kc,n,nf
+            prod = _channel_dot(ms, ts)  # B,kc,n,nf
             hq, wq = hw if quad % 2 == 0 else hw[::-1]
             corr = torch.fft.irfft2(prod, s=(n, n))[..., rad : rad + hq, rad : rad + wq]
             out[:, quad * kq + k0 : quad * kq + k1] = _rot(corr, -quad)
@@ -210,7 +224,8 @@ class _FftCorrelation(torch.autograd.Function):
                 hq, wq = gq.shape[-2:]
                 gs = torch.fft.rfft2(F.pad(gq, (rad, n - rad - wq, rad, n - rad - hq)))[:, :, None]
                 if ts is not None:
-                    g_map[quad] += (gs * ts).sum(dim=1)
+                    for j in range(k1 - k0):  # sum over templates, in place
+                        g_map[quad].addcmul_(gs[:, j], ts[:, j])
                 if need_tmpl:
                     if acc is None:
                         acc = gs * conj_maps[quad]
@@ -232,6 +247,86 @@ class _FftCorrelation(torch.autograd.Function):
         return grad_map, grad_tmpl, None, None  # type: ignore[return-value]
 
 
+@dataclass
+class Templates:
+    """The flipped rotated templates of one BEV for K yaws (``make_templates``), which
+    depend on the BEV alone: one frame's templates serve every tile it is matched on, and
+    without autograd their spectra are computed once per FFT size (``spectra``)."""
+
+    flipped: Tensor  # [B, K/4, C, T, T] the first quadrant's templates, flipped
+    norm: Tensor  # [B, K] valid template cells of each yaw (>= 1)
+    radius: int  # R, T = 2R + 1
+    _spectra: dict[int, list[Tensor]] = field(default_factory=dict, repr=False)
+
+    @property
+    def num_rotations(self) -> int:
+        return 4 * int(self.flipped.shape[1])
+
+    def spectra(self, n: int) -> list[Tensor]:
+        """The template spectra at FFT size ``n``, per chunk of ``_correlate``; kept for
+        the next tile of the same size (only without autograd: a graph is never cached)."""
+        if n in self._spectra:
+            return self._spectra[n]
+        b, kq, c = self.flipped.shape[:3]
+        step = _chunk(b, c, n)
+        out = [_template_spectra(self.flipped[:, k : k + step], n) for k in range(0, kq, step)]
+        if not (torch.is_grad_enabled() and self.flipped.requires_grad):
+            self._spectra[n] = out
+        return out
+
+
+def make_templates(
+    f_bev: Tensor,
+    valid_bev: Tensor,
+    num_rotations: int,
+    camera_rc: tuple[int, int] | None = None,
+    template_radius: int | None = None,
+) -> Templates:
+    """The templates of ``exhaustive_scores`` for a BEV ``[B,C,Hb,Wb]`` with its mask."""
+    if num_rotations % 4 or num_rotations <= 0:
+        raise ConfigError(f"num_rotations must be a positive multiple of 4, got {num_rotations}")
+    hb, wb = f_bev.shape[-2:]
+    rc = camera_rc if camera_rc is not None else default_camera_rc(hb, wb)
+    rad = template_radius if template_radius is not None else default_template_radius(hb, wb, rc)
+    kq = num_rotations // 4
+    angles = torch.arange(kq, device=f_bev.device, dtype=f_bev.dtype) * (360.0 / num_rotations)
+    # Correlation with T == convolution with the flipped template: no conjugate needed, and
+    # with the map at the origin of an n x n zero canvas the camera-at-(v, u) score lands
+    # at (v + R, u + R), without wrap-around as long as n >= H + R.
+    flipped, weight = rotated_templates(f_bev, valid_bev, angles, rc, rad, flip=True)
+    norm = weight.sum(dim=(-2, -1)).clamp_min(1.0)  # B,Kq (rotation keeps the sum)
+    return Templates(flipped, norm.repeat(1, 4), rad)
+
+
+def correlate(
+    f_map: Tensor,
+    templates: Templates,
+    spectra: list[Tensor] | None = None,
+    fft_backward: bool | None = None,
+) -> Tensor:
+    """Scores ``[B,K,H,W]`` of ``templates`` on the map ``[B,C,H,W]``: ``exhaustive_scores``
+    with the templates made beforehand (``make_templates``)."""
+    h, w = f_map.shape[-2:]
+    flipped, rad = templates.flipped, templates.radius
+    n = fft_size(h, w, rad)
+    use_fft = FFT_BACKWARD if fft_backward is None else fft_backward
+    grads = torch.is_grad_enabled() and (f_map.requires_grad or flipped.requires_grad)
+    if use_fft and grads:
+        with torch.no_grad():
+            maps = [m.detach() for m in spectra] if spectra is not None else map_spectra(f_map, n)
+    else:
+        maps = spectra if spectra is not None else map_spectra(f_map, n)  # 4 x B,C,n,nf
+    if maps[0].shape[-2] != n:
+        raise ConfigError(f"map spectra of size {maps[0].shape[-2]} given, {n} needed")
+    if use_fft and grads:
+        scores = _FftCorrelation.apply(f_map, flipped, maps, rad)
+    elif grads:  # autograd through the forward's FFTs (the reference): spectra not cached
+        scores = _correlate(maps, flipped, (h, w), rad)
+    else:
+        scores = _correlate(maps, flipped, (h, w), rad, chunks=templates.spectra(n))
+    return scores / templates.norm[..., None, None]
+
+
 def exhaustive_scores(
     f_map: Tensor,
     f_bev: Tensor,
@@ -247,34 +342,8 @@ def exhaustive_scores(
     ``spectra``: ``map_spectra(f_map, fft_size(H, W, R))``, when already computed.
     ``fft_backward``: gradients by ``_FftCorrelation`` (default ``FFT_BACKWARD``) or by
     autograd through the forward's FFTs (the reference)."""
-    if num_rotations % 4 or num_rotations <= 0:
-        raise ConfigError(f"num_rotations must be a positive multiple of 4, got {num_rotations}")
-    h, w = f_map.shape[-2:]
-    hb, wb = f_bev.shape[-2:]
-    rc = camera_rc if camera_rc is not None else default_camera_rc(hb, wb)
-    rad = template_radius if template_radius is not None else default_template_radius(hb, wb, rc)
-    kq = num_rotations // 4
-    angles = torch.arange(kq, device=f_map.device, dtype=f_map.dtype) * (360.0 / num_rotations)
-    # Correlation with T == convolution with the flipped template: no conjugate needed, and
-    # with the map at the origin of an n x n zero canvas the camera-at-(v, u) score lands
-    # at (v + R, u + R), without wrap-around as long as n >= H + R.
-    flipped, weight = rotated_templates(f_bev, valid_bev, angles, rc, rad, flip=True)
-    n = fft_size(h, w, rad)
-    use_fft = FFT_BACKWARD if fft_backward is None else fft_backward
-    grads = torch.is_grad_enabled() and (f_map.requires_grad or flipped.requires_grad)
-    if use_fft and grads:
-        with torch.no_grad():
-            maps = [m.detach() for m in spectra] if spectra is not None else map_spectra(f_map, n)
-    else:
-        maps = spectra if spectra is not None else map_spectra(f_map, n)  # 4 x B,C,n,nf
-    if maps[0].shape[-2] != n:
-        raise ConfigError(f"map spectra of size {maps[0].shape[-2]} given, {n} needed")
-    if use_fft and grads:
-        scores = _FftCorrelation.apply(f_map, flipped, maps, rad)
-    else:
-        scores = _correlate(maps, flipped, (h, w), rad)
-    norm = weight.sum(dim=(-2, -1)).clamp_min(1.0)  # B,Kq (rotation keeps the sum)
-    return scores / norm.repeat(1, 4)[..., None, None]
+    tmpl = make_templates(f_bev, valid_bev, num_rotations, camera_rc, template_radius)
+    return correlate(f_map, tmpl, spectra, fft_backward)
 
 
 def score_poses(
@@ -323,9 +392,12 @@ def rotation_index(yaw_deg: float, num_rotations: int) -> float:
 
 
 __all__ = [
+    "Templates",
+    "correlate",
     "default_camera_rc",
     "default_template_radius",
     "exhaustive_scores",
+    "make_templates",
     "rotated_templates",
     "rotation_index",
     "score_poses",

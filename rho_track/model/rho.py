@@ -16,11 +16,13 @@ matches the SUM-merged BEV, the pinhole branch the front view's BEV (view 0) alo
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from rho_track.errors import ConfigError
 from rho_track.model.bev import (
     BevNet,
     PolarProjection,
@@ -31,7 +33,7 @@ from rho_track.model.bev import (
 from rho_track.model.configs import ModelConfig
 from rho_track.model.image_encoder import make_image_encoder, normalize_image
 from rho_track.model.map_encoder import MapEncoder
-from rho_track.model.matching import exhaustive_scores, fft_size, map_spectra
+from rho_track.model.matching import Templates, correlate, fft_size, make_templates, map_spectra
 from rho_track.model.pof import Fusion, log_softmax_volume
 
 
@@ -76,6 +78,26 @@ class RhoModel(nn.Module):
         f_map = data["f_map"] if "f_map" in data else self.map_encoder(data["map"])
         return self.match(f_bev, valid, f_map, num_rotations, data.get("log_prior"))
 
+    def templates(
+        self, f_bev: Tensor, valid: Tensor, num_rotations: int | None = None
+    ) -> BranchTemplates:
+        """The matching templates of encoded views (``encode_views``) for both branches:
+        they depend on the views alone, so a frame matched against several tiles (a tile
+        on the GPS fix and one on the filter's prediction, say) samples them, and without
+        autograd transforms them, once."""
+        k = num_rotations or (
+            self.cfg.num_rotations_train if self.training else self.cfg.num_rotations_eval
+        )
+        rows, cols = self.view_shape
+        r = self.radius
+        out = BranchTemplates(k)
+        if self.cfg.architecture != "rho" or self.cfg.fusion != "none":
+            out.pinhole = make_templates(f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r)
+        if self.cfg.architecture == "rho":
+            out.merged, out.merged_valid = merge_views(f_bev, valid, self.view_yaws, r)
+            out.pano = make_templates(out.merged, out.merged_valid, k, (r, r), r)
+        return out
+
     def match(
         self,
         f_bev: Tensor,
@@ -83,29 +105,33 @@ class RhoModel(nn.Module):
         f_map: Tensor,
         num_rotations: int | None = None,
         log_prior: Tensor | None = None,
+        templates: BranchTemplates | None = None,
     ) -> dict[str, Any]:
         """Match encoded views (``encode_views``) against a neural map (``map_encoder``):
         the two stages are separate so one frame's views can be matched against several
-        tiles (a tile on the GPS fix and one on the filter's prediction, say)."""
-        k = num_rotations or (
-            self.cfg.num_rotations_train if self.training else self.cfg.num_rotations_eval
-        )
+        tiles; ``templates``: ``self.templates(f_bev, valid, num_rotations)``, made once
+        for all of them."""
+        if templates is None:
+            templates = self.templates(f_bev, valid, num_rotations)
+        elif num_rotations and num_rotations != templates.num_rotations:
+            raise ConfigError(
+                f"templates for K = {templates.num_rotations} given, K = {num_rotations} asked"
+            )
         scale = self.log_temperature.exp()
-        rows, cols = self.view_shape
         r = self.radius
         out: dict[str, Any] = {"f_bev": f_bev, "valid_bev": valid, "f_map": f_map}
-        need_pin = self.cfg.architecture != "rho" or self.cfg.fusion != "none"
         # both branches use the same template radius: one set of map spectra serves both
         spectra = map_spectra(f_map, fft_size(f_map.shape[-2], f_map.shape[-1], r))
-        if need_pin:
-            s_pin = scale * exhaustive_scores(
-                f_map, f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r, spectra
-            )
-            out["scores_pinhole"] = s_pin
+        if templates.pinhole is not None:
+            out["scores_pinhole"] = scale * correlate(f_map, templates.pinhole, spectra)
         if self.cfg.architecture == "rho":
-            merged, mvalid = merge_views(f_bev, valid, self.view_yaws, r)
-            s_pano = scale * exhaustive_scores(f_map, merged, mvalid, k, (r, r), r, spectra)
-            out.update(scores_pano=s_pano, f_bev_merged=merged, valid_bev_merged=mvalid)
+            assert templates.pano is not None
+            s_pano = scale * correlate(f_map, templates.pano, spectra)
+            out.update(
+                scores_pano=s_pano,
+                f_bev_merged=templates.merged,
+                valid_bev_merged=templates.merged_valid,
+            )
             log_probs = self.fusion(s_pano, out.get("scores_pinhole", s_pano))
             out.update(alpha=self.fusion.alpha, beta=self.fusion.beta)
         else:
@@ -118,6 +144,17 @@ class RhoModel(nn.Module):
     def loss(self, out: dict[str, Any], gt_uvy: Tensor) -> Tensor:
         """Mean NLL of the ground-truth poses ``[B,3] (u_px, v_px, yaw_deg)`` in the tile."""
         return -sample_volume(out["log_probs"], gt_uvy).mean()
+
+
+@dataclass
+class BranchTemplates:
+    """``RhoModel.templates``: each branch's templates (None: the branch is not used)."""
+
+    num_rotations: int
+    pinhole: Templates | None = None
+    pano: Templates | None = None
+    merged: Tensor | None = None  # the SUM-merged BEV [B,M,2R+1,2R+1] and its mask
+    merged_valid: Tensor | None = None
 
 
 def sample_volume(vol: Tensor, uvy: Tensor) -> Tensor:

@@ -24,9 +24,9 @@ from torch import Tensor
 
 from rho_track.camera import undistort_pinhole
 from rho_track.model.inputs import views_from_panorama, views_from_pinhole
-from rho_track.model.matching import exhaustive_scores
+from rho_track.model.matching import correlate, make_templates
 from rho_track.model.pof import log_softmax_volume
-from rho_track.model.rho import RhoModel, readout
+from rho_track.model.rho import BranchTemplates, RhoModel, readout
 from rho_track.osm.map import Tile
 from rho_track.osm.raster import RasterGrid
 from sequences.frame import Frame
@@ -42,6 +42,10 @@ class EncodedFrame:
     f_bev: Tensor  # [1,N,M,rows,cols]
     valid: Tensor  # [1,N,rows,cols] bool
     pinhole_only: bool  # a pinhole frame matched by a RHO checkpoint's pinhole branch
+    # the matching templates, sampled once per frame; their spectra are computed at the
+    # first tile of each FFT size and reused by the next (the filter's tile is usually
+    # the per_frame tile's size)
+    templates: BranchTemplates
 
 
 class VolumeMatcher:
@@ -72,22 +76,28 @@ class VolumeMatcher:
                 img, k = undistort_pinhole(img, k, cam.D, (w, h), hfov)
             views, K = views_from_pinhole(img, k, self.cfg)
             pinhole_only = self.cfg.architecture == "rho"
+        m = self.model
         with torch.inference_mode():
-            f_bev, valid = self.model.encode_views(views[None], K[None])
-        return EncodedFrame(f_bev, valid, pinhole_only)
+            f_bev, valid = m.encode_views(views[None], K[None])
+            if pinhole_only:  # the pinhole branch alone
+                rows, cols = m.view_shape
+                tmpl = BranchTemplates(self.num_rotations)
+                tmpl.pinhole = make_templates(
+                    f_bev[:, 0], valid[:, 0], self.num_rotations, (rows, cols // 2), m.radius
+                )
+            else:
+                tmpl = m.templates(f_bev, valid, self.num_rotations)
+        return EncodedFrame(f_bev, valid, pinhole_only, tmpl)
 
     def _log_probs(self, enc: EncodedFrame, f_map: Tensor) -> tuple[Tensor, Tensor]:
         """The fused log-probability volume and the main branch's raw scores (the
         panorama branch of a RHO model, else the single branch), both ``[1,K,H,W]``."""
         m = self.model
         if enc.pinhole_only:
-            rows, cols = m.view_shape
-            s = m.log_temperature.exp() * exhaustive_scores(
-                f_map, enc.f_bev[:, 0], enc.valid[:, 0], self.num_rotations, (rows, cols // 2),
-                m.radius,
-            )  # fmt: skip
+            assert enc.templates.pinhole is not None
+            s = m.log_temperature.exp() * correlate(f_map, enc.templates.pinhole)
             return log_softmax_volume(s), s
-        out = m.match(enc.f_bev, enc.valid, f_map, num_rotations=self.num_rotations)
+        out = m.match(enc.f_bev, enc.valid, f_map, templates=enc.templates)
         raw = out["scores_pano"] if "scores_pano" in out else out["scores_pinhole"]
         return out["log_probs"], raw
 

@@ -3,6 +3,7 @@ direct pose scoring."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -145,6 +146,59 @@ def test_precomputed_map_spectra_give_the_same_scores() -> None:
         exhaustive_scores(fm, fb, valid, 8, spectra=map_spectra(fm, 64))
 
 
+def test_templates_made_once_serve_every_tile_with_the_brute_force_scores() -> None:
+    """One frame's templates matched on several tiles (two sizes, one tile twice): each
+    volume is the independent reference's, and the template spectra are computed once per
+    FFT size and then reused, which changes no bit of the scores."""
+    from rho_track.model.matching import correlate, fft_size, make_templates
+
+    g = torch.Generator().manual_seed(8)
+    fb = torch.randn(1, 3, 5, 9, generator=g, dtype=torch.float64)
+    valid = torch.rand(1, 5, 9, generator=g) > 0.2
+    tiles = [torch.randn(1, 3, *hw, generator=g, dtype=torch.float64) for hw in ((12, 12), (9, 14))]
+    tmpl = make_templates(fb, valid, 8)
+    rc, rad = (5, 4), tmpl.radius
+    with torch.no_grad():
+        first = [correlate(fm, tmpl) for fm in tiles]
+        cached = dict(tmpl._spectra)
+        again = [correlate(fm, tmpl) for fm in tiles]
+    assert set(cached) == {fft_size(12, 12, rad), fft_size(9, 14, rad)}
+    assert all(tmpl._spectra[n] is cached[n] for n in cached)  # reused, not recomputed
+    for fm, a, b in zip(tiles, first, again, strict=True):
+        assert torch.equal(a, b)
+        np.testing.assert_allclose(
+            a.numpy(), _reference(fm.numpy(), fb.numpy(), valid.numpy(), 8, rc, rad), atol=1e-9
+        )
+    # with autograd the spectra are never kept (they would hold the graph)
+    fb.requires_grad_(True)
+    live = make_templates(fb, valid, 8)
+    correlate(tiles[0], live, fft_backward=False).sum().backward()
+    assert not live._spectra and fb.grad is not None
+
+
+def test_model_templates_made_once_give_the_same_volumes_and_check_k() -> None:
+    from rho_track.model import RhoModel, make_config
+
+    torch.manual_seed(3)
+    model = RhoModel(make_config("tiny")).eval()
+    cfg = model.cfg
+    views = torch.randint(0, 255, (1, 3, 3, cfg.view_height, cfg.view_width), dtype=torch.uint8)
+    f = 0.5 * cfg.view_width / math.tan(math.radians(cfg.view_hfov_deg) / 2)
+    k_mat = torch.tensor([[f, 0, cfg.view_width / 2], [0, f, cfg.view_height / 2], [0, 0, 1]])
+    rasters = [torch.randint(0, 4, (1, 3, s, s)) for s in (cfg.tile_size_px, 96)]
+    with torch.inference_mode():
+        f_bev, valid = model.encode_views(views, k_mat.expand(1, 3, 3, 3))
+        tmpl = model.templates(f_bev, valid, 16)
+        for raster in rasters:
+            f_map = model.map_encoder(raster)
+            fresh = model.match(f_bev, valid, f_map, 16)
+            reused = model.match(f_bev, valid, f_map, templates=tmpl)
+            for key in ("log_probs", "scores_pano", "scores_pinhole"):
+                assert torch.equal(fresh[key], reused[key]), key
+        with pytest.raises(ConfigError, match="K = 16 given, K = 32 asked"):
+            model.match(f_bev, valid, f_map, 32, templates=tmpl)
+
+
 @pytest.mark.parametrize("pinhole", [True, False])
 def test_fft_backward_passes_gradcheck_and_equals_autograd(pinhole) -> None:
     """The custom backward (_FftCorrelation) against numerical derivatives (gradcheck,
@@ -196,9 +250,7 @@ def test_todays_matching_equals_the_session4_matching_on_the_tiny_model() -> Non
     inputs = {k: batch[k] for k in ("views", "K", "map")}
     outs = {}
     for legacy in (True, False):
-        impl = _legacy_matching.exhaustive_scores if legacy else exhaustive_scores
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(rho, "exhaustive_scores", impl)
+        with _legacy_matching.installed(rho) if legacy else contextlib.nullcontext():
             model.zero_grad(set_to_none=True)
             out = model(inputs, num_rotations=16)
             model.loss(out, batch["gt"]).backward()

@@ -3,7 +3,8 @@ bench_train_step: templates sampled once per (sample, angle), template spectra b
 and a strided FFT, gradients by autograd through the forward's FFTs. Not used by the
 package; rho_track/model/matching.py is the maintained version (the same scores).
 ``installed(rho_track.model.rho)`` makes the model use it (``make_templates`` and
-``correlate`` with this code behind them)."""
+``correlate`` with this code behind them). ``sample_volume``: the loss's interpolation of
+that time (one gather per corner; ``bench_train_step`` swaps it too)."""
 
 from __future__ import annotations
 
@@ -132,10 +133,35 @@ def make_templates(
 
 
 def correlate(
-    f_map: Tensor, t: LegacyTemplates, spectra: list[Tensor] | None = None, **_: object
+    f_map: Tensor,
+    t: LegacyTemplates,
+    spectra: list[Tensor] | None = None,
+    fft_backward: bool | None = None,
+    scale: Tensor | None = None,
 ) -> Tensor:
     rc, rad = t.camera_rc, t.radius
-    return exhaustive_scores(f_map, t.f_bev, t.valid, t.num_rotations, rc, rad, spectra)
+    s = exhaustive_scores(f_map, t.f_bev, t.valid, t.num_rotations, rc, rad, spectra)
+    return s if scale is None else scale * s
+
+
+def sample_volume(vol: Tensor, uvy: Tensor) -> Tensor:
+    """Trilinear interpolation of ``vol [B,K,H,W]`` at ``[B,3] (u, v, yaw_deg)`` as of
+    session 4: 8 indexing reads, each a volume-sized zero gradient in the backward."""
+    b, k, h, w = vol.shape
+    u = uvy[:, 0].clamp(0, w - 1)
+    v = uvy[:, 1].clamp(0, h - 1)
+    kf = torch.remainder(uvy[:, 2], 360.0) * k / 360.0
+    u0, v0, k0 = u.floor(), v.floor(), kf.floor()
+    fu, fv, fk = u - u0, v - v0, kf - k0
+    u0l, v0l, k0l = u0.long(), v0.long(), k0.long() % k
+    u1l, v1l, k1l = (u0l + 1).clamp(max=w - 1), (v0l + 1).clamp(max=h - 1), (k0l + 1) % k
+    idx = torch.arange(b, device=vol.device)
+    acc = torch.zeros(b, dtype=vol.dtype, device=vol.device)
+    for kk, wk in ((k0l, 1 - fk), (k1l, fk)):
+        for vv, wv in ((v0l, 1 - fv), (v1l, fv)):
+            for uu, wu in ((u0l, 1 - fu), (u1l, fu)):
+                acc = acc + wk * wv * wu * vol[idx, kk, vv, uu]
+    return acc
 
 
 @contextmanager

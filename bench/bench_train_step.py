@@ -1,8 +1,9 @@
 """Benchmark: one training step of the ``tiny`` model (forward, loss, backward, Adam) with
-today's matching (rho_track/model/matching.py: one template sampling per sample, rfft2
-template spectra, the FFT backward ``_FftCorrelation``) against the matching of session 4
-(bench/_legacy_matching.py: autograd through the FFTs), side by side in one process, plus
-a ``torch.profiler`` table of where the step's time goes.
+today's matching (rho_track/model/matching.py: one template sampling per sample, only
+under valid BEV cells, rfft2 template spectra, the channel reduction in place, the FFT
+backward ``_FftCorrelation``) and loss interpolation (one gather) against session 4's
+(bench/_legacy_matching.py: autograd through the FFTs, a gather per corner), side by side
+in one process, plus a ``torch.profiler`` table of where the step's time goes.
 
     .venv/bin/python -m bench.bench_train_step [--batch-size 4] [--repeats 7] [--threads 1]
         [--profile] [--out runs/train_step.json]
@@ -63,13 +64,15 @@ def train_step(model: RhoModel, opt: torch.optim.Optimizer, batch: dict[str, Any
     return float(loss.detach())
 
 
-_TODAY = rho.make_templates, rho.correlate
+_TODAY = rho.make_templates, rho.correlate, rho.sample_volume
+_SESSION4 = _legacy_matching.make_templates, _legacy_matching.correlate
+_SESSION4 += (_legacy_matching.sample_volume,)
 
 
 def use(legacy: bool) -> None:
-    """Point the model at the legacy matching or at today's."""
-    impl = (_legacy_matching.make_templates, _legacy_matching.correlate) if legacy else _TODAY
-    rho.make_templates, rho.correlate = impl  # type: ignore[assignment]
+    """Point the model at session 4's matching and loss interpolation, or at today's."""
+    impl = _SESSION4 if legacy else _TODAY
+    rho.make_templates, rho.correlate, rho.sample_volume = impl  # type: ignore[assignment]
 
 
 def run_path(legacy: bool, batch: dict[str, Any], repeats: int) -> dict[str, Any]:

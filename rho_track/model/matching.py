@@ -81,6 +81,22 @@ def rotated_templates(
     """Templates ``[B,A,C,T,T]`` and weights ``[B,A,T,T]`` (T = 2R + 1) for ``angles_deg``
     ``[A]`` (shared by the batch) or ``[B, A]`` (one set per sample). ``flip``: both
     flipped along their two last axes (sampled so, at no cost: the FFT path's kernels)."""
+    feats, weight = _sample_templates(f_bev, valid_bev, angles_deg, camera_rc, radius, flip)
+    return feats.transpose(1, 2), weight
+
+
+def _sample_templates(
+    f_bev: Tensor,
+    valid_bev: Tensor,
+    angles_deg: Tensor,
+    camera_rc: tuple[float, float],
+    radius: int,
+    flip: bool,
+    dense: bool = False,
+) -> tuple[Tensor, Tensor]:
+    """``rotated_templates`` in the layout ``grid_sample`` writes, channels first:
+    ``[B,C,A,T,T]`` (contiguous, and so is the gradient the backward receives).
+    ``dense``: sample every template pixel (the reference of the sparse sampling)."""
     b, _, hb, wb = f_bev.shape
     ang = angles_deg.to(f_bev.dtype)
     if ang.dim() == 1:
@@ -103,14 +119,22 @@ def rotated_templates(
         [2.0 * q / max(wb - 1, 1) - 1.0, 2.0 * r / max(hb - 1, 1) - 1.0], dim=-1
     ).reshape(b, a * t, t, 2)
     m = valid_bev.to(f_bev.dtype)[:, None]  # B,1,Hb,Wb
-
-    def sample(x: Tensor) -> Tensor:
-        out = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-        return out.reshape(x.shape[0], x.shape[1], a, t, t).transpose(1, 2)  # B,A,ch,T,T
-
-    # the mask sampled apart: features and weights in one call would be sliced apart, and
-    # each slice's backward fills a zero gradient of the whole output
-    return sample(f_bev * m), sample(m)[:, :, 0]
+    # the mask sampled apart (features and weights in one call would be sliced apart, and
+    # each slice's backward fills a zero gradient of the whole output), and first: where
+    # its bilinear weight is 0 in every sample, no valid cell is under the template pixel
+    # and its features are exactly 0 too (and so is their gradient). Only the others are
+    # sampled, a third to a quarter of the square for the tiny model's triangular BEVs.
+    weight = F.grid_sample(m, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    x = f_bev * m
+    inside = (weight > 0).any(dim=0).reshape(-1)  # [A*T*T]
+    idx = inside.nonzero().squeeze(1)
+    if dense or idx.numel() > 0.7 * inside.numel():  # mostly inside: the plain sampling
+        feats = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    else:
+        sparse = grid.reshape(b, 1, -1, 2)[:, :, idx]  # B,1,P,2
+        vals = F.grid_sample(x, sparse, mode="bilinear", padding_mode="zeros", align_corners=True)
+        feats = x.new_zeros(b, x.shape[1], inside.numel()).index_copy(2, idx, vals[:, :, 0])
+    return feats.reshape(b, x.shape[1], a, t, t), weight.reshape(b, a, t, t)
 
 
 def _rot(x: Tensor, k: int) -> Tensor:
@@ -131,25 +155,39 @@ def map_spectra(f_map: Tensor, n: int) -> list[Tensor]:
 FFT_BACKWARD = True  # the correlation's backward as FFT correlations (False: autograd's)
 
 
-def _chunk(b: int, c: int, n: int) -> int:
-    """Templates per chunk: their spectra (~16 MB) stay in cache while 4 quadrants use them."""
-    return max(1, int(16e6 // (b * c * n * (n // 2 + 1) * 8)))
+def _chunk(b: int, c: int, n: int, k: int) -> int:
+    """Templates per chunk: their spectra (~16 MB) stay in cache while 4 quadrants use them;
+    the ``k`` templates split into chunks of equal size."""
+    most = max(1, int(16e6 // (b * c * n * (n // 2 + 1) * 8)))
+    return -(-k // -(-k // most))
 
 
 def _template_spectra(flipped: Tensor, n: int) -> Tensor:
-    """``[B,k,C,T,T]`` -> ``[B,k,C,n,n//2+1]``, zero-padded to n x n. (One rfft2: 3.7x
-    faster on CPU than an rfft of the T non-zero rows and an FFT along the strided rows.)"""
-    return torch.fft.rfft2(flipped, s=(n, n))
+    """``[B,C,k,T,T]`` -> ``[B,C,k,n,n//2+1]``, zero-padded to n x n. (One rfft2: 3.7x
+    faster on CPU than an rfft of the T non-zero rows and an FFT along the strided rows.)
+    The zero canvas is filled here, so the slice of the templates is copied once."""
+    t = flipped.shape[-1]
+    canvas = flipped.new_zeros(*flipped.shape[:-2], n, n)
+    canvas[..., :t, :t] = flipped
+    return torch.fft.rfft2(canvas)
+
+
+def _irfft2_crop(x: Tensor, n: int, rows: tuple[int, int], cols: tuple[int, int]) -> Tensor:
+    """``irfft2(x, s=(n, n))[..., r0:r1, c0:c1]``, with the rows cropped between the two
+    passes (the same operations as irfft2's, so the same values to the bit): 2.7x faster
+    on CPU, as the column pass transforms only the kept rows and nothing is cloned."""
+    inner = torch.fft.ifft(x, dim=-2)[..., rows[0] : rows[1], :]
+    return torch.fft.irfft(inner, n=n, dim=-1)[..., cols[0] : cols[1]]
 
 
 def _channel_dot(ms: Tensor, ts: Tensor) -> Tensor:
-    """``sum_c ms[:, c] * ts[:, :, c]``: map spectra ``[B,C,n,nf]``, template spectra
-    ``[B,k,C,n,nf]`` -> ``[B,k,n,nf]``, accumulated channel by channel in place (5x
+    """``sum_c ms[:, c] * ts[:, c]``: map spectra ``[B,C,n,nf]``, template spectra
+    ``[B,C,k,n,nf]`` -> ``[B,k,n,nf]``, accumulated channel by channel in place (5x
     faster on CPU than the broadcast product and sum, which write and read back a
     C times larger intermediate)."""
-    out = ts[:, :, 0] * ms[:, None, 0]
-    for c in range(1, ts.shape[2]):
-        out.addcmul_(ts[:, :, c], ms[:, None, c])
+    out = ts[:, 0] * ms[:, 0, None]
+    for c in range(1, ts.shape[1]):
+        out.addcmul_(ts[:, c], ms[:, c, None])
     return out
 
 
@@ -161,22 +199,22 @@ def _correlate(
     keep: list[Tensor] | None = None,
     chunks: list[Tensor] | None = None,
 ) -> Tensor:
-    """Raw scores ``[B,4k,H,W]`` of flipped templates ``[B,k,C,T,T]`` on the map spectra;
+    """Raw scores ``[B,4k,H,W]`` of flipped templates ``[B,C,k,T,T]`` on the map spectra;
     ``keep``: a list the template spectra (per chunk) are appended to, for the backward;
     ``chunks``: those spectra, already computed (``Templates.spectra``)."""
-    b, kq, c = flipped.shape[:3]
+    b, c, kq = flipped.shape[:3]
     n = maps[0].shape[-2]
-    chunk = _chunk(b, c, n)
+    chunk = _chunk(b, c, n, kq)
     out = flipped.new_empty(b, 4 * kq, *hw)
     for i, k0 in enumerate(range(0, kq, chunk)):
         k1 = min(kq, k0 + chunk)
-        ts = chunks[i] if chunks is not None else _template_spectra(flipped[:, k0:k1], n)
+        ts = chunks[i] if chunks is not None else _template_spectra(flipped[:, :, k0:k1], n)
         if keep is not None:
             keep.append(ts)
         for quad, ms in enumerate(maps):
             prod = _channel_dot(ms, ts)  # B,kc,n,nf
             hq, wq = hw if quad % 2 == 0 else hw[::-1]
-            corr = torch.fft.irfft2(prod, s=(n, n))[..., rad : rad + hq, rad : rad + wq]
+            corr = _irfft2_crop(prod, n, (rad, rad + hq), (rad, rad + wq))
             out[:, quad * kq + k0 : quad * kq + k1] = _rot(corr, -quad)
     return out
 
@@ -208,41 +246,40 @@ class _FftCorrelation(torch.autograd.Function):
         flipped, *saved = ctx.saved_tensors
         maps, spectra = saved[:4], saved[4:]
         rad, (h, w) = ctx.rad, ctx.hw
-        b, kq, c, t = flipped.shape[:4]
+        b, c, kq, t = flipped.shape[:4]
         n = maps[0].shape[-2]
         need_map, need_tmpl = ctx.needs_input_grad[:2]
-        conj_maps = [m.conj().resolve_conj()[:, None] for m in maps] if need_tmpl else []
-        g_map = [torch.zeros_like(maps[0]) for _ in range(4)] if need_map else []
+        # conjugates only where they are small: the maps' (once) and the output gradient's
+        # spectra (one per template); the map gradient is accumulated conjugated,
+        # conj(G^) W^ = conj(G^ conj(W^)), so the template spectra are read as they are
+        conj_maps = [m.conj().resolve_conj()[:, :, None] for m in maps] if need_tmpl else []
+        g_map_conj = [torch.zeros_like(maps[0]) for _ in range(4)] if need_map else []
         grad_tmpl = flipped.new_empty(flipped.shape) if need_tmpl else None
-        chunk = _chunk(b, c, n)
+        chunk = _chunk(b, c, n, kq)
         for i, k0 in enumerate(range(0, kq, chunk)):
             k1 = min(kq, k0 + chunk)
-            ts = spectra[i].conj().resolve_conj() if need_map else None
             acc: Tensor | None = None
             for quad in range(4):
                 gq = _rot(grad[:, quad * kq + k0 : quad * kq + k1], quad)  # B,kc,hq,wq
                 hq, wq = gq.shape[-2:]
-                gs = torch.fft.rfft2(F.pad(gq, (rad, n - rad - wq, rad, n - rad - hq)))[:, :, None]
-                if ts is not None:
+                gs = torch.fft.rfft2(F.pad(gq, (rad, n - rad - wq, rad, n - rad - hq)))
+                if need_map:
+                    gsc = gs.conj().resolve_conj()
                     for j in range(k1 - k0):  # sum over templates, in place
-                        g_map[quad].addcmul_(gs[:, j], ts[:, j])
+                        g_map_conj[quad].addcmul_(gsc[:, None, j], spectra[i][:, :, j])
                 if need_tmpl:
                     if acc is None:
-                        acc = gs * conj_maps[quad]
+                        acc = gs[:, None] * conj_maps[quad]  # B,C,kc,n,nf
                     else:
-                        acc.addcmul_(gs, conj_maps[quad])
+                        acc.addcmul_(gs[:, None], conj_maps[quad])
             if grad_tmpl is not None and acc is not None:
-                grad_tmpl[:, k0:k1] = torch.fft.irfft2(acc, s=(n, n))[..., :t, :t]
+                grad_tmpl[:, :, k0:k1] = _irfft2_crop(acc, n, (0, t), (0, t))
         grad_map = None
         if need_map:
             grad_map = sum(
-                _rot(
-                    torch.fft.irfft2(gm, s=(n, n))[
-                        ..., : h if q % 2 == 0 else w, : w if q % 2 == 0 else h
-                    ],
-                    -q,
-                )
-                for q, gm in enumerate(g_map)
+                _rot(_irfft2_crop(gm.conj().resolve_conj(), n, (0, hw[0]), (0, hw[1])), -q)
+                for q, gm in enumerate(g_map_conj)
+                for hw in [(h, w) if q % 2 == 0 else (w, h)]
             )
         return grad_map, grad_tmpl, None, None  # type: ignore[return-value]
 
@@ -253,23 +290,23 @@ class Templates:
     depend on the BEV alone: one frame's templates serve every tile it is matched on, and
     without autograd their spectra are computed once per FFT size (``spectra``)."""
 
-    flipped: Tensor  # [B, K/4, C, T, T] the first quadrant's templates, flipped
+    flipped: Tensor  # [B, C, K/4, T, T] the first quadrant's templates, flipped
     norm: Tensor  # [B, K] valid template cells of each yaw (>= 1)
     radius: int  # R, T = 2R + 1
     _spectra: dict[int, list[Tensor]] = field(default_factory=dict, repr=False)
 
     @property
     def num_rotations(self) -> int:
-        return 4 * int(self.flipped.shape[1])
+        return 4 * int(self.flipped.shape[2])
 
     def spectra(self, n: int) -> list[Tensor]:
         """The template spectra at FFT size ``n``, per chunk of ``_correlate``; kept for
         the next tile of the same size (only without autograd: a graph is never cached)."""
         if n in self._spectra:
             return self._spectra[n]
-        b, kq, c = self.flipped.shape[:3]
-        step = _chunk(b, c, n)
-        out = [_template_spectra(self.flipped[:, k : k + step], n) for k in range(0, kq, step)]
+        b, c, kq = self.flipped.shape[:3]
+        step = _chunk(b, c, n, kq)
+        out = [_template_spectra(self.flipped[:, :, k : k + step], n) for k in range(0, kq, step)]
         if not (torch.is_grad_enabled() and self.flipped.requires_grad):
             self._spectra[n] = out
         return out
@@ -293,7 +330,7 @@ def make_templates(
     # Correlation with T == convolution with the flipped template: no conjugate needed, and
     # with the map at the origin of an n x n zero canvas the camera-at-(v, u) score lands
     # at (v + R, u + R), without wrap-around as long as n >= H + R.
-    flipped, weight = rotated_templates(f_bev, valid_bev, angles, rc, rad, flip=True)
+    flipped, weight = _sample_templates(f_bev, valid_bev, angles, rc, rad, flip=True)
     norm = weight.sum(dim=(-2, -1)).clamp_min(1.0)  # B,Kq (rotation keeps the sum)
     return Templates(flipped, norm.repeat(1, 4), rad)
 
@@ -303,9 +340,12 @@ def correlate(
     templates: Templates,
     spectra: list[Tensor] | None = None,
     fft_backward: bool | None = None,
+    scale: Tensor | None = None,
 ) -> Tensor:
     """Scores ``[B,K,H,W]`` of ``templates`` on the map ``[B,C,H,W]``: ``exhaustive_scores``
-    with the templates made beforehand (``make_templates``)."""
+    with the templates made beforehand (``make_templates``); ``scale`` (a scalar tensor,
+    the model's inverse temperature): the scores times it, applied with the
+    normalization in one pass over the volume."""
     h, w = f_map.shape[-2:]
     flipped, rad = templates.flipped, templates.radius
     n = fft_size(h, w, rad)
@@ -324,7 +364,8 @@ def correlate(
         scores = _correlate(maps, flipped, (h, w), rad)
     else:
         scores = _correlate(maps, flipped, (h, w), rad, chunks=templates.spectra(n))
-    return scores / templates.norm[..., None, None]
+    factor = 1.0 / templates.norm if scale is None else scale / templates.norm
+    return scores * factor[..., None, None]
 
 
 def exhaustive_scores(

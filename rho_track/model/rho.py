@@ -123,10 +123,10 @@ class RhoModel(nn.Module):
         # both branches use the same template radius: one set of map spectra serves both
         spectra = map_spectra(f_map, fft_size(f_map.shape[-2], f_map.shape[-1], r))
         if templates.pinhole is not None:
-            out["scores_pinhole"] = scale * correlate(f_map, templates.pinhole, spectra)
+            out["scores_pinhole"] = correlate(f_map, templates.pinhole, spectra, scale=scale)
         if self.cfg.architecture == "rho":
             assert templates.pano is not None
-            s_pano = scale * correlate(f_map, templates.pano, spectra)
+            s_pano = correlate(f_map, templates.pano, spectra, scale=scale)
             out.update(
                 scores_pano=s_pano,
                 f_bev_merged=templates.merged,
@@ -159,7 +159,9 @@ class BranchTemplates:
 
 def sample_volume(vol: Tensor, uvy: Tensor) -> Tensor:
     """Trilinear interpolation of ``vol [B,K,H,W]`` at ``[B,3] (u, v, yaw_deg)``, circular in
-    yaw, clamped at the tile border. Returns ``[B]``."""
+    yaw, clamped at the tile border. Returns ``[B]``. The 8 corners are read by one
+    ``gather``, so the backward fills one zero gradient of the volume, not one per corner
+    (8 volume-sized fills were 7 % of a training step)."""
     b, k, h, w = vol.shape
     u = uvy[:, 0].clamp(0, w - 1)
     v = uvy[:, 1].clamp(0, h - 1)
@@ -167,14 +169,15 @@ def sample_volume(vol: Tensor, uvy: Tensor) -> Tensor:
     u0, v0, k0 = u.floor(), v.floor(), kf.floor()
     fu, fv, fk = u - u0, v - v0, kf - k0
     u0l, v0l, k0l = u0.long(), v0.long(), k0.long() % k
-    u1l, v1l, k1l = (u0l + 1).clamp(max=w - 1), (v0l + 1).clamp(max=h - 1), (k0l + 1) % k
-    idx = torch.arange(b, device=vol.device)
-    acc = torch.zeros(b, dtype=vol.dtype, device=vol.device)
-    for kk, wk in ((k0l, 1 - fk), (k1l, fk)):
-        for vv, wv in ((v0l, 1 - fv), (v1l, fv)):
-            for uu, wu in ((u0l, 1 - fu), (u1l, fu)):
-                acc = acc + wk * wv * wu * vol[idx, kk, vv, uu]
-    return acc
+    ks = torch.stack([k0l, (k0l + 1) % k], 1)[:, :, None, None]  # B,2,1,1
+    vs = torch.stack([v0l, (v0l + 1).clamp(max=h - 1)], 1)[:, None, :, None]  # B,1,2,1
+    us = torch.stack([u0l, (u0l + 1).clamp(max=w - 1)], 1)[:, None, None, :]  # B,1,1,2
+    wk = torch.stack([1 - fk, fk], 1)[:, :, None, None]
+    wv = torch.stack([1 - fv, fv], 1)[:, None, :, None]
+    wu = torch.stack([1 - fu, fu], 1)[:, None, None, :]
+    idx = ((ks * h + vs) * w + us).reshape(b, 8)
+    corners = vol.reshape(b, -1).gather(1, idx)
+    return (corners * (wk * wv * wu).reshape(b, 8).to(vol.dtype)).sum(dim=1)
 
 
 def readout(log_probs: Tensor, window: int = 2) -> Tensor:

@@ -95,7 +95,7 @@ class VolumeMatcher:
         m = self.model
         if enc.pinhole_only:
             assert enc.templates.pinhole is not None
-            s = m.log_temperature.exp() * correlate(f_map, enc.templates.pinhole)
+            s = correlate(f_map, enc.templates.pinhole, scale=m.log_temperature.exp())
             return log_softmax_volume(s), s
         out = m.match(enc.f_bev, enc.valid, f_map, templates=enc.templates)
         raw = out["scores_pano"] if "scores_pano" in out else out["scores_pinhole"]

@@ -163,6 +163,35 @@ def test_sample_volume_and_readout() -> None:
     torch.testing.assert_close(est, gt, atol=1e-3, rtol=0)
 
 
+def test_sample_volume_equals_a_per_corner_reference_with_gradients() -> None:
+    """The one-gather interpolation against the definition written corner by corner
+    (values and gradients, borders and the yaw wrap included)."""
+    g = torch.Generator().manual_seed(4)
+    vol = torch.randn(3, 8, 6, 7, generator=g, dtype=torch.float64)
+    uvy = torch.tensor([[2.3, 4.7, 100.0], [6.0, 5.0, 350.0], [-1.0, 0.4, -30.0]], dtype=vol.dtype)
+
+    def reference(v: torch.Tensor) -> torch.Tensor:
+        out = []
+        for (u, r, yaw), vi in zip(uvy.tolist(), v, strict=True):
+            u, r = min(max(u, 0.0), 6.0), min(max(r, 0.0), 5.0)
+            kf = (yaw % 360.0) * 8 / 360.0
+            acc = vi.new_zeros(())
+            for kk, wk in ((math.floor(kf), 1 - kf % 1), (math.floor(kf) + 1, kf % 1)):
+                for rr, wr in ((math.floor(r), 1 - r % 1), (min(math.floor(r) + 1, 5), r % 1)):
+                    for uu, wu in ((math.floor(u), 1 - u % 1), (min(math.floor(u) + 1, 6), u % 1)):
+                        acc = acc + wk * wr * wu * vi[kk % 8, rr, uu]
+            out.append(acc)
+        return torch.stack(out)
+
+    a = vol.clone().requires_grad_(True)
+    b = vol.clone().requires_grad_(True)
+    got, want = sample_volume(a, uvy), reference(b)
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    (got * torch.tensor([1.0, -2.0, 3.0], dtype=vol.dtype)).sum().backward()
+    (want * torch.tensor([1.0, -2.0, 3.0], dtype=vol.dtype)).sum().backward()
+    torch.testing.assert_close(a.grad, b.grad, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("preset", sorted(PRESETS))
 def test_every_preset_runs_forward_and_backward(preset) -> None:
     small = {"view_width": 64, "view_height": 48, "tile_half_size_m": 12.0, "depth_max_m": 8.0}

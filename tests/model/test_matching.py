@@ -146,6 +146,31 @@ def test_precomputed_map_spectra_give_the_same_scores() -> None:
         exhaustive_scores(fm, fb, valid, 8, spectra=map_spectra(fm, 64))
 
 
+def test_templates_sampled_only_under_valid_cells_equal_the_dense_sampling() -> None:
+    """Template pixels with no valid BEV cell under them are skipped; values and gradients
+    equal sampling the whole square (triangular masks that differ across the batch)."""
+    from rho_track.model.matching import _sample_templates
+
+    g = torch.Generator().manual_seed(9)
+    hb, wb, rc, rad = 8, 13, (8, 6), 10
+    rows, cols = torch.meshgrid(torch.arange(hb), torch.arange(wb), indexing="ij")
+    tri = (cols - 6).abs() <= (hb - rows)  # a pinhole BEV's triangle
+    valid = torch.stack([tri, tri & (rows > 2)])
+    fb = torch.randn(2, 3, hb, wb, generator=g, dtype=torch.float64, requires_grad=True)
+    angles = torch.tensor([0.0, 17.0, 45.0, 80.0], dtype=torch.float64)
+    feats, weight = _sample_templates(fb, valid, angles, rc, rad, flip=True)
+    dense, dense_w = _sample_templates(fb, valid, angles, rc, rad, flip=True, dense=True)
+    assert torch.equal(weight, dense_w)
+    assert torch.equal(feats, dense)
+    inside = float((weight > 0).any(dim=0).double().mean())
+    assert 0.1 < inside < 0.7  # the sparse path ran, and skipped most of the square
+    cot = torch.randn(feats.shape, generator=g, dtype=torch.float64)
+    (ga,) = torch.autograd.grad(feats, fb, cot)
+    (gb,) = torch.autograd.grad(dense, fb, cot)
+    torch.testing.assert_close(ga, gb, rtol=1e-12, atol=1e-12)
+    assert float(ga.abs().max()) > 1e-3
+
+
 def test_templates_made_once_serve_every_tile_with_the_brute_force_scores() -> None:
     """One frame's templates matched on several tiles (two sizes, one tile twice): each
     volume is the independent reference's, and the template spectra are computed once per
@@ -217,7 +242,9 @@ def test_fft_backward_passes_gradcheck_and_equals_autograd(pinhole) -> None:
     def fft(m, t):
         return exhaustive_scores(m, t, valid, k, rc, fft_backward=True)
 
-    assert torch.autograd.gradcheck(fft, (fm, fb), eps=1e-6, atol=1e-8)
+    # fast mode: a random projection u^T J v, analytic against numerical (the full
+    # Jacobian costs one backward per output: minutes; autograd is compared below in full)
+    assert torch.autograd.gradcheck(fft, (fm, fb), eps=1e-6, atol=1e-8, fast_mode=True)
     cot = torch.randn(b, k, h, w, generator=g, dtype=torch.float64)
     ref = torch.autograd.grad(
         exhaustive_scores(fm, fb, valid, k, rc, fft_backward=False), (fm, fb), cot

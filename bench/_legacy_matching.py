@@ -128,6 +128,7 @@ def make_templates(
     num_rotations: int,
     camera_rc: tuple[int, int] | None = None,
     template_radius: int | None = None,
+    cache: bool = False,
 ) -> LegacyTemplates:
     return LegacyTemplates(f_bev, valid_bev, num_rotations, camera_rc, template_radius)
 

@@ -293,23 +293,25 @@ class Templates:
     flipped: Tensor  # [B, C, K/4, T, T] the first quadrant's templates, flipped
     norm: Tensor  # [B, K] valid template cells of each yaw (>= 1)
     radius: int  # R, T = 2R + 1
+    # keep the spectra for more tiles (``keep``): pays when one frame is matched on
+    # several tiles; a single matching is faster without (its chunks stay in cache)
+    cache: bool = False
     _spectra: dict[int, list[Tensor]] = field(default_factory=dict, repr=False)
 
     @property
     def num_rotations(self) -> int:
         return 4 * int(self.flipped.shape[2])
 
-    def spectra(self, n: int) -> list[Tensor]:
-        """The template spectra at FFT size ``n``, per chunk of ``_correlate``; kept for
-        the next tile of the same size (only without autograd: a graph is never cached)."""
-        if n in self._spectra:
-            return self._spectra[n]
-        b, c, kq = self.flipped.shape[:3]
-        step = _chunk(b, c, n, kq)
-        out = [_template_spectra(self.flipped[:, :, k : k + step], n) for k in range(0, kq, step)]
-        if not (torch.is_grad_enabled() and self.flipped.requires_grad):
-            self._spectra[n] = out
-        return out
+    def spectra(self, n: int) -> list[Tensor] | None:
+        """The template spectra at FFT size ``n`` (per chunk of ``_correlate``) if an
+        earlier tile of this size computed them."""
+        return self._spectra.get(n)
+
+    def keep(self, n: int, chunks: list[Tensor]) -> None:
+        """Keep the spectra of a tile of size ``n`` for the next one (only without
+        autograd: a graph is never cached)."""
+        if self.cache and not (torch.is_grad_enabled() and self.flipped.requires_grad):
+            self._spectra[n] = chunks
 
 
 def make_templates(
@@ -318,8 +320,10 @@ def make_templates(
     num_rotations: int,
     camera_rc: tuple[int, int] | None = None,
     template_radius: int | None = None,
+    cache: bool = False,
 ) -> Templates:
-    """The templates of ``exhaustive_scores`` for a BEV ``[B,C,Hb,Wb]`` with its mask."""
+    """The templates of ``exhaustive_scores`` for a BEV ``[B,C,Hb,Wb]`` with its mask;
+    ``cache``: keep their spectra for the next tile (``Templates.cache``)."""
     if num_rotations % 4 or num_rotations <= 0:
         raise ConfigError(f"num_rotations must be a positive multiple of 4, got {num_rotations}")
     hb, wb = f_bev.shape[-2:]
@@ -332,7 +336,7 @@ def make_templates(
     # at (v + R, u + R), without wrap-around as long as n >= H + R.
     flipped, weight = _sample_templates(f_bev, valid_bev, angles, rc, rad, flip=True)
     norm = weight.sum(dim=(-2, -1)).clamp_min(1.0)  # B,Kq (rotation keeps the sum)
-    return Templates(flipped, norm.repeat(1, 4), rad)
+    return Templates(flipped, norm.repeat(1, 4), rad, cache)
 
 
 def correlate(
@@ -362,8 +366,12 @@ def correlate(
         scores = _FftCorrelation.apply(f_map, flipped, maps, rad)
     elif grads:  # autograd through the forward's FFTs (the reference): spectra not cached
         scores = _correlate(maps, flipped, (h, w), rad)
-    else:
-        scores = _correlate(maps, flipped, (h, w), rad, chunks=templates.spectra(n))
+    else:  # each chunk's spectra computed while the 4 quadrants use them, then kept
+        cached = templates.spectra(n)
+        fresh: list[Tensor] | None = [] if cached is None and templates.cache else None
+        scores = _correlate(maps, flipped, (h, w), rad, keep=fresh, chunks=cached)
+        if fresh is not None:
+            templates.keep(n, fresh)
     factor = 1.0 / templates.norm if scale is None else scale / templates.norm
     return scores * factor[..., None, None]
 

@@ -83,10 +83,11 @@ class VolumeMatcher:
                 rows, cols = m.view_shape
                 tmpl = BranchTemplates(self.num_rotations)
                 tmpl.pinhole = make_templates(
-                    f_bev[:, 0], valid[:, 0], self.num_rotations, (rows, cols // 2), m.radius
-                )
+                    f_bev[:, 0], valid[:, 0], self.num_rotations, (rows, cols // 2), m.radius,
+                    cache=True,
+                )  # fmt: skip
             else:
-                tmpl = m.templates(f_bev, valid, self.num_rotations)
+                tmpl = m.templates(f_bev, valid, self.num_rotations, cache=True)
         return EncodedFrame(f_bev, valid, pinhole_only, tmpl)
 
     def _log_probs(self, enc: EncodedFrame, f_map: Tensor) -> tuple[Tensor, Tensor]:

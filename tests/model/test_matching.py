@@ -181,7 +181,7 @@ def test_templates_made_once_serve_every_tile_with_the_brute_force_scores() -> N
     fb = torch.randn(1, 3, 5, 9, generator=g, dtype=torch.float64)
     valid = torch.rand(1, 5, 9, generator=g) > 0.2
     tiles = [torch.randn(1, 3, *hw, generator=g, dtype=torch.float64) for hw in ((12, 12), (9, 14))]
-    tmpl = make_templates(fb, valid, 8)
+    tmpl = make_templates(fb, valid, 8, cache=True)
     rc, rad = (5, 4), tmpl.radius
     with torch.no_grad():
         first = [correlate(fm, tmpl) for fm in tiles]
@@ -196,7 +196,7 @@ def test_templates_made_once_serve_every_tile_with_the_brute_force_scores() -> N
         )
     # with autograd the spectra are never kept (they would hold the graph)
     fb.requires_grad_(True)
-    live = make_templates(fb, valid, 8)
+    live = make_templates(fb, valid, 8, cache=True)
     correlate(tiles[0], live, fft_backward=False).sum().backward()
     assert not live._spectra and fb.grad is not None
 
@@ -213,7 +213,7 @@ def test_model_templates_made_once_give_the_same_volumes_and_check_k() -> None:
     rasters = [torch.randint(0, 4, (1, 3, s, s)) for s in (cfg.tile_size_px, 96)]
     with torch.inference_mode():
         f_bev, valid = model.encode_views(views, k_mat.expand(1, 3, 3, 3))
-        tmpl = model.templates(f_bev, valid, 16)
+        tmpl = model.templates(f_bev, valid, 16, cache=True)
         for raster in rasters:
             f_map = model.map_encoder(raster)
             fresh = model.match(f_bev, valid, f_map, 16)

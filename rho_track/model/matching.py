@@ -28,7 +28,10 @@ only (a circular correlation of size H + R is enough for H outputs), real FFTs a
 throughout, and the inverse transform produces only the H output rows that are kept.
 The gradient (``_FftCorrelation``) is itself two FFT correlations of the output gradient,
 with the template spectra and with the map spectra; the templates of all angles are
-sampled from the BEV in one ``grid_sample`` call per sample.
+sampled from the BEV in one ``grid_sample`` call per sample, only at the template pixels
+with a valid BEV cell under them (the others are exactly zero). ``make_templates`` and
+``correlate`` split ``exhaustive_scores`` so that one BEV's templates (and, with
+``cache``, their spectra) serve several map tiles.
 """
 
 from __future__ import annotations

@@ -79,23 +79,29 @@ class RhoModel(nn.Module):
         return self.match(f_bev, valid, f_map, num_rotations, data.get("log_prior"))
 
     def templates(
-        self, f_bev: Tensor, valid: Tensor, num_rotations: int | None = None, cache: bool = False
+        self,
+        f_bev: Tensor,
+        valid: Tensor,
+        num_rotations: int | None = None,
+        cache: bool = False,
+        pinhole_only: bool = False,
     ) -> BranchTemplates:
         """The matching templates of encoded views (``encode_views``) for both branches:
         they depend on the views alone, so a frame matched against several tiles (a tile
         on the GPS fix and one on the filter's prediction, say) samples them once, and
-        with ``cache`` (no autograd) transforms them once per FFT size."""
+        with ``cache`` (no autograd) transforms them once per FFT size. ``pinhole_only``:
+        the pinhole branch's alone (a pinhole frame matched by a RHO model)."""
         k = num_rotations or (
             self.cfg.num_rotations_train if self.training else self.cfg.num_rotations_eval
         )
         rows, cols = self.view_shape
         r = self.radius
         out = BranchTemplates(k)
-        if self.cfg.architecture != "rho" or self.cfg.fusion != "none":
+        if pinhole_only or self.cfg.architecture != "rho" or self.cfg.fusion != "none":
             out.pinhole = make_templates(
                 f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r, cache=cache
             )
-        if self.cfg.architecture == "rho":
+        if self.cfg.architecture == "rho" and not pinhole_only:
             out.merged, out.merged_valid = merge_views(f_bev, valid, self.view_yaws, r)
             out.pano = make_templates(out.merged, out.merged_valid, k, (r, r), r, cache=cache)
         return out

@@ -24,7 +24,7 @@ from torch import Tensor
 
 from rho_track.camera import undistort_pinhole
 from rho_track.model.inputs import views_from_panorama, views_from_pinhole
-from rho_track.model.matching import correlate, make_templates
+from rho_track.model.matching import correlate
 from rho_track.model.pof import log_softmax_volume
 from rho_track.model.rho import BranchTemplates, RhoModel, readout
 from rho_track.osm.map import Tile
@@ -79,15 +79,9 @@ class VolumeMatcher:
         m = self.model
         with torch.inference_mode():
             f_bev, valid = m.encode_views(views[None], K[None])
-            if pinhole_only:  # the pinhole branch alone
-                rows, cols = m.view_shape
-                tmpl = BranchTemplates(self.num_rotations)
-                tmpl.pinhole = make_templates(
-                    f_bev[:, 0], valid[:, 0], self.num_rotations, (rows, cols // 2), m.radius,
-                    cache=True,
-                )  # fmt: skip
-            else:
-                tmpl = m.templates(f_bev, valid, self.num_rotations, cache=True)
+            tmpl = m.templates(
+                f_bev, valid, self.num_rotations, cache=True, pinhole_only=pinhole_only
+            )
         return EncodedFrame(f_bev, valid, pinhole_only, tmpl)
 
     def _log_probs(self, enc: EncodedFrame, f_map: Tensor) -> tuple[Tensor, Tensor]:

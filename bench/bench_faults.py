@@ -202,8 +202,10 @@ def run_region(
     progress: Callable[[str], None],
     save: Callable[[dict[str, Any]], None] = lambda r: None,
     config: LocalizeConfig | None = None,
+    checkpoint: Path | None = None,
 ) -> dict[str, Any]:
-    """Every case on one region; ``save`` gets the results after each case."""
+    """Every case on one region; ``save`` gets the results after each case.
+    ``checkpoint``: a model other than the shipped one (a candidate before shipping)."""
     scene = _scene(region)
     plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(8)]  # kidnap targets
     plan = plans[0]
@@ -211,10 +213,11 @@ def run_region(
     cfg = config or LocalizeConfig()
     if cfg.odometry == "auto":  # no_odom means the motion model alone (--set odometry=vo: VO)
         cfg = dataclasses.replace(cfg, odometry="log")
-    loc = Localizer(region, cfg)
+    loc = Localizer(region, cfg, checkpoint)
     out: dict[str, Any] = {
         "region": region, "frames": n, "sequence": sequence,
         "travel_mode": plan.trajectory.travel_mode, "speed_mps": float(plan.trajectory.speed_mps),
+        "checkpoint": str(checkpoint) if checkpoint is not None else "shipped",
         "cases": {},
     }  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
@@ -285,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sequence", type=int, default=100)
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--checkpoint", type=Path, help="a model other than the shipped one")
     ap.add_argument("--table", nargs="+", type=Path, help="print the table of result files")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="LocalizeConfig override, as localize --set")  # fmt: skip
@@ -309,9 +313,14 @@ def main(argv: list[str] | None = None) -> int:
     except RhoTrackError as e:
         print(f"bench_faults: {e}", file=sys.stderr)
         return 2
-    res = run_region(
-        a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True), save, cfg
-    )
+    try:
+        res = run_region(
+            a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True), save, cfg,
+            a.checkpoint,
+        )
+    except RhoTrackError as e:
+        print(f"bench_faults: {e}", file=sys.stderr)
+        return 2
     save(res)
     print(table([res]))
     return 0

@@ -66,6 +66,7 @@ class ParticleFilterConfig:
     aug_alpha_fast: float = 0.5  # short-term average rate
     init_gps_sigma_m: float = 15.0  # floor on the initial GPS prior's std
     mode_radius_m: float = 5.0  # radius of the dominant mode's cluster
+    prediction_mode_mass: float = 0.5  # a weaker dominant mode: predict all particles' cover
     gps_inflation: float = 2.0  # GPS std multiplier: a weak likelihood
     gps_outlier_prob: float = 0.05  # mass of the GPS outlier component
     gps_outlier_radius_m: float = 200.0  # extent of the GPS outlier component
@@ -233,6 +234,23 @@ def dominant_mode(particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0)
     return Estimate(mean, (d * wn[:, None]).T @ d, mass)
 
 
+def prediction_estimate(
+    particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0, min_mass: float = 0.5
+) -> Estimate:
+    """Where the next tile goes and what the GPS gate tests against: the dominant mode
+    when it holds at least ``min_mass`` of the weight, else the weighted mean and
+    covariance of all particles (their cover). A diffuse prediction (no odometry and no
+    speed yet: speeds up to 15 m/s along the heading, a line of particles 50 m long) has a
+    dominant mode of a few metres holding a fifth of the weight; a tile sized by that
+    mode's covariance misses the camera, and the gate, testing the fix against it,
+    rejects the fix that would have found it (measured on the 16-frame test walk without
+    odometry: filtered 48 m off at frame 1, lost for five frames)."""
+    mode = dominant_mode(particles, log_w, radius_m)
+    if mode.mass >= min_mass:
+        return mode
+    return posterior_mean(particles, log_w)
+
+
 def suggest_tile(
     estimate: Estimate,
     n_sigma: float = 3.0,
@@ -332,7 +350,8 @@ class ParticleFilter:
         ``(deg, sd_deg)``, the direction of that displacement, is a soft measurement on
         their headings (``course_log_likelihood``): the velocity model moves each particle
         forward along its heading, so a particle turned against the motion cannot follow
-        it. Returns the prediction (dominant mode), where the next tile should be centred."""
+        it. Returns the prediction (``prediction_estimate``: the dominant mode, or the
+        particles' cover when that mode is weak), where the next tile goes."""
         c = self.config
         dt = float(dt_s) if dt_s is not None and dt_s > 0 else 1.0
         if delta is None:
@@ -361,7 +380,9 @@ class ParticleFilter:
             inc[:, :2] *= self.scale[:, None]
             self.particles = compose(self.particles, inc)
             self.velocity = np.column_stack([np.hypot(inc[:, 0], inc[:, 1]) / dt, inc[:, 2] / dt])
-        return self.estimate()
+        return prediction_estimate(
+            self.particles, self.log_weights, c.mode_radius_m, c.prediction_mode_mass
+        )
 
     def _inject_rate(self, likelihood: VolumeLikelihood, ll: F64) -> float:
         """Augmented MCL: update the averages of the volume fit, return the share to inject."""

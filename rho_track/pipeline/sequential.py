@@ -176,6 +176,10 @@ class SequentialConfig:
     relocalize_frames: int = 8  # ... and gives up (keeps the filter) after this many
     relocalize_margin_nats: float = 3.0  # the GPS hypothesis wins by this much (0: never)
     relocalize_reject_nats: float = 6.0  # ... and loses early below minus this much
+    # ... and only if the first filter explains its images this much worse (mean log
+    # marginal likelihood over the test) than on its last frames the GPS agreed with (8.)
+    relocalize_fit_drop_nats: float = 4.0  # 0: off (the margin alone decides)
+    relocalize_fit_window: int = 10  # agreeing frames the first filter's level is taken over
     # without odometry: speed and course from the accepted fixes (11.)
     gps_motion: GpsMotionConfig = field(default_factory=GpsMotionConfig)
     inject_from_gps_tile: bool = True  # half the filter's recovery samples from the GPS tile
@@ -242,6 +246,7 @@ class _Hypothesis:
     main_log_ml: float = 0.0  # the main filter's over the same frames
     start: int = 0  # record index of the first rejected fix of the streak
     poses: dict[int, F64] = field(default_factory=dict)  # record index -> its estimate
+    main_level: float | None = None  # the main filter's log_ml while the GPS agreed
 
 
 @dataclass
@@ -260,6 +265,7 @@ class SequentialEstimator:
     _last_fix_t: int | None = None
     _gated: int = 0  # consecutive fresh fixes the gate rejected
     _hyp: _Hypothesis | None = None
+    _fits: list[float] = field(default_factory=list)  # main log_ml on agreeing frames (8.)
     _gps_motion: GpsMotion = field(init=False)  # speed and course from accepted fixes
     _temperature: float = 3.0  # the current frame's likelihood temperature
 
@@ -516,6 +522,8 @@ class SequentialEstimator:
                     v.pf_lik if v.pf_lik is not v.lik and self.config.inject_from_gps_tile else None
                 )
                 out.filtered = tr.update(v.lik, g_xy, g_cov, other)
+                if g_xy is not None and tr.log_ml is not None:  # the GPS agreed with it
+                    self._fits = [*self._fits, tr.log_ml][-self.config.relocalize_fit_window :]
             elif prediction is not None:
                 out.filtered = prediction
             out.filtered = self._hypothesis(
@@ -634,7 +642,8 @@ class SequentialEstimator:
             new.initialize(gps_lik, fix[0], fix[1], speed[0] if speed is not None else None)
             first = new.update(gps_lik, fix[0], fix[1])
             cur = len(self.records)
-            self._hyp = _Hypothesis(new, start=max(cur - self._gated + 1, 0))
+            level = float(np.median(self._fits)) if self._fits else None
+            self._hyp = _Hypothesis(new, start=max(cur - self._gated + 1, 0), main_level=level)
             self._hyp.poses[cur] = first.pose.copy()
             self.counts["gps_hypotheses"] += 1
             return est
@@ -657,11 +666,20 @@ class SequentialEstimator:
         if not decided and h.frames < c.relocalize_frames:
             return est
         self._hyp = None
-        if margin < c.relocalize_margin_nats:
+        # a first filter that explains its images as well as while the GPS agreed with it
+        # is not lost: the GPS is (a similar street elsewhere may score higher)
+        still_fits = (
+            c.relocalize_fit_drop_nats > 0
+            and h.main_level is not None
+            and h.main_level - h.main_log_ml / h.frames < c.relocalize_fit_drop_nats
+        )
+        if margin < c.relocalize_margin_nats or still_fits:
             self.counts["gps_hypotheses_rejected"] += 1
+            self.counts["gps_hypotheses_rejected_fit"] += margin >= c.relocalize_margin_nats
             self._gated = 0  # test again only after relocalize_after more rejected fixes
             return est
         self.tracker = h.tracker
+        self._fits = []
         self._gated = 0
         self.counts["relocalized"] += 1
         # the smoother: no motion link across the jump, the test frames started from the

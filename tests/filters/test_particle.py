@@ -11,7 +11,7 @@ from filters import (
     simulate,
     suggest_tile,
 )
-from filters.particle import dominant_mode
+from filters.particle import dominant_mode, gps_nis, posterior_mean
 from rho_track.errors import ConfigError
 
 K = 64
@@ -178,6 +178,41 @@ def test_constant_velocity_without_odometry() -> None:
     pf.predict(None)
     after = pf.mean().pose
     assert after[0] - before[0] == pytest.approx(2.0, abs=0.1)
+
+
+def test_a_diffuse_prediction_covers_its_particles() -> None:
+    """Without odometry and before any GPS speed, one step spreads the particles along
+    their heading over 0-15 m/s x 3.8 s: the prediction must be their cover (mean and
+    covariance of all of them), so that the tile holds the camera and the gate passes a
+    fix near it; a compact prediction stays the dominant mode."""
+    pf = ParticleFilter(particle_config("fast", num_particles=4000), np.random.default_rng(3))
+    pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
+    pf.particles[:, :2] = 0.0
+    pf.particles[:, 2] = 90.0  # all heading east, unknown speed
+    pred = pf.predict(None, dt_s=3.8)
+    mode = pf.estimate()
+    assert mode.mass < 0.3  # a 5 m cluster of a ~57 m line
+    cover = posterior_mean(pf.particles, pf.log_weights)
+    np.testing.assert_allclose(pred.pose, cover.pose)
+    np.testing.assert_allclose(pred.covariance, cover.covariance)
+    (cx, _), half = suggest_tile(pred)
+    inside = np.abs(pf.particles[:, 0] - cx) <= half
+    assert inside.mean() > 0.99  # the tile holds (nearly) every particle ...
+    (mx, _), mhalf = suggest_tile(mode)
+    assert (np.abs(pf.particles[:, 0] - mx) <= mhalf).mean() < 0.6  # ... the mode's does not
+    # a camera at the line's far end from the mode, its fix there (6 m std): passes the
+    # 0.999 gate against the cover, not against the mode
+    fix, cov = np.array([0.0 if mode.pose[0] > 28.0 else 57.0, 0.0]), np.diag([36.0, 36.0])
+    assert gps_nis(pred, fix, cov) < 13.8 < gps_nis(mode, fix, cov)
+    # compact: one step of odometry keeps one mode, which is the prediction
+    pf2 = ParticleFilter(particle_config("fast", num_particles=4000), np.random.default_rng(4))
+    pf2.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
+    pf2.particles[:, :2] = 0.0
+    pf2.particles[:, 2] = 90.0
+    p2 = pf2.predict([2.0, 0.0, 0.0])
+    m2 = pf2.estimate()
+    assert m2.mass > 0.9
+    np.testing.assert_allclose(p2.pose, m2.pose)
 
 
 def test_config_presets_and_unknown_keys() -> None:

@@ -65,6 +65,8 @@ class FakeMatcher:
     reverse: bool = False  # a second blob at the truth turned by 180 deg (a street that
     reverse_lead: dict[int, float] = field(default_factory=dict)  # looks alike both ways)
     along_sd_m: float = 12.0  # ... whose blob is this long along the street
+    twin: tuple[float, float] | None = None  # the blob again this far away (a street that
+    twin_lead: float = 0.0  # looks alike elsewhere), scoring this much higher
 
     def encode(self, frame: Frame) -> Any:
         rng = np.random.default_rng([self.seed, frame.index])
@@ -80,6 +82,11 @@ class FakeMatcher:
         gy = -0.5 * ((ys - enc[1]) / self.blob_sd_m) ** 2
         gk = -0.5 * (yaw_difference(yaws, enc[2]) / self.blob_sd_deg) ** 2
         score = np.logaddexp(gk[:, None, None] + gy[None, :, None] + gx[None, None, :] + 15.0, 0.0)
+        if self.twin is not None:
+            tx = -0.5 * ((xs - enc[0] - self.twin[0]) / self.blob_sd_m) ** 2
+            ty = -0.5 * ((ys - enc[1] - self.twin[1]) / self.blob_sd_m) ** 2
+            twin = gk[:, None, None] + ty[None, :, None] + tx[None, None, :] + 15.0
+            score = np.logaddexp(score, twin + self.twin_lead)
         if self.reverse:  # a street: long along the heading, alike turned around, and the
             # reverse leading on reverse_lead's frames
             h = np.radians(enc[2])
@@ -202,6 +209,31 @@ def test_gps_jump_is_gated_and_the_gps_hypothesis_loses() -> None:
     assert res["counts"]["gps_gated"] >= 20
     assert res["counts"]["gps_hypotheses"] >= 1
     assert res["counts"].get("relocalized", 0) == 0
+
+
+@pytest.mark.parametrize("fit_rule", [True, False])
+def test_gps_jump_onto_a_look_alike_street(fit_rule: bool) -> None:
+    """The fixes jump 100 m east onto a street that the model scores higher than the
+    camera's own (6 nats per frame, 2 after tempering): the GPS tile's hypothesis leads
+    the image evidence, but the first filter still explains its images as well as while the GPS agreed, so
+    it is kept (the 16-frame Helsinki test walk with the epoch-14 model: relocalized
+    onto such a street, 101-109 m off). With the margin alone (``fit_rule`` off) the
+    hypothesis wins and the filter follows the faulty fixes."""
+    truth, inc, gps = _scene(2)
+    gps = gps.copy()
+    gps[20:46, 0] += 100.0
+    matcher = FakeMatcher(seed=2, twin=(100.0, 0.0), twin_lead=6.0)
+    cfg = {} if fit_rule else {"relocalize_fit_drop_nats": 0.0}
+    res = _run(_frames(truth, inc, gps), matcher, 2, **cfg)
+    f = res["filtered"]
+    assert res["counts"]["gps_hypotheses"] >= 1
+    if fit_rule:
+        assert res["counts"].get("relocalized", 0) == 0
+        assert res["counts"]["gps_hypotheses_rejected_fit"] >= 1
+        assert _pr5(f[20:], truth[20:]) >= 90.0
+    else:
+        assert res["counts"]["relocalized"] >= 1
+        assert np.median(f[30:46, 0] - truth[30:46, 0]) > 90.0  # on the twin street
 
 
 def test_gps_dropout_keeps_the_track() -> None:

@@ -12,7 +12,10 @@ Per frame (``SequentialEstimator.step``):
    filter's constant-velocity model over the frame interval (``filters.motion.
    VelocityNoise``, speeds seeded from the displacement of consecutive fixes), and for the
    smoother the filter's mean velocity over the interval (``_Record.motion``).
-3. Filter tile: around the filter's prediction, half-size from its uncertainty
+3. Filter tile: around the filter's prediction (``filters.particle.prediction_estimate``:
+   its dominant mode, or all particles' mean and covariance when that mode holds less than
+   half the weight, as after a step without odometry or speed; the GPS gate of 1. tests
+   against the same), half-size from its uncertainty
    (``filters.suggest_tile``) plus ``tile_jitter_m``, rounded up to ``tile_step_m``
    (``adaptive_tile=False`` keeps the model's tile size), its centre moved by a seeded
    uniform offset of up to ``tile_jitter_m`` per axis (7.). Before the filter starts: the
@@ -58,10 +61,20 @@ Per frame (``SequentialEstimator.step``):
    ``relocalize_after`` fresh fixes in a row fail the gate, a second filter starts from the
    GPS tile's volume and the fix and runs beside the first on its own tiles. A sequential
    test on the difference of their summed log marginal likelihoods (on the volumes'
-   unnormalized scores, comparable between tiles) decides: from ``relocalize_min_frames``
+   unnormalized scores, comparable between tiles to about a nat: one pose scored 8.6-10.0
+   tempered nats on tiles of half-size 24-64 m, epoch 14) decides: from ``relocalize_min_frames``
    on, the second replaces the first once it leads by ``relocalize_margin_nats``, and is
    dropped once it trails by ``relocalize_reject_nats``; after ``relocalize_frames`` the
-   first is kept. A first filter whose tile is off the map has no image evidence; it is
+   first is kept. The second must also find the first filter lost: the first's mean
+   log marginal likelihood over the test must lie ``relocalize_fit_drop_nats`` below its
+   level (median) on its last ``relocalize_fit_window`` frames whose fix passed the gate;
+   a filter that explains its images as well as while the GPS agreed is not lost, the GPS
+   is. (A stronger model finds look-alike streets: on the 16-frame Helsinki test walk with
+   the fixes moved 100 m east, tiny_v3 epoch 14 scored the street there 1-2 nats per frame
+   above the camera's own, so the margin alone relocalized the filter onto it, 101-109 m
+   off; the kept filter's level moved < 1 nat. On bench_faults' Helsinki kidnapping the
+   lost filter's level fell 7 nats, 17.5 -> 3.7-10.8.) A first filter whose tile is off
+   the map has no image evidence; it is
    credited a uniform guess over the second's tile (``VolumeLikelihood.uniform_log_ml``),
    so a filter that drove off the map loses. A faulty GPS never moves the filter: its
    hypothesis loses on the images (bench_faults gps_jump: the wrong hypotheses trailed by

@@ -26,7 +26,16 @@ prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   long-term averages of how well the particles explain the volume (the mean likelihood
   relative to a uniform volume); ``1 - fast / slow`` of the particles (at least
   ``inject_fraction``, at most ``inject_max``) are replaced by volume samples before the
-  update, so a filter that stops explaining the images re-seeds from them;
+  update, so a filter that stops explaining the images re-seeds from them. After an
+  odometry step the injected samples stand for that share of the prior, spread uniformly
+  over the tile: their importance weight is uniform / sampling density, so a confident
+  peak elsewhere in one volume does not pull a filter whose prediction the volume
+  explains, while evidence that persists over frames (a kidnapping) still wins (at the
+  average prior weight, as before, bench_faults Helsinki clean with tiny_v3 epoch 14
+  had filtered PR@5m 85.8: the filter followed the per-frame volumes 27 m back along a
+  street; 100 with the weight). After a constant-velocity step (no odometry) they keep
+  the average weight: that guess is no prediction to hold against the images
+  (no-odometry case, filtered PR@5m 76.7 with the uniform weight, 85.0 without);
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
   tiles differ (the relocalization test of ``rho_track.pipeline.sequential``);
@@ -287,6 +296,13 @@ def gps_nis(estimate: Estimate, fix_xy: ArrayLike, fix_cov: ArrayLike) -> float:
     return float(d @ np.linalg.solve(s, d))
 
 
+def _uniform_over_sampler(lik: VolumeLikelihood, poses: F64) -> F64:
+    """``log(uniform / q)`` at ``poses`` drawn by ``lik.sample`` (density ``q``), the
+    uniform over ``lik``'s tile (all cells, all yaws)."""
+    log_u = -float(np.log(lik.volume.size * lik.cell_volume))
+    return log_u - lik.sample_log_density(poses)
+
+
 # ---------------------------------------------------------------- stateful wrapper
 
 
@@ -306,6 +322,7 @@ class ParticleFilter:
         self._w_slow: float | None = None
         self._w_fast: float | None = None
         self._velocity_from_hint = False
+        self._odometry_step = False  # whether the last prediction had odometry
 
     @property
     def initialized(self) -> bool:
@@ -372,7 +389,8 @@ class ParticleFilter:
             self.particles, self.velocity = propagate_velocity(
                 self.particles, self.velocity, dt, c.velocity, self.rng
             )
-        else:
+        self._odometry_step = delta is not None
+        if delta is not None:
             d = np.asarray(delta, np.float64)
             n = len(self.particles)
             inc = sample_increments(d, n, c.odometry, self.rng)
@@ -433,6 +451,13 @@ class ParticleFilter:
                 self.scale[idx] = self.scale[donors]
                 log_w = log_w.copy()
                 log_w[idx] = -np.log(n)
+                if getattr(self, "_odometry_step", False):  # (a state pickled before it)
+                    # the injected samples stand for the prior's "lost" share m / n, uniform
+                    # over the tile: importance weight uniform / sampling density
+                    log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
+                    if k:
+                        assert proposal is not None
+                        log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
                 ll = ll.copy()
                 ll[idx] = likelihood.log_likelihood(self.particles[idx])
                 self.injected = m

@@ -215,6 +215,55 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
     np.testing.assert_allclose(p2.pose, m2.pose)
 
 
+SPURIOUS = [(-20.0, 0.0), (-10.0, 15.0), (5.0, -15.0), (-25.0, -10.0), (10.0, 10.0), (-15.0, -18.0)]
+
+
+def _spurious_peak_run(odometry: bool) -> np.ndarray:
+    """A filter on a standing camera at the origin; each frame's volume puts 20x the mass
+    of the camera's blob on a spurious peak elsewhere (another place every frame, as a
+    volume's confident errors come). Returns the position errors of the estimates."""
+    grid = simulate.tile_grid((-8.0, 0.0), 24.0)
+    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(6))
+    pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.04, 0.04]))
+    pf.particles = np.column_stack(  # tracking: on the camera (the GPS prior is >= 15 m)
+        [np.random.default_rng(7).normal(0.0, 0.3, (len(pf.particles), 2)),
+         np.full(len(pf.particles), 90.0)]
+    )  # fmt: skip
+    pf.velocity[:, 0] = 0.0
+    err = []
+    for xy in SPURIOUS:
+        blobs = [simulate.Blob((0.0, 0.0, 90.0)), simulate.Blob((*xy, 90.0), weight=20.0)]
+        lik = VolumeLikelihood(simulate.blob_volume(grid, K, blobs), grid)
+        pf.predict([0.0, 0.0, 0.0] if odometry else None, dt_s=0.5)
+        err.append(float(np.hypot(*pf.update(lik).pose[:2])))
+    return np.array(err)
+
+
+def test_injected_samples_carry_only_the_lost_share() -> None:
+    """With odometry, recovery samples drawn from the volume stand for the prior's "lost"
+    share, uniform over the tile (importance weight uniform / sampling density): a
+    confident peak elsewhere does not pull a filter whose prediction the volume explains
+    (bench_faults Helsinki clean, tiny_v3 epoch 14: filtered PR@5m 85.8 -> 100; the
+    filter had followed the per-frame volumes 27 m back along a street). Evidence that
+    persists still wins (the kidnapping tests). Without odometry the samples keep the
+    average weight (the constant-velocity guess is no prediction to hold against the
+    images): the filter jumps to the spurious peaks."""
+    assert np.all(_spurious_peak_run(odometry=True) < 1.0)
+    assert np.max(_spurious_peak_run(odometry=False)) > 10.0
+
+
+def test_injection_weights_are_neutral_on_a_flat_volume() -> None:
+    """On a uniform volume the sampling density is the uniform: injected samples get the
+    average prior weight, exactly as without the correction."""
+    grid = simulate.tile_grid((0.0, 0.0), 16.0)
+    flat = np.full((K, grid.height, grid.width), -np.log(K * grid.height * grid.width))
+    lik = VolumeLikelihood(flat.astype(np.float32), grid)
+    poses = lik.sample(100, np.random.default_rng(0))
+    from filters.particle import _uniform_over_sampler
+
+    np.testing.assert_allclose(_uniform_over_sampler(lik, poses), 0.0, atol=1e-4)
+
+
 def test_config_presets_and_unknown_keys() -> None:
     assert particle_config("accurate").num_particles == 20000
     assert particle_config(num_particles=7).num_particles == 7

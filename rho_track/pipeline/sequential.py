@@ -73,7 +73,17 @@ Per frame (``SequentialEstimator.step``):
    the fixes moved 100 m east, tiny_v3 epoch 14 scored the street there 1-2 nats per frame
    above the camera's own, so the margin alone relocalized the filter onto it, 101-109 m
    off; the kept filter's level moved < 1 nat. On bench_faults' Helsinki kidnapping the
-   lost filter's level fell 7 nats, 17.5 -> 3.7-10.8.) A first filter whose tile is off
+   lost filter's level fell 7 nats, 17.5 -> 3.7-10.8.) And the second must have found a
+   place: its mean log marginal likelihood over the test must lie
+   ``relocalize_min_contrast_nats`` above a uniform guess over its own tiles. The
+   unnormalized scores' overall level differs between places by several nats (on
+   bench_faults' bavaria_small jump, epoch 17: a uniform guess scored 12.9-14.2 on the
+   jumped tiles, 8.2-10.1 on the camera's), so a featureless tile can lead a filter that
+   follows a real but weak peak: there the hypothesis explained its tiles 0.2-0.3 nats per
+   frame better than uniform and won by 4 nats while the kept filter (0-1 m off, its fit
+   fallen from 20 to 11 over 30 gated frames) explained its own 2.5-2.8 better; the filter
+   went 104 m toward the jump. A kidnapped filter's hypothesis explains its tile 7-8 nats
+   better than uniform (Helsinki). A first filter whose tile is off
    the map has no image evidence; it is
    credited a uniform guess over the second's tile (``VolumeLikelihood.uniform_log_ml``),
    so a filter that drove off the map loses. A faulty GPS never moves the filter: its
@@ -193,6 +203,9 @@ class SequentialConfig:
     # marginal likelihood over the test) than on its last frames the GPS agreed with (8.)
     relocalize_fit_drop_nats: float = 4.0  # 0: off (the margin alone decides)
     relocalize_fit_window: int = 10  # agreeing frames the first filter's level is taken over
+    # ... and only if the second explains its images this much better per frame than a
+    # uniform guess over its own tiles (8.): a brighter tile without a peak is no evidence
+    relocalize_min_contrast_nats: float = 1.0  # 0: off
     # without odometry: speed and course from the accepted fixes (11.)
     gps_motion: GpsMotionConfig = field(default_factory=GpsMotionConfig)
     inject_from_gps_tile: bool = True  # half the filter's recovery samples from the GPS tile
@@ -260,6 +273,7 @@ class _Hypothesis:
     start: int = 0  # record index of the first rejected fix of the streak
     poses: dict[int, F64] = field(default_factory=dict)  # record index -> its estimate
     main_level: float | None = None  # the main filter's log_ml while the GPS agreed
+    contrast: float = 0.0  # its log_ml above a uniform guess over its tiles, summed
 
 
 @dataclass
@@ -669,6 +683,7 @@ class SequentialEstimator:
             return est  # no image evidence for the hypothesis on this frame
         h.frames += 1
         h.log_ml += h.tracker.log_ml
+        h.contrast += h.tracker.log_ml - lk.uniform_log_ml
         # a filter without a volume (its tile off the map) explains the image no better
         # than a uniform guess over the hypothesis's tile
         h.main_log_ml += tr.log_ml if tr.log_ml is not None else lk.uniform_log_ml
@@ -686,9 +701,20 @@ class SequentialEstimator:
             and h.main_level is not None
             and h.main_level - h.main_log_ml / h.frames < c.relocalize_fit_drop_nats
         )
-        if margin < c.relocalize_margin_nats or still_fits:
+        # a second filter no better than a uniform guess over its own tiles has found no
+        # place: its lead is the tile's overall score level, not a match
+        flat = (
+            c.relocalize_min_contrast_nats > 0
+            and h.contrast / h.frames < c.relocalize_min_contrast_nats
+        )
+        if margin < c.relocalize_margin_nats or still_fits or flat:
             self.counts["gps_hypotheses_rejected"] += 1
-            self.counts["gps_hypotheses_rejected_fit"] += margin >= c.relocalize_margin_nats
+            self.counts["gps_hypotheses_rejected_fit"] += (
+                margin >= c.relocalize_margin_nats and still_fits
+            )
+            self.counts["gps_hypotheses_rejected_flat"] += (
+                margin >= c.relocalize_margin_nats and flat and not still_fits
+            )
             self._gated = 0  # test again only after relocalize_after more rejected fixes
             return est
         self.tracker = h.tracker

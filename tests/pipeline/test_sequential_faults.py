@@ -67,6 +67,8 @@ class FakeMatcher:
     along_sd_m: float = 12.0  # ... whose blob is this long along the street
     twin: tuple[float, float] | None = None  # the blob again this far away (a street that
     twin_lead: float = 0.0  # looks alike elsewhere), scoring this much higher
+    flat_east_m: float | None = None  # tiles centred this far east of the camera are
+    flat_level: float = 0.0  # featureless: this score everywhere (a brighter tile)
 
     def encode(self, frame: Frame) -> Any:
         rng = np.random.default_rng([self.seed, frame.index])
@@ -107,6 +109,8 @@ class FakeMatcher:
                 bump = bump - 0.5 * (yaw_difference(yaws, byaw) / 20.0)[:, None, None] ** 2
                 score = np.logaddexp(score, bump + 2.0)
         cx, cy = tile.center_xy
+        if self.flat_east_m is not None and cx - enc[0] > self.flat_east_m:
+            score = np.full_like(score, self.flat_level)
         pull = ((xs - cx) ** 2)[None, None, :] + ((ys - cy) ** 2)[None, :, None]
         score = score - self.centre_pull * 0.5 * pull / 64.0
         if self.border_band_m > 0:
@@ -234,6 +238,33 @@ def test_gps_jump_onto_a_look_alike_street(fit_rule: bool) -> None:
     else:
         assert res["counts"]["relocalized"] >= 1
         assert np.median(f[30:46, 0] - truth[30:46, 0]) > 90.0  # on the twin street
+
+
+@pytest.mark.parametrize("contrast_rule", [True, False])
+def test_gps_jump_onto_a_brighter_tile_without_a_peak(contrast_rule: bool) -> None:
+    """The fixes jump 100 m east onto tiles whose scores are higher everywhere than on
+    the camera's own tiles but have no peak (bench_faults' bavaria_small jump with epoch
+    17: a uniform guess scored 4-5 nats more there). With the fit rule off, the lead alone
+    would move the filter; the hypothesis explains its tiles no better than a uniform
+    guess, so it is rejected. Without that rule (``contrast_rule`` off) the filter follows
+    the faulty fixes."""
+    truth, inc, gps = _scene(2)
+    gps = gps.copy()
+    gps[20:46, 0] += 100.0
+    matcher = FakeMatcher(seed=2, flat_east_m=50.0, flat_level=18.0)
+    cfg: dict[str, Any] = {"relocalize_fit_drop_nats": 0.0}
+    if not contrast_rule:
+        cfg["relocalize_min_contrast_nats"] = 0.0
+    res = _run(_frames(truth, inc, gps), matcher, 2, **cfg)
+    f = res["filtered"]
+    assert res["counts"]["gps_hypotheses"] >= 1
+    if contrast_rule:
+        assert res["counts"].get("relocalized", 0) == 0
+        assert res["counts"]["gps_hypotheses_rejected_flat"] >= 1
+        assert _pr5(f[20:], truth[20:]) >= 90.0
+    else:
+        assert res["counts"]["relocalized"] >= 1
+        assert np.median(f[30:46, 0] - truth[30:46, 0]) > 50.0  # on the faulty fixes
 
 
 def test_gps_dropout_keeps_the_track() -> None:

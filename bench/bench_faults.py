@@ -315,7 +315,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         res = run_region(
-            a.region, a.frames, a.sequence, cases, lambda s: print(s, flush=True), save, cfg,
+            a.region,
+            a.frames,
+            a.sequence,
+            cases,
+            lambda s: print(s, flush=True),
+            save,
+            cfg,
             a.checkpoint,
         )
     except RhoTrackError as e:

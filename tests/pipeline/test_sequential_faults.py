@@ -219,10 +219,10 @@ def test_gps_jump_is_gated_and_the_gps_hypothesis_loses() -> None:
 def test_gps_jump_onto_a_look_alike_street(fit_rule: bool) -> None:
     """The fixes jump 100 m east onto a street that the model scores higher than the
     camera's own (6 nats per frame, 2 after tempering): the GPS tile's hypothesis leads
-    the image evidence, but the first filter still explains its images as well as while the GPS agreed, so
-    it is kept (the 16-frame Helsinki test walk with the epoch-14 model: relocalized
-    onto such a street, 101-109 m off). With the margin alone (``fit_rule`` off) the
-    hypothesis wins and the filter follows the faulty fixes."""
+    the image evidence, but the first filter still explains its images as well as while
+    the GPS agreed, so it is kept (the 16-frame Helsinki test walk with the epoch-14
+    model: relocalized onto such a street, 101-109 m off). With the margin alone
+    (``fit_rule`` off) the hypothesis wins and the filter follows the faulty fixes."""
     truth, inc, gps = _scene(2)
     gps = gps.copy()
     gps[20:46, 0] += 100.0

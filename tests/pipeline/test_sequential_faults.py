@@ -223,21 +223,30 @@ def test_gps_jump_onto_a_look_alike_street(fit_rule: bool) -> None:
     the GPS agreed, so it is kept (the 16-frame Helsinki test walk with the epoch-14
     model: relocalized onto such a street, 101-109 m off). With the margin alone
     (``fit_rule`` off) the hypothesis wins and the filter follows the faulty fixes."""
+    matcher = FakeMatcher(seed=2, twin=(100.0, 0.0), twin_lead=6.0)
+    cfg = {} if fit_rule else {"relocalize_fit_drop_nats": 0.0}
+    _check_jump_100m_east(matcher, cfg, "gps_hypotheses_rejected_fit" if fit_rule else None, 90.0)
+
+
+def _check_jump_100m_east(
+    matcher: FakeMatcher, cfg: dict[str, Any], rejected_by: str | None, followed_m: float
+) -> None:
+    """Fixes 20-45 of scene 2 moved 100 m east. ``rejected_by``: the count of the rule
+    that must keep the filter on track; None: the filter must follow the faulty fixes
+    (median offset east over frames 30-45 above ``followed_m``)."""
     truth, inc, gps = _scene(2)
     gps = gps.copy()
     gps[20:46, 0] += 100.0
-    matcher = FakeMatcher(seed=2, twin=(100.0, 0.0), twin_lead=6.0)
-    cfg = {} if fit_rule else {"relocalize_fit_drop_nats": 0.0}
     res = _run(_frames(truth, inc, gps), matcher, 2, **cfg)
     f = res["filtered"]
     assert res["counts"]["gps_hypotheses"] >= 1
-    if fit_rule:
+    if rejected_by is not None:
         assert res["counts"].get("relocalized", 0) == 0
-        assert res["counts"]["gps_hypotheses_rejected_fit"] >= 1
+        assert res["counts"][rejected_by] >= 1
         assert _pr5(f[20:], truth[20:]) >= 90.0
     else:
         assert res["counts"]["relocalized"] >= 1
-        assert np.median(f[30:46, 0] - truth[30:46, 0]) > 90.0  # on the twin street
+        assert np.median(f[30:46, 0] - truth[30:46, 0]) > followed_m
 
 
 @pytest.mark.parametrize("contrast_rule", [True, False])
@@ -248,23 +257,13 @@ def test_gps_jump_onto_a_brighter_tile_without_a_peak(contrast_rule: bool) -> No
     would move the filter; the hypothesis explains its tiles no better than a uniform
     guess, so it is rejected. Without that rule (``contrast_rule`` off) the filter follows
     the faulty fixes."""
-    truth, inc, gps = _scene(2)
-    gps = gps.copy()
-    gps[20:46, 0] += 100.0
     matcher = FakeMatcher(seed=2, flat_east_m=50.0, flat_level=18.0)
     cfg: dict[str, Any] = {"relocalize_fit_drop_nats": 0.0}
     if not contrast_rule:
         cfg["relocalize_min_contrast_nats"] = 0.0
-    res = _run(_frames(truth, inc, gps), matcher, 2, **cfg)
-    f = res["filtered"]
-    assert res["counts"]["gps_hypotheses"] >= 1
-    if contrast_rule:
-        assert res["counts"].get("relocalized", 0) == 0
-        assert res["counts"]["gps_hypotheses_rejected_flat"] >= 1
-        assert _pr5(f[20:], truth[20:]) >= 90.0
-    else:
-        assert res["counts"]["relocalized"] >= 1
-        assert np.median(f[30:46, 0] - truth[30:46, 0]) > 50.0  # on the faulty fixes
+    _check_jump_100m_east(
+        matcher, cfg, "gps_hypotheses_rejected_flat" if contrast_rule else None, 50.0
+    )
 
 
 def test_gps_dropout_keeps_the_track() -> None:

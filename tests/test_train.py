@@ -92,7 +92,7 @@ def test_ddp_two_cpu_processes_agree_on_parameters(tmp_path) -> None:
 def test_checkpoint_round_trip(tmp_path) -> None:
     torch.manual_seed(0)
     model = RhoModel(make_config("tiny", SMALL)).eval()
-    path = save_checkpoint(tmp_path / "m.pt", model, temperature=2.5, info={"note": "x"})
+    path = save_checkpoint(tmp_path / "m.safetensors", model, temperature=2.5, info={"note": "x"})
     loaded, blob = load_checkpoint(path)
     assert blob["temperature"] == 2.5 and blob["info"]["note"] == "x"
     data = _Random(model.cfg)[0]
@@ -111,18 +111,20 @@ def test_bad_checkpoint_is_a_user_error(tmp_path) -> None:
 
 
 def test_training_overfits_a_fixed_batch_to_near_zero_nll() -> None:
-    """Four frames (distinct maps and headings) memorized in 100 Adam steps (10 of warm-up):
-    the NLL of the true pose falls from chance (log of the volume size) to below one nat."""
+    """Four frames (distinct maps and headings) memorized in 200 Adam steps (10 of warm-up):
+    the NLL of the true pose falls from chance (log of the volume size) to below one nat.
+    (At lr 1e-2 the last loss is 0.33-0.46 over seeds 0-4 with 1 or 2 threads; 100 steps at
+    3e-2 ended at 0.43-1.33 depending on the seed and the CPU: too close to the bound.)"""
     torch.manual_seed(0)
     cfg = make_config("tiny", SMALL)
     model = RhoModel(cfg)
     data = _Random(cfg, 4)
     batch = torch.utils.data.default_collate([data[i] for i in range(4)])
     inputs = {k: batch[k] for k in ("views", "K", "map")}
-    opt = torch.optim.Adam(model.parameters(), lr=3e-2)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     warmup = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: min(1.0, 0.1 * (i + 1)))
     losses = []
-    for _ in range(100):
+    for _ in range(200):
         loss = model.loss(model(inputs), batch["gt"])
         opt.zero_grad()
         loss.backward()
@@ -142,7 +144,7 @@ def test_warm_start_takes_the_checkpoint_weights_and_config(tmp_path) -> None:
 
     torch.manual_seed(1)
     model = RhoModel(make_config("tiny", SMALL)).eval()
-    path = save_checkpoint(tmp_path / "m.pt", model)
+    path = save_checkpoint(tmp_path / "m.safetensors", model)
     warm = _warm_start(str(path))
     assert config_to_dict(warm.cfg) == config_to_dict(model.cfg)
     module = RhoLightning(config_to_dict(warm.cfg))  # what ``train`` builds, then loads
@@ -208,7 +210,7 @@ def test_warm_start_takes_shape_keeping_overrides_and_refuses_others(tmp_path) -
 
     torch.manual_seed(1)
     model = RhoModel(make_config("tiny", SMALL)).eval()
-    path = save_checkpoint(tmp_path / "m.pt", model)
+    path = save_checkpoint(tmp_path / "m.safetensors", model)
     warm = _warm_start(str(path))
     cfg = make_config("tiny", ["image_norm=frame"], base=warm.cfg)
     assert cfg.image_norm == "frame" and cfg.view_width == 48 and warm.cfg.image_norm == "imagenet"

@@ -66,7 +66,7 @@ def colourize(raster: NDArray[np.uint8], node_radius: int = 0) -> NDArray[np.uin
         if ch == 2 and node_radius > 0:
             # grow dots so they are visible in a downscaled picture, keeping class values
             k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * node_radius + 1,) * 2)
-            grown = cv2.dilate(raster[ch], k)
+            grown = np.asarray(cv2.dilate(raster[ch], k), np.uint8)
             m = grown > 0
             rgb[m] = _LUTS[ch][grown[m]]
             continue

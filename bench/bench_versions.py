@@ -37,7 +37,7 @@ import json, sys, statistics, torch
 from pathlib import Path
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 log, ckpt, out, reps = sys.argv[1], sys.argv[2], Path(sys.argv[3]), int(sys.argv[4])
-loc = Localizer("helsinki", LocalizeConfig(threads=1), ckpt)
+loc = Localizer("helsinki", LocalizeConfig(threads=1), ckpt or None)  # "": its own shipped one
 loc.run(log, out / "warm.mcap")
 fps = [loc.run(log, out / f"o{i}.mcap").timings["frames_per_s"] for i in range(reps)]
 print(json.dumps({"value": statistics.median(fps), "runs": fps}))
@@ -118,7 +118,7 @@ def main() -> None:
             from rho_track.pipeline.demo import DemoConfig, render_sequence
 
             render_sequence(log, DemoConfig(frames=args.frames))
-        ckpt = str(HERE / "rho_track" / "data" / "checkpoints" / "rho_tiny.pt")
+        ckpt = ""  # each checkout's own shipped checkpoint (the file format changes between them)
         probes = {
             "localize frames/s (K = 64, 1 thread)": (_LOCALIZE, [str(log), ckpt, tmp, "2"]),
             "tiny forward frames/s, K = 64, 2 threads": (_FORWARD, ["64", "5", "2"]),

@@ -119,7 +119,7 @@ class Study:
         return cmd
 
     def eval_cmds(self, row: Row) -> list[tuple[Path, list[str]]]:
-        model = str(self.runs / row.name / "model.pt")
+        model = str(self.runs / row.name / "model.safetensors")
         out = [(self.runs / row.name / "eval_clean", "clean", self.eval_frames)]
         if row.eval_all:
             out.append((self.runs / row.name / "eval_all", "all", self.eval_frames_variations))

@@ -96,9 +96,9 @@ def test_dataset_then_fine_tune_then_evaluate(logs: list[Path], tmp_path: Path) 
             "--max-steps", "2", "--batch-size", "2", "--val-frames", "2", "--threads", "1",
             "--accelerator", "cpu"]  # fmt: skip
     assert main(argv) == 0
-    assert (run / "model.pt").exists()
+    assert (run / "model.safetensors").exists()
     ev = tmp_path / "ev"
-    argv = ["evaluate", "--checkpoint", str(run / "model.pt"), "--dataset", str(ds),
+    argv = ["evaluate", "--checkpoint", str(run / "model.safetensors"), "--dataset", str(ds),
             "--splits", "val", "--max-frames", "3", "--out", str(ev)]  # fmt: skip
     assert main(argv) == 0
     res = json.loads(next(ev.glob("*.json")).read_text())

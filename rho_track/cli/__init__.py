@@ -40,6 +40,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("learn", "train a RHO model (PyTorch Lightning) on a synthetic dataset"),
     "evaluate": ("learn", "single-frame recall per variation and split (JSON + MD)"),
     "calibrate": ("learn", "fit the volume temperature on validation data"),
+    "checkpoint": ("learn", "what a model file is (info), or an old .pt converted (convert)"),
     "localize": ("localize", "localize sequence logs on OSM (RHO, filter, smoother)"),
     "report": ("localize", "recall, evo metrics, report.json/md/html and plots of localized logs"),
     "export": ("localize", "tracks of a localized log as TUM, KITTI, CSV, GeoJSON or GPX"),

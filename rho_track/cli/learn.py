@@ -1,5 +1,5 @@
-"""``train``, ``evaluate`` and ``calibrate``: a RHO model from a rendered dataset, its
-single-frame recall, its volume temperature."""
+"""``train``, ``evaluate``, ``calibrate`` and ``checkpoint``: a RHO model from a rendered
+dataset, its single-frame recall, its volume temperature, what a model file is."""
 
 from __future__ import annotations
 
@@ -92,7 +92,8 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
         return default(TrainConfig, name)
 
     sp.add_argument("--dataset", required=True, help=DATASET_HELP)
-    sp.add_argument("--out", default=d("out"), help="run folder (checkpoints, logs, model.pt)")
+    sp.add_argument("--out", default=d("out"),
+                    help="run folder (checkpoints, logs, model.safetensors)")  # fmt: skip
     sp.add_argument("--preset", default=d("preset"), help="tiny, paper, orienternet_90/120/raw360")
     sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override")
     sp.add_argument("--variations", default=d("variations"), help="clean, all, or a comma list")
@@ -123,12 +124,74 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--limit-train-batches", type=int, default=d("limit_train_batches"),
                     help="batches per epoch")  # fmt: skip
     sp.add_argument("--export-only", action="store_true",
-                    help="only export <out>'s best checkpoint to model.pt")  # fmt: skip
+                    help="only export <out>'s best checkpoint to model.safetensors")  # fmt: skip
+
+
+def _checkpoint_info(args: argparse.Namespace) -> int:
+    import json
+
+    from rho_track.model.checkpoint import describe
+
+    d = describe(args.checkpoint)
+    if args.json:
+        print(json.dumps(d, indent=2))
+        return 0
+    a, t = d["architecture"], d["training"]
+    print(f"{d['file']}: {d['format']}, {d['bytes'] / 1e6:.2f} MB, {d['parameters']:,} parameters")
+    print(f"  weights sha256 {d['weights_sha256']} (verified)")
+    print(f"  model {a['name']} ({a['architecture']}, fusion {a['fusion']}, encoder "
+          f"{a['encoder']}): {a['num_views']} views of {a['view_width']} x "
+          f"{a['view_height']}, pinhole hfov {a['pinhole_hfov_deg']} deg, depth to "
+          f"{a['depth_max_m']} m, tiles of +-{a['tile_half_size_m']} m, K = "
+          f"{a['num_rotations_eval']}, image norm {a['image_norm']}")  # fmt: skip
+    print(f"  temperature {d['temperature']:.4f}")
+    print(
+        f"  trained on {t['dataset']} (variations {t['variations']}): epoch {t['epoch']}, "
+        f"{t['steps']} steps, best val NLL {_num(t['best_val_loss'])}, {t['hardware']}"
+    )
+    c = d["calibration"]
+    if c:
+        print(
+            f"  calibrated on {c['frames']} val frames ({', '.join(c['variations'] or [])}): "
+            f"NLL {c['nll_before']:.3f} -> {c['nll_after']:.3f}"
+        )
+    if d["note"]:
+        print(f"  note: {d['note']}")
+    return 0
+
+
+def _num(x: float | None) -> str:
+    return "?" if x is None else f"{x:.3f}"
+
+
+def _checkpoint_convert(args: argparse.Namespace) -> int:
+    from rho_track.model.checkpoint import convert_checkpoint, describe
+
+    out = convert_checkpoint(args.old, args.new)
+    print(f"wrote {out} (weights sha256 {describe(out)['weights_sha256'][:16]}...)")
+    return 0
+
+
+def _checkpoint_args(sp: argparse.ArgumentParser) -> None:
+    from rho_track.cli import _Parser
+
+    sub = sp.add_subparsers(dest="action", required=True, metavar="ACTION",
+                            parser_class=_Parser)  # fmt: skip
+    info = sub.add_parser("info", help="format, architecture, training data, weights hash")
+    info.set_defaults(handler=_checkpoint_info)
+    info.add_argument("checkpoint", help="a rho-track checkpoint (.safetensors)")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    conv = sub.add_parser("convert", help="an old pickle-based .pt -> .safetensors, once")
+    conv.set_defaults(handler=_checkpoint_convert)
+    conv.add_argument("old", help="rho-track-checkpoint/1 file (torch.save)")
+    conv.add_argument("new", help="output .safetensors")
 
 
 def register(name: str, sp: argparse.ArgumentParser) -> None:
-    ckpt_help = "model .pt (default: the shipped one)"
-    if name == "train":
+    ckpt_help = "model .safetensors (default: the shipped one)"
+    if name == "checkpoint":
+        _checkpoint_args(sp)
+    elif name == "train":
         sp.set_defaults(handler=_train)
         _train_args(sp)
     elif name == "evaluate":
@@ -158,7 +221,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
             "--dataset", required=True, help="folder written by synth-dataset or dataset"
         )
         sp.add_argument("--out", default=None,
-                        help="calibrated .pt (default: overwrite --checkpoint)")  # fmt: skip
+                        help="calibrated file (default: overwrite --checkpoint)")  # fmt: skip
         sp.add_argument("--variations", default=",".join(default(calibrate, "variations")),
                         help="clean, all, or a comma list")  # fmt: skip
         sp.add_argument("--max-frames", type=int, default=frames,

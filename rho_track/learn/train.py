@@ -227,7 +227,7 @@ def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], 
 
 
 def train(cfg: TrainConfig) -> Path:
-    """Train, then export the best weights as ``<out>/model.pt``; returns that path."""
+    """Train, then export the best weights as ``<out>/model.safetensors``; returns that path."""
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -293,7 +293,7 @@ def train(cfg: TrainConfig) -> Path:
     )
     minutes = (time.time() - t0) / 60
     if trainer.global_rank != 0:
-        return out / "model.pt"
+        return out / "model.safetensors"
     return export_run(
         out,
         {
@@ -315,13 +315,14 @@ def _warm_start(path: str) -> RhoModel:
 
 def export_run(out: str | Path, info: dict[str, Any] | None = None) -> Path:
     """Export the best checkpoint of a run folder (or its last one, if no validation has
-    run) as ``<out>/model.pt``; an interrupted run can be exported the same way."""
+    run) as ``<out>/model.safetensors``; an interrupted run can be exported the same way."""
     out = Path(out)
     ckpts = out / "checkpoints"
     best = ckpts / "best.ckpt" if (ckpts / "best.ckpt").exists() else ckpts / "last.ckpt"
     if not best.exists():
         raise ConfigError(f"{out}: no checkpoints/best.ckpt or last.ckpt to export")
-    blob = torch.load(best, map_location="cpu", weights_only=False)
+    # PyTorch's restricted unpickler: tensors and plain containers, never code
+    blob = torch.load(best, map_location="cpu", weights_only=True)
     module = RhoLightning(**blob["hyper_parameters"])
     module.load_state_dict(blob["state_dict"])
     cb: dict[str, Any] = next(
@@ -337,7 +338,7 @@ def export_run(out: str | Path, info: dict[str, Any] | None = None) -> Path:
         else None,
         "hardware": _hardware(),
     }
-    path = save_checkpoint(out / "model.pt", module.model, 1.0, full)
+    path = save_checkpoint(out / "model.safetensors", module.model, 1.0, full)
     atomic_write_text(out / "train_info.json", json.dumps(full, indent=2, default=str) + "\n")
     logger.info("exported %s", path)
     return path

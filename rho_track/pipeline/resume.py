@@ -3,14 +3,20 @@ interruption (``kill -9``, a lost machine) and gives the result an uninterrupted
 
 Beside the output, ``<out>.resume/`` holds, while the log is being localized:
 
-- ``frames.pkl``: what was written per frame (``FrameOutputs``: the odometry the filter
+- ``frames.bin``: what was written per frame (``FrameOutputs``: the odometry the filter
   used, each track's pose and covariance, the particles and likelihood drawn), appended
-  frame after frame;
-- ``state.pkl`` (written atomically every ``every`` frames): the frame count and the byte
-  length of ``frames.pkl`` it covers, the estimator's whole state (the filter and its
+  frame after frame, each a record of its byte length (8 bytes, little-endian) and a
+  state file (``rho_track.statefile``);
+- ``state.npz`` (written atomically every ``every`` frames): the frame count and the byte
+  length of ``frames.bin`` it covers, the estimator's whole state (the filter and its
   random streams, the GPS hypothesis, the smoother's records, the counts), the visual
   odometry's, and a fingerprint of the run (the log's path, size and time, the map, the
   checkpoint, the config): a checkpoint of another run is ignored, never resumed.
+
+Both are arrays and JSON, never pickles: for fleets the folder lives on shared storage
+that other jobs write, so a planted or damaged file can at worst be refused (the log is
+then localized from the start), never executed. Only the classes of ``STATE_TYPES`` can
+be built from them.
 
 On resume the output is written anew: the first frames' input messages copied again and
 their outputs replayed from ``frames.pkl`` (no model needed), then the estimator restored
@@ -24,7 +30,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import pickle
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,13 +38,23 @@ from typing import Any, BinaryIO
 import numpy as np
 from numpy.typing import NDArray
 
+from filters.gps_motion import GpsMotion, GpsMotionConfig
+from filters.grid import GridFilter, GridFilterConfig
+from filters.likelihood import LikelihoodConfig, VolumeMode
+from filters.motion import OdometryNoise, SensorNoise, VelocityNoise
+from filters.particle import Estimate, ParticleFilter, ParticleFilterConfig
+from filters.trackers import GridTracker
+from rho_track import statefile
 from rho_track._logger import logger
 from rho_track.io_utils import atomic_write_bytes
 from rho_track.osm.raster import RasterGrid
+from rho_track.pipeline.sequential import _Hypothesis, _Record
+from sequences.visual_odometry import VisualOdometry, VoConfig, VoIncrement, _Prev
 
 F64 = NDArray[np.float64]
-STATE = "state.pkl"
-FRAMES = "frames.pkl"
+STATE = "state.npz"
+FRAMES = "frames.bin"
+_LEN = 8  # bytes of a frame record's length
 
 
 @dataclass
@@ -51,6 +66,15 @@ class FrameOutputs:
     tracks: list[tuple[str, F64, F64 | None]] = field(default_factory=list)
     particles: F64 | None = None
     likelihood: tuple[F64, RasterGrid] | None = None
+
+
+# the classes a resume state may hold: the estimator's, the filters', the visual odometry's
+STATE_TYPES: tuple[type, ...] = (
+    FrameOutputs, RasterGrid, _Record, _Hypothesis, GpsMotion, GpsMotionConfig, GridFilter,
+    GridFilterConfig, GridTracker, LikelihoodConfig, VolumeMode, OdometryNoise, SensorNoise,
+    VelocityNoise, Estimate, ParticleFilter, ParticleFilterConfig, VisualOdometry, VoConfig,
+    VoIncrement, _Prev,
+)  # fmt: skip
 
 
 def resume_folder(out: str | os.PathLike[str]) -> Path:
@@ -84,8 +108,13 @@ class ResumeState:
     def load(self) -> dict[str, Any] | None:
         """The saved state of this run, with ``replay`` filled; None to start afresh."""
         try:
-            state = pickle.loads((self.folder / STATE).read_bytes())
-        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+            data = (self.folder / STATE).read_bytes()
+        except OSError:
+            return None
+        try:
+            state = statefile.loads(data, STATE_TYPES)
+        except statefile.StateFileError as e:
+            logger.warning("%s: refused its checkpoint (%s); starting afresh", self.folder, e)
             return None
         if not isinstance(state, dict) or state.get("key") != self.key:
             logger.info("%s: a checkpoint of another run; starting afresh", self.folder)
@@ -93,12 +122,17 @@ class ResumeState:
         replay: list[FrameOutputs] = []
         try:
             with open(self.folder / FRAMES, "rb") as f:
-                while f.tell() < state["frames_bytes"]:
-                    replay.append(pickle.load(f))
-        except (OSError, pickle.UnpicklingError, EOFError) as e:
-            logger.info("%s: unreadable frames (%s); starting afresh", self.folder, e)
+                end = int(state["frames_bytes"])
+                while f.tell() < end:
+                    n = int.from_bytes(f.read(_LEN), "little")
+                    o = statefile.loads(f.read(n), STATE_TYPES)
+                    if not isinstance(o, FrameOutputs):
+                        raise statefile.StateFileError("a frame record of another kind")
+                    replay.append(o)
+        except (OSError, KeyError, TypeError, ValueError, statefile.StateFileError) as e:
+            logger.warning("%s: refused its frames (%s); starting afresh", self.folder, e)
             return None
-        if len(replay) != state["frames"]:
+        if len(replay) != state.get("frames"):
             return None
         self.replay, self.saved = replay, state
         return state
@@ -115,7 +149,8 @@ class ResumeState:
 
     def append(self, outputs: FrameOutputs) -> None:
         assert self._frames is not None
-        pickle.dump(outputs, self._frames, protocol=pickle.HIGHEST_PROTOCOL)
+        data = statefile.dumps(outputs, STATE_TYPES)
+        self._frames.write(len(data).to_bytes(_LEN, "little") + data)
         self._count += 1
 
     def due(self) -> bool:
@@ -132,9 +167,7 @@ class ResumeState:
             "frames": self._count,
             "frames_bytes": self._frames.tell(),
         }
-        atomic_write_bytes(
-            self.folder / STATE, pickle.dumps(blob, protocol=pickle.HIGHEST_PROTOCOL)
-        )
+        atomic_write_bytes(self.folder / STATE, statefile.dumps(blob, STATE_TYPES))
 
     def close(self, done: bool) -> None:
         if self._frames is not None:

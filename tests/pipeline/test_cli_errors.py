@@ -50,7 +50,7 @@ def test_bad_outputs_maps_and_checkpoints(
     out = tmp_path / "far.mcap"
     one_line_error(capsys, ["localize", log, "--osm", "bavaria_small", "--out", str(out), *ck],
                    "beyond the valid 25 km")  # fmt: skip
-    bad_ck = ["--checkpoint", str(tmp_path / "no.pt")]
+    bad_ck = ["--checkpoint", str(tmp_path / "no.safetensors")]
     argv = ["localize", log, "--osm", "helsinki", "--out", str(out), *bad_ck]
     one_line_error(capsys, argv, "no such checkpoint")
     one_line_error(capsys, ["localize", log, "--osm", str(tmp_path / "no.osm"), "--out",

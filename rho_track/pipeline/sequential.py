@@ -305,8 +305,8 @@ class SequentialEstimator:
 
     def state(self) -> dict[str, Any]:
         """Everything the next frames depend on (the filter with its random streams, the
-        GPS hypothesis, the smoother's records, counts, timings), for a checkpoint: pickle
-        it before the next ``step``."""
+        GPS hypothesis, the smoother's records, counts, timings), for a checkpoint: write it
+        (``rho_track.pipeline.resume``) before the next ``step``."""
         return {
             f.name: getattr(self, f.name) for f in fields(self) if f.name not in self._NOT_STATE
         }

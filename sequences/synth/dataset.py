@@ -393,7 +393,9 @@ class SynthDataset:
         self.variations: tuple[str, ...] = tuple(self.info["variations"])
         g = self.info["map"]["grid"]
         self.grid = RasterGrid(g["x0"], g["y0"], g["resolution"], g["width"], g["height"])
-        self.canvas: NDArray[np.uint8] = np.load(self.root / "map_canvas.npy", mmap_mode="r")
+        self.canvas: NDArray[np.uint8] = np.load(
+            self.root / "map_canvas.npy", mmap_mode="r", allow_pickle=False
+        )
         self._splits: dict[str, Split] = {}
 
     def split(self, name: str) -> Split:
@@ -401,7 +403,10 @@ class SynthDataset:
             raise ConfigError(f"unknown split {name!r}; one of {', '.join(SPLITS)}")
         if name not in self._splits:
             d = self.root / name
-            arr = {f.stem: np.load(f, mmap_mode="r") for f in sorted(d.glob("*.npy"))}
+            arr = {
+                f.stem: np.load(f, mmap_mode="r", allow_pickle=False)
+                for f in sorted(d.glob("*.npy"))
+            }
             self._splits[name] = Split(**arr)
         return self._splits[name]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 import sys
+import sysconfig
 import tomllib
 from importlib import metadata
 from pathlib import Path
@@ -107,8 +108,10 @@ def test_the_environment_is_exactly_the_lock() -> None:
     if lock is None:
         pytest.skip("not an environment of scripts/dev (its ranges are pyproject.toml's)")
     pins, _, _ = parse_lock(lock.read_text())
+    # the environment's own site-packages (Ray puts its vendored psutil on sys.path)
+    site = sorted({sysconfig.get_paths()[k] for k in ("purelib", "platlib")})
     installed = {canonicalize_name(d.metadata["Name"]): Version(d.version)
-                 for d in metadata.distributions()}  # fmt: skip
+                 for d in metadata.distributions(path=site)}  # fmt: skip
     installed.pop("rho-track", None)
     wrong = {n: (str(pins.get(n)), str(v)) for n, v in installed.items() if pins.get(n) != v}
     missing = sorted(set(pins) - set(installed))

@@ -71,12 +71,32 @@ def pinhole_rays(K: F64, width: int, height: int) -> F64:
     return np.stack([x, y, np.ones_like(x)], axis=-1)
 
 
+def tilt_rays(d: F64, pitch_deg: float, roll_deg: float) -> F64:
+    """Camera-frame rays ``[..., 3]`` of a camera rolled by ``roll_deg`` (about its optical
+    axis, clockwise as seen from behind) and then pitched up by ``pitch_deg``, in the
+    gravity-aligned frame of the same heading (x right, y down, z forward)."""
+    if pitch_deg == 0.0 and roll_deg == 0.0:
+        return d
+    r, p = math.radians(roll_deg), math.radians(pitch_deg)
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    x, y = x * math.cos(r) - y * math.sin(r), x * math.sin(r) + y * math.cos(r)
+    y, z = y * math.cos(p) - z * math.sin(p), y * math.sin(p) + z * math.cos(p)
+    return np.stack([x, y, z], axis=-1)
+
+
 @lru_cache(maxsize=64)
 def _pinhole_from_equirect_maps(
-    pano_w: int, pano_h: int, out_w: int, out_h: int, hfov_deg: float, yaw_deg: float
+    pano_w: int,
+    pano_h: int,
+    out_w: int,
+    out_h: int,
+    hfov_deg: float,
+    yaw_deg: float,
+    pitch_deg: float = 0.0,
+    roll_deg: float = 0.0,
 ) -> tuple[F32, F32]:
     K = pinhole_K(out_w, out_h, hfov_deg)
-    d = pinhole_rays(K, out_w, out_h)
+    d = tilt_rays(pinhole_rays(K, out_w, out_h), pitch_deg, roll_deg)
     az = yaw_deg + np.degrees(np.arctan2(d[..., 0], d[..., 2]))
     el = np.degrees(np.arctan2(-d[..., 1], np.hypot(d[..., 0], d[..., 2])))
     col, row = angles_to_equirect_pixel(az, el, pano_w, pano_h)
@@ -91,12 +111,17 @@ def pinhole_from_equirect(
     out_size: tuple[int, int],
     hfov_deg: float,
     yaw_deg: float = 0.0,
+    pitch_deg: float = 0.0,
+    roll_deg: float = 0.0,
 ) -> tuple[Image, F64]:
     """Render a pinhole view ``out_size = (w, h)`` looking at ``yaw_deg`` (relative to the
-    panorama's heading, clockwise) from an equirectangular image. Returns (view, K)."""
+    panorama's heading, clockwise), pitched up by ``pitch_deg`` and rolled by ``roll_deg``
+    (``tilt_rays``), from an equirectangular image. Returns (view, K)."""
     h, w = pano.shape[:2]
     ow, oh = out_size
-    map_x, map_y = _pinhole_from_equirect_maps(w, h, ow, oh, float(hfov_deg), float(yaw_deg))
+    map_x, map_y = _pinhole_from_equirect_maps(
+        w, h, ow, oh, float(hfov_deg), float(yaw_deg), float(pitch_deg), float(roll_deg)
+    )
     view = cv2.remap(pano, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
     return view, pinhole_K(ow, oh, hfov_deg)
 

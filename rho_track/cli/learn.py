@@ -40,6 +40,8 @@ def _train(args: argparse.Namespace) -> int:
         val_seed=args.val_seed,
         threads=args.threads,
         limit_train_batches=args.limit_train_batches,
+        pinhole_fraction=args.pinhole_fraction,
+        pinhole_hfov_deg=args.pinhole_hfov,
     )
     path = train(cfg)
     print(f"wrote {path}")
@@ -58,6 +60,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         parse_names(args.variations),
         args.max_frames,
         args.num_rotations,
+        camera=args.camera,
+        hfov_deg=args.hfov,
     )
     j, m = write_report(res, Path(args.out))
     for split, rows in res["results"].items():
@@ -83,6 +87,14 @@ def _calibrate(args: argparse.Namespace) -> int:
         )
     print(f"wrote {rep['checkpoint']}")
     return 0
+
+
+def _fov_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI in degrees, got {text!r}") from None
+    return lo, hi
 
 
 def _train_args(sp: argparse.ArgumentParser) -> None:
@@ -123,6 +135,10 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
                     help="validation draws (default: seed + 1)")  # fmt: skip
     sp.add_argument("--limit-train-batches", type=int, default=d("limit_train_batches"),
                     help="batches per epoch")  # fmt: skip
+    sp.add_argument("--pinhole-fraction", type=float, default=d("pinhole_fraction"),
+                    help="share of batches of pinhole views cut from the panoramas")  # fmt: skip
+    sp.add_argument("--pinhole-hfov", type=_fov_range, default=d("pinhole_hfov_deg"),
+                    metavar="LO,HI", help="their horizontal FoV range in deg (60,120)")  # fmt: skip
     sp.add_argument("--export-only", action="store_true",
                     help="only export <out>'s best checkpoint to model.safetensors")  # fmt: skip
 
@@ -210,6 +226,10 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
                         help="frames per split/variation")  # fmt: skip
         sp.add_argument("--num-rotations", type=int, default=None,
                         help="K (default: the config's)")  # fmt: skip
+        sp.add_argument("--camera", choices=("panorama", "pinhole"), default="panorama",
+                        help="panoramas, or each frame's front pinhole view (--hfov)")  # fmt: skip
+        sp.add_argument("--hfov", type=float, default=default(evaluate, "hfov_deg"),
+                        help="the pinhole view's horizontal FoV in deg")  # fmt: skip
         sp.add_argument("--out", required=True, help="output folder")
     elif name == "calibrate":
         from rho_track.learn.calibrate import calibrate

@@ -56,11 +56,16 @@ def predict(
     num_rotations: int | None = None,
     batch_size: int = 2,
     max_offset_m: float = 16.0,
+    camera: str = "panorama",
+    hfov_deg: float = 90.0,
 ) -> Iterator[Prediction]:
-    """Run the model over (a subset of) one split in one variation."""
-    samples = TrainingSamples(
-        dataset, model.cfg, SampleConfig(split, (variation,), max_offset_m, EVAL_SEED, True)
-    )
+    """Run the model over (a subset of) one split in one variation; ``camera="pinhole"``:
+    on each frame's level front view of ``hfov_deg`` (a dashcam's), cut from its panorama,
+    with the same priors."""
+    sc = SampleConfig(split, (variation,), max_offset_m, EVAL_SEED, True, camera=camera,
+                      pinhole_hfov_deg=(hfov_deg, hfov_deg), pinhole_yaw_deg=0.0,
+                      pinhole_tilt_deg=0.0)  # fmt: skip
+    samples = TrainingSamples(dataset, model.cfg, sc)
     idx = subset_indices(len(samples), max_frames)
     loader = DataLoader(Subset(samples, idx), batch_size=batch_size, shuffle=False)
     res = model.cfg.bev_resolution_m
@@ -89,8 +94,11 @@ def evaluate(
     max_frames: int | None = None,
     num_rotations: int | None = None,
     progress: bool = True,
+    camera: str = "panorama",
+    hfov_deg: float = 90.0,
 ) -> dict[str, Any]:
-    """Metrics per split and variation: ``{split: {variation: summary}}`` plus config."""
+    """Metrics per split and variation: ``{split: {variation: summary}}`` plus config;
+    ``camera="pinhole"``: of front pinhole views of ``hfov_deg`` (``predict``)."""
     model, blob = load_checkpoint(checkpoint)
     temp = float(blob.get("temperature", 1.0))
     results: dict[str, Any] = {}
@@ -103,7 +111,8 @@ def evaluate(
         results[split] = {}
         for var in variations:
             est, gt = [], []
-            for p in predict(model, dataset, split, var, temp, max_frames, num_rotations):
+            for p in predict(model, dataset, split, var, temp, max_frames, num_rotations,
+                             camera=camera, hfov_deg=hfov_deg):  # fmt: skip
                 est.append(p.est_xyyaw)
                 gt.append(p.gt_xyyaw)
             results[split][var] = summarize(np.concatenate(est), np.concatenate(gt))
@@ -124,6 +133,7 @@ def evaluate(
         "temperature": temp,
         "num_rotations": num_rotations or blob["config"]["num_rotations_eval"],
         "max_frames": max_frames,
+        "camera": camera if camera == "panorama" else f"pinhole {hfov_deg:g} deg",
         "results": results,
     }
 
@@ -134,8 +144,9 @@ def write_report(res: dict[str, Any], out_dir: str | os.PathLike[str]) -> tuple[
     lines = [
         f"# Evaluation of {res['model']} ({res['checkpoint']})",
         "",
-        f"K = {res['num_rotations']} rotations, temperature {res['temperature']:.3f}, "
-        f"frames per set: {res['max_frames'] or 'all'}. Recall in %.",
+        f"Camera: {res.get('camera', 'panorama')}; K = {res['num_rotations']} rotations, "
+        f"temperature {res['temperature']:.3f}, frames per set: {res['max_frames'] or 'all'}. "
+        "Recall in %.",
         "",
     ]
     for split, rows in res["results"].items():

@@ -8,10 +8,17 @@ Lightning's DDP strategy (``--devices N --strategy ddp``, or torchrun).
 
 The GPS prior is simulated as OrienterNet does: the tile is centred on the truth plus a
 uniform per-axis offset of at most ``max_offset_m``.
+
+``pinhole_fraction`` > 0 mixes pinhole samples in (``learn.data``: one view of a random
+FoV, yaw and tilt cut from the panorama), batch by batch (``MixedBatches``: a batch is all
+panoramas or all pinhole views, so their tensors stack), in training and validation alike;
+the validation logs the loss of each kind (``val/loss_pano``, ``val/loss_pinhole``) beside
+the mixed ``val/loss`` that selects the best checkpoint.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -65,6 +72,12 @@ class TrainConfig:
     init_from: str | None = None  # warm start: a rho-track checkpoint's weights (and config)
     threads: int | None = None  # torch intra-op threads (None: torch's default)
     limit_train_batches: int | None = None  # smoke tests: batches per epoch
+    pinhole_fraction: float = 0.0  # share of batches of pinhole samples (learn.data)
+    pinhole_hfov_deg: tuple[float, float] = (60.0, 120.0)  # their FoV range
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.pinhole_fraction <= 1.0:
+            raise ConfigError(f"pinhole_fraction must be in [0, 1], got {self.pinhole_fraction}")
 
 
 def model_inputs(batch: dict[str, Any]) -> dict[str, torch.Tensor]:
@@ -100,7 +113,11 @@ class RhoLightning(L.LightningModule):
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         out = self.model(model_inputs(batch), num_rotations=self.model.cfg.num_rotations_train)
         loss = self.model.loss(out, batch["gt"])
-        self.log("val/loss", loss, prog_bar=True, batch_size=batch["gt"].shape[0], sync_dist=True)
+        n = batch["gt"].shape[0]
+        self.log("val/loss", loss, prog_bar=True, batch_size=n, sync_dist=True)
+        if self.model.cfg.architecture == "rho":  # each kind's own, when batches mix them
+            kind = "pinhole" if batch["views"].shape[1] == 1 else "pano"
+            self.log(f"val/loss_{kind}", loss, batch_size=n, sync_dist=True)
         self._val.append(
             errors_m_deg(out["log_probs"], batch["gt"], self.model.cfg.bev_resolution_m)
         )
@@ -140,6 +157,38 @@ class EpochShuffle(torch.utils.data.Sampler[int]):
     def __iter__(self) -> Iterator[int]:
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
         return iter(torch.randperm(self.n, generator=g).tolist())
+
+
+class MixedBatches(torch.utils.data.Sampler[list[tuple[int, str]]]):
+    """Batches of ``(index, kind)`` keys over ``indices``: each batch is all ``"pinhole"``
+    (with probability ``fraction``) or all ``"panorama"``, drawn from (seed, epoch, batch),
+    in a fresh order every epoch (``shuffle``, as ``EpochShuffle``) or in the given one."""
+
+    def __init__(
+        self, indices: list[int], batch_size: int, fraction: float, seed: int,
+        shuffle: bool = True, drop_last: bool = True,
+    ) -> None:  # fmt: skip
+        self.indices, self.batch_size, self.fraction = list(indices), batch_size, fraction
+        self.seed, self.shuffle, self.drop_last, self.epoch = seed, shuffle, drop_last, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        n, b = len(self.indices), self.batch_size
+        return n // b if self.drop_last else -(-n // b)
+
+    def __iter__(self) -> Iterator[list[tuple[int, str]]]:
+        order = self.indices
+        if self.shuffle:
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+            order = [self.indices[i] for i in torch.randperm(len(order), generator=g).tolist()]
+        epoch = self.epoch if self.shuffle else 0
+        for j in range(len(self)):
+            batch = order[j * self.batch_size : (j + 1) * self.batch_size]
+            rng = np.random.default_rng([self.seed, epoch, j])
+            kind = "pinhole" if rng.random() < self.fraction else "panorama"
+            yield [(i, kind) for i in batch]
 
 
 class _PortableCheckpoint(ModelCheckpoint):
@@ -213,7 +262,20 @@ def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], 
         idx = np.linspace(0, len(val) - 1, cfg.val_frames).round().astype(int)
         val_set: Any = torch.utils.data.Subset(val, idx.tolist())
     else:
+        idx = np.arange(len(val))
         val_set = val
+    if cfg.pinhole_fraction > 0:
+        for ds in (train, val):
+            ds.cfg = dataclasses.replace(ds.cfg, pinhole_hfov_deg=cfg.pinhole_hfov_deg)
+        n = cfg.batch_size
+        f = cfg.pinhole_fraction
+        return (
+            DataLoader(train, batch_sampler=MixedBatches(list(range(len(train))), n, f, cfg.seed),
+                       num_workers=cfg.num_workers),
+            DataLoader(val, batch_sampler=MixedBatches(idx.tolist(), n, f, val_seed,
+                                                       shuffle=False, drop_last=False),
+                       num_workers=cfg.num_workers),
+        )  # fmt: skip
     return (
         DataLoader(
             train,

@@ -10,7 +10,9 @@ returns
     plus the branch scores, the BEV features and masks, alpha and beta.
 
 Branches share the image encoder, the BEV projection and the BEV net: the panorama branch
-matches the SUM-merged BEV, the pinhole branch the front view's BEV (view 0) alone.
+matches the SUM-merged BEV, the pinhole branch the front view's BEV (view 0) alone. Given
+one view (N = 1: a pinhole frame or a pinhole training sample), a RHO model's volume is its
+pinhole branch's alone.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ class RhoModel(nn.Module):
         rows, cols = self.view_shape
         r = self.radius
         out = BranchTemplates(k)
+        pinhole_only = pinhole_only or f_bev.shape[1] == 1  # one view: a pinhole frame
         if pinhole_only or self.cfg.architecture != "rho" or self.cfg.fusion != "none":
             out.pinhole = make_templates(
                 f_bev[:, 0], valid[:, 0], k, (rows, cols // 2), r, cache=cache
@@ -132,8 +135,7 @@ class RhoModel(nn.Module):
         spectra = map_spectra(f_map, fft_size(f_map.shape[-2], f_map.shape[-1], r))
         if templates.pinhole is not None:
             out["scores_pinhole"] = correlate(f_map, templates.pinhole, spectra, scale=scale)
-        if self.cfg.architecture == "rho":
-            assert templates.pano is not None
+        if self.cfg.architecture == "rho" and templates.pano is not None:
             s_pano = correlate(f_map, templates.pano, spectra, scale=scale)
             out.update(
                 scores_pano=s_pano,

@@ -1,0 +1,147 @@
+"""Pinhole training samples cut from rendered panoramas: their pixels and their labels
+agree, the 120-degree front view is the SUM front view, batches mix the two kinds
+without mixing them inside a batch, and a RHO model given one view scores it with its
+pinhole branch alone."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rho_track.camera import pinhole_from_equirect, tilt_rays
+from rho_track.learn.data import SampleConfig, TrainingSamples
+from rho_track.learn.train import MixedBatches
+from rho_track.model import RhoModel, make_config
+from rho_track.model.pof import log_softmax_volume
+from sequences.synth import SynthConfig, TrajectoryConfig
+from sequences.synth.dataset import DatasetConfig, build_dataset
+from tests.synth.fixtures import grid_town
+
+SMALL = {"view_width": 48, "view_height": 36, "tile_half_size_m": 16.0, "depth_max_m": 8.0,
+         "num_rotations_train": 8, "num_rotations_eval": 8}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("pin")
+    traj = TrajectoryConfig(min_component_m=50.0)
+    cfg = DatasetConfig(sequences=3, heldout_sequences=1, frames_per_sequence=3, width=256,
+                        height=128, heldout_fraction=0.3, heldout_buffer_m=30.0,
+                        synth=SynthConfig(trajectory=traj))  # fmt: skip
+    return build_dataset(grid_town(tmp / "town.osm"), tmp / "ds", seed=2, config=cfg)
+
+
+def _elevation_azimuth(d: np.ndarray) -> tuple[float, float]:
+    x, y, z = d
+    return math.degrees(math.atan2(-y, math.hypot(x, z))), math.degrees(math.atan2(x, z))
+
+
+def test_tilt_rays_pitch_and_roll_by_hand() -> None:
+    axis = np.array([0.0, 0.0, 1.0])
+    el, az = _elevation_azimuth(tilt_rays(axis, 5.0, 0.0))
+    assert el == pytest.approx(5.0) and az == pytest.approx(0.0)  # pitched up: the axis rises
+    right = np.array([1.0, 0.0, 1.0])  # the middle of the right edge of a 90-degree view
+    el, _ = _elevation_azimuth(tilt_rays(right, 0.0, 10.0))
+    # rolled clockwise (seen from behind) by 10 deg: the right edge sinks by atan(sin 10 / ...)
+    want = -math.degrees(
+        math.atan2(math.sin(math.radians(10)), math.hypot(math.cos(math.radians(10)), 1.0))
+    )
+    assert el == pytest.approx(want)
+    rays = np.random.default_rng(0).normal(size=(20, 3))
+    np.testing.assert_allclose(np.linalg.norm(tilt_rays(rays, 3.0, -2.0), axis=-1),
+                               np.linalg.norm(rays, axis=-1))  # a rotation  # fmt: skip
+
+
+def test_front_pinhole_sample_at_120_deg_is_the_sum_front_view(dataset: Path) -> None:
+    cfg = make_config("tiny", SMALL)
+    base = SampleConfig("train", ("clean",), 8.0, seed=4, deterministic=True)
+    pano = TrainingSamples(str(dataset), cfg, base)
+    pin = TrainingSamples(str(dataset), cfg, SampleConfig(
+        "train", ("clean",), 8.0, seed=4, deterministic=True, camera="pinhole",
+        pinhole_hfov_deg=(120.0, 120.0), pinhole_yaw_deg=0.0, pinhole_tilt_deg=0.0))  # fmt: skip
+    a, b = pano[1], pin[1]
+    assert b["views"].shape == (1, 3, cfg.view_height, cfg.view_width)
+    assert torch.equal(b["views"][0], a["views"][0]) and torch.allclose(b["K"][0], a["K"][0])
+    assert torch.equal(a["map"], b["map"]) and torch.allclose(a["gt"], b["gt"])  # same prior
+
+
+def test_a_pinhole_samples_label_is_the_direction_its_pixels_show(dataset: Path) -> None:
+    cfg = make_config("tiny", SMALL)
+    samples = TrainingSamples(str(dataset), cfg, SampleConfig(
+        "train", ("clean",), 8.0, seed=5, camera="pinhole", pinhole_tilt_deg=0.0))  # fmt: skip
+    heading = float(samples.split.poses[2][2])
+    pano = np.asarray(samples.split.images[2, samples.ds.variations.index("clean")])
+    hfovs, dyaws = [], []
+    for epoch in range(4):
+        samples.set_epoch(epoch)
+        s = samples[2]
+        f = float(s["K"][0, 0, 0])
+        hfov = math.degrees(2 * math.atan(cfg.view_width / (2 * f)))
+        dyaw = (float(s["gt"][2]) - heading + 180.0) % 360.0 - 180.0
+        view, _ = pinhole_from_equirect(pano, (cfg.view_width, cfg.view_height), hfov, dyaw)
+        assert torch.equal(s["views"][0], torch.from_numpy(view).permute(2, 0, 1))
+        hfovs.append(hfov)
+        dyaws.append(dyaw)
+    assert all(60.0 <= h <= 120.0 for h in hfovs) and len({round(d) for d in dyaws}) == 4
+
+
+def test_mixed_batches_are_each_of_one_kind_and_cover_every_index() -> None:
+    mb = MixedBatches(list(range(40)), 4, 0.5, seed=3)
+    kinds = []
+    for epoch in (0, 1):
+        mb.set_epoch(epoch)
+        batches = list(mb)
+        assert len(batches) == 10
+        assert sorted(i for b in batches for i, _ in b) == list(range(40))
+        for b in batches:
+            assert len({k for _, k in b}) == 1
+        kinds.append([b[0][1] for b in batches])
+        assert batches == list(mb)  # a pure function of (seed, epoch)
+    assert kinds[0] != kinds[1] and 5 <= sum(k == "pinhole" for k in kinds[0] + kinds[1]) <= 15
+    assert all(b[0][1] == "panorama" for b in MixedBatches(list(range(8)), 4, 0.0, 1))
+    fixed = MixedBatches([5, 1, 7], 2, 1.0, 1, shuffle=False, drop_last=False)
+    assert list(fixed) == [[(5, "pinhole"), (1, "pinhole")], [(7, "pinhole")]]
+
+
+def test_one_view_is_scored_by_the_pinhole_branch_alone() -> None:
+    torch.manual_seed(0)
+    cfg = make_config("tiny", SMALL)
+    model = RhoModel(cfg).eval()
+    g = torch.Generator().manual_seed(1)
+    f = 0.5 * cfg.view_width / math.tan(math.radians(cfg.view_hfov_deg) / 2)
+    K = torch.tensor([[f, 0, (cfg.view_width - 1) / 2], [0, f, (cfg.view_height - 1) / 2],
+                      [0, 0, 1.0]]).expand(1, 3, 3, 3)  # fmt: skip
+    views = torch.randint(0, 255, (1, 3, 3, cfg.view_height, cfg.view_width), generator=g)
+    tile = torch.randint(0, 4, (1, 3, cfg.tile_size_px, cfg.tile_size_px), generator=g)
+    with torch.no_grad():
+        both = model({"views": views.byte(), "K": K, "map": tile})
+        one = model({"views": views[:, :1].byte(), "K": K[:, :1], "map": tile})
+    assert "scores_pano" in both and "scores_pano" not in one
+    torch.testing.assert_close(one["log_probs"], log_softmax_volume(both["scores_pinhole"]))
+
+
+def test_training_with_pinhole_batches_logs_each_kinds_validation(
+    dataset: Path, tmp_path: Path
+) -> None:
+    import csv
+
+    from rho_track.learn.train import TrainConfig, train
+
+    over = tuple(f"{k}={v}" for k, v in SMALL.items())
+    # batch 1, seed 1: the three validation batches are pinhole, pinhole, panorama
+    cfg = TrainConfig(dataset=str(dataset), out=str(tmp_path / "run"), overrides=over,
+                      batch_size=1, max_epochs=1, val_frames=None, pinhole_fraction=0.5,
+                      threads=1, seed=1, max_offset_m=8.0)  # fmt: skip
+    model_path = train(cfg)
+    assert model_path.exists()
+    rows = list(csv.DictReader(next((tmp_path / "run" / "logs").rglob("metrics.csv")).open()))
+    val = [r for r in rows if r.get("val/loss")]
+    last = {k: float(v) for k, v in val[-1].items() if v}
+    assert last["val/loss_pano"] > 0 and last["val/loss_pinhole"] > 0
+    # the mixed loss is the frame-weighted mean of the two kinds' (2 pinhole frames, 1 pano)
+    mixed = (2 * last["val/loss_pinhole"] + last["val/loss_pano"]) / 3
+    assert last["val/loss"] == pytest.approx(mixed, rel=1e-5)

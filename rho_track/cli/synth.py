@@ -8,16 +8,46 @@ import argparse
 from rho_track.cli._args import COUNT, SEED, default
 
 
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
+
+
 def _synth(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from rho_track._progress import progress_bar
     from rho_track.errors import ConfigError
     from sequences.synth import SynthConfig, write_synth_log
+    from sequences.synth.render import PinholeCamera
 
     if args.frames < 1:
         raise ConfigError(f"--frames must be at least 1, got {args.frames}")
-    if args.width < 16 or args.height < 8:
-        raise ConfigError(f"panorama size {args.width} x {args.height} is too small")
-    cfg = SynthConfig(width=args.width, height=args.height)
+    cfg = SynthConfig()
+    if args.camera == "pinhole":
+        cam = PinholeCamera(
+            width=args.width or PinholeCamera.width,
+            height=args.height or PinholeCamera.height,
+            hfov_deg=args.hfov,
+            pitch_deg=args.pitch,
+            roll_deg=args.roll,
+            D=tuple(args.distortion or ()),
+        )
+        cfg = dataclasses.replace(cfg, pinhole=cam)
+    else:
+        w, h = args.width or cfg.width, args.height or cfg.height
+        if w < 16 or h < 8:
+            raise ConfigError(f"panorama size {w} x {h} is too small")
+        cfg = dataclasses.replace(cfg, width=w, height=h)
+    if args.camera_height is not None:
+        if not 0.3 <= args.camera_height <= 5.0:
+            raise ConfigError(f"--camera-height must be in [0.3, 5] m, got {args.camera_height}")
+        tr = dataclasses.replace(cfg.trajectory, camera_height_m=(args.camera_height,) * 2)
+        cfg = dataclasses.replace(cfg, trajectory=tr)
     with progress_bar(args.frames, "synth", delay=1.0) as bar:
         out = write_synth_log(
             args.osm, args.out, args.frames, args.seed, args.variation, cfg, bar.update
@@ -61,8 +91,21 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--frames", type=COUNT, default=frames, help=f"number of frames ({frames})")
         sp.add_argument("--seed", type=SEED, default=0, help="seed of world, path, noise (0)")
         sp.add_argument("--variation", choices=NAMES, default="clean", help="image variation")
-        sp.add_argument("--width", type=int, default=w, help=f"panorama width ({w})")
-        sp.add_argument("--height", type=int, default=h, help=f"panorama height ({h})")
+        sp.add_argument("--camera", choices=("panorama", "pinhole"), default="panorama",
+                        help="360-degree panoramas, or a pinhole (a dashcam, a phone)")  # fmt: skip
+        sp.add_argument("--width", type=int, default=None,
+                        help=f"image width (panorama {w}, pinhole 640)")  # fmt: skip
+        sp.add_argument("--height", type=int, default=None,
+                        help=f"image height (panorama {h}, pinhole 480)")  # fmt: skip
+        sp.add_argument("--hfov", type=float, default=90.0, help="pinhole horizontal FoV (90)")
+        sp.add_argument("--pitch", type=float, default=0.0, help="pinhole pitch up, deg (0)")
+        sp.add_argument("--roll", type=float, default=0.0,
+                        help="pinhole roll, deg, clockwise seen from behind (0)")  # fmt: skip
+        sp.add_argument("--distortion", type=_floats, default=None, metavar="K1,K2,P1,P2[,K3]",
+                        help="pinhole plumb_bob distortion, e.g. --distortion=-0.1,0.01,0,0")  # fmt: skip
+        sp.add_argument("--camera-height", type=float, default=None,
+                        help="camera height above the ground in m (a car 1.4-1.6, a roof rig "
+                        "2.4; default: drawn per sequence, 2.0-2.6)")  # fmt: skip
     elif name == "synth-dataset":
         from sequences.synth import DatasetConfig
 

@@ -196,7 +196,8 @@ def render_columns(
     roof,  # u8 [S, 3]
     window,  # u8 [S, 3]
     layout,  # f32 [S, 4]
-    cam,  # f64 [6]: u, v (continuous cell), res_m, camera height above ground, yaw_deg, max_dist_m
+    cam,  # f64 [7]: u, v (continuous cell), res_m, camera height above ground, yaw_deg (the
+    #       centre of the columns), max_dist_m, yaw span of the columns (deg; 360: a panorama)
     light,  # f64 [9]: sun x, y, z (unit, ENU), ambient, diffuse, haze_m, zmax_m, seed, window_lit
     sky,  # f64 [3, 3]: horizon, zenith, far-ground RGB
     out_rgb,  # f32 [Hi, Wi, 3] (0..255, linear)
@@ -206,12 +207,13 @@ def render_columns(
     hh, ww = height.shape
     hi, wi = out_depth.shape
     cu, cv, res, cam_h, yaw, max_dist = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5]
+    span = cam[6]
     sx, sy, sz = light[0], light[1], light[2]
     ambient, diffuse, haze, zmax = light[3], light[4], light[5], light[6]
     seed = int(light[7])
     lit_frac = light[8]
     rows_per_deg = hi / 180.0
-    pix_rad = 2.0 * math.pi / wi  # a column's angular width: far samples are this far apart
+    pix_rad = 2.0 * math.pi / wi * (span / 360.0)  # a column's angle: far samples this far apart
     iu0 = int(math.floor(cu + 0.5))
     iv0 = int(math.floor(cv + 0.5))
     cam_z = cam_h
@@ -228,7 +230,7 @@ def render_columns(
         isec_t[r] = 1.0 / max(math.cos(e), 1e-6)
     for c in prange(wi):
         filled = np.zeros(hi, np.bool_)
-        az = math.radians(yaw - 180.0 + 360.0 * (c + 0.5) / wi)
+        az = math.radians(yaw - 0.5 * span + span * (c + 0.5) / wi)
         du = math.sin(az)  # east
         dv = -math.cos(az)  # rows grow southwards
         iu, iv = iu0, iv0

@@ -1,4 +1,5 @@
-"""Equirectangular panoramas of a 2.5D world, with per-pixel depth.
+"""Equirectangular panoramas (and pinhole views, ``render_pinhole``) of a 2.5D world, with
+per-pixel depth.
 
 Image convention (docs/ARCHITECTURE.md, Conventions; ``sequences.frame.CameraInfo``, and the one
 remap implementation, ``rho_track.camera``): a ``W x H`` equirectangular panorama whose
@@ -22,11 +23,15 @@ sensor noise. ``depth`` is the range along each pixel's ray (m); ``inf`` for sky
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from rho_track.camera import pinhole_K, pinhole_rays, tilt_rays
+from rho_track.errors import ConfigError
 from sequences.synth._kernels import FAR_GROUND, SKY, render_columns
 from sequences.synth.world import World
 
@@ -35,8 +40,10 @@ __all__ = [
     "SKY",
     "Appearance",
     "Panorama",
+    "PinholeCamera",
     "pixel_directions",
     "render_panorama",
+    "render_pinhole",
     "sample_appearance",
 ]
 
@@ -122,10 +129,28 @@ def render_panorama(
     """Render the panorama seen from ``pose`` = (x_m, y_m, yaw_deg) in the world's frame at
     ``camera_height_m`` above the ground. Sensor noise is drawn from ``rng`` (none when
     ``rng`` is None, so a render is then a pure function of its arguments)."""
+    return _render(world, pose, camera_height_m, appearance, rng, width, height,
+                   max_distance_m, 360.0)  # fmt: skip
+
+
+def _render(
+    world: World,
+    pose: NDArray[np.float64] | tuple[float, float, float],
+    camera_height_m: float,
+    appearance: Appearance | None,
+    rng: np.random.Generator | None,
+    width: int,
+    height: int,
+    max_distance_m: float,
+    span_deg: float,
+) -> Panorama:
+    """An equirectangular strip of ``span_deg`` of yaw centred on the pose's heading, all
+    elevations (the panorama when ``span_deg`` is 360): columns ``span / width`` degrees
+    apart, rows ``180 / height``."""
     a = appearance or Appearance()
     x, y, yaw = (float(v) for v in pose)
     u, v = world.grid.world_to_pixel(np.array([x, y]))
-    cam = np.array([u, v, world.grid.resolution, camera_height_m, yaw, max_distance_m])
+    cam = np.array([u, v, world.grid.resolution, camera_height_m, yaw, max_distance_m, span_deg])
     s = a.sun_vector
     light = np.array(
         [
@@ -166,3 +191,80 @@ def render_panorama(
         rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(a.noise_sigma)
     np.clip(rgb, 0.0, 255.0, out=rgb)
     return Panorama(rgb.astype(np.uint8), depth, label)
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """A pinhole camera on the vehicle (a dashcam, a phone): image size, horizontal FoV, its
+    pitch (up) and roll (clockwise seen from behind) off level, and OpenCV plumb_bob
+    distortion ``D`` = (k1, k2, p1, p2, k3), empty for none."""
+
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 90.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+    D: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.width < 16 or self.height < 8:
+            raise ConfigError(f"pinhole size {self.width} x {self.height} is too small")
+        if not 10.0 <= self.hfov_deg <= 150.0:
+            raise ConfigError(f"hfov_deg must be in [10, 150], got {self.hfov_deg}")
+        if abs(self.pitch_deg) > 30.0 or abs(self.roll_deg) > 30.0:
+            raise ConfigError("pitch_deg and roll_deg must be within +-30 deg")
+        if len(self.D) not in (0, 4, 5):
+            raise ConfigError(f"D holds k1, k2, p1, p2[, k3], got {len(self.D)} values")
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        return pinhole_K(self.width, self.height, self.hfov_deg)
+
+    def rays(self) -> NDArray[np.float64]:
+        """Each pixel centre's ray ``[H, W, 3]`` in the level frame of the heading (x right,
+        y down, z forward): undistorted, then tilted by the pitch and roll."""
+        K = self.K
+        if any(d != 0.0 for d in self.D):
+            u, v = np.meshgrid(np.arange(self.width, dtype=np.float64),
+                               np.arange(self.height, dtype=np.float64))  # fmt: skip
+            pts = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
+            # iterated to convergence: the default 5 steps leave pixels off near the corners
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+            D = np.asarray(self.D, np.float64)
+            n = cv2.undistortPoints(pts, K, D, R=None, P=None, criteria=crit)
+            n = n.reshape(self.height, self.width, 2)
+            d = np.concatenate([n, np.ones((self.height, self.width, 1))], -1).astype(np.float64)
+        else:
+            d = pinhole_rays(K, self.width, self.height)
+        return tilt_rays(d, self.pitch_deg, self.roll_deg)
+
+
+def render_pinhole(
+    world: World,
+    pose: NDArray[np.float64] | tuple[float, float, float],
+    camera_height_m: float,
+    camera: PinholeCamera,
+    appearance: Appearance | None = None,
+    rng: np.random.Generator | None = None,
+    max_distance_m: float = DEFAULT_MAX_DISTANCE_M,
+) -> Panorama:
+    """What ``camera`` sees from ``pose`` (its heading the pose's yaw): an equirectangular
+    strip over the yaws its rays span, at the pinhole's angular resolution at the centre
+    (``f`` px per radian), remapped to the pinhole's pixels; ``depth`` is the range along
+    each pixel's ray and ``label`` its material, as a panorama's (nearest strip pixel)."""
+    d = camera.rays()
+    az = np.degrees(np.arctan2(d[..., 0], d[..., 2]))  # relative to the heading, clockwise
+    el = np.degrees(np.arctan2(-d[..., 1], np.hypot(d[..., 0], d[..., 2])))
+    ppd = camera.K[0, 0] * math.pi / 180.0  # px per degree at the image centre
+    span = min(360.0, 2.0 * float(np.abs(az).max()) + 4.0 / ppd + 1.0)
+    cols, rows = max(8, math.ceil(span * ppd)), max(8, math.ceil(180.0 * ppd))
+    strip = _render(world, pose, camera_height_m, appearance, rng, cols, rows,
+                    max_distance_m, span)  # fmt: skip
+    map_x = ((az + 0.5 * span) * cols / span - 0.5).astype(np.float32)
+    map_y = ((90.0 - el) * rows / 180.0 - 0.5).astype(np.float32)
+    image = cv2.remap(strip.image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    nearest = (cv2.INTER_NEAREST, cv2.BORDER_REPLICATE)
+    depth = cv2.remap(strip.depth, map_x, map_y, nearest[0], borderMode=nearest[1])
+    label = cv2.remap(strip.label, map_x, map_y, nearest[0], borderMode=nearest[1])
+    return Panorama(np.asarray(image, np.uint8), np.asarray(depth, np.float32),
+                    np.asarray(label, np.uint8))  # fmt: skip

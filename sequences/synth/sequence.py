@@ -38,7 +38,9 @@ from sequences.synth.render import (
     DEFAULT_WIDTH,
     Appearance,
     Panorama,
+    PinholeCamera,
     render_panorama,
+    render_pinhole,
     sample_appearance,
 )
 from sequences.synth.trajectory import (
@@ -55,7 +57,9 @@ F64 = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """Everything that shapes a synthetic sequence except the map and the seed."""
+    """Everything that shapes a synthetic sequence except the map and the seed; ``pinhole``:
+    the sequence of a pinhole camera (a dashcam, a phone) instead of panoramas of
+    ``width`` x ``height``."""
 
     width: int = DEFAULT_WIDTH
     height: int = DEFAULT_HEIGHT
@@ -64,6 +68,7 @@ class SynthConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     gps: GpsNoise = field(default_factory=GpsNoise)
     odom: OdomNoiseModel = field(default_factory=OdomNoiseModel)
+    pinhole: PinholeCamera | None = None
 
 
 def rng_for(*key: int) -> np.random.Generator:
@@ -137,8 +142,18 @@ def plan_sequence(scene: SynthScene, index: int, n_frames: int) -> SequencePlan:
 
 
 def render_frame(scene: SynthScene, plan: SequencePlan, k: int) -> Panorama:
-    """The clean panorama of frame ``k`` (with its seeded sensor noise)."""
+    """The clean panorama (or pinhole view) of frame ``k``, with its seeded sensor noise."""
     cfg = scene.config
+    if cfg.pinhole is not None:
+        return render_pinhole(
+            scene.world,
+            plan.trajectory.poses[k],
+            plan.trajectory.camera_height_m,
+            cfg.pinhole,
+            plan.appearance,
+            rng_for(scene.seed, 2, plan.index, k),
+            cfg.max_distance_m,
+        )
     return render_panorama(
         scene.world,
         plan.trajectory.poses[k],
@@ -176,10 +191,12 @@ def sequence_meta(scene: SynthScene, plan: SequencePlan, variation: str, name: s
         "appearance": asdict(plan.appearance),
         "world": {k: int(v) for k, v in sorted(scene.world.stats.items())},
     }
+    if scene.config.pinhole is not None:
+        synth["pinhole"] = asdict(scene.config.pinhole)
     return SequenceMeta(
         origin_lat=fr.origin_lat,
         origin_lon=fr.origin_lon,
-        camera_model="equirectangular",
+        camera_model="pinhole" if scene.config.pinhole else "equirectangular",
         camera_height_m=tr.camera_height_m,
         source="synthetic",
         name=name,
@@ -193,7 +210,12 @@ def sequence_meta(scene: SynthScene, plan: SequencePlan, variation: str, name: s
 def make_frame(scene: SynthScene, plan: SequencePlan, k: int, variation: str = "clean") -> Frame:
     """Frame ``k`` of a plan (panorama in ``variation``, GPS fix, odometry, ground truth)."""
     cfg = scene.config
-    cam = CameraInfo("equirectangular", cfg.width, cfg.height)
+    p = cfg.pinhole
+    cam = (
+        CameraInfo("pinhole", p.width, p.height, p.K, tuple(p.D))
+        if p is not None
+        else CameraInfo("equirectangular", cfg.width, cfg.height)
+    )
     tr = plan.trajectory
     pano = render_frame(scene, plan, k)
     img = pano.image if variation == "clean" else apply_variation(scene, plan, k, variation, pano)

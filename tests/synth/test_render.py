@@ -118,3 +118,53 @@ def test_render_is_deterministic_and_noise_is_seeded(world) -> None:
     assert p1.image.tobytes() == p2.image.tobytes()
     assert p1.image.tobytes() != p3.image.tobytes()
     np.testing.assert_array_equal(p1.depth, p3.depth)
+
+
+@pytest.mark.parametrize(
+    "camera",
+    [
+        {},
+        {"pitch_deg": 4.0, "roll_deg": -3.0},
+        {"hfov_deg": 70.0, "D": (-0.12, 0.02, 0.001, -0.001, 0.0)},
+    ],
+    ids=["level", "tilted", "distorted"],
+)
+def test_pinhole_view_puts_the_buildings_corners_where_K_and_D_say(world, camera) -> None:
+    """A pinhole camera at the origin facing east (yaw 90): each corner of the building's
+    near face projects (``cv2.projectPoints`` with K, D, and the camera's tilt) to a pixel
+    whose neighbour 1.5 px toward the face is building and 1.5 px away from it is not;
+    every face pixel's depth is the range to the face's plane along its own ray. The face
+    is where the world's cells put it: the cells centred on x = 20 m and y = +-5 m reach
+    half a cell further."""
+    import cv2
+
+    from rho_track.camera import tilt_rays
+    from sequences.synth.render import PinholeCamera, render_pinhole
+
+    cam = PinholeCamera(**camera)
+    view = render_pinhole(world, (0.0, 0.0, 90.0), CAM_H, cam)
+    R = tilt_rays(np.eye(3), cam.pitch_deg, cam.roll_deg).T  # columns: camera axes, level
+
+    def project(east: float, north: float, up: float) -> np.ndarray:
+        level = np.array([-north, -(up - CAM_H), east])  # x right (south), y down, z forward
+        p, _ = cv2.projectPoints((R.T @ level)[None], np.zeros(3), np.zeros(3), cam.K,
+                                 np.asarray(cam.D or (0.0,) * 5, np.float64))  # fmt: skip
+        return p.reshape(2)
+
+    half_cell = world.grid.resolution / 2
+    near, side = X_NEAR - half_cell, HALF_Y + half_cell
+    centre = project(near, 0.0, B_H / 2)
+    for north, up in ((side, B_H), (-side, B_H), (side, 0.0), (-side, 0.0)):
+        c = project(near, north, up)
+        unit = (centre - c) / np.linalg.norm(centre - c)
+        u_in, v_in = np.round(c + 1.5 * unit).astype(int)
+        u_out, v_out = np.round(c - 1.5 * unit).astype(int)
+        assert view.label[v_in, u_in] == M_BUILDING, (north, up, c)
+        assert view.label[v_out, u_out] != M_BUILDING, (north, up, c)
+    rays = cam.rays()  # level frame: x right = south, y down, z forward = east
+    face = view.label == M_BUILDING
+    true = near * np.linalg.norm(rays, axis=-1) / rays[..., 2]
+    pix = np.radians(cam.hfov_deg / cam.width)
+    assert face.sum() > 1000
+    # nearest strip pixel: off by up to a pixel's angle, on a face seen obliquely
+    np.testing.assert_array_less(np.abs(view.depth - true)[face], 3 * true[face] * pix + 0.05)

@@ -69,3 +69,27 @@ def test_cli_synth_dataset(town_osm: Path, tmp_path: Path) -> None:
     assert ds.variations == ("clean", "fog")
     assert len(ds.split("train")) + len(ds.split("val")) == 4 and len(ds.split("heldout")) == 0
     assert main([*argv[:5], "--sequences", "1"]) == 2
+
+
+def test_cli_synth_pinhole_writes_a_pinhole_log(town_osm: Path, tmp_path: Path) -> None:
+    """``synth --camera pinhole``: the frames are the camera's (size, K from the FoV, D), the
+    log has the calibration topic and the metadata of a pinhole log, the camera height
+    is the one asked for; a bad camera is one line and exit 2."""
+    out = tmp_path / "pin.mcap"
+    argv = ["synth", "--osm", str(town_osm), "--out", str(out), "--frames", "2", "--camera",
+            "pinhole", "--width", "160", "--height", "120", "--hfov", "60", "--pitch", "2",
+            "--distortion=-0.1,0.01,0,0", "--camera-height", "1.5"]  # fmt: skip
+    assert main(argv) == 0
+    log = open_log(out)
+    assert log.meta.camera_model == "pinhole" and log.meta.camera_height_m == 1.5
+    assert log.has_role("calibration")
+    synth = json.loads(log.meta.extra["synth"])
+    assert synth["pinhole"]["hfov_deg"] == 60.0 and synth["pinhole"]["pitch_deg"] == 2.0
+    f = next(iter(log))
+    assert f.image is not None and f.image.shape == (120, 160, 3)
+    assert f.camera.model == "pinhole" and f.camera.K is not None
+    np.testing.assert_allclose(f.camera.K[0, 0], 80.0 / np.tan(np.radians(30.0)))
+    assert tuple(f.camera.D)[:2] == (-0.1, 0.01)
+    assert main([*argv[:-2], "--camera-height", "9"]) == 2
+    assert main([*argv, "--hfov", "170"]) == 2
+    assert main([*argv, "--distortion", "a,b"]) == 2

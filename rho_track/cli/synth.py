@@ -102,7 +102,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--roll", type=float, default=0.0,
                         help="pinhole roll, deg, clockwise seen from behind (0)")  # fmt: skip
         sp.add_argument("--distortion", type=_floats, default=None, metavar="K1,K2,P1,P2[,K3]",
-                        help="pinhole plumb_bob distortion, e.g. --distortion=-0.1,0.01,0,0")  # fmt: skip
+                        help="plumb_bob distortion, as --distortion=-0.1,0.01,0,0")  # fmt: skip
         sp.add_argument("--camera-height", type=float, default=None,
                         help="camera height above the ground in m (a car 1.4-1.6, a roof rig "
                         "2.4; default: drawn per sequence, 2.0-2.6)")  # fmt: skip

@@ -75,8 +75,9 @@ def _calibrate(args: argparse.Namespace) -> int:
     from sequences.variations import parse_names
 
     rep = calibrate(
-        args.checkpoint, args.dataset, args.out, parse_names(args.variations), args.max_frames
-    )
+        args.checkpoint, args.dataset, args.out, parse_names(args.variations), args.max_frames,
+        camera=args.camera,
+    )  # fmt: skip
     b, a = rep["before"], rep["after"]
     print(f"frames: {rep['frames']} ({', '.join(rep['variations'])})")
     print("| | temperature | NLL | HDR50 coverage % | HDR90 coverage % |\n|---|---|---|---|---|")
@@ -160,7 +161,9 @@ def _checkpoint_info(args: argparse.Namespace) -> int:
           f"{a['view_height']}, pinhole hfov {a['pinhole_hfov_deg']} deg, depth to "
           f"{a['depth_max_m']} m, tiles of +-{a['tile_half_size_m']} m, K = "
           f"{a['num_rotations_eval']}, image norm {a['image_norm']}")  # fmt: skip
-    print(f"  temperature {d['temperature']:.4f}")
+    tp = d["temperature_pinhole"]
+    print(f"  temperature {d['temperature']:.4f}"
+          + (f", pinhole frames {tp:.4f}" if tp is not None else ""))  # fmt: skip
     print(
         f"  trained on {t['dataset']} (variations {t['variations']}): epoch {t['epoch']}, "
         f"{t['steps']} steps, best val NLL {_num(t['best_val_loss'])}, {t['hardware']}"
@@ -246,3 +249,6 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
                         help="clean, all, or a comma list")  # fmt: skip
         sp.add_argument("--max-frames", type=int, default=frames,
                         help=f"validation frames used ({frames})")  # fmt: skip
+        sp.add_argument("--camera", choices=("panorama", "pinhole"), default="panorama",
+                        help="the panoramas' temperature, or the pinhole frames' (front "
+                        "views at 60, 90 and 120 deg)")  # fmt: skip

@@ -1,5 +1,7 @@
 """Calibration (``rho-track calibrate``): fit one temperature on validation data so that a
-model's fused volume is an honest likelihood for the filters.
+model's fused volume is an honest likelihood for the filters. With ``camera="pinhole"`` the
+temperature of pinhole frames (``temperature_pinhole``): fitted on each validation frame's
+level front view at each FoV of ``hfovs``, the panorama temperature kept.
 
 The calibrated volume is ``log_softmax(log_probs / T)``. T minimizes the mean NLL of the
 ground-truth pose (trilinear, circular in yaw) over the validation frames (golden-section
@@ -87,14 +89,19 @@ def calibrate(
     variations: tuple[str, ...] = ("clean",),
     max_frames: int | None = 120,
     num_rotations: int | None = None,
+    camera: str = "panorama",
+    hfovs: tuple[float, ...] = (60.0, 90.0, 120.0),
 ) -> dict[str, Any]:
     """Fit the temperature on the validation split and write it into the checkpoint."""
     model, blob = load_checkpoint(checkpoint)
     vols: list[torch.Tensor] = []
     gts: list[torch.Tensor] = []
-    for var in variations:
-        per_var = None if max_frames is None else max(1, max_frames // len(variations))
-        for p in predict(model, dataset, "val", var, 1.0, per_var, num_rotations):
+    views = [(camera, h) for h in hfovs] if camera == "pinhole" else [(camera, 90.0)]
+    sets = [(v, c, h) for v in variations for c, h in views]
+    for var, cam, hfov in sets:
+        per_set = None if max_frames is None else max(1, max_frames // len(sets))
+        for p in predict(model, dataset, "val", var, 1.0, per_set, num_rotations,
+                         camera=cam, hfov_deg=hfov):  # fmt: skip
             vols.append(p.log_probs.half())  # memory: K x H x W per frame
             gts.append(p.gt_uvy)
     before = {"temperature": 1.0, "nll": _nll(vols, gts, 1.0), **hdr_coverage(vols, gts, 1.0)}
@@ -107,10 +114,15 @@ def calibrate(
         "after": after,
     }
     info = dict(blob.get("info", {}))
-    info["calibration"] = report
     target = Path(out) if out is not None else Path(checkpoint) if checkpoint else None
     if target is None:
         raise ConfigError("calibrating the shipped checkpoint needs an explicit --out path")
-    save_checkpoint(target, model, t, info)
+    if camera == "pinhole":
+        report["hfovs"] = list(hfovs)
+        info["calibration_pinhole"] = report
+        save_checkpoint(target, model, blob["temperature"], info, temperature_pinhole=t)
+    else:
+        info["calibration"] = report
+        save_checkpoint(target, model, t, info, blob.get("temperature_pinhole"))
     report["checkpoint"] = str(target)
     return report

@@ -4,9 +4,11 @@ parsed, never executed.
 Format ``rho-track-checkpoint/2`` is a safetensors file: the weights as tensors, and in its
 JSON header (``__metadata__``, strings only) ``format``, ``config`` (ModelConfig as JSON),
 ``temperature`` (the calibrated volume temperature, 1.0 until ``rho-track calibrate``
-sets it), ``info`` (how it was trained and evaluated, JSON) and ``weights_sha256``: the
-SHA-256 of the weights (each tensor's name, dtype, shape and bytes, in name order),
-checked on every load, so a truncated or edited file is refused, never half-loaded.
+sets it), optionally ``temperature_pinhole`` (that of pinhole frames, which a RHO model
+matches with its pinhole branch alone: ``calibrate --camera pinhole``), ``info`` (how it
+was trained and evaluated, JSON) and ``weights_sha256``: the SHA-256 of the weights (each
+tensor's name, dtype, shape and bytes, in name order), checked on every load, so a
+truncated or edited file is refused, never half-loaded.
 
 Format ``rho-track-checkpoint/1`` (a ``torch.save`` pickle) is refused by the loader, which
 names the converter: ``rho-track checkpoint convert OLD NEW`` reads it with PyTorch's
@@ -65,6 +67,7 @@ def encode_checkpoint(
     config: dict[str, Any],
     temperature: float = 1.0,
     info: dict[str, Any] | None = None,
+    temperature_pinhole: float | None = None,
 ) -> bytes:
     """The bytes of a format-2 file."""
     tensors = {k: v.detach().cpu().clone() for k, v in state_dict.items()}  # no shared storage
@@ -75,6 +78,8 @@ def encode_checkpoint(
         "info": json.dumps(info or {}, sort_keys=True, default=str),
         "weights_sha256": weights_sha256(tensors),
     }
+    if temperature_pinhole is not None:
+        meta["temperature_pinhole"] = repr(float(temperature_pinhole))
     return bytes(st_save(tensors, metadata=meta))
 
 
@@ -83,8 +88,11 @@ def save_checkpoint(
     model: RhoModel,
     temperature: float = 1.0,
     info: dict[str, Any] | None = None,
+    temperature_pinhole: float | None = None,
 ) -> Path:
-    data = encode_checkpoint(model.state_dict(), config_to_dict(model.cfg), temperature, info)
+    data = encode_checkpoint(
+        model.state_dict(), config_to_dict(model.cfg), temperature, info, temperature_pinhole
+    )
     return atomic_write_bytes(path, data)
 
 
@@ -116,11 +124,16 @@ def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, torch.Tenso
             "temperature": float(meta["temperature"]),
             "info": json.loads(meta["info"]),
             "weights_sha256": str(meta["weights_sha256"]),
+            "temperature_pinhole": float(meta["temperature_pinhole"])
+            if "temperature_pinhole" in meta
+            else None,
         }
     except (KeyError, ValueError, TypeError):
         raise CheckpointError(f"{p}: a malformed checkpoint header") from None
-    if not math.isfinite(header["temperature"]) or header["temperature"] <= 0:
-        raise CheckpointError(f"{p}: a temperature of {header['temperature']}")
+    for key in ("temperature", "temperature_pinhole"):
+        t = header[key]
+        if t is not None and not (math.isfinite(t) and t > 0):
+            raise CheckpointError(f"{p}: a {key} of {t}")
     if weights_sha256(tensors) != header["weights_sha256"]:
         raise CheckpointError(f"{p}: its weights do not match their SHA-256 (edited or damaged)")
     return tensors, header
@@ -194,6 +207,7 @@ def describe(path: str | os.PathLike[str]) -> dict[str, Any]:
         "architecture": {k: cfg.get(k) for k in _DESCRIBED},
         "parameters": int(sum(t.numel() for t in tensors.values())),
         "temperature": header["temperature"],
+        "temperature_pinhole": header["temperature_pinhole"],
         "training": {
             "dataset": train.get("dataset"),
             "variations": train.get("variations"),
@@ -210,5 +224,6 @@ def describe(path: str | os.PathLike[str]) -> dict[str, Any]:
         }
         if calib
         else None,
+        "calibration_pinhole": info.get("calibration_pinhole"),
         "note": info.get("note"),
     }

@@ -184,7 +184,9 @@ class Localizer:
             torch.set_num_threads(config.threads)
         model, blob = load_checkpoint(self.checkpoint)
         self.temperature = float(blob.get("temperature", 1.0))
-        self.matcher = VolumeMatcher(model, self.temperature, config.num_rotations)
+        self.matcher = VolumeMatcher(
+            model, self.temperature, config.num_rotations, blob.get("temperature_pinhole")
+        )
         tc = config.tracking
         if tc.per_frame_half_size_m is None:
             tc = dataclasses.replace(tc, per_frame_half_size_m=model.cfg.tile_half_size_m)
@@ -204,6 +206,7 @@ class Localizer:
             "osm": str(osm_map.path),
             "checkpoint": str(self.checkpoint),
             "temperature": self.temperature,
+            "temperature_pinhole": self.matcher.temperature_pinhole,
             "filter": c.filter,
             "smooth": c.smooth,
             "num_rotations": c.num_rotations,

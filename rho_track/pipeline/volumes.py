@@ -51,10 +51,18 @@ class EncodedFrame:
 class VolumeMatcher:
     """The model side of ``localize``: ``encode(frame)`` then ``volume(encoded, tile)``."""
 
-    def __init__(self, model: RhoModel, temperature: float = 1.0, num_rotations: int = 64):
+    def __init__(
+        self,
+        model: RhoModel,
+        temperature: float = 1.0,
+        num_rotations: int = 64,
+        temperature_pinhole: float | None = None,
+    ):
         self.model = model.eval()
         self.cfg = model.cfg
         self.temperature = float(temperature)
+        # a pinhole frame's (matched by the pinhole branch alone): its own calibration's
+        self.temperature_pinhole = float(temperature_pinhole or temperature)
         self.num_rotations = int(num_rotations)
 
     def encode(self, frame: Frame) -> EncodedFrame | None:
@@ -110,8 +118,9 @@ class VolumeMatcher:
         raster = torch.from_numpy(tile.raster.astype(np.int64))[None]  # 1,3,H,W
         with torch.inference_mode():
             lp, raw = self._log_probs(enc, self.model.map_encoder(raster))
-            lp = log_softmax_volume(lp / self.temperature)
-            log_ev = float(torch.logsumexp((raw / self.temperature).reshape(-1), 0))
+            t = self.temperature_pinhole if enc.pinhole_only else self.temperature
+            lp = log_softmax_volume(lp / t)
+            log_ev = float(torch.logsumexp((raw / t).reshape(-1), 0))
         return np.ascontiguousarray(lp[0].numpy(), dtype=np.float32), log_ev
 
 

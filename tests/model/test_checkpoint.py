@@ -145,3 +145,15 @@ def test_a_foreign_file_is_one_line(tmp_path: Path) -> None:
     p.write_bytes(io.BytesIO(b"\x10\x00\x00\x00\x00\x00\x00\x00{}").getvalue())
     with pytest.raises(CheckpointError):
         load_checkpoint(p)
+
+
+def test_the_pinhole_temperature_round_trips_and_is_optional(tmp_path: Path) -> None:
+    from rho_track.model.checkpoint import save_checkpoint
+
+    model, header = load_checkpoint()
+    a = save_checkpoint(tmp_path / "a.safetensors", model, 0.9, {"x": 1}, temperature_pinhole=2.5)
+    b = save_checkpoint(tmp_path / "b.safetensors", model, 0.9, {"x": 1})
+    ha, hb = read_checkpoint(a)[1], read_checkpoint(b)[1]
+    assert ha["temperature_pinhole"] == 2.5 and hb["temperature_pinhole"] is None
+    assert ha["temperature"] == hb["temperature"] == 0.9
+    assert ha["weights_sha256"] == hb["weights_sha256"] == header["weights_sha256"]

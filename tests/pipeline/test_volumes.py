@@ -87,3 +87,24 @@ def test_grid_tracker_takes_the_gps_course_on_its_yaw_bins() -> None:
     gt.predict(None, 1.0, None, None)  # no course: the yaw marginal stays flat
     marg = np.logaddexp.reduce(gt.gf.log_belief.reshape(16, -1), axis=1)
     np.testing.assert_allclose(marg, np.full(16, -np.log(16)), atol=1e-6)
+
+
+def test_pinhole_frames_take_the_pinhole_temperature() -> None:
+    """A pinhole frame's volume is tempered by ``temperature_pinhole``, a panorama's by
+    ``temperature``: the same scores divided by each (log-softmax over the tile)."""
+    torch.manual_seed(0)
+    model = RhoModel(make_config("tiny")).eval()
+    rng = np.random.default_rng(1)
+    raster = rng.integers(0, 4, (3, 48, 48)).astype(np.uint8)
+    tile = Tile(raster, RasterGrid(0.0, 24.0, 0.5, 48, 48), (12.0, 12.0))
+    pin = rng.integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    pano = rng.integers(0, 255, (64, 128, 3), dtype=np.uint8)
+    K = np.array([[64.0, 0, 63.5], [0, 64.0, 47.5], [0, 0, 1]])
+    one = VolumeMatcher(model, temperature=1.0, num_rotations=16)
+    both = VolumeMatcher(model, temperature=1.0, num_rotations=16, temperature_pinhole=4.0)
+    for img, cam, t in ((pin, CameraInfo("pinhole", 128, 96, K), 4.0),
+                        (pano, CameraInfo("equirectangular", 128, 64), 1.0)):  # fmt: skip
+        frame = Frame(0, 0, img, cam, None, None)
+        (v1, e1), (v4, e4) = (m.scored_volume(m.encode(frame), tile) for m in (one, both))
+        lp = (v1.astype(np.float64) + e1) / t  # the scores, tempered
+        np.testing.assert_allclose(v4, lp - np.logaddexp.reduce(lp.ravel()), atol=2e-4)

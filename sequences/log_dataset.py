@@ -6,7 +6,11 @@ logs): the format ``sequences.synth.dataset`` writes and ``train``, ``evaluate``
   ``map_canvas.npy``; each log's poses and fixes are carried from the log's ENU frame to
   the map's through WGS84 (headings too, through a point 1 m ahead).
 - Frames: every ``stride``-th frame that has ground truth (the rest are counted, not
-  used); panoramas resized to ``width x height`` when they differ; one variation,
+  used); panoramas resized to ``width x height`` when they differ; pinhole frames (a
+  dashcam's, a phone's: all logs of one dataset have one camera model) undistorted when
+  they have distortion, resized to ``pinhole_width x pinhole_height``, with each frame's
+  intrinsics of the stored image in ``K.npy`` (training samples are then those views,
+  matched by the pinhole branch, ``rho_track.learn.data``); one variation,
   ``clean`` (a real image is what it is). Tiles are not stored: training cuts them around
   a GPS-like prior at load time, as for rendered data.
 - Splits by log: ``val_fraction`` of the logs (at least one) for validation, the rest for
@@ -15,9 +19,6 @@ logs): the format ``sequences.synth.dataset`` writes and ``train``, ``evaluate``
 - Resumable and atomic as ``build_dataset``: written into ``<out>.partial`` (finished
   logs are skipped after an interruption, same bytes), renamed when done; a progress bar
   over frames.
-
-Pinhole logs are refused: the training samples are panoramas (SUM views), and rho-track's
-training has no pinhole-only sample yet.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import cv2
 import numpy as np
 from numpy.lib.format import open_memmap
 
+from rho_track.camera import undistort_pinhole
 from rho_track.errors import ConfigError
 from rho_track.geo import LocalFrame
 from rho_track.io_utils import atomic_write_text
@@ -53,6 +55,8 @@ class LogDatasetConfig:
     width: int = 512  # panorama size in the dataset
     height: int = 256
     seed: int = 0  # the train/val draw
+    pinhole_width: int = 256  # pinhole image size in the dataset (a 4:3 camera keeps its
+    pinhole_height: int = 192  # shape; another aspect is stretched, K with it)
 
     def __post_init__(self) -> None:
         if self.stride < 1:
@@ -61,6 +65,9 @@ class LogDatasetConfig:
             raise ConfigError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if self.width < 16 or self.height < 8 or self.width != 2 * self.height:
             raise ConfigError(f"panorama size {self.width} x {self.height}: need W = 2 H >= 16")
+        if self.pinhole_width < 16 or self.pinhole_height < 8:
+            size = f"{self.pinhole_width} x {self.pinhole_height}"
+            raise ConfigError(f"pinhole size {size} is too small")
 
 
 @dataclass(frozen=True)
@@ -92,12 +99,15 @@ def _used(frames_with_truth: int, stride: int) -> int:
 def _plan(logs: Sequence[str], cfg: LogDatasetConfig, read: dict[str, Any]) -> list[_LogPlan]:
     """Count the frames of every log (no image decoding), check it can be used, split."""
     counts = []
+    models: set[str] = set()
     for p in logs:
         r = open_log(p, decode_images=False, **read)
-        if r.meta.camera_model != "equirectangular":
+        models.add(r.meta.camera_model)
+        if len(models) > 1:
+            other = sorted(models - {r.meta.camera_model})[0]
             raise ConfigError(
-                f"{p}: a {r.meta.camera_model} log; datasets are of panoramas (training "
-                "has no pinhole-only sample yet)"
+                f"{p}: a {r.meta.camera_model} log among {other} logs; one dataset holds one "
+                "camera model"
             )
         n = with_gt = 0
         for f in r:
@@ -123,9 +133,12 @@ def _plan(logs: Sequence[str], cfg: LogDatasetConfig, read: dict[str, Any]) -> l
     return plans
 
 
-def _open(work: Path, rows: Mapping[str, int], cfg: LogDatasetConfig, resume: bool) -> dict:
+def _open(
+    work: Path, rows: Mapping[str, int], cfg: LogDatasetConfig, resume: bool, pinhole: bool
+) -> dict:
+    size = (cfg.pinhole_height, cfg.pinhole_width) if pinhole else (cfg.height, cfg.width)
     specs = {
-        "images": ((1, cfg.height, cfg.width, 3), np.uint8),
+        "images": ((1, *size, 3), np.uint8),
         "poses": ((3,), np.float64),
         "gps": ((2,), np.float64),
         "odom": ((3,), np.float64),
@@ -134,6 +147,8 @@ def _open(work: Path, rows: Mapping[str, int], cfg: LogDatasetConfig, resume: bo
         "frame": ((), np.int32),
         "timestamp_ns": ((), np.int64),
     }
+    if pinhole:
+        specs["K"] = ((3, 3), np.float64)
     arrays: dict[str, dict[str, np.ndarray]] = {}
     for s in SPLITS:
         d = work / s
@@ -157,7 +172,10 @@ def _write_log(
         if f.ground_truth is None:
             continue
         if k % cfg.stride == 0:
-            _write_row(a, row, f, enu, osm, cfg, i, h)
+            try:
+                _write_row(a, row, f, enu, osm, cfg, i, h)
+            except ConfigError as e:
+                raise ConfigError(f"{plan.path}: {e}") from None
             row += 1
             if bar is not None:
                 bar.update(1)
@@ -174,7 +192,9 @@ def _write_row(
 ) -> None:  # fmt: skip
     assert f.image is not None and f.ground_truth is not None
     img: np.ndarray = f.image
-    if img.shape[:2] != (cfg.height, cfg.width):
+    if "K" in a:  # a pinhole dataset
+        img, a["K"][row] = _pinhole_image(f, cfg)
+    elif img.shape[:2] != (cfg.height, cfg.width):
         img = cv2.resize(img, (cfg.width, cfg.height), interpolation=cv2.INTER_AREA)
     a["images"][row, 0] = img
     a["poses"][row] = _to_map(enu, osm, f.ground_truth)
@@ -187,6 +207,29 @@ def _write_row(
     a["sequence"][row] = seq
     a["frame"][row] = f.index
     a["timestamp_ns"][row] = f.timestamp_ns
+
+
+def _pinhole_image(f: Frame, cfg: LogDatasetConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A pinhole frame undistorted (when it has distortion) and resized to the dataset's
+    size, and the intrinsics of that image."""
+    assert f.image is not None
+    cam = f.camera
+    if cam.K is None:
+        raise ConfigError(f"frame {f.index}: a pinhole frame without intrinsics (no calibration)")
+    img, K = f.image, np.asarray(cam.K, np.float64)
+    h, w = img.shape[:2]
+    if cam.D and any(abs(d) > 0 for d in cam.D):
+        hfov = float(np.degrees(2 * np.arctan(w / (2 * K[0, 0]))))
+        img, K = undistort_pinhole(img, K, cam.D, (w, h), hfov)
+        h, w = img.shape[:2]
+    sx, sy = cfg.pinhole_width / w, cfg.pinhole_height / h
+    out = cv2.resize(img, (cfg.pinhole_width, cfg.pinhole_height), interpolation=cv2.INTER_AREA)
+    K2 = K.copy()
+    K2[0] *= sx
+    K2[1] *= sy
+    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return out, K2
 
 
 def build_log_dataset(
@@ -214,7 +257,8 @@ def build_log_dataset(
     rows = dict.fromkeys(SPLITS, 0)
     for p in plans:
         rows[p.split] = max(rows[p.split], p.rows[1])
-    arrays = _open(work, rows, cfg, resume=bool(done))
+    pinhole = open_log(paths[0], decode_images=False, **read).meta.camera_model == "pinhole"
+    arrays = _open(work, rows, cfg, resume=bool(done), pinhole=pinhole)
     bar = None
     if progress:
         from rho_track._progress import progress_bar
@@ -232,11 +276,21 @@ def build_log_dataset(
             bar.close()
     arrays.clear()
     np.save(work / "map_canvas.npy", osm_map.canvas)
-    atomic_write_text(work / "dataset.json", json.dumps(_info(osm_map, cfg, plans, rows), indent=1))
+    info = _info(osm_map, cfg, plans, rows, pinhole)
+    atomic_write_text(work / "dataset.json", json.dumps(info, indent=1))
     return build.finish()
 
 
-def _info(osm: OsmMap, cfg: LogDatasetConfig, plans: list[_LogPlan], rows: dict) -> dict:
+def _info(
+    osm: OsmMap, cfg: LogDatasetConfig, plans: list[_LogPlan], rows: dict, pinhole: bool
+) -> dict:
+    image = (
+        {"width": cfg.pinhole_width, "height": cfg.pinhole_height, "camera_model": "pinhole",
+         "convention": "the logs' pinhole images, undistorted and resized; K.npy per frame"}
+        if pinhole
+        else {"width": cfg.width, "height": cfg.height, "camera_model": "equirectangular",
+              "convention": "as the logs' panoramas (rho_track.camera), resized"}
+    )  # fmt: skip
     return {
         "format": FORMAT,
         "source": "logs",
@@ -244,12 +298,7 @@ def _info(osm: OsmMap, cfg: LogDatasetConfig, plans: list[_LogPlan], rows: dict)
         "osm": str(osm.path),
         "config": asdict(cfg),
         "variations": ["clean"],
-        "image": {
-            "width": cfg.width,
-            "height": cfg.height,
-            "camera_model": "equirectangular",
-            "convention": "as the logs' panoramas (rho_track.camera), resized",
-        },
+        "image": image,
         "map": map_record(osm),
         "heldout_region": None,
         "splits": {

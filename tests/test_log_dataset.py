@@ -104,3 +104,52 @@ def test_dataset_then_fine_tune_then_evaluate(logs: list[Path], tmp_path: Path) 
     res = json.loads(next(ev.glob("*.json")).read_text())
     row = res["results"]["val"]["clean"]
     assert 0.0 <= row["PR@5m"] <= 100.0
+
+
+@pytest.fixture(scope="module")
+def pinhole_logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    from sequences.synth.render import PinholeCamera
+
+    d = tmp_path_factory.mktemp("pinlogs")
+    cam = PinholeCamera(width=320, height=240, hfov_deg=80.0, D=(-0.05, 0.01, 0.0, 0.0))
+    cfg = SynthConfig(pinhole=cam)
+    return [write_synth_log("helsinki", d / f"p{k}.mcap", 4, seed=k, config=cfg) for k in (5, 6)]
+
+
+def test_pinhole_logs_make_a_dataset_to_fine_tune_and_evaluate_on(
+    pinhole_logs: list[Path], tmp_path: Path
+) -> None:
+    """Rendered dashcam logs (distorted, 320 x 240) -> a pinhole dataset (undistorted,
+    256 x 192, K per frame) -> samples of the stored frames -> ``train --init`` ->
+    ``evaluate``; a dataset of both camera models is refused."""
+    from rho_track.learn.data import SampleConfig, TrainingSamples
+    from rho_track.model.checkpoint import load_checkpoint
+
+    ds = tmp_path / "ds"
+    assert main(["dataset", "--logs", *map(str, pinhole_logs), "--osm", "helsinki",
+                 "--out", str(ds)]) == 0  # fmt: skip
+    data = SynthDataset(ds)
+    assert data.camera_model == "pinhole" and data.info["image"]["camera_model"] == "pinhole"
+    split = data.split("train")
+    assert split.images.shape[2:] == (192, 256, 3) and split.K is not None
+    f0 = open_log(data.info["sequences"][0]["path"]).__iter__().__next__()
+    assert f0.camera.K is not None
+    # an undistorted frame keeps the focal length (scaled 256 / 320) and the image centre
+    np.testing.assert_allclose(split.K[0][0, 0], f0.camera.K[0, 0] * 0.8, rtol=0.05)
+    model, _ = load_checkpoint()
+    s = TrainingSamples(str(ds), model.cfg, SampleConfig("train", ("clean",), 8.0, seed=1))[0]
+    assert s["views"].shape == (1, 3, 96, 128) and s["K"].shape == (1, 3, 3)
+    np.testing.assert_allclose(float(s["gt"][2]), float(split.poses[0][2]), atol=1e-4)
+    run, ev = tmp_path / "run", tmp_path / "ev"
+    assert main(["train", "--dataset", str(ds), "--out", str(run), "--init", "shipped",
+                 "--max-steps", "2", "--batch-size", "2", "--val-frames", "2", "--threads",
+                 "1", "--accelerator", "cpu"]) == 0  # fmt: skip
+    model_file = str(run / "model.safetensors")
+    assert main(["evaluate", "--checkpoint", model_file, "--dataset", str(ds), "--splits",
+                 "val", "--max-frames", "3", "--out", str(ev)]) == 0  # fmt: skip
+    row = json.loads(next(ev.glob("*.json")).read_text())["results"]["val"]["clean"]
+    assert 0.0 <= row["PR@5m"] <= 100.0
+    logs = [write_synth_log("helsinki", tmp_path / "pano.mcap", 2, seed=7,
+                            config=SynthConfig(width=128, height=64)), pinhole_logs[0]]  # fmt: skip
+    with pytest.raises(ConfigError, match="one camera model"):
+        build_log_dataset(logs, "helsinki", tmp_path / "mixed", CFG)

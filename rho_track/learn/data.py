@@ -11,7 +11,9 @@ A pinhole sample (``camera="pinhole"``, or a key ``(i, "pinhole")``: the mixed b
 it: the model's view size, a horizontal FoV drawn from ``pinhole_hfov_deg``, looking at a
 yaw drawn within ``pinhole_yaw_deg`` of the heading (the ground-truth yaw is the view's),
 pitched and rolled by up to ``pinhole_tilt_deg``. A RHO model matches it with its pinhole
-branch alone.
+branch alone. A dataset of pinhole logs (``rho-track dataset``) holds pinhole frames, not
+panoramas: every sample of it is its stored frame (resized to the model's view width,
+with its own intrinsics), whatever kind is asked for.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from torch.utils.data import Dataset
 from rho_track.camera import pinhole_from_equirect
 from rho_track.errors import ConfigError
 from rho_track.model.configs import ModelConfig
-from rho_track.model.inputs import views_from_panorama
+from rho_track.model.inputs import views_from_panorama, views_from_pinhole
 
 CAMERAS = ("panorama", "pinhole")
 
@@ -87,7 +89,10 @@ class TrainingSamples(Dataset[dict[str, Any]]):
         pano = np.asarray(self.split.images[i, self.ds.variations.index(var)])
         x, y, yaw = (float(v) for v in self.split.poses[i])
         off = rng.uniform(-self.cfg.max_offset_m, self.cfg.max_offset_m, 2)
-        if camera == "pinhole":
+        if self.ds.camera_model == "pinhole":  # a dataset of pinhole frames
+            assert self.split.K is not None
+            views, K = views_from_pinhole(pano, np.asarray(self.split.K[i]), self.model_cfg)
+        elif camera == "pinhole":
             views, K, dyaw = self._pinhole(pano, np.random.default_rng(rng.integers(2**63)))
             yaw = (yaw + dyaw) % 360.0
         else:

@@ -374,6 +374,7 @@ class Split:
     frame: NDArray[np.int32]
     timestamp_ns: NDArray[np.int64]
     depth: NDArray[np.float16] | None = None
+    K: NDArray[np.float64] | None = None  # [N, 3, 3]: pinhole datasets (of logs)
 
     def __len__(self) -> int:
         return int(self.poses.shape[0])
@@ -397,6 +398,8 @@ class SynthDataset:
             self.root / "map_canvas.npy", mmap_mode="r", allow_pickle=False
         )
         self._splits: dict[str, Split] = {}
+        # what the images are: panoramas, or (datasets of pinhole logs) pinhole frames
+        self.camera_model: str = self.info["image"].get("camera_model", "equirectangular")
 
     def split(self, name: str) -> Split:
         if name not in SPLITS:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from filters import VolumeLikelihood
@@ -108,3 +109,4 @@ def test_pinhole_frames_take_the_pinhole_temperature() -> None:
         (v1, e1), (v4, e4) = (m.scored_volume(m.encode(frame), tile) for m in (one, both))
         lp = (v1.astype(np.float64) + e1) / t  # the scores, tempered
         np.testing.assert_allclose(v4, lp - np.logaddexp.reduce(lp.ravel()), atol=2e-4)
+        assert e4 == pytest.approx(np.logaddexp.reduce(lp.ravel()), abs=1e-3)  # its evidence

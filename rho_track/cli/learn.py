@@ -174,6 +174,11 @@ def _checkpoint_info(args: argparse.Namespace) -> int:
             f"  calibrated on {c['frames']} val frames ({', '.join(c['variations'] or [])}): "
             f"NLL {c['nll_before']:.3f} -> {c['nll_after']:.3f}"
         )
+    cp = d["calibration_pinhole"]
+    if cp:
+        fovs = ", ".join(f"{h:g}" for h in cp.get("hfovs", []))
+        print(f"  pinhole frames calibrated on {cp['frames']} val front views ({fovs} deg): "
+              f"NLL {cp['before']['nll']:.3f} -> {cp['after']['nll']:.3f}")  # fmt: skip
     if d["note"]:
         print(f"  note: {d['note']}")
     return 0

@@ -1,0 +1,49 @@
+"""A rendered dashcam sequence on a map the model never saw, localized with the shipped
+model and its pinhole temperature: the filter is never worse than its inputs (the
+per-frame estimates and the GPS fixes), and the pinhole temperature is what makes it so
+on this sequence (PR@5m per_frame 25.0, GPS 41.7, filtered 91.7; with the panoramas'
+temperature on its pinhole frames, filtered 62.5)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rho_track.model.checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint
+from rho_track.pipeline.localize import LocalizeConfig, localize
+from rho_track.pipeline.report import report
+from sequences.synth import SynthConfig, write_synth_log
+from sequences.synth.render import PinholeCamera
+from sequences.synth.trajectory import TrajectoryConfig
+
+FRAMES = 24
+
+
+@pytest.fixture(scope="module")
+def dashcam_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cfg = SynthConfig(pinhole=PinholeCamera(width=320, height=240, hfov_deg=90.0),
+                      trajectory=TrajectoryConfig(camera_height_m=(1.5, 1.5)))  # fmt: skip
+    return write_synth_log("south_tyrol_small", tmp_path_factory.mktemp("dash") / "d.mcap",
+                           FRAMES, seed=12, config=cfg)  # fmt: skip
+
+
+def _recall(log: Path, out: Path, checkpoint: Path) -> dict[str, float]:
+    res = localize(log, "south_tyrol_small", out / "r.rho.mcap", LocalizeConfig(), checkpoint)
+    rep = report([res.path], out / "rep")
+    return {k: rep[k]["PR@5m"] for k in ("per_frame", "filtered", "smoothed", "gps")}
+
+
+def test_a_dashcam_sequence_is_filtered_no_worse_than_its_inputs(
+    dashcam_log: Path, tmp_path: Path
+) -> None:
+    r = _recall(dashcam_log, tmp_path / "pin", shipped_checkpoint())
+    assert r["filtered"] >= max(r["per_frame"], r["gps"]) - 1, r
+    assert r["smoothed"] >= r["filtered"] - 1, r
+    # the same model with the panoramas' temperature on pinhole frames trusts them too much
+    model, h = load_checkpoint()
+    flat = save_checkpoint(tmp_path / "t.safetensors", model, h["temperature"], h["info"],
+                           temperature_pinhole=h["temperature"])  # fmt: skip
+    r_pano = _recall(dashcam_log, tmp_path / "pano", flat)
+    assert r_pano["per_frame"] == r["per_frame"]  # the argmax does not depend on it
+    assert r_pano["filtered"] < r["filtered"], (r_pano, r)

@@ -26,6 +26,9 @@ the same, previous and next frame's truth).
     .venv/bin/python -m bench.bench_faults --region helsinki --out runs/faults_helsinki.json
     .venv/bin/python -m bench.bench_faults --region bavaria_small --out runs/faults_bavaria.json
     .venv/bin/python -m bench.bench_faults --table runs/faults_*.json
+
+``--camera pinhole``: the same trajectories seen by a dashcam instead (640 x 480, 90 deg,
+1.5 m above the ground, ``sequences.synth.render.PinholeCamera``), rendered directly.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ from sequences import LogWriter
 from sequences.frame import Frame, GpsFix
 from sequences.synth import SynthConfig, SynthScene, plan_sequence
 from sequences.synth.dataset import DatasetConfig, heldout_x_min
+from sequences.synth.render import PinholeCamera
 from sequences.synth.sequence import SequencePlan, make_frame, sequence_meta
 
 CASES = (
@@ -66,8 +70,12 @@ TRACKS = REPORT_TRACKS  # "gps": the report's fix track
 KIDNAP_AT, KIDNAP_M = 60, 150.0
 
 
-def _scene(region: str) -> SynthScene:
-    scene = SynthScene.build(region, 0, SynthConfig(512, 256))
+def _scene(region: str, camera: str = "panorama") -> SynthScene:
+    cfg = SynthConfig(512, 256)
+    if camera == "pinhole":
+        traj = dataclasses.replace(cfg.trajectory, camera_height_m=(1.5, 1.5))
+        cfg = dataclasses.replace(cfg, pinhole=PinholeCamera(640, 480, 90.0), trajectory=traj)
+    scene = SynthScene.build(region, 0, cfg)
     if region == "helsinki":
         x_min = heldout_x_min(scene, DatasetConfig())
         scene = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_min))
@@ -203,10 +211,11 @@ def run_region(
     save: Callable[[dict[str, Any]], None] = lambda r: None,
     config: LocalizeConfig | None = None,
     checkpoint: Path | None = None,
+    camera: str = "panorama",
 ) -> dict[str, Any]:
     """Every case on one region; ``save`` gets the results after each case.
     ``checkpoint``: a model other than the shipped one (a candidate before shipping)."""
-    scene = _scene(region)
+    scene = _scene(region, camera)
     plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(8)]  # kidnap targets
     plan = plans[0]
     jump = jump_direction(scene, plan)
@@ -215,7 +224,8 @@ def run_region(
         cfg = dataclasses.replace(cfg, odometry="log")
     loc = Localizer(region, cfg, checkpoint)
     out: dict[str, Any] = {
-        "region": region, "frames": n, "sequence": sequence,
+        "region": region if camera == "panorama" else f"{region} ({camera})",
+        "camera": camera, "frames": n, "sequence": sequence,
         "travel_mode": plan.trajectory.travel_mode, "speed_mps": float(plan.trajectory.speed_mps),
         "checkpoint": str(checkpoint) if checkpoint is not None else "shipped",
         "cases": {},
@@ -289,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--out", type=Path)
     ap.add_argument("--checkpoint", type=Path, help="a model other than the shipped one")
+    ap.add_argument("--camera", choices=("panorama", "pinhole"), default="panorama")
     ap.add_argument("--table", nargs="+", type=Path, help="print the table of result files")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="LocalizeConfig override, as localize --set")  # fmt: skip
@@ -323,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
             save,
             cfg,
             a.checkpoint,
+            a.camera,
         )
     except RhoTrackError as e:
         print(f"bench_faults: {e}", file=sys.stderr)

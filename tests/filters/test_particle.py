@@ -271,3 +271,57 @@ def test_config_presets_and_unknown_keys() -> None:
         particle_config(num_particle=7)
     with pytest.raises(ConfigError):
         particle_config("huge")
+
+
+def _straight_track(volume_at, gps_at, n: int = 20, seed: int = 0) -> np.ndarray:
+    """A camera driving east at 1 m per frame (perfect odometry), each frame's volume on a
+    tile around its GPS fix, tempered as ``localize`` tempers it (``likelihood_temperature``
+    of ``SequentialConfig``): the filter's estimates ``[n x 3]``."""
+    from filters.likelihood import LikelihoodConfig
+    from rho_track.pipeline.sequential import SequentialConfig
+
+    tempered = LikelihoodConfig(temperature=SequentialConfig().likelihood_temperature)
+    truth = np.array([[float(i), 0.0, 90.0] for i in range(n)])
+    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(seed))
+    cov = np.diag([3.0**2, 3.0**2])
+    out = []
+    for i in range(n):
+        fix = gps_at(truth[i], i)
+        grid = simulate.tile_grid(fix, 32.0)
+        lik = VolumeLikelihood(volume_at(grid, truth[i]), grid, tempered)
+        if i == 0:
+            pf.initialize(lik, fix, cov)
+        else:
+            pf.predict(np.array([1.0, 0.0, 0.0]))
+        out.append(pf.update(lik, fix, cov).pose)
+    return np.stack(out)
+
+
+def test_a_flat_weak_volume_leaves_the_filter_on_good_gps() -> None:
+    """Volumes that are nearly uniform (90 % of the mass), their weak peak (4.7 nats above
+    uniform, 1.6 tempered) 15 m north of the camera, and GPS fixes with 2 m of noise (3 m
+    stated): the filter follows the GPS, not the peak. (Untempered, the peak wins: the
+    filter sits 12 m off from frame 3 on.)"""
+    rng = np.random.default_rng(3)
+
+    def weak(grid, t):
+        false = simulate.Blob((t[0], t[1] + 15.0, 90.0), 3.0, 10.0)
+        return simulate.blob_volume(grid, K, [false], background=0.9)
+
+    est = _straight_track(weak, lambda t, i: t[:2] + rng.normal(0, 2.0, 2))
+    truth_x = np.arange(20.0)
+    err = np.hypot(est[:, 0] - truth_x, est[:, 1])
+    assert np.median(err[5:]) < 3.0 and err[5:].max() < 6.0
+    assert np.all(np.abs(est[5:, 1] - 15.0) > 9.0)  # never on the false peak
+
+
+def test_a_sharp_right_volume_overrules_biased_gps() -> None:
+    """Sharp volumes at the truth (10.8 nats above uniform, 3.6 tempered) and GPS fixes
+    biased 10 m east (3 m stated): the filter follows the volumes, not the fixes."""
+
+    def sharp(grid, t):
+        return simulate.blob_volume(grid, K, [simulate.Blob((t[0], t[1], 90.0), 0.7, 4.0)])
+
+    est = _straight_track(sharp, lambda t, i: t[:2] + np.array([10.0, 0.0]))
+    err = np.hypot(est[:, 0] - np.arange(20.0), est[:, 1])
+    assert np.median(err[3:]) < 1.0 and err[3:].max() < 2.0

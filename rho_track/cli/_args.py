@@ -33,11 +33,29 @@ THREADS = int_at_least(1, " (torch's default of one thread per core was measured
 COUNT = int_at_least(1)
 
 
+def floats(counts: tuple[int, ...], expect: str) -> Callable[[str], tuple[float, ...]]:
+    """An argparse type: comma-separated numbers, as many as one of ``counts``."""
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            v = tuple(float(x) for x in text.split(","))
+        except ValueError:
+            v = ()
+        if len(v) not in counts:
+            raise argparse.ArgumentTypeError(f"expected {expect}, got {text!r}")
+        return v
+
+    parse.__name__ = expect
+    return parse
+
+
+_XY = floats((2,), "'x,y' in metres")
+FOV_RANGE = floats((2,), "LO,HI in degrees")
+DISTORTION = floats((4, 5), "K1,K2,P1,P2[,K3]")
+
+
 def parse_xy(text: str) -> tuple[float, float]:
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'x,y' in metres, got {text!r}") from None
+    x, y = _XY(text)
     return x, y
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rho_track.cli._args import COUNT, SEED, THREADS, default
+from rho_track.cli._args import COUNT, FOV_RANGE, SEED, THREADS, default
 
 DATASET_HELP = "folder written by synth-dataset or dataset"
 
@@ -90,14 +90,6 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fov_range(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LO,HI in degrees, got {text!r}") from None
-    return lo, hi
-
-
 def _train_args(sp: argparse.ArgumentParser) -> None:
     from rho_track.learn.train import TrainConfig
 
@@ -138,7 +130,7 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
                     help="batches per epoch")  # fmt: skip
     sp.add_argument("--pinhole-fraction", type=float, default=d("pinhole_fraction"),
                     help="share of batches of pinhole views cut from the panoramas")  # fmt: skip
-    sp.add_argument("--pinhole-hfov", type=_fov_range, default=d("pinhole_hfov_deg"),
+    sp.add_argument("--pinhole-hfov", type=FOV_RANGE, default=d("pinhole_hfov_deg"),
                     metavar="LO,HI", help="their horizontal FoV range in deg (60,120)")  # fmt: skip
     sp.add_argument("--export-only", action="store_true",
                     help="only export <out>'s best checkpoint to model.safetensors")  # fmt: skip

@@ -5,16 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from rho_track.cli._args import COUNT, SEED, default
-
-
-def _floats(text: str) -> list[float]:
-    try:
-        return [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}"
-        ) from None
+from rho_track.cli._args import COUNT, DISTORTION, SEED, default
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -101,7 +92,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--pitch", type=float, default=0.0, help="pinhole pitch up, deg (0)")
         sp.add_argument("--roll", type=float, default=0.0,
                         help="pinhole roll, deg, clockwise seen from behind (0)")  # fmt: skip
-        sp.add_argument("--distortion", type=_floats, default=None, metavar="K1,K2,P1,P2[,K3]",
+        sp.add_argument("--distortion", type=DISTORTION, default=None, metavar="K1,K2,P1,P2[,K3]",
                         help="plumb_bob distortion, as --distortion=-0.1,0.01,0,0")  # fmt: skip
         sp.add_argument("--camera-height", type=float, default=None,
                         help="camera height above the ground in m (a car 1.4-1.6, a roof rig "

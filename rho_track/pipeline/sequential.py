@@ -83,7 +83,9 @@ Per frame (``SequentialEstimator.step``):
    frame better than uniform and won by 4 nats while the kept filter (0-1 m off, its fit
    fallen from 20 to 11 over 30 gated frames) explained its own 2.5-2.8 better; the filter
    went 104 m toward the jump. A kidnapped filter's hypothesis explains its tile 7-8 nats
-   better than uniform (Helsinki). A first filter whose tile is off
+   better than uniform (Helsinki). On pinhole frames every threshold of this rule is
+   scaled by ``VolumeMatcher.evidence_scale`` (the panorama temperature over the pinhole
+   one): their tempered log-likelihoods differ by that much less. A first filter whose tile is off
    the map has no image evidence; it is
    credited a uniform guess over the second's tile (``VolumeLikelihood.uniform_log_ml``),
    so a filter that drove off the map loses. A faulty GPS never moves the filter: its
@@ -688,9 +690,11 @@ class SequentialEstimator:
         # than a uniform guess over the hypothesis's tile
         h.main_log_ml += tr.log_ml if tr.log_ml is not None else lk.uniform_log_ml
         margin = h.log_ml - h.main_log_ml
-        decided = h.frames >= c.relocalize_min_frames and (
-            margin >= c.relocalize_margin_nats or margin <= -c.relocalize_reject_nats
-        )
+        # the thresholds are in nats of a panorama's evidence: a pinhole frame's tempered
+        # log-likelihoods differ by less for the same evidence (VolumeMatcher.evidence_scale)
+        k = self.matcher.evidence_scale(enc)
+        win, lose = k * c.relocalize_margin_nats, k * c.relocalize_reject_nats
+        decided = h.frames >= c.relocalize_min_frames and (margin >= win or margin <= -lose)
         if not decided and h.frames < c.relocalize_frames:
             return est
         self._hyp = None
@@ -699,22 +703,18 @@ class SequentialEstimator:
         still_fits = (
             c.relocalize_fit_drop_nats > 0
             and h.main_level is not None
-            and h.main_level - h.main_log_ml / h.frames < c.relocalize_fit_drop_nats
+            and h.main_level - h.main_log_ml / h.frames < k * c.relocalize_fit_drop_nats
         )
         # a second filter no better than a uniform guess over its own tiles has found no
         # place: its lead is the tile's overall score level, not a match
         flat = (
             c.relocalize_min_contrast_nats > 0
-            and h.contrast / h.frames < c.relocalize_min_contrast_nats
+            and h.contrast / h.frames < k * c.relocalize_min_contrast_nats
         )
-        if margin < c.relocalize_margin_nats or still_fits or flat:
+        if margin < win or still_fits or flat:
             self.counts["gps_hypotheses_rejected"] += 1
-            self.counts["gps_hypotheses_rejected_fit"] += (
-                margin >= c.relocalize_margin_nats and still_fits
-            )
-            self.counts["gps_hypotheses_rejected_flat"] += (
-                margin >= c.relocalize_margin_nats and flat and not still_fits
-            )
+            self.counts["gps_hypotheses_rejected_fit"] += margin >= win and still_fits
+            self.counts["gps_hypotheses_rejected_flat"] += margin >= win and flat and not still_fits
             self._gated = 0  # test again only after relocalize_after more rejected fixes
             return est
         self.tracker = h.tracker

@@ -92,6 +92,12 @@ class VolumeMatcher:
             )
         return EncodedFrame(f_bev, valid, pinhole_only, tmpl)
 
+    def evidence_scale(self, enc: EncodedFrame) -> float:
+        """How much a nat of this frame's tempered evidence is worth against a panorama's:
+        ``temperature / temperature_pinhole`` for a pinhole frame (its log-likelihood
+        differences are that much smaller), 1 for a panorama."""
+        return self.temperature / self.temperature_pinhole if enc.pinhole_only else 1.0
+
     def _log_probs(self, enc: EncodedFrame, f_map: Tensor) -> tuple[Tensor, Tensor]:
         """The fused log-probability volume and the main branch's raw scores (the
         panorama branch of a RHO model, else the single branch), both ``[1,K,H,W]``."""

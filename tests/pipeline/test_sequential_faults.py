@@ -75,6 +75,9 @@ class FakeMatcher:
         gt = np.asarray(frame.ground_truth, np.float64)
         return np.array([*(gt[:2] + rng.normal(0, self.meas_sd_m, 2)), gt[2], frame.index])
 
+    def evidence_scale(self, enc: Any) -> float:
+        return 1.0  # panorama-like volumes (VolumeMatcher.evidence_scale)
+
     def scored_volume(self, enc: Any, tile: Tile) -> tuple[np.ndarray, float]:
         g = tile.grid
         xs = g.x0 + np.arange(g.width) * g.resolution

@@ -167,7 +167,15 @@ class ResumeState:
             "frames": self._count,
             "frames_bytes": self._frames.tell(),
         }
-        atomic_write_bytes(self.folder / STATE, statefile.dumps(blob, STATE_TYPES))
+        try:
+            data = statefile.dumps(blob, STATE_TYPES)
+        except TypeError as e:  # a class missing from STATE_TYPES: a bug, not the user's
+            logger.warning(
+                "%s: cannot checkpoint this run (%s); it goes on without", self.folder, e
+            )
+            self.every = 0
+            return
+        atomic_write_bytes(self.folder / STATE, data)
 
     def close(self, done: bool) -> None:
         if self._frames is not None:

@@ -143,3 +143,16 @@ def test_planted_frames_under_a_genuine_state_are_refused(tmp_path: Path) -> Non
     planted = ResumeState(tmp_path / "seq.rho.mcap", "this run", every=4)
     assert planted.load() is None and planted.replay == []
     assert not marker.exists()
+
+
+def test_a_state_that_cannot_be_stored_stops_checkpointing_not_the_run(tmp_path: Path) -> None:
+    class Unlisted:
+        pass
+
+    ckpt = ResumeState(tmp_path / "seq.rho.mcap", "this run", every=1)
+    ckpt.open()
+    ckpt.append(FrameOutputs())
+    assert ckpt.due()
+    ckpt.save({"estimator": Unlisted()})
+    assert not ckpt.due() and not (ckpt.folder / STATE).exists()
+    ckpt.close(done=False)

@@ -43,6 +43,18 @@ def pinhole_K(width: int, height: int, hfov_deg: float) -> F64:
     return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
+def scale_intrinsics(K: F64, sx: float, sy: float) -> F64:
+    """The intrinsics of an image resized by ``sx`` x ``sy`` (pixel centres at integers:
+    a centre ``c`` moves to ``(c + 0.5) s - 0.5``)."""
+    out = np.array(K, np.float64)
+    out[0, 0] *= sx
+    out[0, 1] *= sx
+    out[1, 1] *= sy
+    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return out
+
+
 def equirect_pixel_to_angles(
     col: ArrayLike, row: ArrayLike, width: int, height: int
 ) -> tuple[F64, F64]:

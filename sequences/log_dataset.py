@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 from numpy.lib.format import open_memmap
 
-from rho_track.camera import undistort_pinhole
+from rho_track.camera import scale_intrinsics, undistort_pinhole
 from rho_track.errors import ConfigError
 from rho_track.geo import LocalFrame
 from rho_track.io_utils import atomic_write_text
@@ -224,12 +224,7 @@ def _pinhole_image(f: Frame, cfg: LogDatasetConfig) -> tuple[np.ndarray, np.ndar
         h, w = img.shape[:2]
     sx, sy = cfg.pinhole_width / w, cfg.pinhole_height / h
     out = cv2.resize(img, (cfg.pinhole_width, cfg.pinhole_height), interpolation=cv2.INTER_AREA)
-    K2 = K.copy()
-    K2[0] *= sx
-    K2[1] *= sy
-    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return out, K2
+    return out, scale_intrinsics(K, sx, sy)
 
 
 def build_log_dataset(

@@ -12,7 +12,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
-from rho_track.camera import pinhole_from_equirect, pinhole_K, split_panorama
+from rho_track.camera import pinhole_from_equirect, pinhole_K, scale_intrinsics, split_panorama
 from rho_track.model.configs import ModelConfig
 
 
@@ -44,10 +44,6 @@ def views_from_pinhole(
     s = cfg.view_width / w
     size = (cfg.view_width, max(8, round(h * s)))
     v = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    k = K.copy()
-    k[0, 0] *= s
-    k[1, 1] *= s
-    k[0, 2] = (K[0, 2] + 0.5) * s - 0.5
-    k[1, 2] = (K[1, 2] + 0.5) * s - 0.5
+    k = scale_intrinsics(K, s, s)
     t = torch.from_numpy(np.ascontiguousarray(v)).permute(2, 0, 1)[None]
     return t, torch.from_numpy(k).float()[None]

@@ -26,8 +26,9 @@ import numpy as np
 
 from bench._common import machine
 from rho_track.io_utils import atomic_write_text
+from rho_track.pipeline.batch import localize_batch
 from rho_track.pipeline.demo import DemoConfig, render_sequence
-from rho_track.pipeline.localize import LocalizeConfig, Localizer, localize_batch
+from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.results import read_result
 
 TRACKS = ("per_frame", "filtered", "smoothed")

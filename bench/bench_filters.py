@@ -15,29 +15,24 @@ import argparse
 import time
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bench._common import machine, median_time
-from filters import (
-    ParticleFilter,
+from filters import simulate
+from filters.estimates import dominant_mode, suggest_tile
+from filters.factor_graph import (
+    GpsFix2,
     SmootherConfig,
     SmoothResult,
-    VolumeLikelihood,
-    VolumeMode,
-    particle_config,
-    simulate,
     smooth_batch,
     smoother_config,
-    suggest_tile,
 )
-from filters.factor_graph import GpsFix2
-from filters.motion import propagate
-from filters.particle import (
-    dominant_mode,
-    initial_particles,
-    normalize_log_weights,
-    systematic_resample,
-)
+from filters.likelihood import VolumeLikelihood, VolumeMode
+from filters.motion import OdometryNoise, propagate
+from filters.particle import ParticleFilter, ParticleFilterConfig, initial_particles
+from filters.resample import normalize_log_weights, systematic_resample
 
+F64 = NDArray[np.float64]
 MEAS_COV = np.diag([0.3**2, 0.3**2, 2.0**2])
 
 
@@ -49,7 +44,7 @@ def bench_particle_step(repeats: int, num_yaw: int) -> None:
     t_adapter, _ = median_time(lambda: VolumeLikelihood(vol, grid), repeats)
     lik = VolumeLikelihood(vol, grid)
     t_sampler, _ = median_time(lambda: VolumeLikelihood(vol, grid).sample(300, rng), repeats)
-    noise = particle_config().odometry
+    noise = OdometryNoise()
     particles, log_w = initial_particles(10_000, rng, lik, truth[:2], np.diag([25.0, 25.0]))
     delta = np.array([1.5, 0.0, 2.0])
     step_rng = np.random.default_rng(1)
@@ -62,7 +57,7 @@ def bench_particle_step(repeats: int, num_yaw: int) -> None:
     t_step, _ = median_time(step, repeats * 5)
     t_lookup, _ = median_time(lambda: lik.log_likelihood(particles), repeats * 5)
     t_est, _ = median_time(lambda: dominant_mode(particles, log_w), repeats * 5)
-    conf_inj = particle_config(num_particles=10_000)
+    conf_inj = ParticleFilterConfig(num_particles=10_000)
     pf2 = ParticleFilter(conf_inj, np.random.default_rng(2))
     pf2.initialize(lik, truth[:2], np.diag([25.0, 25.0]))
     pf2.update(lik)  # builds the sampler once
@@ -149,14 +144,19 @@ def bench_smoothing(repeats: int, lengths: list[int]) -> None:
             )
 
 
-def bench_measurement_choice(n: int) -> None:
-    """The filter on multi-modal synthetic volumes, then each smoother variant."""
-    rng = np.random.default_rng(42)
+def _walk(n: int, seed: int, gps_sd_m: float) -> tuple[np.random.Generator, F64, F64, F64]:
+    """A seeded synthetic walk: its stream, truth, drifting odometry and noisy GPS."""
+    rng = np.random.default_rng(seed)
     truth = simulate.trajectory(n, rng)
     deltas = simulate.drifting_odometry(truth, rng)
-    gps = truth[:, :2] + rng.normal(0, 5.0, (n, 2))
+    return rng, truth, deltas, truth[:, :2] + rng.normal(0, gps_sd_m, (n, 2))
+
+
+def bench_measurement_choice(n: int) -> None:
+    """The filter on multi-modal synthetic volumes, then each smoother variant."""
+    rng, truth, deltas, gps = _walk(n, 42, gps_sd_m=5.0)
     gcov = np.diag([25.0, 25.0])
-    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(43))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(43))
     filtered, modes = [], []
     n_wrong = 0
     t0 = time.perf_counter()
@@ -209,14 +209,11 @@ def bench_measurement_choice(n: int) -> None:
 
 def bench_smoother_faults(n: int) -> None:
     """The smoother under a 40-frame GPS jump, and without odometry."""
-    rng = np.random.default_rng(7)
-    truth = simulate.trajectory(n, rng)
-    deltas = simulate.drifting_odometry(truth, rng)
-    gps = truth[:, :2] + rng.normal(0, 3.0, (n, 2))
+    rng, truth, deltas, gps = _walk(n, 7, gps_sd_m=3.0)
     j0 = n // 3
     gps[j0 : j0 + 40, 0] += 100.0
     gcov = np.diag([9.0, 9.0])
-    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(8))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(8))
     filtered, modes, motions = [], [], []
     for i in range(n):
         if i == 0:

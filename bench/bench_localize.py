@@ -29,6 +29,7 @@ from pathlib import Path
 import torch
 
 from bench._common import machine
+from rho_track.config import override
 from rho_track.pipeline.demo import DemoConfig, render_sequence
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report import build_report, read_result
@@ -88,14 +89,14 @@ def main() -> None:
         for th in (int(t) for t in args.threads.split(",")):
             variants = {
                 "adaptive tile, 16 m band cropped (default)": {},
-                "adaptive tile, jittered 8 m, no crop (before)": {
-                    "tile_margin_m": 0.0, "tile_jitter_m": 8.0, "min_half_size_m": 16.0,
+                "adaptive tile, jittered 8 m, no crop": {
+                    "tiles.margin_m": 0.0, "tiles.jitter_m": 8.0, "tiles.min_half_size_m": 16.0,
                 },
-                "fixed 32 m tile": {"adaptive_tile": False},
+                "fixed 32 m tile": {"tiles.adaptive": False},
             }  # fmt: skip
             for label, kw in variants.items():
                 name = f"{label}, {th} thread(s)"
-                tc = SequentialConfig(**kw)  # type: ignore[arg-type]
+                tc = override(SequentialConfig(), kw)
                 cfg = LocalizeConfig(threads=th, tracking=tc)
                 configs[name] = Localizer("helsinki", cfg, args.checkpoint)
         part = truncated(log, Path(tmp) / "bench.mcap", args.frames)

@@ -1,7 +1,8 @@
 """Benchmark: exhaustive matching against OrienterNet's published algorithm, direct pose
-scoring, and the whole ``tiny`` forward.
+scoring, the matching's gradient (FFT backward vs autograd's), and the whole ``tiny``
+forward.
 
-    .venv/bin/python -m bench.bench_matching [--repeats 3]
+    .venv/bin/python -m bench.bench_matching [--repeats 3] [--forward-only] [--backward-only]
 
 The reference below is reimplemented from the description of OrienterNet's algorithm (not
 its code): K/4 templates by bilinear sampling of the BEV at rotated grid points plus exact
@@ -10,13 +11,19 @@ its code): K/4 templates by bilinear sampling of the BEV at rotated grid points 
 template, a complex einsum over channels with the conjugated template spectrum, irfft2,
 crop. Its replicate padding differs from our zero padding only where a template reaches
 past the map border, so outputs are compared on the interior where it does not.
+
+The gradient table times ``exhaustive_scores`` forward + backward at the training shapes
+of the ``tiny`` model (batch 4, K = 64, a 128 x 128 map; the pinhole branch's 32 x 113
+BEV and the panorama branch's 129 x 129 one, template radius 64) with
+``fft_backward=True`` (``_FftCorrelation``, the default ``FFT_BACKWARD``) and
+``fft_backward=False`` (autograd through the forward's FFTs), alternated, and compares
+their gradients. Inference (the tiny forward) runs no backward, so it has no such choice.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
-from contextlib import nullcontext
 
 import numpy as np
 import torch
@@ -88,6 +95,49 @@ def pose_scoring(h, hb, wb, k_rot, repeats):
     return t_vol, out, t_vol / per_pose
 
 
+def gradient_ab(hb, wb, camera_rc, radius, repeats, b=4, k_rot=64, h=128):
+    """Forward + backward of ``exhaustive_scores`` (gradients of the map and the BEV) with
+    the FFT backward and with autograd's: median seconds of each (2 alternated rounds of
+    ``repeats`` after one warm-up each) and the gradients' largest relative L2 difference."""
+    g = torch.Generator().manual_seed(2)
+    fm = torch.randn(b, 8, h, h, generator=g)
+    fb = torch.randn(b, 8, hb, wb, generator=g)
+    valid = torch.rand(b, hb, wb, generator=g) > 0.2
+    cot = torch.randn(b, k_rot, h, h, generator=g)
+
+    def step(fft_backward: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        m, f = fm.clone().requires_grad_(), fb.clone().requires_grad_()
+        s = exhaustive_scores(m, f, valid, k_rot, camera_rc, radius, fft_backward=fft_backward)
+        (s * cot).sum().backward()
+        assert m.grad is not None and f.grad is not None
+        return m.grad, f.grad
+
+    grads = {mode: step(mode) for mode in (True, False)}  # also the warm-up
+    rel = max(
+        float((a - c).norm() / c.norm()) for a, c in zip(grads[True], grads[False], strict=True)
+    )
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(2):
+        for mode in (True, False):
+            times[mode] += median_time(lambda m=mode: step(m), repeats)[1]
+    return float(np.median(times[True])), float(np.median(times[False])), rel
+
+
+def backward_table(repeats: int) -> None:
+    print(
+        "\nmatching forward + backward at the tiny model's training shapes "
+        "(batch 4, K = 64, map 128 x 128, radius 64):"
+    )
+    print("| branch | BEV | FFT backward s | autograd backward s | speed-up | max rel L2 diff |")
+    print("|---|---|---|---|---|---|")
+    for name, hb, wb, rc in [("pinhole", 32, 113, (32, 56)), ("panorama", 129, 129, (64, 64))]:
+        t_fft, t_auto, rel = gradient_ab(hb, wb, rc, 64, repeats)
+        print(
+            f"| {name} | {hb}x{wb} | {t_fft:.3f} | {t_auto:.3f} | {t_auto / t_fft:.2f}x | "
+            f"{rel:.1e} |"
+        )
+
+
 def tiny_forward(repeats, k_rot):
     cfg = make_config("tiny")
     torch.manual_seed(0)
@@ -105,6 +155,7 @@ def tiny_forward(repeats, k_rot):
         "map": torch.randint(0, 5, (1, 3, cfg.tile_size_px, cfg.tile_size_px)),
     }
     with torch.no_grad():
+        model(data, num_rotations=k_rot)  # warm-up
         t, _ = median_time(lambda: model(data, num_rotations=k_rot), repeats)
     return t
 
@@ -113,13 +164,20 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--forward-only", action="store_true", help="only the tiny forward")
+    ap.add_argument(
+        "--backward-only",
+        action="store_true",
+        help="only the matching's gradient, FFT backward vs autograd backward",
+    )
     args = ap.parse_args()
-    if args.forward_only:
-        print(f"machine: {machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads")
-        forward_table(args.repeats)
-        return
     print(f"machine: {machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(time.strftime("%Y-%m-%d %H:%M"))
+    if args.forward_only or args.backward_only:
+        if args.backward_only:
+            backward_table(args.repeats)
+        if args.forward_only:
+            forward_table(args.repeats)
+        return
     print("| map | BEV | K | reference s | ours s | speed-up | max rel diff (interior) |")
     print("|---|---|---|---|---|---|---|")
     for h, hb, wb, k in [
@@ -139,26 +197,17 @@ def main() -> None:
         f"N=10000 {per_n[10000]:.3f} s; exhaustive K=256 volume {t_vol:.3f} s "
         f"({256 * 256 * 256:,} poses); crossover N ~ {cross:,.0f}"
     )
+    backward_table(args.repeats)
     forward_table(args.repeats)
 
 
 def forward_table(repeats: int) -> None:
-    """The whole tiny forward with today's matching and with session 4's
-    (bench/_legacy_matching.py), alternated in one process."""
-    from bench import _legacy_matching
-    from rho_track.model import rho
-
+    """The whole tiny forward (no autograd: the same code whichever backward is chosen)."""
     for k in (64, 256):
-        times: dict[str, list[float]] = {"session 4": [], "today": []}
-        for _ in range(2):
-            for name in ("session 4", "today"):
-                with _legacy_matching.installed(rho) if name == "session 4" else nullcontext():
-                    times[name].append(tiny_forward(repeats, k))
-        old, new = (float(np.median(times[n])) for n in ("session 4", "today"))
+        t = tiny_forward(repeats, k)
         print(
             f"tiny forward (3 views + map + 2 matchings + POF), K={k}: "
-            f"{new:.3f} s = {1 / new:.1f} frames/s with today's matching, "
-            f"{old:.3f} s = {1 / old:.1f} frames/s with session 4's ({old / new:.2f}x)"
+            f"{t:.3f} s = {1 / t:.1f} frames/s"
         )
 
 

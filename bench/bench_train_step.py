@@ -1,8 +1,7 @@
 """Benchmark: one training step of the ``tiny`` model (forward, loss, backward, Adam) with
-today's matching (rho_track/model/matching.py: one template sampling per sample, only
-under valid BEV cells, rfft2 template spectra, the channel reduction in place, the FFT
-backward ``_FftCorrelation``) and loss interpolation (one gather) against session 4's
-(bench/_legacy_matching.py: autograd through the FFTs, a gather per corner), side by side
+the matching's two backward passes (rho_track/model/matching.py, ``FFT_BACKWARD``): the
+FFT backward ``_FftCorrelation`` (the default: the gradients as two FFT correlations of
+the output gradient) against autograd's backward through the forward's FFTs, side by side
 in one process, plus a ``torch.profiler`` table of where the step's time goes.
 
     .venv/bin/python -m bench.bench_train_step [--batch-size 4] [--repeats 7] [--threads 1]
@@ -26,10 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from bench import _legacy_matching
 from bench._common import machine
 from rho_track.io_utils import atomic_write_text
-from rho_track.model import RhoModel, make_config, rho
+from rho_track.model import RhoModel, make_config, matching
 from rho_track.model.inputs import views_from_panorama
 from rho_track.model.map_encoder import MapEncoder
 
@@ -64,19 +62,13 @@ def train_step(model: RhoModel, opt: torch.optim.Optimizer, batch: dict[str, Any
     return float(loss.detach())
 
 
-_TODAY = rho.make_templates, rho.correlate, rho.sample_volume
-_SESSION4 = _legacy_matching.make_templates, _legacy_matching.correlate
-_SESSION4 += (_legacy_matching.sample_volume,)
+def use(fft_backward: bool) -> None:
+    """Make the model's matching use the FFT backward or autograd's (``FFT_BACKWARD``)."""
+    matching.FFT_BACKWARD = fft_backward
 
 
-def use(legacy: bool) -> None:
-    """Point the model at session 4's matching and loss interpolation, or at today's."""
-    impl = _SESSION4 if legacy else _TODAY
-    rho.make_templates, rho.correlate, rho.sample_volume = impl  # type: ignore[assignment]
-
-
-def run_path(legacy: bool, batch: dict[str, Any], repeats: int) -> dict[str, Any]:
-    use(legacy)
+def run_path(fft_backward: bool, batch: dict[str, Any], repeats: int) -> dict[str, Any]:
+    use(fft_backward)
     torch.manual_seed(0)
     model = RhoModel(make_config("tiny")).train()
     opt = torch.optim.Adam(model.parameters(), lr=0.0)  # lr 0: every repeat sees the same
@@ -120,23 +112,24 @@ def main() -> None:
     batch = make_batch(model, args.batch_size)
     print(f"machine: {machine()}, torch {torch.__version__}, {args.threads} thread(s)")
     res: dict[str, Any] = {}
+    default = matching.FFT_BACKWARD
     try:
         if args.profile:
-            for legacy in (True, False):
-                use(legacy)
-                name = "session-4" if legacy else "today's"
-                print(f"\n## profile, {name} matching\n")
+            for fft_backward in (False, True):
+                use(fft_backward)
+                name = "FFT" if fft_backward else "autograd"
+                print(f"\n## profile, {name} backward of the matching\n")
                 print(profile_table(batch))
         # interleave the two paths' repeats in blocks so load changes hit both alike
-        for legacy in (True, False, True, False):
-            r = run_path(legacy, batch, max(1, args.repeats // 2 + (args.repeats % 2)))
-            key = "autograd" if legacy else "fft_backward"
+        for fft_backward in (False, True, False, True):
+            r = run_path(fft_backward, batch, max(1, args.repeats // 2 + (args.repeats % 2)))
+            key = "fft_backward" if fft_backward else "autograd"
             if key in res:
                 res[key]["times_s"] += r["times_s"]
             else:
                 res[key] = r
     finally:
-        use(False)
+        use(default)
     a, f = res["autograd"], res["fft_backward"]
     # the whole gradient's relative L2 difference (single scalars whose gradient is a sum of
     # a million cancelling terms, like the fusion's beta, differ more, by float32 rounding)
@@ -145,22 +138,23 @@ def main() -> None:
     worst = (dg / gg) ** 0.5
     ma, mf = statistics.median(a["times_s"]), statistics.median(f["times_s"])
     print(f"\nbatch {args.batch_size}, K = 64, {len(a['times_s'])} steps each (median):")
-    print(f"  session-4 matching (autograd backward): {ma:.3f} s/step")
-    print(f"  today's matching (FFT backward):        {mf:.3f} s/step  ({ma / mf:.2f}x)")
+    print(f"  autograd backward: {ma:.3f} s/step")
+    print(f"  FFT backward:      {mf:.3f} s/step  ({ma / mf:.2f}x)")
     print(
         f"  loss {a['loss']:.6f} vs {f['loss']:.6f}; relative L2 difference of the "
         f"gradients {worst:.2e}"
     )
     if args.out:
         summary = {
+            "date": time.strftime("%Y-%m-%d %H:%M"),
             "machine": machine(),
             "torch": torch.__version__,
             "threads": args.threads,
             "batch_size": args.batch_size,
-            "session4_s": a["times_s"],
-            "today_s": f["times_s"],
-            "median_session4_s": ma,
-            "median_today_s": mf,
+            "autograd_backward_s": a["times_s"],
+            "fft_backward_s": f["times_s"],
+            "median_autograd_backward_s": ma,
+            "median_fft_backward_s": mf,
             "speedup": ma / mf,
             "relative_l2_grad_diff": worst,
         }

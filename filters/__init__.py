@@ -5,6 +5,7 @@ Poses are ``[..., 3] (x_m, y_m, yaw_deg)`` in the log's ENU frame, compass yaw
 ``rho_track.geo.between`` on consecutive odometry poses.
 """
 
+from filters.estimates import Estimate, gps_nis, suggest_tile
 from filters.factor_graph import (
     SmootherConfig,
     SmoothResult,
@@ -13,16 +14,9 @@ from filters.factor_graph import (
 )
 from filters.grid import GridFilter, GridFilterConfig
 from filters.likelihood import LikelihoodConfig, VolumeLikelihood, VolumeMode, gps_log_likelihood
-from filters.motion import OdometryNoise
-from filters.particle import (
-    Estimate,
-    ParticleFilter,
-    ParticleFilterConfig,
-    course_log_likelihood,
-    particle_config,
-    suggest_tile,
-    systematic_resample,
-)
+from filters.motion import OdometryNoise, SensorNoise, course_log_likelihood
+from filters.particle import ParticleFilter, ParticleFilterConfig
+from filters.resample import systematic_resample
 
 __all__ = [
     "Estimate",
@@ -32,13 +26,14 @@ __all__ = [
     "OdometryNoise",
     "ParticleFilter",
     "ParticleFilterConfig",
+    "SensorNoise",
     "SmoothResult",
     "SmootherConfig",
     "VolumeLikelihood",
     "VolumeMode",
     "course_log_likelihood",
     "gps_log_likelihood",
-    "particle_config",
+    "gps_nis",
     "smooth_batch",
     "smoother_config",
     "suggest_tile",

@@ -34,22 +34,21 @@ Outliers, ``optimizer``: "lm" keeps the kernels above; "gnc" runs GTSAM 4.3's
 ``GncLMOptimizer`` with the truncated-least-squares loss on plain Gaussian measurement
 factors, the anchor and the motion links as known inliers. On synthetic graphs with a
 40-frame 100 m GPS jump (``python -m bench.bench_filters --quick``) GNC lets go of the
-jumped fixes: max error in the jump 0.60 m vs 0.79 m Huber, 0.87 m Cauchy (1.09 / 1.27 m at
-the former GPS inflation of 2), at 2x the time. On the shipped model's volumes (120-frame
-held-out sequences of Helsinki and bavaria_small, smoothing the same filter records, PR@1m)
-they are even: Helsinki 33.3 LM vs 38.3 GNC, bavaria 70.8 vs 69.2, and LM is ahead on the
-16-frame test sequence; in ``localize`` the GPS gate
-(``rho_track.pipeline.sequential``) keeps faulty fixes out before the smoother sees
-them, so LM + Huber, one solve cheaper, stays the default. On those sequences the smoother
-without GPS factors was better than with them at inflation 2 (PR@1m 81.7 vs 70.8, 36.7 vs
-33.3): the synthetic GPS bias is correlated over ~30 s (8 frames), so treating each fix as
-independent counts it 8 times; ``gps_inflation`` 5 (about 2 x sqrt(8)) keeps GPS as a weak
-anchor.
+jumped fixes: max error in the jump 0.60 m vs 0.79 m Huber, 0.87 m Cauchy, at 2x the
+time. On the shipped model's volumes (120-frame held-out sequences of Helsinki and
+bavaria_small, smoothing the same filter records, PR@1m) they are even: Helsinki 33.3 LM
+vs 38.3 GNC, bavaria 70.8 vs 69.2, and LM is ahead on the 16-frame test sequence; in
+``localize`` the GPS gate (``rho_track.pipeline.sequential``) keeps faulty fixes out
+before the smoother sees them, so LM + Huber, one solve cheaper, stays the default. On
+those sequences the smoother without GPS factors was better than with them at inflation 2
+(PR@1m 81.7 vs 70.8, 36.7 vs 33.3): the synthetic GPS bias is correlated over ~30 s
+(8 frames), so treating each fix as independent counts it 8 times; ``gps_inflation`` 5
+(about 2 x sqrt(8)) keeps GPS as a weak anchor.
 
 Links without odometry: the filter's velocity increment over the frame interval
 (``motions``) under the loose ``velocity`` noise. Measured on 300 synthetic frames without
-odometry: ATE 0.29 m, against 20.1 m with zero increments (the constant-velocity link of
-before, which tied every frame to its predecessor's position). ``gtsam.
+odometry: ATE 0.29 m, against 20.1 m with zero increments (which tie every frame to its
+predecessor's position). ``gtsam.
 ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
 a planar BetweenFactorPose2 built from the filter's speed and turn rate already carries.
 """
@@ -65,8 +64,8 @@ from gtsam.symbol_shorthand import X
 from numpy.typing import ArrayLike, NDArray
 
 from filters.likelihood import VolumeMode
-from filters.motion import OdometryNoise, increment_covariance, scaled_noise
-from rho_track.config import override
+from filters.motion import OdometryNoise, SensorNoise, increment_covariance, scaled_noise
+from rho_track.config import check, override
 from rho_track.errors import ConfigError
 from rho_track.geo import from_gtsam_xyt, to_gtsam_xyt, yaw_difference
 
@@ -84,13 +83,11 @@ class SmootherConfig:
     measurement: str = "max_mixture"  # "mode" | "max_mixture" (module docstring)
     robust: str = "huber"  # measurement kernel: "huber" | "cauchy" | "none"
     robust_k: float = 1.345  # kernel threshold, in standard deviations
-    num_modes: int = 3  # components of the max-mixture
     max_mixture_iterations: int = 6  # re-selections at most
     min_sigma_m: float = 0.25  # floor on a mode's position std
     min_sigma_deg: float = 1.0  # floor on a mode's yaw std
     gps_inflation: float = 5.0  # GPS std multiplier (correlated bias: module docstring)
     gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
-    no_odometry_inflation: float = 3.0  # noise multiplier of a link with no motion at all
     optimizer: str = "lm"  # "lm" (robust kernels) | "gnc" (GncLMOptimizer, TLS); docstring
     gnc_inlier_probability: float = 0.997  # TLS: beyond this chi-square quantile, dropped
     # links without odometry: the filter's velocity increment, loosely
@@ -103,15 +100,21 @@ class SmootherConfig:
     anchor_sigma: float = 1e4  # the weak frame-0 anchor (m and rad)
     max_iterations: int = 100  # Levenberg-Marquardt
     relative_error_tol: float = 1e-8
-    odometry: OdometryNoise = field(default_factory=OdometryNoise)
 
     def __post_init__(self) -> None:
-        if self.measurement not in _MEASUREMENTS:
-            raise ConfigError(f"smoother measurement {self.measurement!r} not in {_MEASUREMENTS}")
-        if self.robust not in _KERNELS:
-            raise ConfigError(f"smoother robust kernel {self.robust!r} not in {_KERNELS}")
-        if self.optimizer not in _OPTIMIZERS:
-            raise ConfigError(f"smoother optimizer {self.optimizer!r} not in {_OPTIMIZERS}")
+        check(
+            self,
+            one_of={"measurement": _MEASUREMENTS, "robust": _KERNELS, "optimizer": _OPTIMIZERS},
+            positive=("robust_k", "min_sigma_m", "min_sigma_deg", "gps_robust_k",
+                      "anchor_sigma", "max_iterations"),
+            non_negative=("max_mixture_iterations", "relative_error_tol"),
+            at_least={"gps_inflation": 1.0},
+        )  # fmt: skip
+        if not 0.0 < self.gnc_inlier_probability < 1.0:
+            raise ConfigError(
+                f"SmootherConfig.gnc_inlier_probability must be in (0, 1), got "
+                f"{self.gnc_inlier_probability!r}"
+            )
 
 
 def smoother_config(**overrides: object) -> SmootherConfig:
@@ -212,6 +215,7 @@ _BREAK = OdometryNoise(0.0, 1e3, 1e3, 0.0, 0.0)  # a link that ties nothing
 def _increments(
     deltas: Sequence[ArrayLike | None],
     config: SmootherConfig,
+    noise: SensorNoise,
     motions: Sequence[ArrayLike | None] | None = None,
     breaks: Sequence[bool] | None = None,
 ) -> list[tuple[F64, OdometryNoise]]:
@@ -227,12 +231,12 @@ def _increments(
             out.append((np.zeros(3), _BREAK))
         elif d is not None:
             last = np.asarray(d, np.float64)
-            out.append((last, config.odometry))
+            out.append((last, noise.odometry))
         elif m is not None:
             last = np.asarray(m, np.float64)
             out.append((last, config.velocity))
         else:
-            out.append((last, scaled_noise(config.odometry, config.no_odometry_inflation)))
+            out.append((last, scaled_noise(noise.odometry, noise.no_odometry_inflation)))
     return out
 
 
@@ -245,11 +249,13 @@ def build_graph(
     selection: Sequence[int] | None = None,
     motions: Sequence[ArrayLike | None] | None = None,
     breaks: Sequence[bool] | None = None,
+    noise: SensorNoise | None = None,
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """The factor graph and initial values of a sequence of N frames: ``initial`` poses
     ``[N x 3]``, N-1 increments, per frame a list of modes (best first, may be empty) of
     which ``selection[i]`` (default 0) is used, optional per-frame GPS fixes, and for
-    links without odometry an optional motion increment (``_increments``). Factor order:
+    links without odometry an optional motion increment (``_increments``); ``noise``: the
+    run's odometry noise (``filters.motion.SensorNoise``). Factor order:
     the anchor, the N-1 motion links (the known inliers of GNC), then the measurements."""
     init = np.asarray(initial, np.float64).reshape(-1, 3)
     n = len(init)
@@ -266,8 +272,9 @@ def build_graph(
             X(0), gtsam.Pose2(*xyt[0]), gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, s]))
         )
     )
-    for i, (d, noise) in enumerate(_increments(deltas, config, motions, breaks)):
-        graph.add(odometry_factor(i, d, noise))
+    links = _increments(deltas, config, noise or SensorNoise(), motions, breaks)
+    for i, (d, link_noise) in enumerate(links):
+        graph.add(odometry_factor(i, d, link_noise))
     for i, ms in enumerate(modes):
         if ms:
             j = 0 if selection is None else selection[i]
@@ -286,7 +293,8 @@ def _poses(values: gtsam.Values) -> F64:
 def select_modes(
     poses: ArrayLike, modes: Sequence[Sequence[VolumeMode]], config: SmootherConfig
 ) -> list[int]:
-    """Max-mixture selection: per frame, the mode maximizing weight * N(pose; mode, cov)."""
+    """Max-mixture selection: per frame, of all its modes, the one maximizing
+    weight * N(pose; mode, cov)."""
     p = np.asarray(poses, np.float64)
     out = []
     for i, ms in enumerate(modes):
@@ -294,7 +302,7 @@ def select_modes(
             out.append(0)
             continue
         scores = []
-        for m in ms[: config.num_modes]:
+        for m in ms:
             cov = _floored(m.covariance, config)
             d = np.array([*(p[i, :2] - m.pose[:2]), float(yaw_difference(p[i, 2], m.pose[2]))])
             m2 = float(d @ np.linalg.solve(cov, d))
@@ -363,11 +371,14 @@ def smooth_batch(
     covariances: bool = False,
     motions: Sequence[ArrayLike | None] | None = None,
     breaks: Sequence[bool] | None = None,
+    noise: SensorNoise | None = None,
 ) -> SmoothResult:
     """Offline batch Levenberg-Marquardt over the whole sequence, initialized from
-    ``initial`` (the filter's estimates). See ``build_graph`` for the inputs."""
+    ``initial`` (the filter's estimates). See ``build_graph`` for the inputs; the
+    max-mixture uses every mode given per frame."""
     sel = [0] * len(modes)
-    graph, values = build_graph(initial, deltas, modes, gps, config, sel, motions, breaks)
+    args = (motions, breaks, noise)
+    graph, values = build_graph(initial, deltas, modes, gps, config, sel, *args)
     result, weights = _optimize(graph, values, config)
     rounds = 1
     if config.measurement == "max_mixture":
@@ -376,7 +387,7 @@ def smooth_batch(
             if new == sel:
                 break
             sel = new
-            graph, _ = build_graph(initial, deltas, modes, gps, config, sel, motions, breaks)
+            graph, _ = build_graph(initial, deltas, modes, gps, config, sel, *args)
             result, weights = _optimize(graph, result, config)
             rounds += 1
     covs = marginal_covariances(graph, result, weights) if covariances else None

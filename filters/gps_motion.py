@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from rho_track.config import check
 from rho_track.geo import yaw_difference
 
 F64 = NDArray[np.float64]
@@ -33,6 +34,15 @@ class GpsMotionConfig:
     course_max_turn_deg: float = 30.0  # ... and the window's halves agree to this
     course_max_sd_deg: float = 45.0  # ... and is no vaguer than this (fix noise)
     course_max_age_s: float = 10.0  # ... and its newest fix is this recent
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            at_least={"window": 2},
+            positive=("max_speed_mps", "course_min_sd_deg", "course_max_sd_deg",
+                      "course_max_age_s"),
+            non_negative=("course_min_travel_m", "course_max_turn_deg"),
+        )  # fmt: skip
 
 
 class GpsMotion:

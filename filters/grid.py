@@ -17,15 +17,16 @@ O(K H W) per step, so it serves small problems: tests and the particle filter's 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from filters.estimates import Estimate
 from filters.likelihood import VolumeLikelihood, cell_poses, gps_log_likelihood
 from filters.motion import OdometryNoise, increment_covariance
-from filters.particle import Estimate
+from rho_track.config import check
 from rho_track.geo import wrap_yaw, yaw_difference, yaw_to_direction
 from rho_track.osm.raster import RasterGrid
 
@@ -39,7 +40,14 @@ class GridFilterConfig:
     gps_inflation: float = 2.0  # as ParticleFilterConfig
     gps_outlier_prob: float = 0.05
     gps_outlier_radius_m: float = 200.0
-    odometry: OdometryNoise = field(default_factory=OdometryNoise)
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            at_least={"num_yaw_bins": 4, "gps_inflation": 1.0},
+            fraction=("gps_outlier_prob",),
+            positive=("gps_outlier_radius_m",),
+        )
 
 
 def _gaussian_kernel_2d(cov: F64) -> F64 | None:
@@ -75,11 +83,18 @@ def _shift_kernel_1d(shift: float, var: float) -> tuple[int, F64]:
 
 
 class GridFilter:
-    """Histogram filter over ``region`` x ``num_yaw_bins``."""
+    """Histogram filter over ``region`` x ``num_yaw_bins``; ``odometry``: the increments'
+    noise (``filters.motion``)."""
 
-    def __init__(self, region: RasterGrid, config: GridFilterConfig = GridFilterConfig()):
+    def __init__(
+        self,
+        region: RasterGrid,
+        config: GridFilterConfig = GridFilterConfig(),
+        odometry: OdometryNoise | None = None,
+    ) -> None:
         self.region = region
         self.config = config
+        self.odometry = odometry if odometry is not None else OdometryNoise()
         k = config.num_yaw_bins
         self.yaw_step_deg = 360.0 / k
         self.log_belief: F64 = np.full(
@@ -103,10 +118,11 @@ class GridFilter:
         m = float(lb.max())
         return np.asarray(lb - (m + np.log(np.exp(lb - m).sum())))
 
-    def predict(self, delta: ArrayLike) -> None:
-        """Apply the odometry increment ``[3] (forward_m, left_m, dyaw_deg)``."""
+    def predict(self, delta: ArrayLike, noise: OdometryNoise | None = None) -> None:
+        """Apply the odometry increment ``[3] (forward_m, left_m, dyaw_deg)`` with its
+        noise (``noise``, else the filter's)."""
         d = np.asarray(delta, np.float64)
-        cov = increment_covariance(d, self.config.odometry)
+        cov = increment_covariance(d, noise if noise is not None else self.odometry)
         k_n, h, w = self.log_belief.shape
         res = self.region.resolution
         p = np.exp(self.log_belief - self.log_belief.max())

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rho_track.config import check
 from rho_track.geo import wrap_yaw, yaw_difference
 from rho_track.osm.raster import RasterGrid
 
@@ -37,6 +38,9 @@ class LikelihoodConfig:
     temperature: float = 1.0  # log-likelihood = log_softmax(volume / temperature)
     outlier_weight: float = 0.01  # eps of the uniform outlier component (sets the floor)
     mode_nats: float = 10.0  # modes() ignores peaks this far below the highest
+
+    def __post_init__(self) -> None:
+        check(self, positive=("temperature", "mode_nats"), fraction=("outlier_weight",))
 
 
 @dataclass(frozen=True)

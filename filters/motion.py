@@ -18,12 +18,13 @@ particle filter, the blur of the grid filter and the BetweenFactor covariance.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rho_track.geo import compose
+from rho_track.config import check
+from rho_track.geo import compose, yaw_difference
 
 F64 = NDArray[np.float64]
 
@@ -37,6 +38,9 @@ class OdometryNoise:
     sigma_yaw_deg: float = 0.5  # additive heading std per increment, degrees
     sigma_yaw_per_m_deg: float = 0.3  # heading std growing with distance, degrees per metre
     sigma_turn_scale: float = 0.05  # relative std of the turn angle
+
+    def __post_init__(self) -> None:
+        check(self, non_negative=[f.name for f in fields(self)])
 
 
 def increment_covariance(delta: ArrayLike, noise: OdometryNoise) -> F64:
@@ -96,14 +100,16 @@ def scaled_noise(noise: OdometryNoise, factor: float) -> OdometryNoise:
 @dataclass(frozen=True)
 class SensorNoise:
     """The sensor noise one run assumes, given once to every estimator of the run (the
-    particle or grid filter and the GTSAM smoother, which used to agree only by having
-    equal defaults): the odometry increments' noise, its inflation on a frame whose
-    odometry reports no motion at all, and the GPS std of fixes without a usable
-    covariance."""
+    particle or grid filter and the GTSAM smoother): the odometry increments' noise, its
+    inflation on a frame whose odometry reports no motion at all, and the GPS std of
+    fixes without a usable covariance."""
 
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
     no_odometry_inflation: float = 3.0  # noise multiplier of a link with no motion at all
     gps_sigma_m: float = 10.0  # fixes without a usable covariance
+
+    def __post_init__(self) -> None:
+        check(self, positive=("gps_sigma_m",), at_least={"no_odometry_inflation": 1.0})
 
 
 # ---------------------------------------------------------------- without odometry
@@ -139,6 +145,15 @@ class VelocityNoise:
     sigma_forward_rel: float = 0.1
     sigma_left_m: float = 0.3
     sigma_yaw_deg: float = 2.0
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            positive=("max_speed_mps", "init_max_speed_mps", "turn_tau_s"),
+            non_negative=("sigma_speed_rel", "sigma_speed_abs_mps", "sigma_turn_dps",
+                          "sigma_forward_m", "sigma_forward_rel", "sigma_left_m",
+                          "sigma_yaw_deg"),
+        )  # fmt: skip
 
 
 def propagate_velocity(
@@ -187,3 +202,16 @@ def initial_velocities(
         v[:m] = np.abs(rng.normal(float(speed_hint_mps), sd, m))
     w = rng.normal(0.0, noise.sigma_turn_dps * 0.25, n)
     return np.column_stack([np.minimum(v, noise.max_speed_mps), w])
+
+
+def course_log_likelihood(
+    yaw_deg: ArrayLike, course_deg: float, sd_deg: float, outlier: float = 0.05
+) -> F64:
+    """Log-likelihood of a measured course (direction of travel, compass degrees) for
+    headings ``yaw_deg``: a wrapped Gaussian of ``sd_deg`` around the heading mixed with a
+    uniform outlier share (a camera turned on its mount, a GPS course from a turn), so one
+    wrong course costs at most ``-log(outlier)`` nats against the right heading."""
+    d = yaw_difference(np.asarray(yaw_deg, np.float64), course_deg)
+    sd = max(float(sd_deg), 1e-3)
+    g = np.exp(-0.5 * (d / sd) ** 2) / (sd * np.sqrt(2.0 * np.pi))
+    return np.log((1.0 - outlier) * g + outlier / 360.0)

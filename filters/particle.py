@@ -1,15 +1,15 @@
 """Particle filter over (x_m, y_m, yaw_deg) in the log's ENU frame.
 
-Pure functions first (filterpy style), a thin stateful ``ParticleFilter`` on top.
-One frame is: ``predict(odometry increment)`` -> centre the next tile on the returned
-prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
+Pure functions first (filterpy style: ``filters.resample`` for weights and resampling,
+``filters.estimates`` for the posterior summaries), a thin stateful ``ParticleFilter`` on
+top. One frame is: ``predict(odometry increment)`` -> centre the next tile on the
+returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
 
 - init: the GPS prior (its covariance, uniform yaw) mixed with samples drawn from the
   first volume; importance weights ``prior / proposal`` keep the mixture exact, so the
-  first update multiplies the prior by the volume once;
-  The GPS prior's std is floored at ``init_gps_sigma_m`` (15 m): a real fix can be
-  biased by 5-10 m for minutes, and a prior as narrow as its reported covariance keeps the
-  particles off the true pose (slow lock);
+  first update multiplies the prior by the volume once. The GPS prior's std is floored at
+  ``init_gps_sigma_m`` (15 m): a real fix can be biased by 5-10 m for minutes, and a prior
+  as narrow as its reported covariance keeps the particles off the true pose (slow lock);
 - predict: each particle moves by its own noisy copy of the odometry increment
   (``filters.motion``: scale error + heading noise); without odometry, by its own speed
   and turn rate (``filters.motion.VelocityNoise``: every particle carries a velocity,
@@ -30,15 +30,13 @@ prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   odometry step the injected samples stand for that share of the prior, spread uniformly
   over the tile: their importance weight is uniform / sampling density, so a confident
   peak elsewhere in one volume does not pull a filter whose prediction the volume
-  explains, while evidence that persists over frames (a kidnapping) still wins (at the
-  average prior weight, as before, bench_faults Helsinki clean with tiny_v3 epoch 14
-  had filtered PR@5m 85.8: the filter followed the per-frame volumes 27 m back along a
-  street; 100 with the weight). After a constant-velocity step (no odometry) they keep
-  the average weight: that guess is no prediction to hold against the images
-  (no-odometry case, filtered PR@5m 76.7 with the uniform weight, 85.0 without);
+  explains, while evidence that persists over frames (a kidnapping) still wins
+  (``bench/bench_faults.py``: the kidnap cases). After a constant-velocity step (no
+  odometry) they keep the average weight: that guess is no prediction to hold against
+  the images;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
-  tiles differ (the relocalization test of ``rho_track.pipeline.sequential``);
+  tiles differ (``rho_track.pipeline.relocalize``);
 - estimate: the dominant mode's weighted mean (circular yaw mean) and covariance.
 """
 
@@ -49,17 +47,20 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from filters.estimates import Estimate, dominant_mode, posterior_mean, prediction_estimate
 from filters.likelihood import VolumeLikelihood, gps_log_likelihood, logsumexp
 from filters.motion import (
     OdometryNoise,
     VelocityNoise,
+    course_log_likelihood,
     initial_velocities,
     propagate_velocity,
     sample_increments,
 )
-from rho_track.config import override
+from filters.resample import effective_sample_size, normalize_log_weights, systematic_resample
+from rho_track.config import check
 from rho_track.errors import ConfigError
-from rho_track.geo import compose, wrap_yaw, yaw_difference
+from rho_track.geo import compose
 
 F64 = NDArray[np.float64]
 
@@ -79,76 +80,25 @@ class ParticleFilterConfig:
     gps_inflation: float = 2.0  # GPS std multiplier: a weak likelihood
     gps_outlier_prob: float = 0.05  # mass of the GPS outlier component
     gps_outlier_radius_m: float = 200.0  # extent of the GPS outlier component
-    odometry: OdometryNoise = field(default_factory=OdometryNoise)
     velocity: VelocityNoise = field(default_factory=VelocityNoise)  # without odometry
     odometry_scale_sigma: float = 0.05  # prior std of each particle's odometry scale factor
     odometry_scale_walk: float = 0.002  # its random walk per increment
 
-
-PRESETS: dict[str, ParticleFilterConfig] = {
-    "default": ParticleFilterConfig(),
-    "fast": ParticleFilterConfig(num_particles=2000),
-    "accurate": ParticleFilterConfig(num_particles=20000),
-}
-
-
-def particle_config(preset: str = "default", **overrides: object) -> ParticleFilterConfig:
-    """A named preset with ``key=value`` overrides; unknown names raise ConfigError."""
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown particle filter preset {preset!r} (known: {sorted(PRESETS)})")
-    return override(PRESETS[preset], **overrides)
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """A filter's posterior summary: a pose with its uncertainty (one mode of one volume
-    is a ``VolumeMode``)."""
-
-    pose: F64  # [3] (x_m, y_m, yaw_deg)
-    covariance: F64  # [3 x 3], order (x_m, y_m, yaw_deg)
-    mass: float = 1.0  # posterior probability of the mode it summarizes
-
-
-# ---------------------------------------------------------------- functional core
-
-
-def normalize_log_weights(log_w: ArrayLike) -> F64:
-    """Log weights shifted so that their exponentials sum to 1 (NaN -> -inf)."""
-    lw = np.nan_to_num(np.asarray(log_w, np.float64), nan=-np.inf, posinf=-np.inf)
-    m = float(np.max(lw))
-    if not np.isfinite(m):
-        return np.full(lw.shape, -np.log(len(lw)))
-    return lw - (m + np.log(np.sum(np.exp(lw - m))))
-
-
-def effective_sample_size(log_w: ArrayLike) -> float:
-    """Kish's ESS ``1 / sum(w^2)`` of normalized log weights."""
-    w = np.exp(normalize_log_weights(log_w))
-    return float(1.0 / np.sum(w * w))
-
-
-def systematic_indices(weights: ArrayLike, offset: float) -> NDArray[np.intp]:
-    """filterpy's ``systematic_resample`` with its random offset in [0, 1) given:
-    positions ``(offset + arange(N)) / N`` searched in the cumulative sum of the
-    weights. The weights are normalized (negative or non-finite ones count as 0, all-zero
-    becomes uniform) and the cumulative sum is pinned to exactly 1, so unlike filterpy it
-    never raises IndexError on weights that do not sum to 1. Vectorized (filterpy loops in
-    Python: 3 ms for 10,000 particles)."""
-    w = np.asarray(weights, np.float64).reshape(-1)
-    n = len(w)
-    w = np.where(np.isfinite(w) & (w > 0), w, 0.0)
-    total = float(w.sum())
-    if not total > 0 or not np.isfinite(total):
-        w, total = np.ones(n), float(n)
-    cumulative = np.cumsum(w / total)
-    cumulative[-1] = 1.0
-    positions = (offset + np.arange(n)) / n
-    return np.minimum(np.searchsorted(cumulative, positions, side="right"), n - 1)
-
-
-def systematic_resample(weights: ArrayLike, rng: np.random.Generator) -> NDArray[np.intp]:
-    """Systematic resampling indices ``[N]``, the random offset drawn from ``rng``."""
-    return systematic_indices(weights, float(rng.random()))
+    def __post_init__(self) -> None:
+        check(
+            self,
+            at_least={"num_particles": 100, "gps_inflation": 1.0},
+            fraction=("init_volume_fraction", "resample_ess_fraction", "inject_fraction",
+                      "inject_max", "aug_alpha_slow", "aug_alpha_fast", "prediction_mode_mass",
+                      "gps_outlier_prob"),
+            positive=("mode_radius_m", "gps_outlier_radius_m"),
+            non_negative=("init_gps_sigma_m", "odometry_scale_sigma", "odometry_scale_walk"),
+        )  # fmt: skip
+        if self.inject_fraction > self.inject_max:
+            raise ConfigError(
+                f"ParticleFilterConfig.inject_fraction ({self.inject_fraction}) must not "
+                f"exceed inject_max ({self.inject_max})"
+            )
 
 
 def initial_particles(
@@ -198,104 +148,6 @@ def initial_particles(
     return particles, normalize_log_weights(log_prior - log_q)
 
 
-def _weighted_cov(poses: F64, w: F64, mean: F64) -> F64:
-    d = np.column_stack([poses[:, :2] - mean[:2], yaw_difference(poses[:, 2], mean[2])])
-    return np.asarray((d * w[:, None]).T @ d)
-
-
-def _circular_mean(yaw: F64, w: F64) -> float:
-    r = np.radians(yaw)
-    return float(wrap_yaw(np.degrees(np.arctan2(w @ np.sin(r), w @ np.cos(r)))))
-
-
-def posterior_mean(particles: ArrayLike, log_w: ArrayLike) -> Estimate:
-    """Weighted mean (circular in yaw) and covariance of all particles."""
-    p = np.asarray(particles, np.float64)
-    w = np.exp(normalize_log_weights(log_w))
-    mean = np.array([w @ p[:, 0], w @ p[:, 1], _circular_mean(p[:, 2], w)])
-    return Estimate(mean, _weighted_cov(p, w, mean), 1.0)
-
-
-def dominant_mode(particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0) -> Estimate:
-    """The heaviest mode: the position cell (side ``radius_m``) with the most weight, a few
-    mean-shift steps within ``radius_m``, then the heaviest yaw sector (+-45 deg around the
-    peak of a 10 deg histogram) of the particles there."""
-    p = np.asarray(particles, np.float64)
-    w = np.exp(normalize_log_weights(log_w))
-    x, y, yaw = (np.ascontiguousarray(p[:, i]) for i in range(3))
-    ix = np.floor((x - x.min()) * (1.0 / radius_m)).astype(np.intp)
-    iy = np.floor((y - y.min()) * (1.0 / radius_m)).astype(np.intp)
-    key = ix * (int(iy.max()) + 1) + iy
-    wm = np.where(key == int(np.argmax(np.bincount(key, w))), w, 0.0)
-    for _ in range(3):
-        s = wm.sum()
-        cx, cy = (wm @ x) / s, (wm @ y) / s
-        wm = np.where((x - cx) ** 2 + (y - cy) ** 2 <= radius_m**2, w, 0.0)
-    hist = np.bincount(np.floor(yaw * 0.1).astype(np.intp) % 36, wm, minlength=36)
-    smooth = 2 * hist + np.roll(hist, 1) + np.roll(hist, -1)
-    peak = (int(np.argmax(smooth)) + 0.5) * 10.0
-    dev = yaw_difference(yaw, peak)
-    ws = np.where(np.abs(dev) <= 45.0, wm, 0.0)
-    mass = float(ws.sum())
-    wn = ws / mass
-    mean = np.array([wn @ x, wn @ y, _circular_mean(yaw, wn)])
-    d = np.column_stack([x - mean[0], y - mean[1], dev - float(yaw_difference(mean[2], peak))])
-    return Estimate(mean, (d * wn[:, None]).T @ d, mass)
-
-
-def prediction_estimate(
-    particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0, min_mass: float = 0.5
-) -> Estimate:
-    """Where the next tile goes and what the GPS gate tests against: the dominant mode
-    when it holds at least ``min_mass`` of the weight, else the weighted mean and
-    covariance of all particles (their cover). A diffuse prediction (no odometry and no
-    speed yet: speeds up to 15 m/s along the heading, a line of particles 50 m long) has a
-    dominant mode of a few metres holding a fifth of the weight; a tile sized by that
-    mode's covariance misses the camera, and the gate, testing the fix against it,
-    rejects the fix that would have found it (measured on the 16-frame test walk without
-    odometry: filtered 48 m off at frame 1, lost for five frames)."""
-    mode = dominant_mode(particles, log_w, radius_m)
-    if mode.mass >= min_mass:
-        return mode
-    return posterior_mean(particles, log_w)
-
-
-def suggest_tile(
-    estimate: Estimate,
-    n_sigma: float = 3.0,
-    min_half_size_m: float = 16.0,
-    max_half_size_m: float = 64.0,
-    margin_m: float = 4.0,
-) -> tuple[tuple[float, float], float]:
-    """Where the next tile goes: centred on the predicted position, half-size
-    ``n_sigma`` times the largest position std plus a margin, clamped to [min, max]."""
-    sd = float(np.sqrt(max(np.linalg.eigvalsh(estimate.covariance[:2, :2]).max(), 0.0)))
-    half = float(np.clip(n_sigma * sd + margin_m, min_half_size_m, max_half_size_m))
-    return (float(estimate.pose[0]), float(estimate.pose[1])), half
-
-
-def course_log_likelihood(
-    yaw_deg: ArrayLike, course_deg: float, sd_deg: float, outlier: float = 0.05
-) -> F64:
-    """Log-likelihood of a measured course (direction of travel, compass degrees) for
-    headings ``yaw_deg``: a wrapped Gaussian of ``sd_deg`` around the heading mixed with a
-    uniform outlier share (a camera turned on its mount, a GPS course from a turn), so one
-    wrong course costs at most ``-log(outlier)`` nats against the right heading."""
-    d = yaw_difference(np.asarray(yaw_deg, np.float64), course_deg)
-    sd = max(float(sd_deg), 1e-3)
-    g = np.exp(-0.5 * (d / sd) ** 2) / (sd * np.sqrt(2.0 * np.pi))
-    return np.log((1.0 - outlier) * g + outlier / 360.0)
-
-
-def gps_nis(estimate: Estimate, fix_xy: ArrayLike, fix_cov: ArrayLike) -> float:
-    """Normalized innovation squared of a GPS fix against a prediction:
-    ``d^T (P + R)^-1 d`` with ``P`` the prediction's position covariance and ``R`` the
-    fix's; chi-square with 2 degrees of freedom when both are honest (13.8 at 0.999)."""
-    d = np.asarray(fix_xy, np.float64)[:2] - estimate.pose[:2]
-    s = estimate.covariance[:2, :2] + np.asarray(fix_cov, np.float64)[:2, :2]
-    return float(d @ np.linalg.solve(s, d))
-
-
 def _uniform_over_sampler(lik: VolumeLikelihood, poses: F64) -> F64:
     """``log(uniform / q)`` at ``poses`` drawn by ``lik.sample`` (density ``q``), the
     uniform over ``lik``'s tile (all cells, all yaws)."""
@@ -303,14 +155,18 @@ def _uniform_over_sampler(lik: VolumeLikelihood, poses: F64) -> F64:
     return log_u - lik.sample_log_density(poses)
 
 
-# ---------------------------------------------------------------- stateful wrapper
-
-
 class ParticleFilter:
-    """Thin stateful wrapper: ``initialize`` once, then ``predict`` / ``update`` per frame."""
+    """Thin stateful wrapper: ``initialize`` once, then ``predict`` / ``update`` per frame.
+    ``odometry``: the run's odometry noise (``filters.motion.SensorNoise.odometry``)."""
 
-    def __init__(self, config: ParticleFilterConfig, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        config: ParticleFilterConfig,
+        rng: np.random.Generator,
+        odometry: OdometryNoise | None = None,
+    ) -> None:
         self.config = config
+        self.odometry = odometry if odometry is not None else OdometryNoise()
         self.rng = rng
         self.particles: F64 = np.zeros((0, 3))  # [N x 3] (x_m, y_m, yaw_deg)
         self.velocity: F64 = np.zeros((0, 2))  # [N x 2] (speed_mps, turn_dps)
@@ -393,7 +249,7 @@ class ParticleFilter:
         if delta is not None:
             d = np.asarray(delta, np.float64)
             n = len(self.particles)
-            inc = sample_increments(d, n, c.odometry, self.rng)
+            inc = sample_increments(d, n, self.odometry, self.rng)
             self.scale = self.scale + c.odometry_scale_walk * self.rng.standard_normal(n)
             inc[:, :2] *= self.scale[:, None]
             self.particles = compose(self.particles, inc)
@@ -451,7 +307,7 @@ class ParticleFilter:
                 self.scale[idx] = self.scale[donors]
                 log_w = log_w.copy()
                 log_w[idx] = -np.log(n)
-                if getattr(self, "_odometry_step", False):  # (a state pickled before it)
+                if self._odometry_step:
                     # the injected samples stand for the prior's "lost" share m / n, uniform
                     # over the tile: importance weight uniform / sampling density
                     log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])

@@ -1,6 +1,7 @@
-"""The online estimators ``localize`` drives, behind one small interface.
+"""The online estimators ``localize`` drives (``Tracker``: either of them; both take the
+same calls).
 
-- ``particle``: ``filters.ParticleFilter`` itself (the default; it is a ``Tracker``).
+- ``particle``: ``filters.ParticleFilter`` itself (the default).
 - ``grid``: ``filters.GridFilter`` on a window that follows the estimate. The exact
   histogram filter needs a bounded region; here it is a square of ``window_half_m`` around
   the current estimate on a lattice fixed in the world, re-centred (an exact integer-cell
@@ -18,63 +19,22 @@ update had no volume): two trackers on different tiles are compared through it.
 
 from __future__ import annotations
 
-from typing import Protocol
+from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from filters import (
-    Estimate,
-    GridFilter,
-    GridFilterConfig,
-    ParticleFilter,
-    VolumeLikelihood,
-    course_log_likelihood,
-    particle_config,
-)
-from filters.motion import SensorNoise, scaled_noise
+from filters.estimates import Estimate
+from filters.grid import GridFilter, GridFilterConfig
+from filters.likelihood import VolumeLikelihood
+from filters.motion import SensorNoise, course_log_likelihood, scaled_noise
+from filters.particle import ParticleFilter, ParticleFilterConfig
+from rho_track.config import check
 from rho_track.geo import between
 from rho_track.osm.raster import RasterGrid
 
 F64 = NDArray[np.float64]
-
-
-class Tracker(Protocol):
-    @property
-    def initialized(self) -> bool: ...
-
-    def initialize(
-        self,
-        likelihood: VolumeLikelihood | None,
-        gps_xy: ArrayLike | None,
-        gps_cov: ArrayLike | None,
-        speed_hint_mps: float | None = None,
-    ) -> None: ...
-
-    def predict(
-        self,
-        delta: ArrayLike | None,
-        dt_s: float | None = None,
-        speed: tuple[float, float] | None = None,
-        course: tuple[float, float] | None = None,
-    ) -> Estimate: ...
-
-    @property
-    def log_ml(self) -> float | None: ...
-
-    def velocity_increment(self, dt_s: float) -> F64: ...
-
-    def odometry_scale(self) -> float: ...
-
-    def update(
-        self,
-        likelihood: VolumeLikelihood | None,
-        gps_xy: ArrayLike | None,
-        gps_cov: ArrayLike | None,
-        proposal: VolumeLikelihood | None = None,
-    ) -> Estimate: ...
-
-    def sample_poses(self, n: int) -> F64 | None: ...
 
 
 def _window(centre: ArrayLike, half_m: float, res: float) -> RasterGrid:
@@ -86,21 +46,26 @@ def _window(centre: ArrayLike, half_m: float, res: float) -> RasterGrid:
     return RasterGrid(float(x0), float(y0), res, n, n)
 
 
+@dataclass(frozen=True)
+class GridTrackerConfig:
+    window_half_m: float = 32.0  # half-size of the window the belief lives on
+    resolution_m: float = 0.5  # its cells
+    filter: GridFilterConfig = field(default_factory=GridFilterConfig)
+
+    def __post_init__(self) -> None:
+        check(self, positive=("window_half_m", "resolution_m"))
+
+
 class GridTracker:
     """``filters.GridFilter`` on a window following the estimate (module docstring)."""
 
     def __init__(
-        self,
-        window_half_m: float = 32.0,
-        resolution_m: float = 0.5,
-        num_yaw_bins: int = 64,
-        noise: SensorNoise | None = None,
+        self, config: GridTrackerConfig = GridTrackerConfig(), noise: SensorNoise | None = None
     ) -> None:
-        noise = noise or SensorNoise()
-        self.half = window_half_m
-        self.res = resolution_m
-        self.cfg = GridFilterConfig(num_yaw_bins=num_yaw_bins, odometry=noise.odometry)
-        self.no_odometry_inflation = noise.no_odometry_inflation
+        self.noise = noise or SensorNoise()
+        self.half = config.window_half_m
+        self.res = config.resolution_m
+        self.cfg = config.filter
         self.gf: GridFilter | None = None
         self._rng = np.random.default_rng(0)
         self._history: list[tuple[F64, float]] = []  # the last two (estimate pose, dt_s)
@@ -125,7 +90,7 @@ class GridTracker:
             assert likelihood is not None, "the grid filter needs a GPS fix or a volume"
             g = likelihood.grid
             centre = g.pixel_to_world(((g.width - 1) / 2, (g.height - 1) / 2))
-        self.gf = GridFilter(_window(centre, self.half, self.res), self.cfg)
+        self.gf = GridFilter(_window(centre, self.half, self.res), self.cfg, self.noise.odometry)
         self.gf.initialize(gps_xy, gps_cov)
 
     def _recentre(self, est: Estimate) -> None:
@@ -144,7 +109,7 @@ class GridTracker:
         su1, sv1 = min(du + new.width, w), min(dv + new.height, h)
         if su1 > su0 and sv1 > sv0:
             out[:, sv0 - dv : sv1 - dv, su0 - du : su1 - du] = lb[:, sv0:sv1, su0:su1]
-        gf = GridFilter(new, self.cfg)
+        gf = GridFilter(new, self.cfg, self.noise.odometry)
         gf.log_belief = out - (out.max() + np.log(np.exp(out - out.max()).sum()))
         self.gf = gf
 
@@ -173,13 +138,10 @@ class GridTracker:
             ll = course_log_likelihood(np.arange(k) * self.gf.yaw_step_deg, *course)
             self.gf.log_belief = self.gf._normalized(self.gf.log_belief + ll[:, None, None])
         if delta is None:
-            cfg = self.gf.config
-            self.gf.config = GridFilterConfig(
-                cfg.num_yaw_bins,
-                odometry=scaled_noise(self.cfg.odometry, self.no_odometry_inflation),
+            n = self.noise
+            self.gf.predict(
+                self.velocity_increment(dt), scaled_noise(n.odometry, n.no_odometry_inflation)
             )
-            self.gf.predict(self.velocity_increment(dt))
-            self.gf.config = cfg
         else:
             self.gf.predict(np.asarray(delta, np.float64))
         self._pending_dt = dt
@@ -215,21 +177,24 @@ class GridTracker:
         return np.column_stack([xy, k * (360.0 / lb.shape[0])])
 
 
+# the online estimators ``localize`` drives: both take the same calls (module docstring)
+Tracker: TypeAlias = ParticleFilter | GridTracker
+
+
 def make_tracker(
     kind: str,
     rng: np.random.Generator,
-    num_particles: int | None = None,
     noise: SensorNoise | None = None,
+    particle: ParticleFilterConfig | None = None,
+    grid: GridTrackerConfig | None = None,
 ) -> Tracker:
-    """``particle`` or ``grid``, assuming the run's sensor ``noise``."""
+    """``particle`` or ``grid`` with its config, assuming the run's sensor ``noise``."""
     noise = noise or SensorNoise()
     if kind == "particle":
-        n = num_particles or particle_config().num_particles
-        conf = particle_config(num_particles=n, odometry=noise.odometry)
-        return ParticleFilter(conf, rng)
+        return ParticleFilter(particle or ParticleFilterConfig(), rng, noise.odometry)
     if kind == "grid":
-        return GridTracker(noise=noise)
+        return GridTracker(grid or GridTrackerConfig(), noise)
     raise ValueError(f"unknown filter {kind!r}")
 
 
-__all__ = ["GridTracker", "Tracker", "make_tracker"]
+__all__ = ["GridTracker", "GridTrackerConfig", "Tracker", "make_tracker"]

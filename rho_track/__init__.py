@@ -20,9 +20,8 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from rho_track._version import __version__
 from rho_track.errors import RhoTrackError
-
-__version__ = "0.1.0"
 
 _API = {
     "Localizer": "rho_track.pipeline.localize",

@@ -14,14 +14,47 @@ valid ones.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from typing import Any, TypeVar
 
 from rho_track.errors import ConfigError
 
 T = TypeVar("T")
+
+
+def check(
+    conf: object,
+    *,
+    positive: Iterable[str] = (),
+    non_negative: Iterable[str] = (),
+    fraction: Iterable[str] = (),
+    at_least: Mapping[str, float] | None = None,
+    one_of: Mapping[str, Collection[object]] | None = None,
+) -> None:
+    """Range checks for a config's ``__post_init__``: the named fields must be finite and
+    ``> 0`` (``positive``), ``>= 0`` (``non_negative``), in ``[0, 1]`` (``fraction``),
+    ``>= bound`` (``at_least``) or one of the given values (``one_of``). The first field
+    that is not raises ConfigError naming the config, the field and its value. A field
+    that may be None is checked only when it is not."""
+    where = type(conf).__name__
+    rules: list[tuple[str, str, Any]] = [
+        *((n, "> 0", lambda v: v > 0) for n in positive),
+        *((n, ">= 0", lambda v: v >= 0) for n in non_negative),
+        *((n, "in [0, 1]", lambda v: 0 <= v <= 1) for n in fraction),
+        *((n, f">= {b:g}", lambda v, b=b: v >= b) for n, b in (at_least or {}).items()),
+    ]
+    for name, what, ok in rules:
+        v = getattr(conf, name)
+        if v is not None and not (math.isfinite(v) and ok(v)):
+            raise ConfigError(f"{where}.{name} must be {what}, got {v!r}")
+    for name, options in (one_of or {}).items():
+        v = getattr(conf, name)
+        if v not in options:
+            opts = ", ".join(map(str, options))
+            raise ConfigError(f"{where}.{name} must be one of {opts}, got {v!r}")
 
 
 def parse_items(items: Iterable[str]) -> dict[str, str]:

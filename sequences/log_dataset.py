@@ -36,13 +36,15 @@ import numpy as np
 from numpy.lib.format import open_memmap
 
 from rho_track.camera import scale_intrinsics, undistort_pinhole
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.geo import LocalFrame
 from rho_track.io_utils import atomic_write_text
 from rho_track.osm.map import OsmMap, load_map
 from sequences.frame import Frame
 from sequences.log.reader import open_log
-from sequences.synth.dataset import FORMAT, SPLITS, PartialBuild, map_record
+from sequences.synth.dataset import PartialBuild, map_record
+from sequences.synth.dataset_reader import FORMAT, SPLITS
 
 _ARRAYS = ("images", "poses", "gps", "odom", "camera_height", "sequence", "frame",
            "timestamp_ns")  # fmt: skip
@@ -64,10 +66,15 @@ class LogDatasetConfig:
         if not 0.0 < self.val_fraction < 1.0:
             raise ConfigError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if self.width < 16 or self.height < 8 or self.width != 2 * self.height:
-            raise ConfigError(f"panorama size {self.width} x {self.height}: need W = 2 H >= 16")
+            raise ConfigError(
+                f"panorama size {self.width} x {self.height}: need W = 2 H >= 16 (width, height)"
+            )
         if self.pinhole_width < 16 or self.pinhole_height < 8:
             size = f"{self.pinhole_width} x {self.pinhole_height}"
-            raise ConfigError(f"pinhole size {size} is too small")
+            raise ConfigError(
+                f"pinhole size {size} is too small (pinhole_width >= 16, pinhole_height >= 8)"
+            )
+        check(self, non_negative=("seed",))  # numpy's seeds
 
 
 @dataclass(frozen=True)

@@ -25,19 +25,33 @@ sigma_h.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rho_track.config import check
+from rho_track.errors import ConfigError
 from rho_track.geo import between, compose
 
 F64 = NDArray[np.float64]
 
 
+def _check_range(conf: object, name: str, below: float = math.inf) -> None:
+    """A ``(lo, hi)`` field that ``rng.uniform`` draws from: ``0 <= lo <= hi < below``."""
+    v = getattr(conf, name)
+    if len(v) != 2 or not (0.0 <= v[0] <= v[1] < below and math.isfinite(v[1])):
+        bound = f" < {below:g}" if math.isfinite(below) else ""
+        raise ConfigError(
+            f"{type(conf).__name__}.{name} must be a range 0 <= lo <= hi{bound}, got {v!r}"
+        )
+
+
 @dataclass(frozen=True)
 class GpsNoise:
-    """Ranges are drawn once per sequence (``sample``); a scalar is a fixed value."""
+    """Ranges ``(lo, hi)`` are drawn once per sequence (``gps_errors``); ``(v, v)`` is a fixed
+    value."""
 
     bias_sigma_m: tuple[float, float] = (5.0, 10.0)
     bias_tau_s: float = 30.0
@@ -45,6 +59,16 @@ class GpsNoise:
     outlier_prob: float = 0.01
     outlier_m: tuple[float, float] = (30.0, 80.0)
     vertical_sigma_m: float = 5.0  # reported only (the fix's altitude is the truth)
+
+    def __post_init__(self) -> None:
+        for name in ("bias_sigma_m", "white_sigma_m", "outlier_m"):
+            _check_range(self, name)
+        check(
+            self,
+            positive=("bias_tau_s",),
+            non_negative=("vertical_sigma_m",),
+            fraction=("outlier_prob",),
+        )
 
 
 @dataclass(frozen=True)
@@ -54,6 +78,13 @@ class OdomNoiseModel:
     translation_sigma: float = 0.01  # relative to the step length, forward and left
     translation_sigma_m: float = 0.0  # absolute, per step, forward and left
     heading_sigma_per_deg: float = 0.0  # relative to the step's turn
+
+    def __post_init__(self) -> None:
+        _check_range(self, "scale_error", below=1.0)  # 1 + s keeps the step's direction
+        _check_range(self, "heading_sigma_deg")
+        check(
+            self, non_negative=("translation_sigma", "translation_sigma_m", "heading_sigma_per_deg")
+        )
 
     @property
     def is_zero(self) -> bool:

@@ -51,6 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rho_track.camera import pinhole_from_equirect
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.geo import compose
 from sequences.frame import Frame
@@ -89,6 +90,19 @@ class VoConfig:
         if self.width < 64 or self.min_inliers < 8 or self.scale_window < 2 or self.max_skip < 1:
             raise ConfigError(
                 "VO needs width >= 64, min_inliers >= 8, scale_window >= 2, max_skip >= 1"
+            )
+        check(
+            self,
+            positive=("corner_quality", "max_fb_error_px", "ransac_px", "default_step_m"),
+            non_negative=("min_distance_px", "min_parallax_px"),
+            fraction=("corner_quality",),  # OpenCV's qualityLevel, of the best corner's
+            # fewer corners than inliers needed: no pair could ever give an increment
+            at_least={"max_corners": self.min_inliers, "scale_windows": 1},
+        )
+        yaws = self.view_yaws_deg
+        if not yaws or not all(math.isfinite(y) and -180.0 <= y <= 180.0 for y in yaws):
+            raise ConfigError(
+                f"VoConfig.view_yaws_deg must be one or more yaws in [-180, 180], got {yaws!r}"
             )
 
 

@@ -5,7 +5,7 @@ validation NLL and recall against optimizer steps, written to docs/training_curv
 
 Runs, in order: the first run (docs/train_tiny_metrics.csv, steps 0-1186, validated on the
 first machine's render of the dataset) and the continued run training/tiny_v2 (one
-metrics_session*.csv per sitting, its steps counted on from 1,187; validated on this
+metrics_<date>.csv per sitting, its steps counted on from 1,187; validated on this
 machine's render, where the starting weights score init_val.json), then training/tiny_v3
 (warm-started from tiny_v2's epoch 2 with per-frame input normalization, its steps counted
 on from tiny_v2's 2,042). A render change moves the level of the curve (the same weights:
@@ -48,13 +48,13 @@ def main() -> None:
     first = val_rows(FIRST, 0)
     init = json.loads((RUN / "init_val.json").read_text())
     cont = [{"step": OFFSET, **init}]
-    for p in sorted(RUN.glob("metrics_session*.csv")):
+    for p in sorted(RUN.glob("metrics_*.csv")):
         cont += val_rows(p, OFFSET)
     cont.sort(key=lambda r: r["step"])
     third = []
     if (RUN3 / "init_val.json").exists():
         third = [{"step": OFFSET3, **json.loads((RUN3 / "init_val.json").read_text())}]
-        for p in sorted(RUN3.glob("metrics_session*.csv")):
+        for p in sorted(RUN3.glob("metrics_*.csv")):
             third += val_rows(p, OFFSET3)
         third.sort(key=lambda r: r["step"])
 

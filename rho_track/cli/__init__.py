@@ -23,7 +23,7 @@ import traceback
 from collections.abc import Sequence
 from typing import NoReturn
 
-from rho_track import __version__
+from rho_track._version import __version__
 from rho_track.errors import RhoTrackError
 
 # command -> (module of rho_track.cli defining it, one-line help); in --help order

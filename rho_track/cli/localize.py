@@ -51,21 +51,21 @@ def _localize(args: argparse.Namespace) -> int:
     import sys
 
     from rho_track.config import override
-    from rho_track.pipeline.batch import expand_logs
-    from rho_track.pipeline.localize import LocalizeConfig, localize_batch
+    from rho_track.pipeline.batch import expand_logs, localize_batch
+    from rho_track.pipeline.localize import LocalizeConfig
 
     options = {
         "filter": args.filter,
         "smooth": args.smooth,
         "num_rotations": args.rotations,
-        "num_particles": args.particles,
+        "tracking.filter.num_particles": args.particles,
         "particles_topic": args.particles_topic,
         "likelihood_topic": args.likelihood_topic,
         "seed": args.seed,
         "threads": args.threads,
         "output_format": args.output_format,
         "odometry": args.odometry,
-        "tracking.adaptive_tile": not args.fixed_tile,
+        "tracking.tiles.adaptive": not args.fixed_tile,
         "tracking.initial_xy": args.initial_xy,
     }
     cfg = override(override(LocalizeConfig(), options), args.set or ())  # --set applies last
@@ -136,11 +136,12 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _localize_args(sp: argparse.ArgumentParser) -> None:
+    from rho_track.pipeline.batch import ENGINES
     from rho_track.pipeline.localize import FILTERS, ODOMETRY, SMOOTHERS, LocalizeConfig
     from rho_track.pipeline.outputs import OUTPUT_FORMATS
 
     c = LocalizeConfig()
-    from rho_track.pipeline.localize import ENGINES
+    n = c.tracking.filter.num_particles
 
     sp.add_argument("logs", nargs="*", metavar="LOG",
                     help="sequence logs: MCAP files, rosbag2 folders, folders of them, glob "
@@ -176,8 +177,8 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
                     f"ros2 bag play and RViz ({c.output_format})")  # fmt: skip
     sp.add_argument("--rotations", type=int, default=c.num_rotations,
                     help=f"yaw bins per volume ({c.num_rotations})")  # fmt: skip
-    sp.add_argument("--particles", type=COUNT, default=c.num_particles,
-                    help=f"particle filter size ({c.num_particles})")  # fmt: skip
+    sp.add_argument("--particles", type=COUNT, default=n,
+                    help=f"particle filter size, tracking.filter.num_particles ({n})")  # fmt: skip
     sp.add_argument("--particles-topic", type=int, default=c.particles_topic, metavar="N",
                     help="write N particles per frame to /rho/particles (0: off)")  # fmt: skip
     sp.add_argument("--likelihood-topic", action="store_true", help="write /rho/likelihood")
@@ -189,7 +190,8 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--threads", type=THREADS, default=c.threads,
                     help=f"torch threads per worker ({c.threads})")  # fmt: skip
     sp.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="any LocalizeConfig field, e.g. tracking.gps_gate_chi2=20 or "
+                    help="any LocalizeConfig field, e.g. tracking.gps_gate_chi2=20, "
+                    "tracking.filter.inject_max=0.2, tracking.smoother.optimizer=gnc or "
                     "tracking.noise.odometry.sigma_scale=0.1 (docs/ARCHITECTURE.md); "
                     "applied last, repeatable")  # fmt: skip
 

@@ -26,6 +26,7 @@ import torch
 from torch.utils.data import Dataset
 
 from rho_track.camera import pinhole_from_equirect
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.model.configs import ModelConfig
 from rho_track.model.inputs import views_from_panorama, views_from_pinhole
@@ -53,13 +54,18 @@ class SampleConfig:
             raise ConfigError(f"pinhole_hfov_deg must be 0 < lo <= hi < 180, got {lo}, {hi}")
         if not 0.0 <= self.pinhole_yaw_deg <= 180.0 or not 0.0 <= self.pinhole_tilt_deg <= 30:
             raise ConfigError("pinhole_yaw_deg must be in [0, 180], pinhole_tilt_deg in [0, 30]")
+        from sequences.synth.dataset_reader import SPLITS
+
+        check(self, non_negative=("max_offset_m", "seed"), one_of={"split": SPLITS})
+        if not self.variations:
+            raise ConfigError("SampleConfig.variations must name at least one variation, got ()")
 
 
 class TrainingSamples(Dataset[dict[str, Any]]):
     """``torch`` dataset over one split of a ``SynthDataset``."""
 
     def __init__(self, root: str, model_cfg: ModelConfig, cfg: SampleConfig) -> None:
-        from sequences.synth.dataset import SynthDataset
+        from sequences.synth.dataset_reader import SynthDataset
 
         self.ds = SynthDataset(root)
         self.split = self.ds.split(cfg.split)

@@ -22,7 +22,6 @@ import dataclasses
 import json
 import os
 import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from datetime import timedelta
 from pathlib import Path
@@ -36,13 +35,21 @@ from lightning.pytorch.loggers import CSVLogger
 from torch.utils.data import DataLoader
 
 from rho_track._logger import logger
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.geo import yaw_error
 from rho_track.io_utils import atomic_write_text, writable_folder
 from rho_track.learn.data import SampleConfig, TrainingSamples
+from rho_track.learn.samplers import EpochShuffle, MixedBatches
 from rho_track.metrics import recall
 from rho_track.model.checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint
-from rho_track.model.configs import ModelConfig, config_from_dict, config_to_dict, make_config
+from rho_track.model.configs import (
+    PRESETS,
+    ModelConfig,
+    config_from_dict,
+    config_to_dict,
+    make_config,
+)
 from rho_track.model.rho import RhoModel, readout
 from sequences import variations
 
@@ -78,6 +85,41 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.pinhole_fraction <= 1.0:
             raise ConfigError(f"pinhole_fraction must be in [0, 1], got {self.pinhole_fraction}")
+        check(
+            self,
+            positive=("lr", "max_time_min"),
+            non_negative=("patience", "max_offset_m", "seed", "val_seed", "num_workers"),
+            at_least={"batch_size": 1, "val_frames": 1, "threads": 1, "limit_train_batches": 1},
+            one_of={"preset": PRESETS},
+        )
+        for name in ("max_epochs", "max_steps"):  # Lightning's -1: no limit
+            v = getattr(self, name)
+            if v != -1 and not v >= 1:
+                raise ConfigError(f"TrainConfig.{name} must be -1 (no limit) or >= 1, got {v!r}")
+        hfov = self.pinhole_hfov_deg
+        if len(hfov) != 2 or not 0.0 < hfov[0] <= hfov[1] < 180.0:
+            raise ConfigError(
+                f"TrainConfig.pinhole_hfov_deg must be 0 < lo <= hi < 180, got {hfov!r}"
+            )
+        if self.devices != "auto" and _device_count(self.devices) is None:
+            raise ConfigError(
+                "TrainConfig.devices must be 'auto', -1 (all) or a number >= 1, got "
+                f"{self.devices!r}"
+            )
+        if self.variations != "all":
+            try:
+                variations.parse_names(self.variations)
+            except ConfigError as e:
+                raise ConfigError(f"TrainConfig.variations: {e}") from None
+
+
+def _device_count(text: str) -> int | None:
+    """``devices`` as Lightning takes it (``train`` passes ``int(devices)``), None if not."""
+    try:
+        n = int(text)
+    except ValueError:
+        return None
+    return n if n == -1 or n >= 1 else None
 
 
 def model_inputs(batch: dict[str, Any]) -> dict[str, torch.Tensor]:
@@ -139,58 +181,6 @@ class RhoLightning(L.LightningModule):
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "monitor": "val/loss"}}
 
 
-class EpochShuffle(torch.utils.data.Sampler[int]):
-    """A fresh permutation every epoch, a pure function of (seed, epoch): a run resumed at
-    epoch e replays exactly the order an uninterrupted run has there (a seeded
-    ``shuffle=True`` loader restarts its generator and repeats epoch 0's order). Lightning
-    calls ``set_epoch`` at the start of every epoch."""
-
-    def __init__(self, n: int, seed: int) -> None:
-        self.n, self.seed, self.epoch = n, seed, 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __iter__(self) -> Iterator[int]:
-        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        return iter(torch.randperm(self.n, generator=g).tolist())
-
-
-class MixedBatches(torch.utils.data.Sampler[list[tuple[int, str]]]):
-    """Batches of ``(index, kind)`` keys over ``indices``: each batch is all ``"pinhole"``
-    (with probability ``fraction``) or all ``"panorama"``, drawn from (seed, epoch, batch),
-    in a fresh order every epoch (``shuffle``, as ``EpochShuffle``) or in the given one."""
-
-    def __init__(
-        self, indices: list[int], batch_size: int, fraction: float, seed: int,
-        shuffle: bool = True, drop_last: bool = True,
-    ) -> None:  # fmt: skip
-        self.indices, self.batch_size, self.fraction = list(indices), batch_size, fraction
-        self.seed, self.shuffle, self.drop_last, self.epoch = seed, shuffle, drop_last, 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
-
-    def __len__(self) -> int:
-        n, b = len(self.indices), self.batch_size
-        return n // b if self.drop_last else -(-n // b)
-
-    def __iter__(self) -> Iterator[list[tuple[int, str]]]:
-        order = self.indices
-        if self.shuffle:
-            g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-            order = [self.indices[i] for i in torch.randperm(len(order), generator=g).tolist()]
-        epoch = self.epoch if self.shuffle else 0
-        for j in range(len(self)):
-            batch = order[j * self.batch_size : (j + 1) * self.batch_size]
-            rng = np.random.default_rng([self.seed, epoch, j])
-            kind = "pinhole" if rng.random() < self.fraction else "panorama"
-            yield [(i, kind) for i in batch]
-
-
 class _PortableCheckpoint(ModelCheckpoint):
     """``ModelCheckpoint`` whose state survives a moved run folder (a new machine, a
     checkout elsewhere, the folder committed to the repository): Lightning stores the
@@ -200,7 +190,7 @@ class _PortableCheckpoint(ModelCheckpoint):
 
     And ``last.ckpt`` is written after *every* validation: Lightning 2.6 writes it only
     when the monitored metric improved (a top-k save), so an interrupted run lost every
-    epoch since its best one (session 8: two epochs, ~35 min of CPU)."""
+    epoch since its best one (two epochs, ~35 min of CPU, on 2026-12-17)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(enable_version_counter=False, **kwargs)
@@ -244,7 +234,7 @@ class _EpochSeed(Callback):
 
 def make_loaders(cfg: TrainConfig, mcfg: ModelConfig) -> tuple[DataLoader[Any], DataLoader[Any]]:
     if cfg.variations == "all":  # all of the dataset's (a dataset of logs has only clean)
-        from sequences.synth.dataset import SynthDataset
+        from sequences.synth.dataset_reader import SynthDataset
 
         vars_ = SynthDataset(cfg.dataset).variations
     else:

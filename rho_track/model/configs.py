@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
-from rho_track.config import override
+from rho_track.config import check, override
 from rho_track.errors import ConfigError
 
 Fusion = Literal["pof", "none", "prior_uv", "prior_theta"]
@@ -89,13 +89,61 @@ class ModelConfig:
         if self.architecture == "rho" and self.num_views < 3:
             raise ConfigError("num_views must be >= 3 (each view's FoV < 180 deg)")
         if self.num_rotations_train % 4 or self.num_rotations_eval % 4:
-            raise ConfigError("numbers of rotations must be multiples of 4")
+            raise ConfigError(
+                "numbers of rotations must be multiples of 4 (num_rotations_train="
+                f"{self.num_rotations_train}, num_rotations_eval={self.num_rotations_eval})"
+            )
         if not 0 < self.depth_min_m < self.depth_max_m:
             raise ConfigError("need 0 < depth_min_m < depth_max_m")
         if self.encoder not in ("tiny", "resnet101_fpn"):
             raise ConfigError(f"unknown encoder {self.encoder!r}")
         if self.image_norm not in ("imagenet", "frame"):
             raise ConfigError(f"unknown image_norm {self.image_norm!r} (imagenet, frame)")
+        check(
+            self,
+            positive=("depth_max_m", "bev_resolution_m", "tile_half_size_m"),
+            non_negative=("bev_net_layers",),
+            at_least={
+                "num_views": 1,
+                "view_width": 8,
+                "view_height": 8,
+                "latent_dim": 1,
+                "matching_dim": 1,
+                "num_depth_bins": 2,
+                "map_embed_dim": 1,
+                "num_rotations_train": 4,
+                "num_rotations_eval": 4,
+            },
+        )
+        if not 0.0 < self.pinhole_hfov_deg < 180.0:
+            raise ConfigError(
+                f"ModelConfig.pinhole_hfov_deg must be in (0, 180), got {self.pinhole_hfov_deg!r}"
+            )
+        if not math.isfinite(self.init_log_temperature):
+            t = self.init_log_temperature
+            raise ConfigError(f"ModelConfig.init_log_temperature must be finite, got {t!r}")
+        if self.encoder == "tiny":  # a stem and at least one stage (its FPN's top)
+            _check_widths(self, "encoder_channels", 2)
+        _check_widths(self, "map_channels", 1)
+        if self.bev_net_layers > 0 and not _group_norm_ok(self.latent_dim):
+            raise ConfigError(
+                "ModelConfig.latent_dim must be <= 8 or a multiple of 8 (the BEV net's "
+                f"GroupNorm), got {self.latent_dim!r}"
+            )
+
+
+def _group_norm_ok(width: int) -> bool:
+    """A width the layers' ``GroupNorm(min(8, width), width)`` accepts."""
+    return isinstance(width, int) and width >= 1 and (width <= 8 or width % 8 == 0)
+
+
+def _check_widths(cfg: ModelConfig, name: str, min_len: int) -> None:
+    widths = getattr(cfg, name)
+    if len(widths) < min_len or not all(_group_norm_ok(w) for w in widths):
+        raise ConfigError(
+            f"ModelConfig.{name} must be at least {min_len} channel width(s), each <= 8 or a "
+            f"multiple of 8 (GroupNorm), got {widths!r}"
+        )
 
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -433,16 +433,6 @@ def score_poses(
     return torch.cat(out, dim=1)
 
 
-def yaw_bins_deg(num_rotations: int) -> list[float]:
-    """Compass yaw of each rotation index of a volume."""
-    return [k * 360.0 / num_rotations for k in range(num_rotations)]
-
-
-def rotation_index(yaw_deg: float, num_rotations: int) -> float:
-    """Continuous rotation index of a compass yaw, in [0, K)."""
-    return (yaw_deg % 360.0) * num_rotations / 360.0 % num_rotations
-
-
 __all__ = [
     "Templates",
     "correlate",
@@ -451,7 +441,5 @@ __all__ = [
     "exhaustive_scores",
     "make_templates",
     "rotated_templates",
-    "rotation_index",
     "score_poses",
-    "yaw_bins_deg",
 ]

@@ -22,11 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_text
 from rho_track.osm import DEFAULT_MAP
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report import report
+from sequences import variations
 
 Progress = Callable[[str, int, int], None]  # stage, done, total
 
@@ -46,6 +48,8 @@ class DemoConfig:
             raise ConfigError(f"--frames must be at least 2 (a sequence), got {self.frames}")
         if self.seed < 0 or self.sequence < 0:
             raise ConfigError(f"seed and sequence must be >= 0: {self.seed}, {self.sequence}")
+        # the panorama sizes ``rho-track synth`` renders
+        check(self, at_least={"width": 16, "height": 8}, one_of={"variation": variations.names()})
 
 
 def fresh_dir(base: str | os.PathLike[str] = "rho-demo") -> Path:

@@ -28,24 +28,21 @@ altitude variance 1e4 m^2 (not estimated).
 The ``rho_track.sequence`` metadata keeps the input's and adds ``localize`` (JSON: map,
 checkpoint, settings), which ``rho-track report`` reads.
 
-``localize_logs`` runs several logs, in ``workers`` processes (spawned), with one progress
-bar over all frames. Torch threads: ``threads`` per process, 1 by default, measured on the
-2-core machine (bench/README.md): the tiny model's small convolutions and FFTs gain little
-from a second thread, and lose badly when anything else is running (threads waiting for
-each other at every op); use ``workers`` to use more cores. Memory does not grow with the length
-of a log except for a few numbers per frame kept for the smoother.
+Batches of logs (``workers`` processes, or Ray) are ``rho_track.pipeline.batch``'s.
+Torch threads: ``threads`` per process, 1 by default, measured on the 2-core machine
+(bench/README.md): the tiny model's small convolutions and FFTs gain little from a second
+thread, and lose badly when anything else is running (threads waiting for each other at
+every op); use ``workers`` to use more cores. Memory does not grow with the length of a
+log except for a few numbers per frame kept for the smoother.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing as mp
 import os
-import queue
 import time
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,20 +51,17 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from filters.particle import ParticleFilterConfig
-from filters.trackers import Tracker, make_tracker
-from rho_track import __version__
+from filters.trackers import Tracker
 from rho_track._logger import logger
+from rho_track._version import __version__
 from rho_track.errors import ConfigError, RhoTrackError
-from rho_track.io_utils import writable_folder
 from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.osm.map import OsmMap, load_map
-from rho_track.pipeline.outputs import OUTPUT_FORMATS, ResultWriter, open_result
-from rho_track.pipeline.resume import FrameOutputs, ResumeState, fingerprint
+from rho_track.pipeline.outputs import OUTPUT_FORMATS, FrameOutputs, ResultWriter, open_result
+from rho_track.pipeline.resume import ResumeState, fingerprint
 from rho_track.pipeline.sequential import FrameResult, SequentialConfig, SequentialEstimator
 from rho_track.pipeline.volumes import VolumeMatcher, position_marginal
-from sequences import SequenceMeta, open_log
-from sequences.log.bag import BAG_METADATA
+from sequences import Frame, LogReader, SequenceMeta, open_log
 from sequences.visual_odometry import VisualOdometry, VoConfig
 
 F64 = NDArray[np.float64]
@@ -79,10 +73,9 @@ SMOOTHERS = ("gtsam", "none")
 
 @dataclass(frozen=True)
 class LocalizeConfig:
-    filter: str = "particle"  # particle | grid | none
-    smooth: str = "gtsam"  # gtsam | none
+    filter: str = "particle"  # particle | grid | none (settings: tracking.filter / .grid)
+    smooth: str = "gtsam"  # gtsam | none (settings: tracking.smoother)
     num_rotations: int = 64  # yaw bins of every volume (multiple of 4)
-    num_particles: int = ParticleFilterConfig.num_particles  # the filter's own default
     particles_topic: int = 0  # particles per frame on /rho/particles (0: off)
     # frames between checkpoints beside the output (an interrupted log resumes; 0: off)
     checkpoint_every: int = 50
@@ -98,26 +91,21 @@ class LocalizeConfig:
     tracking: SequentialConfig = field(default_factory=SequentialConfig)
 
     def __post_init__(self) -> None:
-        if self.filter not in FILTERS:
-            raise ConfigError(f"--filter {self.filter!r} not in {', '.join(FILTERS)}")
-        if self.smooth not in SMOOTHERS:
-            raise ConfigError(f"--smooth {self.smooth!r} not in {', '.join(SMOOTHERS)}")
+        for flag, value, choices in (
+            ("--filter", self.filter, FILTERS),
+            ("--smooth", self.smooth, SMOOTHERS),
+            ("--output-format", self.output_format, OUTPUT_FORMATS),
+            ("--odometry", self.odometry, ODOMETRY),
+        ):
+            if value not in choices:
+                raise ConfigError(f"{flag} {value!r} not in {', '.join(choices)}")
         if self.num_rotations <= 0 or self.num_rotations % 4:
             raise ConfigError(
                 f"num_rotations must be a positive multiple of 4: {self.num_rotations}"
             )
-        if self.output_format not in OUTPUT_FORMATS:
-            raise ConfigError(
-                f"--output-format {self.output_format!r} not in {', '.join(OUTPUT_FORMATS)}"
-            )
-        if self.odometry not in ODOMETRY:
-            raise ConfigError(f"--odometry {self.odometry!r} not in {', '.join(ODOMETRY)}")
-        if self.threads < 0:
-            raise ConfigError(f"threads must be >= 0: {self.threads}")
-        if self.checkpoint_every < 0:
-            raise ConfigError(f"checkpoint_every must be >= 0: {self.checkpoint_every}")
-        if self.num_particles < 100:
-            raise ConfigError(f"num_particles must be at least 100: {self.num_particles}")
+        for name in ("threads", "checkpoint_every", "particles_topic"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0: {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -136,36 +124,20 @@ class LocalizeResult:
         ]
 
 
-def output_paths(logs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str]) -> list[Path]:
-    """OUT.mcap for one log; otherwise OUT is a folder (an existing one, or a name without
-    a suffix) receiving ``<stem>.rho.mcap`` each."""
-    o = Path(out)
-    ins = [Path(p).parent if Path(p).name == BAG_METADATA else Path(p) for p in logs]
-    if o.suffix != ".mcap" and o.suffix and not o.is_dir():
-        raise ConfigError(
-            f"--out {o}: a result is a .mcap file (one log) or a folder (an existing one, or "
-            "a name without a suffix)"
-        )
-    if o.suffix == ".mcap":
-        if len(ins) != 1:
-            raise ConfigError(f"{o}: several logs need an output folder, not a .mcap file")
-        paths = [o]
-    else:
-        names = [f"{p.name.removesuffix('.mcap')}.rho.mcap" for p in ins]
-        if len(set(names)) == len(names):
-            paths = [o / n for n in names]
-        else:  # same names in different folders: keep the folders below their common one
-            absolute = [p.resolve() for p in ins]
-            root = Path(os.path.commonpath([str(a.parent) for a in absolute]))
-            paths = [
-                o / a.parent.relative_to(root) / n for a, n in zip(absolute, names, strict=True)
-            ]
-    if len(set(paths)) != len(paths):
-        raise ConfigError("two input logs are the same log; their outputs would collide")
-    for i, p in zip(ins, paths, strict=True):
-        if p.resolve() == i.resolve():
-            raise ConfigError(f"{p}: the output would overwrite the input log")
-    return paths
+@dataclass
+class _Run:
+    """One log being localized: its reader, estimator, odometry source and checkpoint."""
+
+    log: str | os.PathLike[str]
+    reader: LogReader
+    osm_map: OsmMap
+    seq: SequentialEstimator
+    spawn: _Spawner | None
+    vo: VisualOdometry | None
+    odometry: str  # log | vo | none
+    settings: dict[str, Any]
+    ckpt: ResumeState
+    saved: dict[str, Any] | None
 
 
 class Localizer:
@@ -188,9 +160,10 @@ class Localizer:
             model, self.temperature, config.num_rotations, blob.get("temperature_pinhole")
         )
         tc = config.tracking
-        if tc.per_frame_half_size_m is None:
-            tc = dataclasses.replace(tc, per_frame_half_size_m=model.cfg.tile_half_size_m)
-        self.tracking = dataclasses.replace(tc, smooth=config.smooth != "none")
+        if tc.tiles.per_frame_half_size_m is None:
+            tiles = dataclasses.replace(tc.tiles, per_frame_half_size_m=model.cfg.tile_half_size_m)
+            tc = dataclasses.replace(tc, tiles=tiles)
+        self.tracking = tc
         self._maps: dict[tuple[float, float], OsmMap] = {}
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
@@ -210,8 +183,8 @@ class Localizer:
             "filter": c.filter,
             "smooth": c.smooth,
             "num_rotations": c.num_rotations,
-            "adaptive_tile": self.tracking.adaptive_tile,
-            "per_frame_half_size_m": self.tracking.per_frame_half_size_m,
+            "adaptive_tile": self.tracking.tiles.adaptive,
+            "per_frame_half_size_m": self.tracking.tiles.per_frame_half_size_m,
         }
 
     def run(
@@ -227,30 +200,58 @@ class Localizer:
         > 0 the run is checkpointed beside ``out`` and an interrupted run of the same log
         and settings resumes from its last checkpoint (``rho_track.pipeline.resume``)."""
         t_start = time.perf_counter()
+        run = self._start(log, out, topics, origin)
+        c = self.config
+        meta = run.reader.meta
+        extra = {**meta.extra, "localize": json.dumps(run.settings)}
+        if run.odometry != "log":  # the result's /odom is what the filter used
+            extra["odometry_source"] = "visual_odometry" if run.vo else "none"
+        out_meta = dataclasses.replace(meta, extra=extra)
+        done = False
+        try:
+            with open_result(c.output_format, out, out_meta, run.osm_map.frame) as w:
+                if c.checkpoint_every > 0:
+                    run.ckpt.open()
+                last_t = 0
+                for index, frame in enumerate(self._frames(run)):
+                    last_t = frame.timestamp_ns
+                    self._frame(run, w, frame, index)
+                    if progress is not None:
+                        progress(1)
+                counts, timings = self._finish(run, w, last_t, t_start)
+            done = True
+        finally:
+            run.ckpt.close(done)
+        _warn(Path(log), counts)
+        return LocalizeResult(Path(log), Path(out), counts, timings)
+
+    def _start(
+        self,
+        log: str | os.PathLike[str],
+        out: str | os.PathLike[str],
+        topics: Mapping[str, str] | None,
+        origin: tuple[float, float] | None,
+    ) -> _Run:
+        """Open the log, build the estimator, restore a checkpoint of the same run."""
         reader = open_log(log, topics=topics, origin=origin)
         osm_map = self.map_for(reader.meta)
         c = self.config
-        tracker = None
-        spawn = None
+        tracker = spawn = None
         if c.filter != "none":
             rng = np.random.default_rng(np.random.SeedSequence([c.seed, 7]))
-            tracker = make_tracker(c.filter, rng, c.num_particles, c.tracking.noise)
-            spawn = _Spawner(c, np.random.default_rng(np.random.SeedSequence([c.seed, 8])))
+            tracker = self.tracking.tracker(c.filter, rng)
+            spawn_rng = np.random.default_rng(np.random.SeedSequence([c.seed, 8]))
+            spawn = _Spawner(self.tracking, c.filter, spawn_rng)
         seq = SequentialEstimator(
             osm_map, self.matcher, tracker, self.tracking, spawn,
             np.random.default_rng(np.random.SeedSequence([c.seed, 9])),
+            smooth_records=c.smooth != "none",
         )  # fmt: skip
-        enu = osm_map.frame
-        meta = reader.meta
         odometry = c.odometry
         if odometry == "auto":
             odometry = "log" if reader.has_role("odom") else "vo"
         vo = VisualOdometry(c.vo) if odometry == "vo" else None
         settings = {**self._settings(osm_map), "odometry": odometry}
-        extra = {**meta.extra, "localize": json.dumps(settings)}
-        if odometry != "log":  # the result's /odom is what the filter used
-            extra["odometry_source"] = "visual_odometry" if vo else "none"
-        out_meta = dataclasses.replace(meta, extra=extra)
         key = fingerprint(log, {**settings, "config": dataclasses.asdict(c), "topics": topics,
                                 "origin": origin})  # fmt: skip
         ckpt = ResumeState(out, key, c.checkpoint_every)
@@ -261,87 +262,84 @@ class Localizer:
             if spawn is not None:
                 spawn.rng = saved["spawn_rng"]
             vo = saved["vo"]
-        last_t = 0
-        done = False
-        try:
-            with open_result(c.output_format, out, out_meta, enu) as w:
-                if c.checkpoint_every > 0:
-                    ckpt.open()
-                frames = iter(reader)
-                index = 0
-                while True:
-                    try:
-                        frame = next(frames, None)
-                    except RhoTrackError as e:  # damage mid-log: keep what was localized
-                        logger.warning(
-                            "%s; localized the %d frame(s) before it", e, seq.counts["frames"]
-                        )
-                        seq.counts["stopped_early"] += 1
-                        break
-                    if frame is None:
-                        break
-                    t = frame.timestamp_ns
-                    last_t = t
-                    if index < len(ckpt.replay):  # before the checkpoint: written again
-                        o = ckpt.replay[index]
-                        if o.odom_replaced:
-                            frame = dataclasses.replace(frame, odom=o.odom)
-                        w.write_frame(frame)
-                        _emit(w, t, o)
-                    else:
-                        replaced = odometry != "log"
-                        if replaced:
-                            frame = dataclasses.replace(frame, odom=vo.step(frame) if vo else None)
-                        w.write_frame(frame)
-                        r = seq.step(frame)
-                        o = self._outputs(r, seq.tracker, frame.odom, replaced)
-                        _emit(w, t, o)
-                        if c.checkpoint_every > 0:
-                            ckpt.append(o)
-                            if ckpt.due():
-                                ckpt.save({"estimator": seq.state(), "vo": vo,
-                                           "spawn_rng": spawn.rng if spawn else None})  # fmt: skip
-                    index += 1
-                    if progress is not None:
-                        progress(1)
-                stats = reader.stats
-                if stats is not None:
-                    seq.counts["undecodable"] += stats.skipped.get("image: does not decode", 0)
-                    seq.counts["nan_fix"] += stats.skipped.get("gps: NaN values", 0)
-                if seq.counts["with_volume"] == 0:
-                    raise RhoTrackError(
-                        f"{log}: no frame could be localized on {osm_map.path} "
-                        f"({seq.counts['frames']} frames, {seq.counts['off_map']} off the map)"
-                    )
-                if self.tracking.smooth:
-                    sm = seq.smooth()
-                    if sm is not None:
-                        for ts, pose, cov in zip(*sm, strict=True):
-                            w.write_track("smoothed", ts, pose, cov)
-                w.write_map(osm_map)
-                wall = time.perf_counter() - t_start
-                counts = {k: int(v) for k, v in sorted(seq.counts.items())}
-                timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}
-                timings["wall_s"] = round(wall, 3)
-                timings["frames_per_s"] = round(counts.get("frames", 0) / max(wall, 1e-9), 3)
-                summary: dict[str, Any] = {"counts": counts, "timings_s": timings,
-                                           "settings": settings}  # fmt: skip
-                if saved is not None:
-                    summary["resumed_from_frame"] = int(saved["frames"])
-                if vo is not None:
-                    summary["visual_odometry"] = dict(sorted(vo.stats.items()))
-                no_odom = counts.get("no_odometry", 0)
-                if seq.tracker is not None and no_odom < counts.get("frames", 0):
-                    # the filter's estimate of the odometry's scale factor (the smoother's)
-                    summary["estimates"] = {
-                        "odometry_scale": round(seq.tracker.odometry_scale(), 4)
-                    }
-                w.write_summary(last_t, summary)
-            done = True
-        finally:
-            ckpt.close(done)
-        _warn(Path(log), counts)
-        return LocalizeResult(Path(log), Path(out), counts, timings)
+        return _Run(log, reader, osm_map, seq, spawn, vo, odometry, settings, ckpt, saved)
+
+    @staticmethod
+    def _frames(run: _Run) -> Iterator[Frame]:
+        """The log's frames; damage mid-log ends them with a warning (the frames before it
+        are localized and written)."""
+        frames = iter(run.reader)
+        while True:
+            try:
+                frame = next(frames, None)
+            except RhoTrackError as e:
+                logger.warning("%s; localized the %d frame(s) before it", e,
+                               run.seq.counts["frames"])  # fmt: skip
+                run.seq.counts["stopped_early"] += 1
+                return
+            if frame is None:
+                return
+            yield frame
+
+    def _frame(self, run: _Run, w: ResultWriter, frame: Frame, index: int) -> None:
+        """Frame ``index``: written again from the checkpoint's record, or localized."""
+        ckpt, seq = run.ckpt, run.seq
+        if index < len(ckpt.replay):  # before the checkpoint: written again
+            o = ckpt.replay[index]
+            if o.odom_replaced:
+                frame = dataclasses.replace(frame, odom=o.odom)
+            w.write_frame(frame)
+            o.write(w, frame.timestamp_ns)
+            return
+        replaced = run.odometry != "log"
+        if replaced:
+            frame = dataclasses.replace(frame, odom=run.vo.step(frame) if run.vo else None)
+        w.write_frame(frame)
+        o = self._outputs(seq.step(frame), seq.tracker, frame.odom, replaced)
+        o.write(w, frame.timestamp_ns)
+        if self.config.checkpoint_every > 0:
+            ckpt.append(o)
+            if ckpt.due():
+                ckpt.save({"estimator": seq.state(), "vo": run.vo,
+                           "spawn_rng": run.spawn.rng if run.spawn else None})  # fmt: skip
+
+    def _finish(
+        self, run: _Run, w: ResultWriter, last_t: int, t_start: float
+    ) -> tuple[dict[str, int], dict[str, float]]:
+        """The smoothed track, the map and the summary record; returns the counts and the
+        timings."""
+        seq = run.seq
+        stats = run.reader.stats
+        if stats is not None:
+            seq.counts["undecodable"] += stats.skipped.get("image: does not decode", 0)
+            seq.counts["nan_fix"] += stats.skipped.get("gps: NaN values", 0)
+        if seq.counts["with_volume"] == 0:
+            raise RhoTrackError(
+                f"{run.log}: no frame could be localized on {run.osm_map.path} "
+                f"({seq.counts['frames']} frames, {seq.counts['off_map']} off the map)"
+            )
+        if seq.smooth_records:
+            sm = seq.smooth()
+            if sm is not None:
+                for ts, pose, cov in zip(*sm, strict=True):
+                    FrameOutputs(tracks=[("smoothed", pose, cov)]).write(w, ts)
+        w.write_map(run.osm_map)
+        wall = time.perf_counter() - t_start
+        counts = {k: int(v) for k, v in sorted(seq.counts.items())}
+        timings = {k: round(float(v), 3) for k, v in sorted(seq.timings.items())}
+        timings["wall_s"] = round(wall, 3)
+        timings["frames_per_s"] = round(counts.get("frames", 0) / max(wall, 1e-9), 3)
+        summary: dict[str, Any] = {"counts": counts, "timings_s": timings,
+                                   "settings": run.settings}  # fmt: skip
+        if run.saved is not None:
+            summary["resumed_from_frame"] = int(run.saved["frames"])
+        if run.vo is not None:
+            summary["visual_odometry"] = dict(sorted(run.vo.stats.items()))
+        if seq.tracker is not None and counts.get("no_odometry", 0) < counts.get("frames", 0):
+            # the filter's estimate of the odometry's scale factor (the smoother's)
+            summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
+        w.write_summary(last_t, summary)
+        return counts, timings
 
     def _outputs(
         self, r: FrameResult, tracker: Any, odom: F64 | None, replaced: bool
@@ -367,23 +365,13 @@ class _Spawner:
     """A fresh tracker for the GPS hypothesis, from its own random stream (picklable, so
     a checkpoint carries the stream)."""
 
-    def __init__(self, config: LocalizeConfig, rng: np.random.Generator) -> None:
-        self.config = config
+    def __init__(self, tracking: SequentialConfig, kind: str, rng: np.random.Generator) -> None:
+        self.tracking = tracking
+        self.kind = kind
         self.rng = rng
 
     def __call__(self) -> Tracker:
-        c = self.config
-        return make_tracker(c.filter, self.rng, c.num_particles, c.tracking.noise)
-
-
-def _emit(w: ResultWriter, t: int, o: FrameOutputs) -> None:
-    """The per-frame outputs of one frame (live or replayed from a checkpoint)."""
-    for track, pose, cov in o.tracks:
-        w.write_track(track, t, pose, cov)
-    if o.particles is not None:
-        w.write_particles(t, o.particles)
-    if o.likelihood is not None:
-        w.write_likelihood(t, *o.likelihood)
+        return self.tracking.tracker(self.kind, self.rng)
 
 
 _WARNINGS = {
@@ -416,161 +404,3 @@ def localize(
 ) -> LocalizeResult:
     """Localize one log (see the module docstring); returns what was written."""
     return Localizer(osm, config, checkpoint).run(log, out, progress, topics, origin)
-
-
-def _worker(
-    log: str,
-    osm: str,
-    out: str,
-    config: LocalizeConfig,
-    checkpoint: str | None,
-    q: Any,
-    topics: Mapping[str, str] | None,
-    origin: tuple[float, float] | None,
-) -> LocalizeResult:
-    return localize(log, osm, out, config, checkpoint, lambda n: q.put(n), topics, origin)
-
-
-@dataclass(frozen=True)
-class BatchOutcome:
-    """What a batch did: results written, logs skipped as done, logs that failed."""
-
-    results: list[LocalizeResult]
-    skipped: list[tuple[Path, Path]]  # (log, its complete result)
-    failed: list[tuple[Path, RhoTrackError]]
-
-    @property
-    def outputs(self) -> list[Path]:
-        """Every complete result of the batch, written now or before (for its report)."""
-        return sorted([r.path for r in self.results] + [o for _, o in self.skipped])
-
-
-ENGINES = ("local", "ray")
-
-
-def localize_batch(
-    logs: Sequence[str | os.PathLike[str]],
-    osm: str | os.PathLike[str],
-    out: str | os.PathLike[str],
-    config: LocalizeConfig = LocalizeConfig(),
-    checkpoint: str | os.PathLike[str] | None = None,
-    workers: int = 1,
-    progress: bool = True,
-    topics: Mapping[str, str] | None = None,
-    origin: tuple[float, float] | None = None,
-    skip_done: bool = False,
-    engine: str = "local",
-    ray_address: str | None = None,
-) -> BatchOutcome:
-    """Localize a batch of logs (``output_paths`` names the outputs): ``workers`` local
-    processes, or one Ray actor per worker (``engine="ray"``, ``rho_track.pipeline.
-    ray_engine``). The checkpoint, the map, the output folders and every log are checked
-    before any work; a log that cannot be opened or fails later is recorded in the outcome
-    and the batch goes on. ``skip_done``: logs whose result is complete (``batch.is_done``)
-    are not localized again."""
-    from rho_track._progress import progress_bar
-    from rho_track.pipeline.batch import is_done
-
-    if workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {workers}")
-    if engine not in ENGINES:
-        raise ConfigError(f"--engine {engine!r} not in {', '.join(ENGINES)}")
-    paths = [Path(p) for p in logs]
-    outs = output_paths(paths, out)
-    for folder in sorted({o.parent for o in outs}):
-        writable_folder(folder)  # before any work: a read-only folder fails here, in one line
-    ckpt = None if checkpoint is None else str(checkpoint)
-    loc = Localizer(osm, config, ckpt)  # checks the checkpoint and the map before any work
-    failed: list[tuple[Path, RhoTrackError]] = []
-    skipped: list[tuple[Path, Path]] = []
-    jobs: list[tuple[Path, Path, int]] = []  # (log, result, frames)
-    for p, o in zip(paths, outs, strict=True):
-        try:
-            r = open_log(p, decode_images=False, topics=topics, origin=origin)
-            loc.map_for(r.meta)
-        except RhoTrackError as e:
-            failed.append((p, e))
-            continue
-        if skip_done and is_done(o, len(r)):
-            skipped.append((p, o))
-        else:
-            jobs.append((p, o, len(r)))
-    results: list[LocalizeResult] = []
-    total = sum(n for _, _, n in jobs)
-    with progress_bar(total, "localize", disable=not progress or not jobs) as bar:
-        if engine == "ray":
-            from rho_track.pipeline.ray_engine import localize_on_ray
-
-            done = localize_on_ray(
-                [(p, o) for p, o, _ in jobs], osm, config, ckpt, workers, topics, origin,
-                ray_address, lambda i: bar.update(jobs[i][2]),
-            )  # fmt: skip
-        elif workers == 1 or len(jobs) <= 1:
-            done = []
-            for p, o, _ in jobs:
-                try:
-                    done.append(loc.run(p, o, bar.update, topics, origin))
-                except RhoTrackError as e:
-                    done.append(e)
-        else:
-            done = _in_processes(jobs, osm, config, ckpt, workers, topics, origin, bar.update)
-    for (p, _, _), d in zip(jobs, done, strict=True):
-        if isinstance(d, LocalizeResult):
-            results.append(d)
-        else:
-            failed.append((p, d))
-    return BatchOutcome(results, skipped, sorted(failed, key=lambda f: str(f[0])))
-
-
-def _in_processes(
-    jobs: Sequence[tuple[Path, Path, int]],
-    osm: str | os.PathLike[str],
-    config: LocalizeConfig,
-    ckpt: str | None,
-    workers: int,
-    topics: Mapping[str, str] | None,
-    origin: tuple[float, float] | None,
-    update: Progress,
-) -> list[LocalizeResult | RhoTrackError]:
-    """One job per log in ``workers`` spawned processes (one model each, per job)."""
-    ctx = mp.get_context("spawn")
-    out: list[LocalizeResult | RhoTrackError] = []
-    with ctx.Manager() as mgr, ProcessPoolExecutor(workers, mp_context=ctx) as ex:
-        q = mgr.Queue()
-        futs: list[Future[LocalizeResult]] = [
-            ex.submit(_worker, str(p), str(osm), str(o), config, ckpt, q, topics, origin)
-            for p, o, _ in jobs
-        ]
-        while not all(f.done() for f in futs) or not q.empty():
-            try:
-                update(q.get(timeout=0.2))
-            except queue.Empty:
-                pass
-        for f in futs:
-            exc = f.exception()
-            if exc is None:
-                out.append(f.result())
-            elif isinstance(exc, RhoTrackError):
-                out.append(exc)
-            else:
-                raise exc
-    return out
-
-
-def localize_logs(
-    logs: Sequence[str | os.PathLike[str]],
-    osm: str | os.PathLike[str],
-    out: str | os.PathLike[str],
-    config: LocalizeConfig = LocalizeConfig(),
-    checkpoint: str | os.PathLike[str] | None = None,
-    workers: int = 1,
-    progress: bool = True,
-    topics: Mapping[str, str] | None = None,
-    origin: tuple[float, float] | None = None,
-) -> list[LocalizeResult]:
-    """``localize_batch`` for callers that want all or nothing: the first failure is
-    raised once the other logs are done."""
-    b = localize_batch(logs, osm, out, config, checkpoint, workers, progress, topics, origin)
-    if b.failed:
-        raise b.failed[0][1]
-    return b.results

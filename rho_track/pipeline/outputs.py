@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -55,8 +56,8 @@ from rho_track.pipeline.keys import (
     pose_topic,
 )
 from sequences import Frame, LogWriter, SequenceMeta
+from sequences.log.foxglove import grid_msg, poses_in_frame_msg, timestamp_msg
 from sequences.log.ros2_writer import Ros2LogWriter
-from sequences.log.schema import poses_in_frame_msg, timestamp_msg
 
 F64 = NDArray[np.float64]
 OUTPUT_FORMATS = ("foxglove", "ros2")
@@ -87,6 +88,27 @@ class ResultWriter(Protocol):
     def write_likelihood(self, t: int, marginal: F64, grid: RasterGrid) -> None: ...
     def write_summary(self, t: int, summary: dict[str, Any]) -> None: ...
     def write_map(self, osm_map: OsmMap) -> None: ...
+
+
+@dataclass
+class FrameOutputs:
+    """What ``localize`` writes for one frame besides its input topics (kept by the resume
+    checkpoint, so a resumed run writes the frames before it again)."""
+
+    odom: F64 | None = None  # the odometry the filter used (VO's, when computed)
+    odom_replaced: bool = False  # whether ``odom`` replaced the log's
+    tracks: list[tuple[str, F64, F64 | None]] = field(default_factory=list)
+    particles: F64 | None = None
+    likelihood: tuple[F64, RasterGrid] | None = None
+
+    def write(self, w: ResultWriter, t: int) -> None:
+        """Every track's pose and fix, the particles and the likelihood, at time ``t``."""
+        for track, pose, cov in self.tracks:
+            w.write_track(track, t, pose, cov)
+        if self.particles is not None:
+            w.write_particles(t, self.particles)
+        if self.likelihood is not None:
+            w.write_likelihood(t, *self.likelihood)
 
 
 class _Base:
@@ -173,7 +195,7 @@ class FoxgloveResult(_Base):
         v = (marginal / marginal.max()).astype(np.float32)
         r = grid.resolution
         corner = (grid.x0 - 0.5 * r, grid.y0 - (v.shape[0] - 0.5) * r)
-        self.w.write_grid(LIKELIHOOD_TOPIC, t, v, ["likelihood"], r, corner)
+        self.w.write_message(LIKELIHOOD_TOPIC, grid_msg(t, v, ["likelihood"], r, corner), t)
 
     def write_map(self, osm_map: OsmMap) -> None:
         """/rho/map: the colourized raster around the extent written, at the first
@@ -193,8 +215,9 @@ class FoxgloveResult(_Base):
         rgba = np.concatenate([rgb, np.full((*rgb.shape[:2], 1), 255, np.uint8)], axis=2)
         r = g.resolution
         corner = (g.x0 + (u0 - 0.5) * r, g.y0 - (v0 + rgba.shape[0] * step - 0.5) * r)
-        self.w.write_grid(MAP_TOPIC, self._t0, rgba, ["red", "green", "blue", "alpha"],
-                          r * step, corner)  # fmt: skip
+        rgba_fields = ["red", "green", "blue", "alpha"]
+        msg = grid_msg(self._t0, rgba, rgba_fields, r * step, corner)
+        self.w.write_message(MAP_TOPIC, msg, self._t0)
 
     def write_summary(self, t: int, summary: dict[str, Any]) -> None:
         msg = Log(timestamp=timestamp_msg(t), level=Log.INFO, message=json.dumps(summary),

@@ -7,14 +7,18 @@ canvas: no pyplot state, no display needed).
 - ``errors_figure``: position and heading error against time (s), values beyond the
   plotted range drawn on its top edge as triangles and counted in the legend;
 - ``offsets_figure`` (logs without ground truth), ``recall_figure`` (recall vs threshold).
-Every figure is written with ``save_png`` (atomically).
+Every figure is written with ``save_png`` (atomically). ``report_pictures`` and
+``recall_picture`` draw and write them for localized logs (rho_track.pipeline.results):
+``trajectory_<seq>.png``, ``errors_<seq>.png`` or, without truth, ``gps_offsets_<seq>.png``,
+and ``recall.png``.
 """
 
 from __future__ import annotations
 
 import io
 import os
-from collections.abc import Mapping
+import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +28,17 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 from numpy.typing import NDArray
 
+from rho_track._logger import logger
+from rho_track.errors import RhoTrackError
 from rho_track.geo import yaw_to_enu_angle
 from rho_track.io_utils import atomic_write_bytes
+from rho_track.metrics import pose_errors
+from rho_track.osm.map import OsmMap, load_map
 from rho_track.osm.raster import RasterGrid
 from rho_track.osm.render import OSM_CREDIT, colourize
+from rho_track.pipeline.keys import GPS_TRACK, REPORT_TRACKS, TRACKS
+from rho_track.pipeline.report_metrics import offsets_to_gps
+from rho_track.pipeline.results import ResultLog
 
 F64 = NDArray[np.float64]
 COLOURS: dict[str, str] = {
@@ -268,3 +279,80 @@ def recall_figure(position: Mapping[str, F64], yaw: Mapping[str, F64], th_m: F64
         ax.grid(True, color="#e0e0e0")
         ax.legend(loc="lower right", fontsize=8)
     return fig
+
+
+# ---------------------------------------------------------------- pictures of localized logs
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def report_pictures(
+    results: Sequence[ResultLog],
+    out: Path,
+    osm: str | None,
+    maps: dict[tuple[str, tuple[float, float]], OsmMap | None],
+) -> list[str]:
+    """Write the pictures of ``results`` into ``out``, each trajectory over the map
+    ``osm`` (None: the one ``localize`` recorded; one that does not load: no map, with a
+    warning); ``maps`` caches the maps loaded per (map, origin). Returns the file names."""
+    names: list[str] = []
+    for r in results:
+        src = osm or r.settings.get("osm")
+        m = None
+        if src:
+            key = (str(src), r.origin)
+            if key not in maps:
+                try:
+                    maps[key] = load_map(src, origin=r.origin)
+                except RhoTrackError as e:
+                    logger.warning("%s; trajectories are drawn without the map", e)
+                    maps[key] = None
+            m = maps[key]
+        tracks: dict[str, F64] = {"truth": r.truth, "gps": r.gps_xy}
+        tracks.update({k: v for k, v in r.tracks.items() if k != GPS_TRACK})
+        fig = trajectory_figure(tracks, r.name, m.canvas if m else None, m.grid if m else None,
+                                r.covariance)  # fmt: skip
+        fn = f"trajectory_{_safe(r.name)}.png"
+        save_png(fig, out / fn, osm_credit=m is not None)
+        names.append(fn)
+        t = r.seconds
+        if not r.has_truth:
+            off = {k: offsets_to_gps(r, k) for k in TRACKS if k in r.tracks}
+            sig = {k: r.sigma_m(k) for k in REPORT_TRACKS
+                   if k in r.tracks and np.isfinite(r.sigma_m(k)).any()}  # fmt: skip
+            fn = f"gps_offsets_{_safe(r.name)}.png"
+            save_png(offsets_figure(t, off, sig, r.name), out / fn)
+            names.append(fn)
+            continue
+        pos, yaw = {}, {}
+        for k in REPORT_TRACKS:
+            if k not in r.tracks:
+                continue
+            err = pose_errors(r.tracks[k], r.truth)
+            pos[k] = err["position_m"]
+            if k != GPS_TRACK:
+                yaw[k] = err["yaw_deg"]
+        fn = f"errors_{_safe(r.name)}.png"
+        save_png(errors_figure(t, pos, yaw, r.name), out / fn)
+        names.append(fn)
+    return names
+
+
+def recall_picture(results: Sequence[ResultLog], out: Path) -> str:
+    """Write recall.png (recall vs threshold over ``results``, logs with ground truth)
+    into ``out``; returns its name."""
+    curves_p, curves_o = {}, {}
+    th = np.linspace(0.0, 10.0, 201)
+    for k in REPORT_TRACKS:
+        errs = [pose_errors(r.tracks[k], r.truth) for r in results if k in r.tracks]
+        if not errs:
+            continue
+        p = np.concatenate([e["position_m"] for e in errs])
+        o = np.concatenate([e["yaw_deg"] for e in errs])
+        curves_p[k] = np.array([100 * np.mean(p < t) for t in th])
+        if k != GPS_TRACK:
+            curves_o[k] = np.array([100 * np.mean(o < t) for t in th])
+    save_png(recall_figure(curves_p, curves_o, th, th), out / "recall.png")
+    return "recall.png"

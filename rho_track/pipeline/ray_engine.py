@@ -15,13 +15,14 @@ the same inputs; each log's filter has its own seeded random streams).
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable, Mapping, Sequence
+import dataclasses
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from rho_track.errors import ConfigError, RhoTrackError
-from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult
+from rho_track.pipeline.localize import Localizer, LocalizeResult
+from rho_track.pipeline.task import Task
 
 Done = Callable[[int], None]  # called with a job's index when it finishes
 
@@ -39,33 +40,21 @@ def _ray() -> Any:
 class _LocalizeActor:
     """A Localizer kept alive on a Ray worker: the model is loaded once."""
 
-    def __init__(self, osm: str, config: LocalizeConfig, checkpoint: str | None) -> None:
-        from rho_track.pipeline.localize import Localizer
+    def __init__(self, task: Task) -> None:
+        self.task = task
+        self.loc = Localizer(task.osm, task.config, task.checkpoint)
 
-        self.loc = Localizer(osm, config, checkpoint)
-
-    def run(
-        self,
-        index: int,
-        log: str,
-        out: str,
-        topics: Mapping[str, str] | None,
-        origin: tuple[float, float] | None,
-    ) -> tuple[int, LocalizeResult | RhoTrackError]:
+    def run(self, index: int, log: str, out: str) -> tuple[int, LocalizeResult | RhoTrackError]:
         try:
-            return index, self.loc.run(log, out, None, topics, origin)
+            return index, self.loc.run(log, out, None, self.task.topics, self.task.origin)
         except RhoTrackError as e:
             return index, e
 
 
 def localize_on_ray(
     jobs: Sequence[tuple[Path, Path]],
-    osm: str | os.PathLike[str],
-    config: LocalizeConfig,
-    checkpoint: str | None,
+    task: Task,
     workers: int,
-    topics: Mapping[str, str] | None,
-    origin: tuple[float, float] | None,
     address: str | None = None,
     done: Done | None = None,
 ) -> list[LocalizeResult | RhoTrackError]:
@@ -88,15 +77,13 @@ def localize_on_ray(
     try:
         actor = ray.remote(num_cpus=1)(_LocalizeActor)
         n = max(1, min(workers, len(jobs)))
-        cfg_ref = ray.put(config)
-        actors = [actor.remote(str(Path(osm)) if Path(osm).exists() else str(osm), cfg_ref,
-                               checkpoint) for _ in range(n)]  # fmt: skip
+        osm = str(Path(task.osm)) if Path(task.osm).exists() else task.osm
+        task_ref = ray.put(dataclasses.replace(task, osm=osm))
+        actors = [actor.remote(task_ref) for _ in range(n)]
         pool = ray.util.ActorPool(actors)
         out: list[LocalizeResult | RhoTrackError | None] = [None] * len(jobs)
         work = [(i, str(p.resolve()), str(o.resolve())) for i, (p, o) in enumerate(jobs)]
-        for i, res in pool.map_unordered(
-            lambda a, j: a.run.remote(j[0], j[1], j[2], topics, origin), work
-        ):
+        for i, res in pool.map_unordered(lambda a, j: a.run.remote(j[0], j[1], j[2]), work):
             out[i] = res
             if done is not None:
                 done(i)

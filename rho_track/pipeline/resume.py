@@ -19,7 +19,7 @@ then localized from the start), never executed. Only the classes of ``STATE_TYPE
 be built from them.
 
 On resume the output is written anew: the first frames' input messages copied again and
-their outputs replayed from ``frames.pkl`` (no model needed), then the estimator restored
+their outputs replayed from ``frames.bin`` (no model needed), then the estimator restored
 and the log continued live from the checkpoint's frame. The folder is removed when the
 result is written. Timings in ``/rho/log`` differ from an uninterrupted run's (wall time);
 everything else is the same.
@@ -31,24 +31,27 @@ import hashlib
 import json
 import os
 import shutil
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
 
+from filters.estimates import Estimate
 from filters.gps_motion import GpsMotion, GpsMotionConfig
 from filters.grid import GridFilter, GridFilterConfig
 from filters.likelihood import LikelihoodConfig, VolumeMode
 from filters.motion import OdometryNoise, SensorNoise, VelocityNoise
-from filters.particle import Estimate, ParticleFilter, ParticleFilterConfig
+from filters.particle import ParticleFilter, ParticleFilterConfig
 from filters.trackers import GridTracker
 from rho_track import statefile
 from rho_track._logger import logger
 from rho_track.io_utils import atomic_write_bytes
 from rho_track.osm.raster import RasterGrid
-from rho_track.pipeline.sequential import _Hypothesis, _Record
+from rho_track.pipeline.outputs import FrameOutputs
+from rho_track.pipeline.relocalize import GpsHypothesis, RelocalizeConfig, Relocalizer
+from rho_track.pipeline.sensors import SensorReader
+from rho_track.pipeline.smoothing import FrameRecord
 from sequences.visual_odometry import VisualOdometry, VoConfig, VoIncrement, _Prev
 
 F64 = NDArray[np.float64]
@@ -57,23 +60,12 @@ FRAMES = "frames.bin"
 _LEN = 8  # bytes of a frame record's length
 
 
-@dataclass
-class FrameOutputs:
-    """What ``localize`` wrote for one frame besides its input topics."""
-
-    odom: F64 | None = None  # the odometry the filter used (VO's, when computed)
-    odom_replaced: bool = False  # whether ``odom`` replaced the log's
-    tracks: list[tuple[str, F64, F64 | None]] = field(default_factory=list)
-    particles: F64 | None = None
-    likelihood: tuple[F64, RasterGrid] | None = None
-
-
 # the classes a resume state may hold: the estimator's, the filters', the visual odometry's
 STATE_TYPES: tuple[type, ...] = (
-    FrameOutputs, RasterGrid, _Record, _Hypothesis, GpsMotion, GpsMotionConfig, GridFilter,
-    GridFilterConfig, GridTracker, LikelihoodConfig, VolumeMode, OdometryNoise, SensorNoise,
-    VelocityNoise, Estimate, ParticleFilter, ParticleFilterConfig, VisualOdometry, VoConfig,
-    VoIncrement, _Prev,
+    FrameOutputs, RasterGrid, FrameRecord, GpsHypothesis, Relocalizer, RelocalizeConfig,
+    SensorReader, GpsMotion, GpsMotionConfig, GridFilter, GridFilterConfig, GridTracker,
+    LikelihoodConfig, VolumeMode, OdometryNoise, SensorNoise, VelocityNoise, Estimate,
+    ParticleFilter, ParticleFilterConfig, VisualOdometry, VoConfig, VoIncrement, _Prev,
 )  # fmt: skip
 
 

@@ -14,6 +14,7 @@ model inside RHO; a pinhole or raw360 checkpoint always matches its single view.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -22,6 +23,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
+from filters.likelihood import logsumexp
 from rho_track.camera import undistort_pinhole
 from rho_track.model.inputs import views_from_panorama, views_from_pinhole
 from rho_track.model.matching import correlate
@@ -157,3 +159,18 @@ def position_covariance(volume: F32, grid: RasterGrid, centre: F64) -> F64:
     cxy = float(ys @ p @ xs)
     cov = np.array([[pu @ xs**2, cxy], [cxy, pv @ ys**2]])
     return cov + np.eye(2) * grid.resolution**2 / 12
+
+
+def crop_volume(vol: F32, log_ev: float, tile: Tile, px: int) -> tuple[F32, float, Tile]:
+    """``px`` cells cut from each side of a volume ``[K, H, W]`` on ``tile``: renormalized
+    over what is left, its log-evidence moved by the same amount (``volume + log_ev``,
+    the unnormalized score, is unchanged), and the tile cut to match."""
+    inner = np.ascontiguousarray(vol[:, px:-px, px:-px])
+    lse = logsumexp(inner)
+    g = tile.grid
+    grid = dataclasses.replace(
+        g, x0=g.x0 + px * g.resolution, y0=g.y0 - px * g.resolution,
+        width=g.width - 2 * px, height=g.height - 2 * px,
+    )  # fmt: skip
+    cut = Tile(np.ascontiguousarray(tile.raster[:, px:-px, px:-px]), grid, tile.center_xy)
+    return (inner - np.float32(lse)).astype(np.float32), log_ev + lse, cut

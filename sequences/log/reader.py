@@ -8,11 +8,9 @@ pass reopens the files) through :class:`~sequences.log.assemble.FrameAssembler`,
 does not grow with the length of the log.
 
 Where the log's ENU frame is: the metadata's origin; else ``origin`` (``--origin
-LAT,LON``); else the first GPS fix, with a warning, ``SequenceMeta.extra["origin_source"]``
-saying which (``given`` or ``first_gps_fix``), which log-info and the report repeat.
-Ground truth must be in that ENU frame ("map", REP 105): a ground-truth topic in another
-frame, or (without metadata) one whose positions are far from the GPS fixes, is refused
-with a warning and left out (``extra["ground_truth_refused"]`` says why), never misread.
+LAT,LON``); else the first GPS fix, with a warning (sequences.log.origin). Ground truth
+must be in that ENU frame: ground truth that is not is refused with a warning and left out
+(sequences.log.ground_truth), never misread.
 
 A log without a readable summary (a truncated file, a recording that was cut off) is read
 linearly: the valid prefix is used and a warning gives the number of frames recovered.
@@ -35,27 +33,17 @@ from mcap.records import Channel, Message, Schema
 from rho_track._logger import logger
 from rho_track.errors import GeoError, LogError, RhoTrackError
 from rho_track.geo import LocalFrame
-from sequences.frame import CameraInfo, CameraModel, Frame, GpsFix, SequenceMeta
+from sequences.frame import CameraInfo, Frame, GpsFix, SequenceMeta
 from sequences.log.assemble import Assembled, AssembleStats, FrameAssembler
 from sequences.log.bag import log_files
+from sequences.log.foxglove import decode_foxglove
+from sequences.log.ground_truth import ground_truth_refusal
 from sequences.log.images import decode_image, image_dims
 from sequences.log.index import DATA_ERRORS, LogIndex, linear_records, read_index, schema_name
+from sequences.log.origin import log_meta
 from sequences.log.ros2 import Ros2Decoders
-from sequences.log.schema import (
-    METADATA_NAME,
-    AuxMsg,
-    FixMsg,
-    ImageMsg,
-    LogTopics,
-    PoseMsg,
-    decode_foxglove,
-    meta_from_record,
-)
+from sequences.log.schema import AuxMsg, ImageMsg, LogTopics
 from sequences.log.topics import ChannelView, check_topics, select_topics
-
-MAP_FRAME = "map"  # the frame_id of poses in the log's ENU frame
-_GT_CHECK_SAMPLES = 300  # ground-truth samples compared with GPS when there is no metadata
-_GT_MAX_OFFSET_M = 30.0  # ... refused when the median distance is above this (or 5 sigma)
 
 
 @dataclass
@@ -139,97 +127,17 @@ class LogReader:
 
     def _read_meta(self, origin: tuple[float, float] | None) -> SequenceMeta:
         rec = next((p.index.metadata for p in self._parts if p.index.metadata is not None), None)
-        if rec is not None:
-            try:
-                meta = meta_from_record(rec)
-            except ValueError as e:
-                raise self._err(str(e)) from None
-            if origin is not None and tuple(origin) != (meta.origin_lat, meta.origin_lon):
-                logger.warning(
-                    "%s: --origin ignored: the log's %s metadata places its ENU frame at "
-                    "%.7f, %.7f", self.path, METADATA_NAME, meta.origin_lat, meta.origin_lon,
-                )  # fmt: skip
-            return meta
-        has_calib = self.has_role("calibration")
-        model: CameraModel = "pinhole" if has_calib else "equirectangular"
-        cam = "a calibration topic is present" if has_calib else "no calibration topic"
-        if origin is not None:
-            lat, lon, source = float(origin[0]), float(origin[1]), "given"
-            logger.info("%s: no %s metadata; origin %.7f, %.7f as given", self.path,
-                        METADATA_NAME, lat, lon)  # fmt: skip
-        else:
-            fix = next((m for role, m in self._messages(roles={"gps"}) if _valid_fix(m)), None)
-            if fix is None:
-                raise self._err(
-                    f"no {METADATA_NAME!r} metadata record and no GPS fix: cannot place the "
-                    "log (give its ENU origin with --origin LAT,LON)"
-                )
-            assert isinstance(fix, FixMsg)
-            lat, lon, source = float(fix.lat), float(fix.lon), "first_gps_fix"
-            logger.warning(
-                "%s: no %s metadata and no --origin; origin at the first GPS fix "
-                "(%.7f, %.7f), camera model %s (%s)",
-                self.path, METADATA_NAME, lat, lon, model, cam,
-            )  # fmt: skip
-        return SequenceMeta(
-            origin_lat=lat,
-            origin_lon=lon,
-            camera_model=model,
-            camera_height_m=float("nan"),
-            source=self.family,
-            name=self.path.name.removesuffix(".mcap"),
-            extra={"origin_source": source},
-        )
+        gps = (m for _, m in self._messages(roles={"gps"}))  # read only without a record
+        return log_meta(self.path, rec, origin, self.family, self.has_role("calibration"), gps)
 
     def _check_ground_truth(self) -> None:
-        """Refuse ground truth that is not in the log's ENU frame (see the docstring)."""
+        """Refuse ground truth that is not in the log's ENU frame (sequences.log.ground_truth)."""
         if not self.has_role("ground_truth"):
             return
-        source = self.meta.extra.get("origin_source")  # None: from the metadata
-        limit = 1 if source is None else _GT_CHECK_SAMPLES  # metadata: check the frame only
-        frames: set[str] = set()
-        gt: list[PoseMsg] = []
-        fixes: list[FixMsg] = []
-        for role, m in self._messages(roles={"ground_truth", "gps"}):
-            if role == "ground_truth" and isinstance(m, PoseMsg):
-                frames.add(m.frame_id)
-                gt.append(m)
-                if len(gt) >= limit:
-                    break
-            elif isinstance(m, FixMsg) and _valid_fix(m):
-                fixes.append(m)
-        map_frame = self.meta.extra.get("map_frame", MAP_FRAME)
-        other = sorted(frames - {map_frame})
-        if other:
-            self._refuse_ground_truth(
-                f"ground truth {self.topics.ground_truth} is in frame {other[0]!r}, not the "
-                f"log's ENU frame {map_frame!r}"
-            )
-            return
-        if source is None or not gt or not fixes:
-            return
-        fixes.sort(key=lambda f: f.timestamp_ns)
-        ft = np.array([f.timestamp_ns for f in fixes], np.int64)
-        gt_t = np.array([g.timestamp_ns for g in gt], np.int64)
-        j = _nearest(ft, gt_t)
-        close = np.abs(ft[j] - gt_t) <= self.max_gap_ns
-        if not close.any():
-            return
-        enu = LocalFrame(self.meta.origin_lat, self.meta.origin_lon)
-        lat = np.array([fixes[i].lat for i in j[close]])
-        lon = np.array([fixes[i].lon for i in j[close]])
-        fxy = np.asarray(enu.to_enu_xy(lat, lon), np.float64).reshape(-1, 2)
-        gxy = np.array([g.pose[:2] for g in gt])[close]
-        med = float(np.median(np.hypot(*(gxy - fxy).T)))
-        sig = [float(np.sqrt(np.mean(np.diag(f.covariance_enu)[:2]))) for f in fixes]
-        sig_ok = [v for v in sig if np.isfinite(v)]
-        max_offset = max(_GT_MAX_OFFSET_M, 5.0 * float(np.median(sig_ok)) if sig_ok else 0.0)
-        if med > max_offset:
-            where = "the first GPS fix" if source == "first_gps_fix" else "the given --origin"
-            self._refuse_ground_truth(
-                f"ground truth is {med:.0f} m (median) from the GPS fixes: its {map_frame!r} "
-                f"frame is not centred at {where}; give that frame's origin with --origin LAT,LON"
-            )
+        messages = self._messages(roles={"ground_truth", "gps"})
+        why = ground_truth_refusal(self.meta, self.topics.ground_truth, messages, self.max_gap_ns)
+        if why is not None:
+            self._refuse_ground_truth(why)
 
     def _refuse_ground_truth(self, why: str) -> None:
         self.ground_truth_refused = why
@@ -426,18 +334,6 @@ class LogReader:
             # compressed bytes to copy as they are; a raw image is re-encoded by a writer
             extra={"image_bytes": msg.data, "image_format": msg.format} if msg.raw is None else {},
         )
-
-
-def _valid_fix(m: Any) -> bool:
-    return bool(np.isfinite(getattr(m, "lat", np.nan)) and np.isfinite(getattr(m, "lon", np.nan)))
-
-
-def _nearest(sorted_t: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Index of the element of ``sorted_t`` nearest to each ``t`` (the earlier on a tie)."""
-    j = np.clip(np.searchsorted(sorted_t, t), 0, len(sorted_t) - 1)
-    prev = np.maximum(j - 1, 0)
-    earlier = np.abs(sorted_t[prev] - t) <= np.abs(sorted_t[j] - t)
-    return np.where(earlier, prev, j)
 
 
 def open_log(

@@ -27,16 +27,9 @@ import numpy as np
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from sequences.log.schema import (
-    AuxMsg,
-    CalibrationMsg,
-    FixMsg,
-    ImageMsg,
-    PoseMsg,
-    RawLayout,
-    fix_covariance,
-    quaternion_to_yaw,
-)
+from sequences.log import schema as msgs
+
+Decoded = list[msgs.ImageMsg | msgs.AuxMsg]  # what one message decodes to
 
 _SEP = "=" * 80
 
@@ -191,13 +184,13 @@ def _pose_of(schema: str, m: Any) -> Any:
     return m.pose if schema == "geometry_msgs/msg/PoseStamped" else m.pose.pose
 
 
-def _pose2(t: int, frame_id: str, pose: Any) -> PoseMsg:
+def _pose2(t: int, frame_id: str, pose: Any) -> msgs.PoseMsg:
     p, o = pose.position, pose.orientation
-    yaw = quaternion_to_yaw(o.x, o.y, o.z, o.w)
-    return PoseMsg(t, str(frame_id), np.array([p.x, p.y, yaw], np.float64))
+    yaw = msgs.quaternion_to_yaw(o.x, o.y, o.z, o.w)
+    return msgs.PoseMsg(t, str(frame_id), np.array([p.x, p.y, yaw], np.float64))
 
 
-def _to_neutral(role: str, schema: str, m: Any) -> list[ImageMsg | AuxMsg]:
+def _to_neutral(role: str, schema: str, m: Any) -> Decoded:
     """The neutral records of one decoded message (a /tf message holds 0 or 1 odometry
     transform)."""
     if schema == "tf2_msgs/msg/TFMessage":
@@ -206,30 +199,31 @@ def _to_neutral(role: str, schema: str, m: Any) -> list[ImageMsg | AuxMsg]:
                        and tr.child_frame_id == base), None)  # fmt: skip
             if tr is not None:
                 tv, q = tr.transform.translation, tr.transform.rotation
-                pose = np.array([tv.x, tv.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)], np.float64)
-                return [PoseMsg(_stamp_ns(tr.header), ODOM_FRAME, pose)]
+                yaw = msgs.quaternion_to_yaw(q.x, q.y, q.z, q.w)
+                pose = np.array([tv.x, tv.y, yaw], np.float64)
+                return [msgs.PoseMsg(_stamp_ns(tr.header), ODOM_FRAME, pose)]
         return []
     t = _stamp_ns(m.header)
     if role == "image":
         if schema == "sensor_msgs/msg/Image":
-            layout = RawLayout(
+            layout = msgs.RawLayout(
                 int(m.width), int(m.height), str(m.encoding), int(m.step), bool(m.is_bigendian)
             )
-            return [ImageMsg(t, "raw", bytes(m.data), layout)]
-        return [ImageMsg(t, str(m.format), bytes(m.data))]
+            return [msgs.ImageMsg(t, "raw", bytes(m.data), layout)]
+        return [msgs.ImageMsg(t, str(m.format), bytes(m.data))]
     if role == "calibration":
         k = np.array(m.k, np.float64).reshape(3, 3)
         return [
-            CalibrationMsg(
+            msgs.CalibrationMsg(
                 t, int(m.width), int(m.height), k, tuple(float(d) for d in m.d),
                 m.distortion_model,
             )
         ]  # fmt: skip
     if role == "gps":
-        cov = fix_covariance(m.position_covariance, int(m.position_covariance_type))
+        cov = msgs.fix_covariance(m.position_covariance, int(m.position_covariance_type))
         if int(m.status.status) == STATUS_NO_FIX:
-            return [FixMsg(t, float("nan"), float("nan"), float("nan"), cov)]
-        return [FixMsg(t, float(m.latitude), float(m.longitude), float(m.altitude), cov)]
+            return [msgs.FixMsg(t, float("nan"), float("nan"), float("nan"), cov)]
+        return [msgs.FixMsg(t, float(m.latitude), float(m.longitude), float(m.altitude), cov)]
     return [_pose2(t, m.header.frame_id, _pose_of(schema, m))]
 
 
@@ -239,9 +233,9 @@ class Ros2Decoders:
 
     def __init__(self) -> None:
         self._factory = DecoderFactory()
-        self._cache: dict[tuple[str, str, bytes], Callable[[bytes], list[ImageMsg | AuxMsg]]] = {}
+        self._cache: dict[tuple[str, str, bytes], Callable[[bytes], Decoded]] = {}
 
-    def decoder(self, role: str, schema: Schema) -> Callable[[bytes], list[ImageMsg | AuxMsg]]:
+    def decoder(self, role: str, schema: Schema) -> Callable[[bytes], Decoded]:
         key = (role, schema.name, bytes(schema.data))  # ids repeat across a bag's files
         fn = self._cache.get(key)
         if fn is None:
@@ -256,7 +250,7 @@ class Ros2Decoders:
                 raise ValueError(f"schema {schema.name!r} is not a ros2msg schema")
             dec = raw
 
-            def fn(data: bytes, _role: str = role) -> list[ImageMsg | AuxMsg]:
+            def fn(data: bytes, _role: str = role) -> Decoded:
                 try:
                     return _to_neutral(_role, schema.name, dec(data))
                 except Exception as e:

@@ -26,19 +26,14 @@ from numpy.typing import ArrayLike, NDArray
 from rho_track.errors import LogError
 from rho_track.io_utils import atomic_open
 from sequences.frame import Frame, SequenceMeta
-from sequences.log.schema import (
-    METADATA_NAME,
-    Family,
-    LogTopics,
+from sequences.log.foxglove import (
     camera_calibration_msg,
     compressed_image_msg,
     frame_transforms_msg,
-    grid_msg,
     location_fix_msg,
-    meta_to_record,
     pose_in_frame_msg,
-    resolve_topics,
 )
+from sequences.log.schema import METADATA_NAME, Family, LogTopics, meta_to_record, resolve_topics
 
 ImageFormat = Literal["jpeg", "png"]
 
@@ -285,19 +280,6 @@ class LogWriter(AtomicMcapWriter):
         """(parent, child, Pose2 of the child in the parent, z) as one
         foxglove.FrameTransforms."""
         self.write_message(topic, frame_transforms_msg(t, transforms), t)
-
-    def write_grid(
-        self,
-        topic: str,
-        t: int,
-        cells: NDArray[np.generic],
-        fields: Sequence[str],
-        resolution_m: float,
-        corner_xy: tuple[float, float],
-        frame_id: str = "map",
-    ) -> None:
-        """A raster ``[H x W x C]`` (row 0 north) as a foxglove.Grid (schema.grid_msg)."""
-        self.write_message(topic, grid_msg(t, cells, fields, resolution_m, corner_xy, frame_id), t)
 
     def _write_frame(self, frame: Frame, t: int, data: bytes, fmt: str, new_fix: bool) -> None:
         tp = self.topics

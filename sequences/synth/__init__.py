@@ -7,12 +7,14 @@ depth), ``trajectory`` (road-graph walks), ``noise`` (GPS and odometry), ``seque
 """
 
 from sequences.noise import GpsNoise, OdomNoiseModel
-from sequences.synth.dataset import DatasetConfig, SynthDataset, build_dataset
-from sequences.synth.osm_world import WorldConfig, build_world
+from sequences.synth.dataset import DatasetConfig, build_dataset
+from sequences.synth.dataset_reader import SynthDataset
+from sequences.synth.osm_world import build_world
 from sequences.synth.render import Appearance, Panorama, render_panorama, sample_appearance
 from sequences.synth.sequence import SynthConfig, SynthScene, frames, plan_sequence, write_synth_log
 from sequences.synth.trajectory import RoadGraph, Trajectory, TrajectoryConfig, sample_trajectory
 from sequences.synth.world import World, empty_world
+from sequences.synth.world_config import WorldConfig
 
 __all__ = [
     "Appearance",

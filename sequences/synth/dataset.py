@@ -23,9 +23,10 @@ reads one sample without loading the rest)::
       timestamp_ns.npy   [N] int64
       depth.npy          [N, H, W] float16 range (m, inf = sky), only with store_depth
 
-Load with ``SynthDataset(path)``; ``ds.tile(x, y, 32.0)`` cuts the 64 m x 64 m map tile
-around any point. The build writes into ``<out>.partial`` and renames it when done; an
-interrupted build resumes there (finished sequences are skipped, same bytes).
+Load with ``SynthDataset(path)`` (``sequences.synth.dataset_reader``); ``ds.tile(x, y,
+32.0)`` cuts the 64 m x 64 m map tile around any point. The build writes into
+``<out>.partial`` and renames it when done; an interrupted build resumes there (finished
+sequences are skipped, same bytes).
 """
 
 from __future__ import annotations
@@ -40,13 +41,13 @@ from typing import Any
 
 import numpy as np
 from numpy.lib.format import open_memmap
-from numpy.typing import NDArray
 
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_text
-from rho_track.osm.map import OsmMap, cut_tile
-from rho_track.osm.raster import RasterGrid
+from rho_track.osm.map import OsmMap
 from sequences import variations
+from sequences.synth.dataset_reader import FORMAT, SPLITS
 from sequences.synth.sequence import (
     SequencePlan,
     SynthConfig,
@@ -58,8 +59,6 @@ from sequences.synth.sequence import (
 )
 from sequences.synth.trajectory import MAX_LATERAL_OFFSET_M
 
-FORMAT = "rho-track-synth-dataset/1"
-SPLITS = ("train", "val", "heldout")
 LATERAL_MARGIN_M = MAX_LATERAL_OFFSET_M + 1.0  # offsets from centre lines never cross borders
 
 
@@ -77,7 +76,37 @@ class DatasetConfig:
     heldout_fraction: float = 0.2  # of the road network's x extent, on the east side
     heldout_buffer_m: float = 100.0
     store_depth: bool = False
-    synth: SynthConfig = field(default_factory=SynthConfig)
+    synth: SynthConfig = field(default_factory=SynthConfig)  # width, height: the above
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            non_negative=("heldout_buffer_m",),
+            at_least={"sequences": 2, "heldout_sequences": 0, "frames_per_sequence": 1,
+                      "width": 16, "height": 8},
+        )  # fmt: skip
+        if not self.variations:
+            raise ConfigError("DatasetConfig.variations must name at least one variation, got ()")
+        for v in self.variations:
+            try:
+                variations.get(v)
+            except ConfigError as e:
+                raise ConfigError(f"DatasetConfig.variations: {e}") from None
+        # validation: max(1, round(fraction x sequences)) of them, at least one left to train on
+        n = self.sequences
+        if not (0.0 <= self.val_fraction < 1.0 and max(1, round(self.val_fraction * n)) < n):
+            raise ConfigError(
+                "DatasetConfig.val_fraction must be in [0, 1) and leave at least one of the "
+                f"{n} sequences for training, got {self.val_fraction!r}"
+            )
+        # the eastern fraction of the roads, some left for training; none needed without
+        # held-out sequences
+        f = self.heldout_fraction
+        if not (0.0 <= f < 1.0 and (f > 0.0 or self.heldout_sequences == 0)):
+            raise ConfigError(
+                "DatasetConfig.heldout_fraction must be in [0, 1), and > 0 with held-out "
+                f"sequences, got {f!r}"
+            )
 
 
 def _config_hash(osm: str, seed: int, cfg: DatasetConfig) -> str:
@@ -359,69 +388,3 @@ def _dataset_info(
         "sequences": seqs,
         "world": {k: int(v) for k, v in sorted(scene.world.stats.items())},
     }
-
-
-@dataclass
-class Split:
-    """Memory-mapped arrays of one split (see the module docstring)."""
-
-    images: NDArray[np.uint8]  # [N, V, H, W, 3]
-    poses: NDArray[np.float64]
-    gps: NDArray[np.float64]
-    odom: NDArray[np.float64]
-    camera_height: NDArray[np.float32]
-    sequence: NDArray[np.int32]
-    frame: NDArray[np.int32]
-    timestamp_ns: NDArray[np.int64]
-    depth: NDArray[np.float16] | None = None
-    K: NDArray[np.float64] | None = None  # [N, 3, 3]: pinhole datasets (of logs)
-
-    def __len__(self) -> int:
-        return int(self.poses.shape[0])
-
-
-class SynthDataset:
-    """A dataset folder written by ``build_dataset``, memory-mapped."""
-
-    def __init__(self, root: str | os.PathLike[str]) -> None:
-        self.root = Path(root)
-        meta = self.root / "dataset.json"
-        if not meta.exists():
-            raise ConfigError(f"{self.root}: not a synthetic dataset (no dataset.json)")
-        self.info: dict[str, Any] = json.loads(meta.read_text())
-        if self.info.get("format") != FORMAT:
-            raise ConfigError(f"{meta}: unknown format {self.info.get('format')!r}")
-        self.variations: tuple[str, ...] = tuple(self.info["variations"])
-        g = self.info["map"]["grid"]
-        self.grid = RasterGrid(g["x0"], g["y0"], g["resolution"], g["width"], g["height"])
-        self.canvas: NDArray[np.uint8] = np.load(
-            self.root / "map_canvas.npy", mmap_mode="r", allow_pickle=False
-        )
-        self._splits: dict[str, Split] = {}
-        # what the images are: panoramas, or (datasets of pinhole logs) pinhole frames
-        self.camera_model: str = self.info["image"].get("camera_model", "equirectangular")
-
-    def split(self, name: str) -> Split:
-        if name not in SPLITS:
-            raise ConfigError(f"unknown split {name!r}; one of {', '.join(SPLITS)}")
-        if name not in self._splits:
-            d = self.root / name
-            arr = {
-                f.stem: np.load(f, mmap_mode="r", allow_pickle=False)
-                for f in sorted(d.glob("*.npy"))
-            }
-            self._splits[name] = Split(**arr)
-        return self._splits[name]
-
-    def image(self, split: str, i: int, variation: str = "clean") -> NDArray[np.uint8]:
-        """Panorama ``[H, W, 3]`` of row ``i`` of ``split`` in ``variation``."""
-        if variation not in self.variations:
-            raise ConfigError(f"variation {variation!r} not in this dataset {self.variations}")
-        return np.asarray(self.split(split).images[i, self.variations.index(variation)])
-
-    def tile(
-        self, x: float, y: float, half_size_m: float = 32.0
-    ) -> tuple[NDArray[np.uint8], RasterGrid]:
-        """The map tile ``[3, N, N]`` (N = 2 half_size / 0.5 m) centred on the canvas pixel
-        nearest (x, y), zero outside the map, and its grid (as ``OsmMap.tile``)."""
-        return cut_tile(self.canvas, self.grid, x, y, half_size_m)

@@ -7,17 +7,13 @@ roads and paths, where cameras travel: clutter and invented objects never go the
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from numpy.typing import NDArray
 
 from rho_track.osm.map import OsmMap
 from rho_track.osm.parse import LineFeature
 from sequences.synth.world import M_BUILDING, M_CLUTTER, M_CROWN, M_FOREST, M_PARK, M_POST, World
-
-if TYPE_CHECKING:
-    from sequences.synth.osm_world import WorldConfig
+from sequences.synth.world_config import WorldConfig
 
 F64 = NDArray[np.float64]
 

@@ -12,7 +12,6 @@ does not have). Counts of all of it land in ``World.stats``.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -40,11 +39,11 @@ from sequences.synth.world import (
     M_WALL,
     M_WATER,
     SHIFT,
-    WORLD_RESOLUTION_M,
     World,
     empty_world,
     make_styles,
 )
+from sequences.synth.world_config import WorldConfig
 
 F64 = NDArray[np.float64]
 
@@ -82,24 +81,6 @@ AREA_MATERIALS = {
     "forest": M_FOREST,
     "water": M_WATER,
 }
-
-
-@dataclass(frozen=True)
-class WorldConfig:
-    """How a world is built from OSM (change it with ``rho_track.config.override``)."""
-
-    resolution_m: float = WORLD_RESOLUTION_M  # cell size of the world rasters
-    building_height_range_m: tuple[float, float] = (8.0, 25.0)  # untagged buildings
-    level_height_m: float = 3.0  # building:levels x this
-    missing_in_world: float = 0.05  # fraction of mapped objects not built (staleness)
-    unmapped_in_world: float = 0.05  # invented objects per mapped object (staleness)
-    cars_per_100m: float = 3.0  # parked cars along roads of >= 6 m
-    people_per_100m: float = 1.0  # pedestrians along paths and sidewalks
-    bins_per_100m: float = 0.5
-    forest_tree_spacing_m: float = 7.0
-    tree_row_spacing_m: float = 8.0
-    keep_clear_m: float = 1.6  # clutter never within this of a way's centre line
-    margin_m: float = 0.0  # world beyond the map's bounding box
 
 
 def _number(text: str | None) -> float | None:

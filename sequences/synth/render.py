@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rho_track.camera import pinhole_K, pinhole_rays, tilt_rays
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from sequences.synth._kernels import FAR_GROUND, SKY, render_columns
 from sequences.synth.world import World
@@ -68,6 +69,23 @@ class Appearance:
     noise_sigma: float = 2.0  # sensor noise, grey levels
     lit_windows: float = 0.08  # fraction of windows with the lights on
     texture_seed: int = 0
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            positive=("haze_m", "exposure"),
+            non_negative=("ambient", "diffuse", "noise_sigma"),
+            fraction=("lit_windows",),
+        )
+        if not (math.isfinite(self.sun_azimuth_deg) and -90.0 <= self.sun_elevation_deg <= 90.0):
+            raise ConfigError(
+                "Appearance.sun_azimuth_deg must be finite and sun_elevation_deg in [-90, 90], "
+                f"got {self.sun_azimuth_deg!r}, {self.sun_elevation_deg!r}"
+            )
+        for name in ("sky_horizon", "sky_zenith", "far_ground"):
+            rgb = getattr(self, name)
+            if len(rgb) != 3 or not all(math.isfinite(c) for c in rgb):
+                raise ConfigError(f"Appearance.{name} must be 3 finite values (RGB), got {rgb!r}")
 
     @property
     def sun_vector(self) -> NDArray[np.float64]:
@@ -208,13 +226,17 @@ class PinholeCamera:
 
     def __post_init__(self) -> None:
         if self.width < 16 or self.height < 8:
-            raise ConfigError(f"pinhole size {self.width} x {self.height} is too small")
+            raise ConfigError(
+                f"pinhole size {self.width} x {self.height} is too small (width >= 16, height >= 8)"
+            )
         if not 10.0 <= self.hfov_deg <= 150.0:
             raise ConfigError(f"hfov_deg must be in [10, 150], got {self.hfov_deg}")
-        if abs(self.pitch_deg) > 30.0 or abs(self.roll_deg) > 30.0:
+        if not (abs(self.pitch_deg) <= 30.0 and abs(self.roll_deg) <= 30.0):  # NaN too
             raise ConfigError("pitch_deg and roll_deg must be within +-30 deg")
         if len(self.D) not in (0, 4, 5):
             raise ConfigError(f"D holds k1, k2, p1, p2[, k3], got {len(self.D)} values")
+        if not all(math.isfinite(d) for d in self.D):
+            raise ConfigError(f"PinholeCamera.D must be finite, got {self.D!r}")
 
     @property
     def K(self) -> NDArray[np.float64]:

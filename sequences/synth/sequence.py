@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.osm.map import OsmMap, load_map
 from sequences import variations
@@ -31,7 +32,7 @@ from sequences.noise import (
     noise_metadata,
     odometry,
 )
-from sequences.synth.osm_world import WorldConfig, build_world
+from sequences.synth.osm_world import build_world
 from sequences.synth.render import (
     DEFAULT_HEIGHT,
     DEFAULT_MAX_DISTANCE_M,
@@ -51,6 +52,7 @@ from sequences.synth.trajectory import (
     sample_trajectory,
 )
 from sequences.synth.world import World
+from sequences.synth.world_config import WorldConfig
 
 F64 = NDArray[np.float64]
 
@@ -69,6 +71,10 @@ class SynthConfig:
     gps: GpsNoise = field(default_factory=GpsNoise)
     odom: OdomNoiseModel = field(default_factory=OdomNoiseModel)
     pinhole: PinholeCamera | None = None
+
+    def __post_init__(self) -> None:
+        # the panorama sizes ``rho-track synth`` renders; the nested configs check themselves
+        check(self, positive=("max_distance_m",), at_least={"width": 16, "height": 8})
 
 
 def rng_for(*key: int) -> np.random.Generator:

@@ -14,6 +14,7 @@ fall back to the centre line.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -21,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rho_track._logger import logger
+from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.geo import wrap_yaw
 from rho_track.osm.map import OsmMap
@@ -34,6 +36,7 @@ WALK_CLASSES = frozenset({"road", "busway", "path", "cycleway"})
 NO_DRIVE_HIGHWAYS = frozenset({"pedestrian", "steps", "footway", "track"})
 MAX_LATERAL_OFFSET_M = 6.0  # cameras stay within this of a way's centre line
 T0_NS = 1_700_000_000_000_000_000  # timestamps of synthetic sequences start here
+TRAVEL_MODES = ("drive", "walk")
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,34 @@ class TrajectoryConfig:
     lateral_step_m: float = 0.25  # std of the lateral offset's random walk per frame
     straight_bias: float = 2.0  # preference for going straight at junctions
     min_component_m: float = 300.0  # walks start only in components at least this long
+
+    def __post_init__(self) -> None:
+        modes = self.travel_modes
+        if not modes or any(m not in TRAVEL_MODES for m in modes):
+            raise ConfigError(
+                f"TrajectoryConfig.travel_modes must be one or more of drive, walk, got {modes!r}"
+            )
+        p = self.travel_weights
+        if len(p) != len(modes) or not all(math.isfinite(w) and w >= 0 for w in p) or sum(p) <= 0:
+            raise ConfigError(
+                "TrajectoryConfig.travel_weights must be one non-negative weight per travel "
+                f"mode, not all 0, got {p!r}"
+            )
+        for name in ("drive_speed_mps", "walk_speed_mps", "spacing_m", "camera_height_m"):
+            v = getattr(self, name)
+            if len(v) != 2 or not (0.0 < v[0] <= v[1] and math.isfinite(v[1])):
+                raise ConfigError(
+                    f"TrajectoryConfig.{name} must be a range 0 < lo <= hi, got {v!r}"
+                )
+        if not 0.0 <= self.spacing_jitter < 1.0:  # a step of (1 +- jitter) x spacing
+            raise ConfigError(
+                f"TrajectoryConfig.spacing_jitter must be in [0, 1), got {self.spacing_jitter!r}"
+            )
+        check(self, non_negative=("heading_jitter_deg", "lateral_step_m", "min_component_m"))
+        if not math.isfinite(self.straight_bias):  # any sign: < 0 prefers turning
+            raise ConfigError(
+                f"TrajectoryConfig.straight_bias must be finite, got {self.straight_bias!r}"
+            )
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,9 @@ from gtsam.symbol_shorthand import X
 
 from filters import (
     ParticleFilter,
+    ParticleFilterConfig,
     VolumeLikelihood,
     VolumeMode,
-    particle_config,
     simulate,
     smooth_batch,
     smoother_config,
@@ -189,7 +189,7 @@ def test_filter_then_smoother_on_volumes() -> None:
     deltas = simulate.drifting_odometry(truth, rng)
     gps = truth[:, :2] + rng.normal(0, 5.0, (n, 2))
     gcov = np.diag([25.0, 25.0])
-    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(6))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(6))
     filtered, modes = [], []
     for i in range(n):
         if i == 0:

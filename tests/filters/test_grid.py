@@ -7,8 +7,8 @@ from filters import (
     GridFilter,
     GridFilterConfig,
     ParticleFilter,
+    ParticleFilterConfig,
     VolumeLikelihood,
-    particle_config,
     simulate,
 )
 from rho_track.geo import compose, yaw_difference
@@ -61,7 +61,7 @@ def test_particle_filter_agrees_with_the_grid_filter() -> None:
     liks = [VolumeLikelihood(v, region) for v in vols]
     gf = GridFilter(region, GridFilterConfig(num_yaw_bins=K))
     pf = ParticleFilter(
-        particle_config(
+        ParticleFilterConfig(
             num_particles=30000,
             inject_fraction=0.0,
             inject_max=0.0,

@@ -6,12 +6,12 @@ import pytest
 from filters import (
     Estimate,
     ParticleFilter,
+    ParticleFilterConfig,
     VolumeLikelihood,
-    particle_config,
     simulate,
     suggest_tile,
 )
-from filters.particle import dominant_mode, gps_nis, posterior_mean
+from filters.estimates import dominant_mode, gps_nis, posterior_mean
 from rho_track.errors import ConfigError
 
 K = 64
@@ -31,7 +31,10 @@ def run_filter(
     """Run the filter loop of ``localize``: predict, tile around the prediction (or the
     GPS fix), volume there, update. Returns the estimates ``[N x 3]``."""
     rng = np.random.default_rng(seed)
-    pf = ParticleFilter(particle_config("fast", **overrides), np.random.default_rng(seed + 1))
+    pf = ParticleFilter(
+        ParticleFilterConfig(**{"num_particles": 2000, **overrides}),
+        np.random.default_rng(seed + 1),
+    )
     out = []
     for i in range(len(truth)):
         fix = gps[i] if gps is not None else None
@@ -74,7 +77,7 @@ def test_converges_and_beats_dead_reckoning(seed: int) -> None:
 def test_converges_without_gps_from_the_volume_alone() -> None:
     truth, deltas, gps = _sequence(3)
     rng = np.random.default_rng(3)
-    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(4))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(4))
     errs = []
     for i in range(len(truth)):
         if i == 0:
@@ -170,7 +173,7 @@ def test_suggest_tile_grows_with_uncertainty() -> None:
 
 
 def test_constant_velocity_without_odometry() -> None:
-    pf = ParticleFilter(particle_config("fast", num_particles=4000), np.random.default_rng(0))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(0))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
     pf.particles[:, 2] = 90.0  # all heading east
     pf.predict([2.0, 0.0, 0.0])
@@ -185,7 +188,7 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
     their heading over 0-15 m/s x 3.8 s: the prediction must be their cover (mean and
     covariance of all of them), so that the tile holds the camera and the gate passes a
     fix near it; a compact prediction stays the dominant mode."""
-    pf = ParticleFilter(particle_config("fast", num_particles=4000), np.random.default_rng(3))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(3))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
     pf.particles[:, :2] = 0.0
     pf.particles[:, 2] = 90.0  # all heading east, unknown speed
@@ -205,7 +208,7 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
     fix, cov = np.array([0.0 if mode.pose[0] > 28.0 else 57.0, 0.0]), np.diag([36.0, 36.0])
     assert gps_nis(pred, fix, cov) < 13.8 < gps_nis(mode, fix, cov)
     # compact: one step of odometry keeps one mode, which is the prediction
-    pf2 = ParticleFilter(particle_config("fast", num_particles=4000), np.random.default_rng(4))
+    pf2 = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(4))
     pf2.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
     pf2.particles[:, :2] = 0.0
     pf2.particles[:, 2] = 90.0
@@ -223,7 +226,7 @@ def _spurious_peak_run(odometry: bool) -> np.ndarray:
     of the camera's blob on a spurious peak elsewhere (another place every frame, as a
     volume's confident errors come). Returns the position errors of the estimates."""
     grid = simulate.tile_grid((-8.0, 0.0), 24.0)
-    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(6))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(6))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.04, 0.04]))
     pf.particles = np.column_stack(  # tracking: on the camera (the GPS prior is >= 15 m)
         [np.random.default_rng(7).normal(0.0, 0.3, (len(pf.particles), 2)),
@@ -264,13 +267,20 @@ def test_injection_weights_are_neutral_on_a_flat_volume() -> None:
     np.testing.assert_allclose(_uniform_over_sampler(lik, poses), 0.0, atol=1e-4)
 
 
-def test_config_presets_and_unknown_keys() -> None:
-    assert particle_config("accurate").num_particles == 20000
-    assert particle_config(num_particles=7).num_particles == 7
-    with pytest.raises(ConfigError):
-        particle_config(num_particle=7)
-    with pytest.raises(ConfigError):
-        particle_config("huge")
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("num_particles", 7, "num_particles must be >= 100"),
+        ("inject_max", 1.5, r"inject_max must be in \[0, 1\]"),
+        ("inject_fraction", 0.5, "must not exceed inject_max"),
+        ("mode_radius_m", 0.0, "mode_radius_m must be > 0"),
+        ("gps_inflation", 0.5, "gps_inflation must be >= 1"),
+    ],
+)
+def test_config_rejects_out_of_range_values(field: str, value: float, message: str) -> None:
+    assert ParticleFilterConfig(num_particles=100).num_particles == 100  # the bound itself
+    with pytest.raises(ConfigError, match=message):
+        ParticleFilterConfig(**{field: value})
 
 
 def _straight_track(volume_at, gps_at, n: int = 20, seed: int = 0) -> np.ndarray:
@@ -282,7 +292,7 @@ def _straight_track(volume_at, gps_at, n: int = 20, seed: int = 0) -> np.ndarray
 
     tempered = LikelihoodConfig(temperature=SequentialConfig().likelihood_temperature)
     truth = np.array([[float(i), 0.0, 90.0] for i in range(n)])
-    pf = ParticleFilter(particle_config("fast"), np.random.default_rng(seed))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(seed))
     cov = np.diag([3.0**2, 3.0**2])
     out = []
     for i in range(n):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from filterpy.monte_carlo import systematic_resample as filterpy_systematic
 
-from filters.particle import (
+from filters.resample import (
     effective_sample_size,
     normalize_log_weights,
     systematic_indices,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from filters import Estimate, LikelihoodConfig, VolumeLikelihood, simulate
+from filters.estimates import gps_nis
 from filters.motion import VelocityNoise, initial_velocities, propagate_velocity
-from filters.particle import gps_nis
 from rho_track.geo import compose
 
 QUIET = VelocityNoise(

@@ -14,12 +14,12 @@ import torch
 
 from rho_track.camera import pinhole_from_equirect, tilt_rays
 from rho_track.learn.data import SampleConfig, TrainingSamples
-from rho_track.learn.train import MixedBatches
+from rho_track.learn.samplers import MixedBatches
 from rho_track.model import RhoModel, make_config
 from rho_track.model.pof import log_softmax_volume
 from sequences.synth import SynthConfig, TrajectoryConfig
 from sequences.synth.dataset import DatasetConfig, build_dataset
-from tests.synth.fixtures import grid_town
+from tests.sequences.synth.fixtures import grid_town
 
 SMALL = {"view_width": 48, "view_height": 36, "tile_half_size_m": 16.0, "depth_max_m": 8.0,
          "num_rotations_train": 8, "num_rotations_eval": 8}  # fmt: skip

@@ -1,9 +1,9 @@
-"""Exhaustive matching against a float64 brute-force reference, rotation equivariance, and
-direct pose scoring."""
+"""Exhaustive matching against a float64 brute-force reference, rotation equivariance,
+direct pose scoring, and the tiny model's matching against a direct reference
+(tests/model/reference_matching.py)."""
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import numpy as np
@@ -12,6 +12,7 @@ import torch
 
 from rho_track.errors import ConfigError
 from rho_track.model.matching import exhaustive_scores, rotated_templates, score_poses
+from tests.model import reference_matching
 
 
 def _bilinear(a: np.ndarray, r: float, q: float) -> np.ndarray:
@@ -73,12 +74,17 @@ def test_float32_matches_float64() -> None:
     assert float((got - ref).abs().max() / ref.abs().max()) < 1e-5
 
 
+def _inputs(seed: int, b: int, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Seeded float64 map features ``[b, 4, h, w]``, a 6 x 11 BEV and its valid mask."""
+    g = torch.Generator().manual_seed(seed)
+    fm = torch.randn(b, 4, h, w, generator=g, dtype=torch.float64)
+    fb = torch.randn(b, 4, 6, 11, generator=g, dtype=torch.float64)
+    return fm, fb, torch.rand(b, 6, 11, generator=g) > 0.2
+
+
 def test_rotating_the_map_by_90_degrees_shifts_the_volume_by_k_over_4() -> None:
-    g = torch.Generator().manual_seed(2)
     k = 16
-    fm = torch.randn(1, 4, 24, 24, generator=g, dtype=torch.float64)
-    fb = torch.randn(1, 4, 6, 11, generator=g, dtype=torch.float64)
-    valid = torch.rand(1, 6, 11, generator=g) > 0.2
+    fm, fb, valid = _inputs(2, 1, 24, 24)
     s = exhaustive_scores(fm, fb, valid, k)
     # the map turned 90 deg clockwise: a camera heading theta now heads theta + 90
     fm_cw = torch.rot90(fm, -1, dims=(-2, -1))
@@ -88,11 +94,8 @@ def test_rotating_the_map_by_90_degrees_shifts_the_volume_by_k_over_4() -> None:
 
 
 def test_score_poses_equals_the_volume_at_grid_poses() -> None:
-    g = torch.Generator().manual_seed(3)
     k = 16
-    fm = torch.randn(2, 4, 20, 22, generator=g, dtype=torch.float64)
-    fb = torch.randn(2, 4, 6, 11, generator=g, dtype=torch.float64)
-    valid = torch.rand(2, 6, 11, generator=g) > 0.2
+    fm, fb, valid = _inputs(3, 2, 20, 22)
     vol = exhaustive_scores(fm, fb, valid, k)
     rng = np.random.default_rng(0)
     ks, vs, us = rng.integers(0, k, 30), rng.integers(0, 20, 30), rng.integers(0, 22, 30)
@@ -201,18 +204,25 @@ def test_templates_made_once_serve_every_tile_with_the_brute_force_scores() -> N
     assert not live._spectra and fb.grad is not None
 
 
+def _random_views(model, b: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random uint8 views ``[B,N,3,h,w]`` of the model's size and their intrinsics."""
+    cfg = model.cfg
+    n, h, w = cfg.num_views, cfg.view_height, cfg.view_width
+    views = torch.randint(0, 255, (b, n, 3, h, w), dtype=torch.uint8)
+    f = 0.5 * w / math.tan(math.radians(cfg.view_hfov_deg) / 2)
+    return views, torch.tensor([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]]).expand(b, n, 3, 3)
+
+
 def test_model_templates_made_once_give_the_same_volumes_and_check_k() -> None:
     from rho_track.model import RhoModel, make_config
 
     torch.manual_seed(3)
     model = RhoModel(make_config("tiny")).eval()
     cfg = model.cfg
-    views = torch.randint(0, 255, (1, 3, 3, cfg.view_height, cfg.view_width), dtype=torch.uint8)
-    f = 0.5 * cfg.view_width / math.tan(math.radians(cfg.view_hfov_deg) / 2)
-    k_mat = torch.tensor([[f, 0, cfg.view_width / 2], [0, f, cfg.view_height / 2], [0, 0, 1]])
+    views, k_mat = _random_views(model, 1)
     rasters = [torch.randint(0, 4, (1, 3, s, s)) for s in (cfg.tile_size_px, 96)]
     with torch.inference_mode():
-        f_bev, valid = model.encode_views(views, k_mat.expand(1, 3, 3, 3))
+        f_bev, valid = model.encode_views(views, k_mat)
         tmpl = model.templates(f_bev, valid, 16, cache=True)
         for raster in rasters:
             f_map = model.map_encoder(raster)
@@ -263,26 +273,33 @@ def test_fft_backward_passes_gradcheck_and_equals_autograd(pinhole) -> None:
     torch.testing.assert_close(only_bev, ref[1], rtol=1e-10, atol=1e-10)
 
 
-def test_todays_matching_equals_the_session4_matching_on_the_tiny_model() -> None:
-    """The faster matching (one template sampling per sample, flipped sampling, rfft2, the
-    FFT backward) gives the tiny model the same volumes (to 1e-5) and the same gradients
-    (to float32 rounding) as the session-4 code kept in bench/_legacy_matching.py."""
-    from bench import _legacy_matching
-    from bench.bench_train_step import make_batch
+def test_the_tiny_models_volumes_and_gradients_equal_the_direct_reference(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The fast matching (one template sampling per sample, flipped sampling, the first
+    quadrant's templates rotated, rfft2, the FFT backward) gives the tiny model in training
+    the same volumes (to 1e-5) and the same gradients of its loss (to float32 rounding) as
+    the direct correlation of tests/model/reference_matching.py put in its place."""
     from rho_track.model import RhoModel, make_config, rho
 
     torch.manual_seed(0)
     model = RhoModel(make_config("tiny")).train()
-    batch = make_batch(model, 2)
-    inputs = {k: batch[k] for k in ("views", "K", "map")}
+    b, size = 2, 24  # a 12 m map: the reference's direct correlation stays quick
+    views, k_mat = _random_views(model, b)
+    inputs = {"views": views, "K": k_mat, "map": torch.randint(0, 4, (b, 3, size, size))}
+    gt = torch.cat([torch.rand(b, 2) * (size - 1), torch.rand(b, 1) * 360.0], dim=1)
     outs = {}
-    for legacy in (True, False):
-        with _legacy_matching.installed(rho) if legacy else contextlib.nullcontext():
+    for reference in (True, False):
+        with monkeypatch.context() as m:
+            if reference:
+                m.setattr(rho, "make_templates", reference_matching.make_templates)
+                m.setattr(rho, "correlate", reference_matching.correlate)
             model.zero_grad(set_to_none=True)
             out = model(inputs, num_rotations=16)
-            model.loss(out, batch["gt"]).backward()
+            model.loss(out, gt).backward()
         grads = torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
-        outs[legacy] = (out["log_probs"].detach(), grads)
+        outs[reference] = (out["log_probs"].detach(), grads)
     torch.testing.assert_close(outs[False][0], outs[True][0], rtol=0, atol=1e-5)
-    old, new = outs[True][1], outs[False][1]
-    assert float((new - old).norm() / old.norm()) < 1e-4
+    ref, got = outs[True][1], outs[False][1]
+    assert float(ref.norm()) > 0.0
+    assert float((got - ref).norm() / ref.norm()) < 1e-4

@@ -12,7 +12,7 @@ import pytest
 
 from rho_track.osm import load_map
 from rho_track.osm.classes import class_value
-from tests.osm_fixtures import ORIGIN, hand_made_map
+from tests.osm.fixtures import ORIGIN, hand_made_map
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_nothing_else_is_drawn(fixture_map) -> None:
 
 
 def test_first_class_in_list_order_wins(tmp_path) -> None:
-    from tests.osm_fixtures import OsmXml, square
+    from tests.osm.fixtures import OsmXml, square
 
     o = OsmXml()
     for x, y in square(-20.2, -20.2, 20.2, 20.2):

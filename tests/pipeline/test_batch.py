@@ -12,11 +12,17 @@ import pytest
 
 from rho_track.cli import main
 from rho_track.errors import ConfigError
-from rho_track.pipeline.batch import expand_logs, is_done, result_frames
-from rho_track.pipeline.localize import LocalizeConfig, localize_batch, output_paths
+from rho_track.pipeline.batch import (
+    expand_logs,
+    is_done,
+    localize_batch,
+    output_paths,
+    result_frames,
+)
+from rho_track.pipeline.localize import LocalizeConfig
 from rho_track.pipeline.results import read_result
 from sequences import LogWriter, open_log
-from tests.pipeline.conftest import shift_gps
+from tests.conftest import shift_gps
 
 FIRST = 8  # frames of each batch log (the sequence's first ones: short, to keep CI fast)
 

@@ -16,12 +16,14 @@ from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from mcap.reader import make_reader
 
 from rho_track.geo import LocalFrame
-from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize, localize_logs
+from rho_track.pipeline.batch import localize_logs
+from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize
+from rho_track.pipeline.relocalize import RelocalizeConfig
 from rho_track.pipeline.report import read_result
 from rho_track.pipeline.sequential import SequentialConfig
 from sequences import Frame, LogWriter, open_log
-from sequences.log.schema import location_fix_msg
-from tests.pipeline.conftest import FRAMES, rewrite, shift_gps, truth
+from sequences.log.foxglove import location_fix_msg
+from tests.conftest import FRAMES, rewrite, shift_gps, truth
 
 TOPICS = [f"/rho/{k}/{t}" for t in ("per_frame", "filtered", "smoothed") for k in ("pose", "fix")]
 
@@ -133,10 +135,10 @@ def test_no_odometry_uses_constant_velocity(
     gt = truth(seq_log)
     drove = float(np.hypot(*(gt[-1, :2] - gt[0, :2])))
     assert drove > 40.0  # the camera drove away from frame 0
-    # and the filter came along (it moved 45 of the camera's 57 m with the session-5 model;
-    # 0 before the velocity model). Its end error is not bounded here: on this prefix that
-    # model's volumes are 6-23 m off on 14 of 16 frames and pull the filter 15 m behind and
-    # 17 m aside by frame 15 (the first model's: within 10 m); the 120-frame fault
+    # and the filter came along (it moved 45 of the camera's 57 m with the tiny_v2 epoch 1
+    # model; 0 before the velocity model). Its end error is not bounded here: on this prefix
+    # that model's volumes are 6-23 m off on 14 of 16 frames and pull the filter 15 m behind
+    # and 17 m aside by frame 15 (the first model's: within 10 m); the 120-frame fault
     # benchmark (bench/README.md, "Faults") measures the no-odometry case.
     f = read_result(res.path).tracks["filtered"]
     assert float(np.hypot(*(f[-1, :2] - f[0, :2]))) > 0.6 * drove
@@ -221,7 +223,7 @@ def test_several_logs_in_two_workers_with_particles_and_likelihood(
 def test_ros2_input_is_localized_into_a_foxglove_log(
     seq_log: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
-    from tests.sequences.log_fixtures import write_ros2_log
+    from tests.sequences.log.fixtures import write_ros2_log
 
     reader = open_log(seq_log)
     frames = [f for f in reader if f.index < 5]
@@ -264,7 +266,7 @@ def test_a_lasting_gps_offset_is_tested_on_the_images_and_rejected(
     """GPS 80 m off from frame 4 on: the gate rejects the fixes, the GPS tile's hypothesis
     runs beside the filter and loses on image evidence; the filter stays on the camera."""
     log = rewrite(seq_log, tmp_path / "jump.mcap", shift_gps(4, 80.0))
-    cfg = LocalizeConfig(tracking=SequentialConfig(relocalize_after=2, relocalize_frames=4))
+    cfg = LocalizeConfig(tracking=SequentialConfig(relocalize=RelocalizeConfig(after=2, frames=4)))
     res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
     assert res.counts["gps_gated"] >= FRAMES - 6
     assert res.counts["gps_hypotheses"] >= 1

@@ -15,7 +15,7 @@ from rho_track.cli import main
 from rho_track.pipeline.localize import LocalizeResult
 from rho_track.pipeline.report import read_result, report
 from sequences import open_log
-from tests.sequences.log_fixtures import write_rosbag2
+from tests.sequences.log.fixtures import write_rosbag2
 
 TOPICS = {
     "image": "/camera/color/image_raw",

@@ -16,11 +16,11 @@ import pytest
 
 from rho_track import statefile
 from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize
+from rho_track.pipeline.outputs import FrameOutputs
 from rho_track.pipeline.results import read_result
 from rho_track.pipeline.resume import (
     STATE,
     STATE_TYPES,
-    FrameOutputs,
     ResumeState,
     resume_folder,
 )

@@ -17,13 +17,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from filters import particle_config, simulate
+from filters import ParticleFilterConfig, simulate
 from filters.gps_motion import GpsMotionConfig
 from filters.particle import ParticleFilter
-from filters.trackers import make_tracker
+from filters.trackers import GridTracker, make_tracker
+from rho_track.config import override
 from rho_track.geo import between, yaw_difference
 from rho_track.osm.map import Tile
 from rho_track.pipeline.sequential import SequentialConfig, SequentialEstimator
+from rho_track.pipeline.tiles import TileConfig
+from rho_track.pipeline.volumes import crop_volume
 from sequences.frame import CameraInfo, Frame, GpsFix
 
 K = 32
@@ -150,7 +153,7 @@ def _frames(
 
 
 def _tracker(rng: np.random.Generator, **pf: Any) -> ParticleFilter:
-    return ParticleFilter(particle_config(num_particles=2000, **pf), rng)
+    return ParticleFilter(ParticleFilterConfig(num_particles=2000, **pf), rng)
 
 
 def _run(
@@ -159,14 +162,17 @@ def _run(
     seed: int = 0,
     pf: dict | None = None,
     osm: FakeMap | None = None,
+    smooth: bool = False,
     **cfg: Any,
 ) -> dict:
+    """``cfg``: SequentialConfig overrides, dotted keys reaching nested configs."""
     rng = np.random.default_rng(seed)
     spawn_rng = np.random.default_rng(seed + 100)
-    conf = SequentialConfig(**{"per_frame_half_size_m": 32.0, "smooth": False, **cfg})
+    conf = override(SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0)), cfg)
     seq = SequentialEstimator(
         osm or FakeMap(), matcher, _tracker(rng, **(pf or {})), conf,  # type: ignore[arg-type]
         lambda: _tracker(spawn_rng, **(pf or {})), np.random.default_rng(seed + 7),
+        smooth_records=smooth,
     )  # fmt: skip
     filt, single = [], []
     for f in frames:
@@ -175,7 +181,7 @@ def _run(
         single.append(r.per_frame if r.per_frame is not None else np.full(3, np.nan))
     out = {"filtered": np.stack(filt), "per_frame": np.stack(single), "counts": seq.counts}
     out["odometry_scale"] = seq.tracker.odometry_scale() if seq.tracker is not None else None
-    if conf.smooth:
+    if smooth:
         sm = seq.smooth()
         assert sm is not None and len(sm[1]) == len(frames)
         out["smoothed"] = sm[1]
@@ -227,7 +233,7 @@ def test_gps_jump_onto_a_look_alike_street(fit_rule: bool) -> None:
     model: relocalized onto such a street, 101-109 m off). With the margin alone
     (``fit_rule`` off) the hypothesis wins and the filter follows the faulty fixes."""
     matcher = FakeMatcher(seed=2, twin=(100.0, 0.0), twin_lead=6.0)
-    cfg = {} if fit_rule else {"relocalize_fit_drop_nats": 0.0}
+    cfg = {} if fit_rule else {"relocalize.fit_drop_nats": 0.0}
     _check_jump_100m_east(matcher, cfg, "gps_hypotheses_rejected_fit" if fit_rule else None, 90.0)
 
 
@@ -261,9 +267,9 @@ def test_gps_jump_onto_a_brighter_tile_without_a_peak(contrast_rule: bool) -> No
     guess, so it is rejected. Without that rule (``contrast_rule`` off) the filter follows
     the faulty fixes."""
     matcher = FakeMatcher(seed=2, flat_east_m=50.0, flat_level=18.0)
-    cfg: dict[str, Any] = {"relocalize_fit_drop_nats": 0.0}
+    cfg: dict[str, Any] = {"relocalize.fit_drop_nats": 0.0}
     if not contrast_rule:
-        cfg["relocalize_min_contrast_nats"] = 0.0
+        cfg["relocalize.min_contrast_nats"] = 0.0
     _check_jump_100m_east(
         matcher, cfg, "gps_hypotheses_rejected_flat" if contrast_rule else None, 50.0
     )
@@ -355,8 +361,8 @@ def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> N
     matcher = FakeMatcher(border_band_m=16.0, blob_sd_m=3.0, seed=5)
     scale_free = {"odometry_scale_sigma": 0.0, "odometry_scale_walk": 0.0}
     old = _run(
-        frames, matcher, 5, pf=scale_free, tile_jitter_m=0.0, tile_margin_m=0.0,
-        min_half_size_m=16.0,
+        frames, matcher, 5, pf=scale_free,
+        **{"tiles.jitter_m": 0.0, "tiles.margin_m": 0.0, "tiles.min_half_size_m": 16.0},
     )  # fmt: skip
     new = _run(frames, matcher, 5)
     lag_old, lag_new = (
@@ -372,9 +378,9 @@ def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> N
 def test_tile_jitter_keeps_tiles_around_the_prediction() -> None:
     truth, inc, gps = _scene(6, n=10)
     seq = SequentialEstimator(
-        FakeMap(), FakeMatcher(), make_tracker("particle", np.random.default_rng(0), 1000),  # type: ignore[arg-type]
-        SequentialConfig(per_frame_half_size_m=32.0, smooth=False), None,
-        np.random.default_rng(1),
+        FakeMap(), FakeMatcher(), make_tracker("particle", np.random.default_rng(0)),  # type: ignore[arg-type]
+        SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0)), None,
+        np.random.default_rng(1), smooth_records=False,
     )  # fmt: skip
     for f in _frames(truth, inc, gps):
         r = seq.step(f)
@@ -398,12 +404,10 @@ def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
     """The filter volume's border band cut off: the unnormalized score (volume + log
     evidence) of every pose left is unchanged, the volume sums to one over what is left,
     and the cropped tile's grid puts every cell where it was."""
-    from rho_track.pipeline.sequential import _crop
-
     tile = FakeMap().tile(10.0, -4.0, 24.0)
     enc = np.array([14.0, -1.0, 70.0, 0.0])  # x, y, yaw, frame index
     vol, log_ev = FakeMatcher().scored_volume(enc, tile)
-    cut, log_ev2, tile2 = _crop(vol, log_ev, tile, 32)
+    cut, log_ev2, tile2 = crop_volume(vol, log_ev, tile, 32)
     assert cut.shape == (vol.shape[0], vol.shape[1] - 64, vol.shape[2] - 64)
     assert float(np.exp(cut.astype(np.float64)).sum()) == pytest.approx(1.0, abs=1e-5)
     np.testing.assert_allclose(cut + log_ev2, vol[:, 32:-32, 32:-32] + log_ev, atol=1e-4)
@@ -413,7 +417,7 @@ def test_crop_keeps_each_pose_score_and_renormalizes() -> None:
 
 
 def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
-    """``smoother_null_mode`` (an option, off by default: pipeline/sequential.py 6.). Twenty frames
+    """``modes.null_mode`` (an option, off by default: pipeline/smoothing.py). Twenty frames
     whose volumes are noise (bumps anywhere, no camera: the night frames of a weak model)
     between good ones, with good odometry. Their top modes are random; max-mixture's null
     hypothesis (the volume's mass outside its modes) keeps them from pulling the smoothed
@@ -423,8 +427,8 @@ def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
     blind = frozenset(range(25, 45))
     frames = _frames(truth, inc, gps)
     matcher = FakeMatcher(seed=9, blind=blind)
-    res = _run(frames, matcher, 9, smooth=True, smoother_null_mode=True)
-    old = _run(frames, matcher, 9, smooth=True, smoother_null_mode=False)
+    res = _run(frames, matcher, 9, smooth=True, **{"modes.null_mode": True})
+    old = _run(frames, matcher, 9, smooth=True, **{"modes.null_mode": False})
     idx = np.array(sorted(blind))
     e_new = simulate.position_errors(res["smoothed"], truth)[idx]
     e_old = simulate.position_errors(old["smoothed"], truth)[idx]
@@ -435,7 +439,7 @@ def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
 def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -> None:
     """Without odometry, on volumes that explain the heading and its reverse equally (and
     the reverse better on frames 20-27), the filter turned around walks away from the
-    camera; the GPS course (pipeline/sequential.py 11.) keeps it on the right heading."""
+    camera; the GPS course (filters/gps_motion.py) keeps it on the right heading."""
     rng = np.random.default_rng(5)
     n = 60
     truth = simulate.trajectory(n, rng, step_m=3.0, turn_sd_deg=1.0)
@@ -476,26 +480,22 @@ def test_course_log_likelihood_by_hand() -> None:
 
 def test_filter_and_smoother_share_the_runs_sensor_noise() -> None:
     """One ``SensorNoise`` (``SequentialConfig.noise``) reaches the particle filter, the
-    grid filter and the smoother; its defaults are the filters' own, so by default
-    nothing changes."""
-    from filters.factor_graph import SmootherConfig
-    from filters.grid import GridFilterConfig
-    from filters.motion import OdometryNoise, SensorNoise
-    from filters.particle import ParticleFilterConfig
+    grid filter and the smoother's motion links, and is defined nowhere else."""
+    from dataclasses import fields
 
-    default = SensorNoise()
-    assert default.odometry == ParticleFilterConfig().odometry == SmootherConfig().odometry
-    assert default.odometry == GridFilterConfig().odometry
-    assert default.no_odometry_inflation == SmootherConfig().no_odometry_inflation
+    from filters import GridFilterConfig, SmootherConfig
+    from filters.factor_graph import _increments
+    from filters.motion import OdometryNoise, SensorNoise, scaled_noise
+
+    for conf in (ParticleFilterConfig, GridFilterConfig, SmootherConfig):
+        names = {f.name for f in fields(conf)}
+        assert not names & {"odometry", "no_odometry_inflation"}, conf
     noise = SensorNoise(OdometryNoise(sigma_xy_m=0.77, sigma_scale=0.2), 4.5, 6.0)
-    pt = make_tracker("particle", np.random.default_rng(0), 1000, noise)
-    assert isinstance(pt, ParticleFilter) and pt.config.odometry == noise.odometry
-    gt = make_tracker("grid", np.random.default_rng(0), noise=noise)
-    assert gt.cfg.odometry == noise.odometry and gt.no_odometry_inflation == 4.5  # type: ignore[attr-defined]
-    seq = SequentialEstimator(
-        FakeMap(), FakeMatcher(), pt, SequentialConfig(noise=noise), None,  # type: ignore[arg-type]
-        np.random.default_rng(1),
-    )  # fmt: skip
-    sc = seq.smoother_config(3)
-    assert sc.odometry == noise.odometry and sc.no_odometry_inflation == 4.5
-    assert sc.num_modes == 3 and sc.gps_inflation == SmootherConfig().gps_inflation
+    tracking = SequentialConfig(noise=noise)
+    pt = tracking.tracker("particle", np.random.default_rng(0))
+    assert isinstance(pt, ParticleFilter) and pt.odometry == noise.odometry
+    gt = tracking.tracker("grid", np.random.default_rng(0))
+    assert isinstance(gt, GridTracker) and gt.noise == noise
+    links = _increments([np.array([1.0, 0.0, 0.0]), None], SmootherConfig(), noise)
+    assert links[0][1] == noise.odometry
+    assert links[1][1] == scaled_noise(noise.odometry, 4.5)  # a link with no motion at all

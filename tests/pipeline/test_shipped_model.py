@@ -11,7 +11,7 @@ import pytest
 
 from rho_track.pipeline.localize import LocalizeResult
 from rho_track.pipeline.report import build_report, read_result
-from tests.pipeline.conftest import FRAMES
+from tests.conftest import FRAMES
 
 CARD = Path(__file__).resolve().parents[2] / "docs" / "MODEL_CARD.md"
 TOLERANCE = 2 * 100.0 / FRAMES  # two frames of the mini-sequence, in recall points

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from filters import VolumeLikelihood
-from filters.trackers import GridTracker
+from filters import GridFilterConfig, VolumeLikelihood
+from filters.trackers import GridTracker, GridTrackerConfig
 from rho_track.model import RhoModel, make_config
 from rho_track.osm.map import Tile
 from rho_track.osm.raster import RasterGrid
@@ -57,7 +57,7 @@ def test_volumes_are_normalized_for_panoramas_and_pinholes() -> None:
 
 
 def test_grid_tracker_window_follows_the_estimate_without_moving_the_belief() -> None:
-    gt = GridTracker(window_half_m=16.0, num_yaw_bins=16)
+    gt = GridTracker(GridTrackerConfig(16.0, filter=GridFilterConfig(num_yaw_bins=16)))
     gt.initialize(None, (0.0, 0.0), np.eye(2) * 4.0)
     lik = VolumeLikelihood(peaked(0, 15, 20 + 14, (16, 30, 40)), RasterGrid(-10, 7.5, 0.5, 40, 30))
     est = gt.update(lik, None, None)  # the volume's peak is 7 m east: the window moves
@@ -73,7 +73,7 @@ def test_grid_tracker_takes_the_gps_course_on_its_yaw_bins() -> None:
     ``course_log_likelihood`` (the belief starts uniform in yaw: the marginal becomes it)."""
     from filters import course_log_likelihood
 
-    gt = GridTracker(window_half_m=8.0, num_yaw_bins=16)
+    gt = GridTracker(GridTrackerConfig(8.0, filter=GridFilterConfig(num_yaw_bins=16)))
     gt.initialize(None, (0.0, 0.0), np.eye(2) * 4.0)
     assert gt.gf is not None
     before = gt.gf.log_belief.copy()

@@ -1,0 +1,207 @@
+"""Relocalization by image evidence: a second filter on the GPS tile, kept only if the
+images say the first filter is lost.
+
+The filter's tiles follow its own prediction, so a lost filter (kidnapped, locked on a
+wrong place) never sees a volume of the true place. When ``after`` fresh GPS fixes in a
+row fail the gate (``rho_track.pipeline.sequential``), a second filter (the *hypothesis*)
+starts from the GPS tile's volume and the fix and runs beside the first on tiles around
+its own prediction. Each frame adds both filters' log marginal likelihoods (``log_ml``, on
+the volumes' unnormalized scores, which compare between tiles to about a nat) and the
+hypothesis's lead over a uniform guess on its own tile. Its *margin* is its summed log_ml
+minus the first filter's. The test decides from ``min_frames`` frames on, once the margin
+reaches ``margin_nats`` or falls to ``-reject_nats``, and at the latest after ``frames``
+frames. A fix that passes the gate again, or a frame without image, ends it undecided.
+
+The hypothesis replaces the first filter only if all three rules hold:
+
+1. **margin**: it leads by at least ``margin_nats``;
+2. **fit drop**: the first filter explains its images worse than while the GPS agreed
+   with it: its mean log_ml over the test lies at least ``fit_drop_nats`` below its level
+   (the median of its log_ml on its last ``fit_window`` frames whose fix passed the gate).
+   A filter that explains its images as well as before is not lost; the GPS is, and a
+   look-alike street near the faulty fixes can score higher than the camera's own;
+3. **contrast**: the hypothesis explains its tiles better than a uniform guess over them,
+   by at least ``min_contrast_nats`` per frame. The unnormalized scores' level differs
+   between places by several nats, so a featureless tile can lead a filter that follows a
+   real but weak peak without having found anything.
+
+A first filter whose tile is off the map has no image evidence; it is credited a uniform
+guess over the hypothesis's tile, so a filter that drove off the map loses. On pinhole
+frames every threshold is multiplied by ``VolumeMatcher.evidence_scale`` (the panorama
+temperature over the pinhole one): their tempered log-likelihoods differ by that much
+less for the same evidence. ``bench/bench_faults.py`` measures the rules on GPS jumps
+(the hypothesis must lose) and kidnappings (it must win).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from filters import Estimate, VolumeLikelihood
+from filters.trackers import Tracker
+from rho_track.config import check
+from rho_track.errors import ConfigError
+
+F64 = NDArray[np.float64]
+Motion = tuple[F64 | None, float | None, tuple[float, float] | None]  # delta, dt, speed
+
+
+@dataclass(frozen=True)
+class RelocalizeConfig:
+    after: int = 3  # gated-out fixes in a row before the GPS hypothesis is tried
+    min_frames: int = 2  # the test decides after this many frames ...
+    frames: int = 8  # ... and gives up (keeps the filter) after this many
+    margin_nats: float = 3.0  # rule 1: the hypothesis wins by this much (0: never relocalize)
+    reject_nats: float = 6.0  # ... and loses early below minus this much
+    fit_drop_nats: float = 4.0  # rule 2 (0: off)
+    fit_window: int = 10  # agreeing frames the first filter's level is taken over
+    min_contrast_nats: float = 1.0  # rule 3 (0: off)
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            at_least={"after": 1, "min_frames": 1, "fit_window": 1},
+            non_negative=("margin_nats", "reject_nats", "fit_drop_nats", "min_contrast_nats"),
+        )
+        if self.frames < self.min_frames:
+            raise ConfigError(
+                f"RelocalizeConfig.frames ({self.frames}) must be >= min_frames ({self.min_frames})"
+            )
+
+
+@dataclass
+class GpsHypothesis:
+    """A second filter started on the GPS tile while the fixes disagree with the first."""
+
+    tracker: Tracker
+    start: int = 0  # record index of the first rejected fix of the streak
+    main_level: float | None = None  # the first filter's log_ml while the GPS agreed
+    frames: int = 0  # frames with image evidence for both
+    log_ml: float = 0.0  # its summed log marginal likelihood
+    main_log_ml: float = 0.0  # the first filter's over the same frames
+    contrast: float = 0.0  # its log_ml above a uniform guess over its tiles, summed
+    poses: dict[int, F64] = field(default_factory=dict)  # record index -> its estimate
+
+
+@dataclass(frozen=True)
+class Switch:
+    """The hypothesis won: the new filter, and its estimates of the test's frames."""
+
+    tracker: Tracker
+    start: int
+    poses: dict[int, F64]
+    lead_nats: float
+    frames: int
+
+
+def verdict(h: GpsHypothesis, c: RelocalizeConfig, scale: float, last: bool) -> str | None:
+    """``relocalize``, ``rejected``, ``rejected_fit``, ``rejected_flat``, or None (not yet
+    decided); ``last``: the test's frames are used up. ``scale`` multiplies every
+    threshold (pinhole frames: ``VolumeMatcher.evidence_scale``)."""
+    margin = h.log_ml - h.main_log_ml
+    win, lose = scale * c.margin_nats, scale * c.reject_nats
+    decided = h.frames >= c.min_frames and (margin >= win or margin <= -lose)
+    if not decided and not last:
+        return None
+    if margin < win:
+        return "rejected"
+    still_fits = (
+        c.fit_drop_nats > 0
+        and h.main_level is not None
+        and h.main_level - h.main_log_ml / h.frames < scale * c.fit_drop_nats
+    )
+    if still_fits:
+        return "rejected_fit"
+    if c.min_contrast_nats > 0 and h.contrast / h.frames < scale * c.min_contrast_nats:
+        return "rejected_flat"
+    return "relocalize"
+
+
+@dataclass
+class Relocalizer:
+    """The GPS hypothesis of one sequence: when to start it, its test, its verdict.
+    ``gated`` counts consecutive fresh fixes the gate rejected; ``fits`` keeps the first
+    filter's log_ml on frames whose fix passed the gate (its level, rule 2)."""
+
+    config: RelocalizeConfig = field(default_factory=RelocalizeConfig)
+    gated: int = 0
+    fits: list[float] = field(default_factory=list)
+    hypothesis: GpsHypothesis | None = None
+
+    def gate(self, passed: bool) -> None:
+        """A fresh fix passed the gate, or did not."""
+        self.gated = 0 if passed else self.gated + 1
+
+    def agreed(self, log_ml: float) -> None:
+        """The first filter's evidence on a frame whose fix passed the gate."""
+        self.fits = [*self.fits, log_ml][-self.config.fit_window :]
+
+    def step(
+        self,
+        main: Tracker,
+        spawn: Callable[[], Tracker],
+        record: int,
+        has_image: bool,
+        fix: tuple[F64, F64] | None,
+        gps_lik: VolumeLikelihood | None,
+        motion: Motion,
+        likelihood_around: Callable[[Estimate], VolumeLikelihood | None],
+        scale: float,
+        counts: Counter[str],
+    ) -> Switch | None:
+        """One frame (record index ``record``): start the hypothesis, or advance its test
+        (``likelihood_around``: the volume on the tile around a prediction); ``counts``
+        receives its events. Returns the ``Switch`` when the hypothesis wins."""
+        c, h = self.config, self.hypothesis
+        if c.margin_nats <= 0:
+            return None
+        if h is not None and (self.gated == 0 or not has_image):
+            self.hypothesis = None  # the GPS agrees again (or no image): nothing to decide
+            return None
+        if h is None:
+            if self.gated >= c.after and gps_lik is not None and fix is not None:
+                self._start(spawn(), record, fix, gps_lik, motion[2])
+                counts["gps_hypotheses"] += 1
+            return None
+        delta, dt, speed = motion
+        lk = likelihood_around(h.tracker.predict(delta, dt, speed))
+        h.poses[record] = h.tracker.update(lk, None, None).pose.copy()
+        if lk is None or h.tracker.log_ml is None:
+            return None  # no image evidence for the hypothesis on this frame
+        h.frames += 1
+        h.log_ml += h.tracker.log_ml
+        h.contrast += h.tracker.log_ml - lk.uniform_log_ml
+        h.main_log_ml += main.log_ml if main.log_ml is not None else lk.uniform_log_ml
+        v = verdict(h, c, scale, last=h.frames >= c.frames)
+        if v is None:
+            return None
+        self.hypothesis = None
+        self.gated = 0  # test again only after `after` more rejected fixes
+        if v != "relocalize":
+            counts["gps_hypotheses_rejected"] += 1
+            counts["gps_hypotheses_rejected_fit"] += v == "rejected_fit"
+            counts["gps_hypotheses_rejected_flat"] += v == "rejected_flat"
+            return None
+        self.fits = []
+        counts["relocalized"] += 1
+        return Switch(h.tracker, h.start, h.poses, h.log_ml - h.main_log_ml, h.frames)
+
+    def _start(
+        self,
+        new: Tracker,
+        record: int,
+        fix: tuple[F64, F64],
+        gps_lik: VolumeLikelihood,
+        speed: tuple[float, float] | None,
+    ) -> None:
+        new.initialize(gps_lik, fix[0], fix[1], speed[0] if speed is not None else None)
+        first = new.update(gps_lik, fix[0], fix[1])
+        level = float(np.median(self.fits)) if self.fits else None
+        h = GpsHypothesis(new, start=max(record - self.gated + 1, 0), main_level=level)
+        h.poses[record] = first.pose.copy()
+        self.hypothesis = h

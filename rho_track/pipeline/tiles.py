@@ -1,0 +1,82 @@
+"""Where the sequential layer matches: the per-frame tile and the filter's tile.
+
+The per-frame tile is the model's tile size on the frame's own GPS fix: the
+single-image protocol the model was trained with. The filter's tile is centred on its
+prediction, its half-size from the prediction's uncertainty (``filters.suggest_tile``:
+3 sigma plus a margin, clamped) plus ``jitter_m`` and the border band ``margin_m``,
+rounded up to ``step_m`` and at most ``max_half_size_m``; ``adaptive=False`` keeps the
+per-frame size. Its centre moves by a seeded uniform offset of up to ``jitter_m`` per
+axis (0 by default): the model prefers poses near the tile centre, and a jittered centre
+makes that pull random rather than toward the prediction. The border band is cut from the
+filter's volumes (``volumes.crop_volume``): the model's scores fall off within about its
+BEV depth of the tile border, where the BEV reaches past the tile.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from filters import Estimate, suggest_tile
+from rho_track.config import check
+from rho_track.errors import TileError
+from rho_track.osm.map import OsmMap, Tile
+
+
+@dataclass(frozen=True)
+class TileConfig:
+    per_frame_half_size_m: float | None = None  # None: the checkpoint's tile half-size
+    adaptive: bool = True  # the filter's tile sized by its uncertainty
+    min_half_size_m: float = 8.0  # of the filter's region, before the margin
+    max_half_size_m: float = 64.0
+    step_m: float = 8.0  # filter tile half-sizes are multiples of this
+    jitter_m: float = 0.0  # filter tile centre: prediction + U(-j, j) per axis
+    margin_m: float = 16.0  # border band cropped from filter volumes (the BEV's reach)
+    search_half_size_m: float = 64.0  # the first tiles without GPS
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            positive=("per_frame_half_size_m", "min_half_size_m", "step_m",
+                      "search_half_size_m"),
+            non_negative=("jitter_m", "margin_m"),
+            at_least={"max_half_size_m": self.min_half_size_m},
+        )  # fmt: skip
+
+    @property
+    def crop_m(self) -> float:
+        """The band cut from each side of a filter volume."""
+        return self.margin_m if self.adaptive else 0.0
+
+
+def map_tile(osm: OsmMap, x: float, y: float, half: float) -> Tile | None:
+    """The tile, or None when its centre is off the map or it holds no map data."""
+    try:
+        t = osm.tile(x, y, half)
+    except TileError:
+        return None
+    return t if t.raster.any() else None
+
+
+def filter_half_size(c: TileConfig, est: Estimate, per_frame_half_m: float) -> float:
+    """The filter tile's half-size: the region the filter needs (its uncertainty, plus the
+    jitter) and the border band that is cropped from its volume."""
+    if not c.adaptive:
+        return per_frame_half_m
+    m = c.crop_m
+    _, half = suggest_tile(
+        est, min_half_size_m=c.min_half_size_m, max_half_size_m=c.max_half_size_m - m
+    )
+    half += c.jitter_m + m
+    return float(min(np.ceil(half / c.step_m) * c.step_m, c.max_half_size_m))
+
+
+def filter_tile(
+    osm: OsmMap, c: TileConfig, est: Estimate, per_frame_half_m: float, rng: np.random.Generator
+) -> Tile | None:
+    """The filter's tile around the prediction ``est``, its centre jittered."""
+    j = c.jitter_m
+    off = rng.uniform(-j, j, 2) if j > 0 else np.zeros(2)
+    half = filter_half_size(c, est, per_frame_half_m)
+    return map_tile(osm, est.pose[0] + off[0], est.pose[1] + off[1], half)

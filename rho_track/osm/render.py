@@ -14,8 +14,8 @@ from rho_track.io_utils import atomic_write_bytes
 from rho_track.osm.classes import AREAS, CHANNELS, NODES, WAYS
 
 BACKGROUND = (255, 255, 255)
-# RGB colours per class
-AREA_COLOURS: dict[str, tuple[int, int, int]] = {
+# RGB colour of each class (areas, ways, nodes: the names are unique across the three)
+COLOURS: dict[str, tuple[int, int, int]] = {
     "building": (200, 150, 120),
     "parking": (200, 200, 200),
     "playground": (230, 200, 160),
@@ -23,8 +23,6 @@ AREA_COLOURS: dict[str, tuple[int, int, int]] = {
     "park": (130, 200, 120),
     "forest": (70, 150, 80),
     "water": (120, 170, 230),
-}
-WAY_COLOURS: dict[str, tuple[int, int, int]] = {
     "fence": (120, 80, 40),
     "wall": (90, 60, 60),
     "hedge": (40, 110, 40),
@@ -35,8 +33,8 @@ WAY_COLOURS: dict[str, tuple[int, int, int]] = {
     "road": (40, 40, 40),
     "busway": (200, 30, 160),
     "tree_row": (20, 140, 20),
+    "tree": (0, 100, 0),
 }
-NODE_COLOURS: dict[str, tuple[int, int, int]] = {"tree": (0, 100, 0)}
 _DEFAULT_NODE = (220, 0, 0)
 
 
@@ -50,9 +48,9 @@ def _lut(
 
 
 _LUTS = (
-    _lut(AREAS, AREA_COLOURS, (0, 0, 0)),
-    _lut(WAYS, WAY_COLOURS, (0, 0, 0)),
-    _lut(NODES, NODE_COLOURS, _DEFAULT_NODE),
+    _lut(AREAS, COLOURS, (0, 0, 0)),
+    _lut(WAYS, COLOURS, (0, 0, 0)),
+    _lut(NODES, COLOURS, _DEFAULT_NODE),
 )
 
 

@@ -57,22 +57,18 @@ class LogTopics:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-FOXGLOVE_TOPICS = LogTopics(
-    image="/camera/image",
-    calibration="/camera/calibration",
-    gps="/gps",
-    odom="/odom",
-    ground_truth="/ground_truth/pose",
-)
-# ROS 2 conventions: image_transport's ".../compressed", camera_info beside the image,
-# NavSatFix on /gps/fix, nav_msgs/Odometry for odometry and for ground truth.
-ROS2_TOPICS = LogTopics(
-    image="/camera/image/compressed",
-    calibration="/camera/camera_info",
-    gps="/gps/fix",
-    odom="/odom",
-    ground_truth="/ground_truth/odom",
-)
+# role: (Foxglove topic, ROS 2 topic). ROS 2 conventions: image_transport's
+# ".../compressed", camera_info beside the image, NavSatFix on /gps/fix, nav_msgs/Odometry
+# for odometry and for ground truth.
+_TOPIC_TABLE = {
+    "image": ("/camera/image", "/camera/image/compressed"),
+    "calibration": ("/camera/calibration", "/camera/camera_info"),
+    "gps": ("/gps", "/gps/fix"),
+    "odom": ("/odom", "/odom"),
+    "ground_truth": ("/ground_truth/pose", "/ground_truth/odom"),
+}
+FOXGLOVE_TOPICS = LogTopics(**{role: t[0] for role, t in _TOPIC_TABLE.items()})
+ROS2_TOPICS = LogTopics(**{role: t[1] for role, t in _TOPIC_TABLE.items()})
 DEFAULT_TOPICS: dict[str, LogTopics] = {"foxglove": FOXGLOVE_TOPICS, "ros2": ROS2_TOPICS}
 
 

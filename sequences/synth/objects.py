@@ -7,6 +7,8 @@ roads and paths, where cameras travel: clutter and invented objects never go the
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -53,11 +55,27 @@ def random_tree(w: World, xy: F64, rng: np.random.Generator, scale: float = 1.0)
     w.add_tree((float(xy[0]), float(xy[1])), radius, cbase, top, _crown_colour(rng))
 
 
-def add_vegetation(
-    w: World, m: OsmMap, cfg: WorldConfig, rng: np.random.Generator, clear: NDArray[np.bool_]
-) -> None:
+@dataclass
+class Furnishing:
+    """What the object placers share: the world being built, its map and config, the
+    random stream, the keep-clear corridors, and the ways as world polylines (with their
+    widths; ``roads``: the road ways')."""
+
+    w: World
+    m: OsmMap
+    cfg: WorldConfig
+    rng: np.random.Generator
+    clear: NDArray[np.bool_]
+    ways: list[LineFeature]
+    lines: list[F64]
+    widths: list[float]
+    roads: list[tuple[F64, float]]
+
+
+def add_vegetation(fur: Furnishing) -> None:
     """Mapped trees (nodes), tree rows (every ``tree_row_spacing_m``), and seeded trees in
     forests (on a jittered lattice) and, sparsely, in parks."""
+    w, m, cfg, rng, clear = fur.w, fur.m, fur.cfg, fur.rng, fur.clear
     st = w.stats
     for p in m.data.points:
         if p.cls != "tree":
@@ -113,16 +131,10 @@ def _nearest_segment(c: F64, a: F64, b: F64) -> tuple[int, float, F64]:
     return i, float(d[i]), ab[i] / max(float(np.hypot(*ab[i])), 1e-9)
 
 
-def add_points(
-    w: World,
-    m: OsmMap,
-    cfg: WorldConfig,
-    rng: np.random.Generator,
-    roads: list[tuple[F64, float]],
-    clear: NDArray[np.bool_],
-) -> None:
+def add_points(fur: Furnishing) -> None:
     """Thin posts for lamps, poles, signals, signs, bollards and small street furniture.
     Signals and signs mapped on a road way stand at its edge (both sides for signals)."""
+    w, m, cfg, rng, roads, clear = fur.w, fur.m, fur.cfg, fur.rng, fur.roads, fur.clear
     st = w.stats
     if roads:
         a = np.concatenate([p[:-1] for p, _ in roads])
@@ -170,16 +182,10 @@ def _roadside_spots(
     return out
 
 
-def add_unmapped(
-    w: World,
-    lines: list[F64],
-    widths: list[float],
-    cfg: WorldConfig,
-    rng: np.random.Generator,
-    clear: NDArray[np.bool_],
-) -> None:
+def add_unmapped(fur: Furnishing) -> None:
     """Map staleness the other way: invented trees and posts the map does not have, about
     ``unmapped_in_world`` per mapped one, beside roads and paths."""
+    w, lines, widths, cfg, rng, clear = fur.w, fur.lines, fur.widths, fur.cfg, fur.rng, fur.clear
     n_mapped = w.stats["trees"] + sum(v for k, v in w.stats.items() if k.startswith("posts:"))
     n = round(cfg.unmapped_in_world * n_mapped)
     spots = _roadside_spots(lines, widths, 25.0, rng, 1.2)
@@ -199,17 +205,11 @@ def add_unmapped(
             w.stats["unmapped in world: post"] += 1
 
 
-def add_clutter(
-    w: World,
-    ways: list[LineFeature],
-    lines: list[F64],
-    widths: list[float],
-    cfg: WorldConfig,
-    rng: np.random.Generator,
-    clear: NDArray[np.bool_],
-) -> None:
+def add_clutter(fur: Furnishing) -> None:
     """Unmapped clutter as seeded boxes: parked cars at the edge of roads >= 6 m wide,
     people beside paths and sidewalks, bins. Nothing inside the keep-clear corridors."""
+    w, ways, lines, widths = fur.w, fur.ways, fur.lines, fur.widths
+    cfg, rng, clear = fur.cfg, fur.rng, fur.clear
     road = [(p, wd) for ln, p, wd in zip(ways, lines, widths, strict=True) if ln.cls == "road"]
     big = [(p, wd) for p, wd in road if wd >= 6.0]
     kinds = (

@@ -19,7 +19,13 @@ from numpy.typing import NDArray
 
 from rho_track.osm.map import OsmMap
 from rho_track.osm.raster import grid_for_bounds
-from sequences.synth.objects import add_clutter, add_points, add_unmapped, add_vegetation
+from sequences.synth.objects import (
+    Furnishing,
+    add_clutter,
+    add_points,
+    add_unmapped,
+    add_vegetation,
+)
 from sequences.synth.textures import bake_albedo
 from sequences.synth.world import (
     BASE_COLOURS,
@@ -216,10 +222,9 @@ def build_world(m: OsmMap, cfg: WorldConfig | None = None, seed: int = 0) -> Wor
         st[ln.cls] += 1
 
     # ---- trees, posts, invented objects, clutter
-    add_vegetation(w, m, cfg, rng, clear)
-    add_points(w, m, cfg, rng, road_segs, clear)
-    add_unmapped(w, lines_xy, widths, cfg, rng, clear)
-    add_clutter(w, ways, lines_xy, widths, cfg, rng, clear)
+    f = Furnishing(w, m, cfg, rng, clear, ways, lines_xy, widths, road_segs)
+    for place in (add_vegetation, add_points, add_unmapped, add_clutter):
+        place(f)
     return w
 
 

@@ -100,7 +100,17 @@ class GridFilter:
         self.log_belief: F64 = np.full(
             (k, region.height, region.width), -np.log(k * region.width * region.height)
         )
-        self._poses = cell_poses(region, k).reshape(-1, 3)
+        self._cells: F64 | None = None  # [K H W, 3] cell poses, made when first needed
+
+    def _poses(self) -> F64:
+        if self._cells is None:
+            self._cells = cell_poses(self.region, self.log_belief.shape[0]).reshape(-1, 3)
+        return self._cells
+
+    def update_log_likelihood(self, log_lik: ArrayLike) -> None:
+        """Multiply the belief by a likelihood given on its own cells (``[K, H, W]`` or a
+        ``[H, W]`` position term broadcast over the yaws), in log space."""
+        self.log_belief = self._normalized(self.log_belief + np.asarray(log_lik, np.float64))
 
     def initialize(self, gps_xy: ArrayLike | None = None, gps_cov: ArrayLike | None = None) -> None:
         """The prior: the GPS Gaussian with uniform yaw, or uniform without GPS."""
@@ -108,7 +118,7 @@ class GridFilter:
         if gps_xy is None or gps_cov is None:
             self.log_belief = np.full((k, h, w), -np.log(k * h * w))
             return
-        d = self._poses[: h * w, :2] - np.asarray(gps_xy, np.float64)
+        d = self._poses()[: h * w, :2] - np.asarray(gps_xy, np.float64)
         cov = np.asarray(gps_cov, np.float64)[:2, :2]
         m2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)
         self.log_belief = self._normalized(np.broadcast_to(-0.5 * m2.reshape(1, h, w), (k, h, w)))
@@ -162,13 +172,13 @@ class GridFilter:
         lb = self.log_belief
         self.log_ml: float | None = None  # log marginal likelihood (unnormalized score)
         if likelihood is not None:
-            lb = lb + likelihood.log_likelihood(self._poses).reshape(k, h, w)
+            lb = lb + likelihood.log_likelihood(self._poses()).reshape(k, h, w)
             m = float(lb.max())
             self.log_ml = m + float(np.log(np.exp(lb - m).sum())) + likelihood.offset
         if gps_xy is not None and gps_cov is not None:
             c = self.config
             g = gps_log_likelihood(
-                self._poses[: h * w, :2],
+                self._poses()[: h * w, :2],
                 gps_xy,
                 gps_cov,
                 c.gps_inflation,

@@ -67,6 +67,7 @@ def _localize(args: argparse.Namespace) -> int:
         "odometry": args.odometry,
         "tracking.tiles.adaptive": not args.fixed_tile,
         "tracking.initial_xy": args.initial_xy,
+        "tracking.use_gps": args.gps == "on",
     }
     cfg = override(override(LocalizeConfig(), options), args.set or ())  # --set applies last
     logs = expand_logs(args.logs, args.manifest or ())
@@ -185,7 +186,10 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--fixed-tile", action="store_true",
                     help="filter tiles always of the model's size (no adaptive size)")  # fmt: skip
     sp.add_argument("--initial-xy", type=parse_xy, metavar="X,Y",
-                    help="prior position (log ENU metres) for a log without GPS")  # fmt: skip
+                    help="prior position (log ENU metres) for a log without GPS; without "
+                    "it, and without GPS, the whole map is searched")  # fmt: skip
+    sp.add_argument("--gps", choices=("on", "off"), default="on" if c.tracking.use_gps else "off",
+                    help="off: ignore the log's GPS fixes (the whole map is searched)")  # fmt: skip
     sp.add_argument("--seed", type=SEED, default=c.seed, help=f"seed of the filter ({c.seed})")
     sp.add_argument("--threads", type=THREADS, default=c.threads,
                     help=f"torch threads per worker ({c.threads})")  # fmt: skip

@@ -57,6 +57,12 @@ from rho_track._version import __version__
 from rho_track.errors import ConfigError, RhoTrackError
 from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.osm.map import OsmMap, load_map
+from rho_track.pipeline.global_search import (
+    GlobalSearch,
+    MapFeatures,
+    default_cache_dir,
+    map_features,
+)
 from rho_track.pipeline.outputs import OUTPUT_FORMATS, FrameOutputs, ResultWriter, open_result
 from rho_track.pipeline.resume import ResumeState, fingerprint
 from rho_track.pipeline.sequential import FrameResult, SequentialConfig, SequentialEstimator
@@ -88,6 +94,7 @@ class LocalizeConfig:
     # 512 x 256 VO is too rough to beat the motion model (bench/README.md, Visual odometry)
     odometry: str = "log"
     vo: VoConfig = field(default_factory=VoConfig)  # visual odometry (sequences.visual_odometry)
+    cache_dir: str | None = None  # the map features of the whole-map search (None: default)
     tracking: SequentialConfig = field(default_factory=SequentialConfig)
 
     def __post_init__(self) -> None:
@@ -165,12 +172,26 @@ class Localizer:
             tc = dataclasses.replace(tc, tiles=tiles)
         self.tracking = tc
         self._maps: dict[tuple[float, float], OsmMap] = {}
+        self._features: dict[int, MapFeatures] = {}  # per map, for the whole-map search
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
         key = (meta.origin_lat, meta.origin_lon)
         if key not in self._maps:
             self._maps[key] = load_map(self.osm, origin=key)
         return self._maps[key]
+
+    def global_search(self, osm_map: OsmMap) -> GlobalSearch:
+        """A whole-map search on ``osm_map`` (its features made once, cached on disk)."""
+        tc = self.tracking
+        if id(osm_map) not in self._features:
+            cache = self.config.cache_dir or default_cache_dir()
+            self._features[id(osm_map)] = map_features(
+                self.matcher.model, osm_map, tc.search, cache
+            )
+        feats = self._features[id(osm_map)]
+        return GlobalSearch(
+            feats, self.matcher.model, self.temperature, tc.search, tc.noise.odometry
+        )
 
     def _settings(self, osm_map: OsmMap) -> dict[str, Any]:
         c = self.config
@@ -246,6 +267,7 @@ class Localizer:
             osm_map, self.matcher, tracker, self.tracking, spawn,
             np.random.default_rng(np.random.SeedSequence([c.seed, 9])),
             smooth_records=c.smooth != "none",
+            searcher=(lambda: self.global_search(osm_map)) if tracker is not None else None,
         )  # fmt: skip
         odometry = c.odometry
         if odometry == "auto":

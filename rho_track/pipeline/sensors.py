@@ -47,6 +47,7 @@ class SensorReader:
     gate for the speed and course."""
 
     gps_sigma_m: float = 10.0
+    use_gps: bool = True  # False: the log's fixes are ignored (counted ``gps_off``)
     gps_motion: GpsMotion = field(default_factory=lambda: GpsMotion(GpsMotionConfig()))
     prev_odom: F64 | None = None
     prev_t: int | None = None
@@ -79,6 +80,9 @@ class SensorReader:
 
     def _gps(self, frame: Frame, counts: Counter[str]) -> Fix | None:
         g = frame.gps
+        if g is not None and not self.use_gps:
+            counts["gps_off"] += 1
+            return None
         if g is None:
             counts["no_gps"] += 1
             return None

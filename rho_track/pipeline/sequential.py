@@ -2,21 +2,12 @@
 
 Per frame (``SequentialEstimator.step``):
 
-1. **Sensors.** A GPS fix is used when it is finite with a usable covariance (else
-   ``noise.gps_sigma_m``); a fix an earlier frame already used (GPS slower than the
-   camera) is not applied to the filter twice. The odometry increment is
-   ``between(odom[i-1], odom[i])``. Without odometry the filter moves by its
-   constant-velocity model (``filters.motion.VelocityNoise``) with the speed and, where
-   it is one, the course of the accepted fixes as soft measurements
-   (``filters.gps_motion``: on a straight street a volume explains a heading and its
-   reverse almost equally, and a filter that flips its heading walks away at the
-   camera's speed), and its likelihood is tempered by
-   ``likelihood_temperature_no_odometry`` instead of ``likelihood_temperature``.
+1. **Sensors** (``rho_track.pipeline.sensors``): the usable GPS fix (each used once), the
+   odometry increment, the time step; without odometry the speed and course of the
+   accepted fixes (``filters.gps_motion``) and ``likelihood_temperature_no_odometry``.
 2. **Prediction and gate.** A fresh fix whose normalized innovation against the
    prediction (``filters.gps_nis``) exceeds ``gps_gate_chi2`` (chi-square, 2 dof, 0.999)
-   touches neither the filter nor the smoother (``gps_gated``). The prediction is the
-   filter's dominant mode, or all particles' cover when that mode is weak
-   (``filters.estimates.prediction_estimate``).
+   touches neither the filter nor the smoother (``gps_gated``).
 3. **Tiles** (``rho_track.pipeline.tiles``). The filter's tile is centred on the
    prediction and sized by its uncertainty, plus a border band that is cropped from its
    volume (the model's scores fall off within about its BEV depth of the tile border).
@@ -25,21 +16,21 @@ Per frame (``SequentialEstimator.step``):
    (the single-image protocol; without a fix, the filter's tile). The views are encoded
    once per frame; when both tiles are one the matching is shared. A tile off the map or
    without map data gives no volume: the filter only predicts.
-4. **Update.** The filter weighs its particles by the volume, tempered:
-   ``log_softmax(volume / T)``. Consecutive frames err together (same street, same map
-   gaps), so multiplying calibrated volumes as independent evidence is overconfident;
-   T = 3 (``likelihood_temperature``) was the best of 1 / 3 / 5 on three held-out
-   rendered sequences (filtered PR@5m 96.7 / 100 / 98.8; ``rho-track localize --set
-   tracking.likelihood_temperature=T``). A fix that passed the gate adds a weak
-   robust GPS term; the GPS tile's volume, when it is another tile, provides half of
-   the filter's recovery samples (``inject_from_gps_tile``).
+4. **Update.** The filter weighs its particles by the volume tempered by 3
+   (``likelihood_temperature``: consecutive frames err together; 3 was the best of 1 / 3 /
+   5 on three held-out rendered sequences, filtered PR@5m 96.7 / 100 / 98.8), a fix that
+   passed the gate by a weak robust GPS term; the GPS tile's volume, when it is another
+   tile, provides half of the filter's recovery samples (``inject_from_gps_tile``).
 5. **Relocalization** (``rho_track.pipeline.relocalize``): after ``relocalize.after``
    rejected fixes in a row a second filter on the GPS tile is tested against the first
    on the images; it replaces the first only if the images say the first is lost.
 6. **Smoother record** (``rho_track.pipeline.smoothing``): the frame's modes, the fix,
    the motion, the filter's estimate as the initial guess.
 
-``smooth()`` runs GTSAM batch smoothing over the records at the end.
+Without GPS and without ``initial_xy`` the frames go to the whole-map search
+(``rho_track.pipeline.global_search``, state ``searching``) until it localizes; the filter
+then starts on the mode it found (state ``localized``). ``smooth()`` runs GTSAM batch
+smoothing over the records at the end.
 """
 
 from __future__ import annotations
@@ -68,6 +59,7 @@ from filters.trackers import GridTrackerConfig, Tracker, make_tracker
 from rho_track._logger import logger
 from rho_track.config import check
 from rho_track.osm.map import OsmMap, Tile
+from rho_track.pipeline.global_search import GlobalSearch, SearchConfig
 from rho_track.pipeline.relocalize import RelocalizeConfig, Relocalizer
 from rho_track.pipeline.sensors import FrameSensors, SensorReader
 from rho_track.pipeline.smoothing import (
@@ -99,6 +91,7 @@ class SequentialConfig:
 
     tiles: TileConfig = field(default_factory=TileConfig)  # rho_track.pipeline.tiles
     initial_xy: tuple[float, float] | None = None  # prior position without GPS (ENU m)
+    use_gps: bool = True  # False: ignore the log's GPS (--gps off)
     likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (4.)
     likelihood_temperature_no_odometry: float = 2.0  # on frames without odometry
     gps_gate_chi2: float = 13.8  # NIS gate of a fix against the prediction (chi2, 2 dof)
@@ -111,6 +104,7 @@ class SequentialConfig:
     modes: ModesConfig = field(default_factory=ModesConfig)  # the smoother's measurements
     relocalize: RelocalizeConfig = field(default_factory=RelocalizeConfig)
     gps_motion: GpsMotionConfig = field(default_factory=GpsMotionConfig)  # no odometry
+    search: SearchConfig = field(default_factory=SearchConfig)  # no GPS, no initial_xy
 
     def __post_init__(self) -> None:
         check(
@@ -146,6 +140,7 @@ class FrameResult:
     filtered: Estimate | None = None
     volume: F32 | None = None  # the filter tile's volume (for /rho/likelihood)
     tile: Tile | None = None
+    state: str | None = None  # searching | localized (None: no filter)
 
 
 @dataclass
@@ -157,6 +152,8 @@ class SequentialEstimator:
     spawn: Callable[[], Tracker] | None = None  # a fresh tracker, for the GPS hypothesis
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     smooth_records: bool = True  # keep the smoother's inputs (False: no smoothing)
+    searcher: Callable[[], GlobalSearch] | None = None  # the whole-map search, when needed
+    search: GlobalSearch | None = None  # ... while it runs
     counts: Counter[str] = field(default_factory=Counter)
     timings: dict[str, float] = field(default_factory=lambda: defaultdict(float))  # s per stage
     records: list[FrameRecord] = field(default_factory=list)
@@ -166,13 +163,13 @@ class SequentialEstimator:
 
     def __post_init__(self) -> None:
         c = self.config
-        self.sensors = SensorReader(c.noise.gps_sigma_m, GpsMotion(c.gps_motion))
+        self.sensors = SensorReader(c.noise.gps_sigma_m, c.use_gps, GpsMotion(c.gps_motion))
         self.relocalizer = Relocalizer(self.config.relocalize)
         self._temperature = self.config.likelihood_temperature
 
     # what a checkpoint must not hold: the map, the model, the settings, the spawner (its
     # random stream is saved by its owner)
-    _NOT_STATE = ("osm", "matcher", "config", "spawn", "smooth_records")
+    _NOT_STATE = ("osm", "matcher", "config", "spawn", "smooth_records", "searcher")
 
     def state(self) -> dict[str, Any]:
         """Everything the next frames depend on (the filter with its random streams, the
@@ -186,8 +183,6 @@ class SequentialEstimator:
         """The state of ``state()``, continued from (a resumed log)."""
         for k, v in state.items():
             setattr(self, k, v)
-
-    # ------------------------------------------------------------ inputs
 
     @property
     def per_frame_half_m(self) -> float:
@@ -225,6 +220,10 @@ class SequentialEstimator:
                 else c.likelihood_temperature_no_odometry
             )  # fmt: skip
             prediction, use_gps = self._predict_and_gate(inp)
+            tr = self.tracker
+            if self.searcher is not None and tr is not None and not tr.initialized:
+                if inp.gps is None and c.initial_xy is None:
+                    return self._search(frame, inp)
             pf_tile, f_tile = self._tiles(inp, prediction)
         with self._timed("encode_s"):
             enc: EncodedFrame | None = None
@@ -249,6 +248,34 @@ class SequentialEstimator:
         self.counts["with_volume"] += vols.pf_vol is not None  # set whenever any volume is
         self.counts["per_frame"] += out.per_frame is not None
         self.counts["filtered"] += out.filtered is not None
+        if out.filtered is not None:
+            out.state = "localized"
+        return out
+
+    def _search(self, frame: Frame, inp: FrameSensors) -> FrameResult:
+        """A frame of the whole-map search; when it localizes, the filter starts on its
+        mode (on the per-frame tile there) and the smoother's records begin."""
+        assert self.tracker is not None and self.searcher is not None
+        self.search = self.search or self.searcher()
+        enc = self.matcher.encode(frame)
+        with self._timed("search_s"):
+            t = self.matcher.temperature_pinhole if enc is not None and enc.pinhole_only else None
+            est: Estimate = self.search.step(enc, inp.delta, inp.dt, t)
+        out = FrameResult(filtered=est, state="searching")
+        self.counts.update(frames=1, filtered=1)
+        modes, initial = [], None
+        if self.search.localized and enc is not None:
+            tile = map_tile(self.osm, float(est.pose[0]), float(est.pose[1]), self.per_frame_half_m)
+            lik = self._likelihood(enc, tile)[1] if tile is not None else None
+            self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2])
+            est = self.tracker.update(lik, None, None)
+            out.filtered, out.state, initial = est, "localized", est.pose
+            self.counts["localized_at_frame"] = self.counts["frames"] - 1
+            self.search = None
+            if self.smooth_records:
+                modes = frame_modes(self.config.modes, lik, None, est)
+        self.counts["searching"] += out.state == "searching"
+        self.records.append(FrameRecord(inp.t, inp.delta, None, modes, None, initial))
         return out
 
     @contextmanager

@@ -89,7 +89,7 @@ def _leaves(conf: Any, prefix: str) -> list[tuple[str, Any]]:
 _T = LocalizeConfig().tracking
 TRACKING = [
     (key, value)
-    for sub in ("filter", "grid", "smoother", "modes", "relocalize", "tiles", "noise")
+    for sub in ("filter", "grid", "smoother", "modes", "relocalize", "tiles", "noise", "search")
     for key, value in _leaves(getattr(_T, sub), f"tracking.{sub}.")
     if value is not None
 ]

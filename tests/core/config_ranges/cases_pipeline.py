@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+from rho_track.pipeline.global_search import SearchConfig
 from rho_track.pipeline.localize import LocalizeConfig
 from rho_track.pipeline.relocalize import RelocalizeConfig
 from rho_track.pipeline.sequential import SequentialConfig
 from rho_track.pipeline.smoothing import ModesConfig
 from rho_track.pipeline.tiles import TileConfig
 
-CONFIGS = (LocalizeConfig, SequentialConfig, TileConfig, ModesConfig, RelocalizeConfig)
+CONFIGS = (
+    LocalizeConfig,
+    SequentialConfig,
+    TileConfig,
+    ModesConfig,
+    RelocalizeConfig,
+    SearchConfig,
+)
 
 DEFAULTS = {LocalizeConfig: {"filter": "particle", "smooth": "gtsam"}}
 
@@ -29,6 +37,7 @@ BAD = {
     ],
     ModesConfig: [{"top": 0}, {"temperature": 0.0}, {"gps_tile": -1}],
     RelocalizeConfig: [{"after": 0}, {"frames": 1}, {"margin_nats": -1.0}],
+    SearchConfig: [{"pool": 0}, {"lock_mass": 1.5}, {"temperature": 0.0}, {"num_rotations": 2}],
 }
 
 GOOD = {
@@ -36,4 +45,5 @@ GOOD = {
     TileConfig: [{"min_half_size_m": 8.0, "max_half_size_m": 8.0, "jitter_m": 0.0}],
     ModesConfig: [{"top": 1, "local": 0, "gps_tile": 0}],
     RelocalizeConfig: [{"margin_nats": 0.0, "min_frames": 8, "frames": 8}],
+    SearchConfig: [{"pool": 1, "lock_mass": 1.0, "off_walkable": 0.0}],
 }

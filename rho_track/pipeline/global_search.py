@@ -1,0 +1,288 @@
+"""Global localization: find the camera anywhere on the map, from the images and the
+motion alone (no GPS, no prior position).
+
+A histogram filter (Markov localization) over the whole map at a coarse resolution
+(``pool`` x 0.5 m cells, 2 m by default) and ``num_rotations`` yaws keeps every
+hypothesis alive exactly, with no particle to lose: the belief over 1.7 km^2 of Helsinki
+at 2 m and 32 yaws is 13.5 M cells, a predict and an update take well under a second.
+
+- **Where a camera can be**: the prior is uniform over *walkable* cells (within
+  ``walkable_margin_m`` of a road, path, cycleway or busway, or on a parking or playground
+  area) and zero inside buildings; other open cells keep a small weight
+  (``off_walkable``). It multiplies the belief after every prediction.
+- **Map features once per map and checkpoint**: the model's map encoder over the whole map
+  in overlapping tiles of the training tile's size (its GroupNorm statistics then match
+  the ones it was trained with), each tile's centre kept, then average-pooled to the
+  coarse cells. They are cached on disk (``cache_dir``; 13.5 MB for Helsinki), keyed by
+  the map raster, its grid, the weights' SHA-256 and the pooling.
+- **Coarse matching**: the frame's BEV (the SUM-merged one of a panorama, the front view
+  of a pinhole frame), average-pooled the same way, is correlated with the coarse map
+  features over the whole map by the model's own FFT matching (``correlate``): the model's
+  score of every coarse cell and yaw, calibrated (``/ T``) and tempered by
+  ``temperature`` (consecutive frames err together).
+- **Motion**: the odometry increment (``filters.GridFilter.predict``: the increment
+  rotated by each yaw bin, blurred by its noise); without odometry a random walk of
+  ``speed_mps`` per second.
+- **Lock**: the position marginal's peak and the belief's mass within ``lock_radius_m`` of
+  it; the search reports ``localized`` once that mass is at least ``lock_mass`` in
+  ``lock_frames`` frames in a row, and the estimate of that mode. While ``searching`` the
+  estimate is the whole belief's mean and covariance: its spread, never a confident point.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+from torch import Tensor
+
+from filters import Estimate, GridFilter, GridFilterConfig, OdometryNoise
+from rho_track._logger import logger
+from rho_track.config import check
+from rho_track.io_utils import atomic_write_bytes
+from rho_track.model.checkpoint import weights_sha256
+from rho_track.model.matching import correlate, make_templates
+from rho_track.model.rho import RhoModel
+from rho_track.osm.classes import AREAS, WAYS
+from rho_track.osm.map import OsmMap
+from rho_track.osm.raster import RasterGrid
+from rho_track.pipeline.volumes import EncodedFrame
+
+F64 = NDArray[np.float64]
+WALKABLE_WAYS = ("road", "path", "cycleway", "busway")
+WALKABLE_AREAS = ("parking", "playground")
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    pool: int = 4  # coarse cells of pool x 0.5 m
+    num_rotations: int = 32  # yaw bins of the belief
+    temperature: float = 8.0  # extra tempering of the coarse likelihood (consecutive frames)
+    lock_mass: float = 0.8  # the dominant mode's share of the belief ...
+    lock_radius_m: float = 8.0  # ... within this radius of the peak ...
+    lock_frames: int = 3  # ... in this many frames in a row: localized
+    walkable_margin_m: float = 6.0  # walkable: within this of a road, path, ...
+    off_walkable: float = 1e-3  # prior weight of open cells that are not walkable
+    speed_mps: float = 2.0  # without odometry: a random walk of this speed
+
+    def __post_init__(self) -> None:
+        check(
+            self,
+            at_least={"pool": 1, "num_rotations": 4, "lock_frames": 1},
+            positive=("temperature", "lock_radius_m", "speed_mps"),
+            non_negative=("walkable_margin_m",),
+            fraction=("lock_mass", "off_walkable"),
+        )
+
+
+@dataclass
+class MapFeatures:
+    """The whole map's coarse neural features and where a camera can be."""
+
+    features: Tensor  # [1, M, Hc, Wc]
+    grid: RasterGrid  # of the coarse cells
+    log_prior: F64  # [Hc, Wc]: log of the prior weight of each cell (-inf: a building)
+
+
+def walkable_prior(osm: OsmMap, pool: int, margin_m: float, off: float) -> F64:
+    """Log prior ``[Hc, Wc]`` of the coarse cells (module docstring)."""
+    canvas, res = osm.canvas, osm.grid.resolution
+    ways = np.isin(canvas[1], [WAYS.index(n) + 1 for n in WALKABLE_WAYS])
+    areas = np.isin(canvas[0], [AREAS.index(n) + 1 for n in WALKABLE_AREAS])
+    building = canvas[0] == AREAS.index("building") + 1
+    r = max(1, round(margin_m / res))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    near = cv2.dilate(ways.astype(np.uint8), kernel) > 0
+    walk = (near | areas) & ~building
+    h, w = (canvas.shape[1] // pool) * pool, (canvas.shape[2] // pool) * pool
+    blocks = (h // pool, pool, w // pool, pool)
+    walk_c = walk[:h, :w].reshape(blocks).any(axis=(1, 3))
+    built_c = building[:h, :w].reshape(blocks).mean(axis=(1, 3)) > 0.75
+    prior = np.where(walk_c, 1.0, off)
+    prior[built_c & ~walk_c] = 0.0
+    with np.errstate(divide="ignore"):
+        return np.log(prior)
+
+
+def coarse_grid(grid: RasterGrid, pool: int, height: int, width: int) -> RasterGrid:
+    """The grid of ``pool`` x ``pool`` blocks of ``grid``'s pixels (block centres)."""
+    off = (pool - 1) / 2 * grid.resolution
+    return RasterGrid(grid.x0 + off, grid.y0 - off, grid.resolution * pool, width, height)
+
+
+def encode_map(model: RhoModel, osm: OsmMap, pool: int, batch: int = 16) -> Tensor:
+    """The map encoder over the whole canvas in tiles of the training tile's size (stride
+    half of it, each tile's centre half kept), average-pooled by ``pool``: ``[1, M, Hc,
+    Wc]``."""
+    canvas = torch.from_numpy(osm.canvas.astype(np.int64))
+    _, h, w = canvas.shape
+    t = model.cfg.tile_size_px
+    s = t // 2
+    q = (t - s) // 2  # the kept centre: rows [q, q + s) of each tile
+    hp, wp = -(-h // s) * s, -(-w // s) * s
+    padded = F.pad(canvas, (q, wp - w + t - s - q, q, hp - h + t - s - q))
+    starts = [(i, j) for i in range(0, hp, s) for j in range(0, wp, s)]
+    out = torch.zeros(1, model.cfg.matching_dim, hp, wp)
+    with torch.inference_mode():
+        for b in range(0, len(starts), batch):
+            chunk = starts[b : b + batch]
+            tiles = torch.stack([padded[:, i : i + t, j : j + t] for i, j in chunk])
+            f = model.map_encoder(tiles)
+            for (i, j), fi in zip(chunk, f, strict=True):
+                out[0, :, i : i + s, j : j + s] = fi[:, q : q + s, q : q + s]
+        hc, wc = h // pool, w // pool
+        return F.avg_pool2d(out[..., :h, :w], pool)[..., :hc, :wc].contiguous()
+
+
+def default_cache_dir() -> Path:
+    """``$RHO_TRACK_CACHE``, else ``$XDG_CACHE_HOME/rho-track``, else ``~/.cache/rho-track``
+    (a ``map_features`` folder in it)."""
+    env = os.environ.get("RHO_TRACK_CACHE")
+    if env:
+        return Path(env) / "map_features"
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "rho-track" / "map_features"
+
+
+def map_features(
+    model: RhoModel, osm: OsmMap, config: SearchConfig, cache_dir: str | os.PathLike[str] | None
+) -> MapFeatures:
+    """The coarse map features, from the cache when it has them (module docstring)."""
+    c = config
+    g = osm.grid
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(osm.canvas).tobytes())
+    h.update(repr((g.x0, g.y0, g.resolution, g.width, g.height, c.pool)).encode())
+    h.update(weights_sha256(model.state_dict()).encode())
+    path = Path(cache_dir) / f"{h.hexdigest()[:32]}.npy" if cache_dir is not None else None
+    feats = None
+    if path is not None and path.is_file():
+        try:
+            feats = torch.from_numpy(np.load(path, allow_pickle=False))
+        except (OSError, ValueError):
+            logger.warning("%s: unreadable map feature cache, computing it again", path)
+    if feats is None:
+        feats = encode_map(model, osm, c.pool)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            buf = _npy_bytes(feats.numpy().astype(np.float32))
+            atomic_write_bytes(path, buf)
+    prior = walkable_prior(osm, c.pool, c.walkable_margin_m, c.off_walkable)
+    hc, wc = feats.shape[-2:]
+    return MapFeatures(feats, coarse_grid(g, c.pool, hc, wc), prior[:hc, :wc])
+
+
+def _npy_bytes(a: NDArray[np.float32]) -> bytes:
+    b = io.BytesIO()
+    np.save(b, a, allow_pickle=False)
+    return b.getvalue()
+
+
+def coarse_template(
+    enc: EncodedFrame, model: RhoModel, pool: int
+) -> tuple[Tensor, Tensor, tuple[int, int]]:
+    """The frame's BEV for the coarse match, average-pooled by ``pool`` (the SUM-merged one
+    of a panorama, view 0 of a pinhole frame) with its mask and its camera row/col: a
+    pooled cell is valid when a quarter of its cells are."""
+    t = enc.templates
+    if t.merged is not None and t.merged_valid is not None:
+        bev, valid = t.merged, t.merged_valid
+        rc = (model.radius, model.radius)
+    else:
+        rows, cols = model.view_shape
+        bev, valid = enc.f_bev[:, 0], enc.valid[:, 0]
+        rc = (rows, cols // 2)
+    w = valid.to(bev.dtype)[:, None]
+    num = F.avg_pool2d(bev * w, pool, ceil_mode=True)
+    den = F.avg_pool2d(w, pool, ceil_mode=True)
+    return num / den.clamp_min(1e-6), den[:, 0] >= 0.25, (rc[0] // pool, rc[1] // pool)
+
+
+class GlobalSearch:
+    """The whole-map histogram filter of one sequence (module docstring): ``step`` per
+    frame."""
+
+    def __init__(
+        self,
+        feats: MapFeatures,
+        model: RhoModel,
+        temperature: float,
+        config: SearchConfig = SearchConfig(),
+        odometry: OdometryNoise | None = None,
+    ) -> None:
+        self.feats, self.model, self.config = feats, model, config
+        self.temperature = float(temperature)  # the checkpoint's calibration (of the camera)
+        k = config.num_rotations
+        self.filter = GridFilter(feats.grid, GridFilterConfig(num_yaw_bins=k), odometry)
+        self.filter.update_log_likelihood(
+            np.broadcast_to(feats.log_prior, (k, *feats.log_prior.shape))
+        )
+        self.frames = 0
+        self.run = 0  # frames in a row with the mode above lock_mass
+        self.localized = False
+
+    def log_likelihood(self, enc: EncodedFrame, temperature: float | None = None) -> F64:
+        """The coarse match's tempered log-likelihood ``[K, Hc, Wc]`` of every cell."""
+        c = self.config
+        bev, valid, rc = coarse_template(enc, self.model, c.pool)
+        r = max(rc[0], rc[1], bev.shape[-1] - rc[1], bev.shape[-2] - rc[0])
+        with torch.inference_mode():
+            tm = make_templates(bev, valid, c.num_rotations, rc, r)
+            s = correlate(self.feats.features, tm, scale=self.model.log_temperature.exp())[0]
+        t = (temperature or self.temperature) * c.temperature
+        return np.asarray(s.numpy(), np.float64) / t
+
+    def step(
+        self,
+        enc: EncodedFrame | None,
+        delta: F64 | None,
+        dt: float | None,
+        temperature: float | None = None,
+    ) -> Estimate:
+        """Predict (odometry, or a random walk), apply the prior, update with the frame's
+        coarse match (``enc`` None: no image, prediction only); the estimate (module
+        docstring). ``temperature``: the frame's calibration, if not the search's own."""
+        c, gf = self.config, self.filter
+        if self.frames > 0:
+            if delta is not None:
+                gf.predict(delta)
+            else:
+                sd = c.speed_mps * (dt if dt is not None and dt > 0 else 1.0)
+                walk = OdometryNoise(0.0, sd, 30.0, 0.0, 0.0)
+                gf.predict(np.zeros(3), walk)
+            gf.update_log_likelihood(self.feats.log_prior[None])
+        if enc is not None:
+            gf.update_log_likelihood(self.log_likelihood(enc, temperature))
+        self.frames += 1
+        est, mass = self.mode()
+        self.run = self.run + 1 if mass >= c.lock_mass else 0
+        self.localized = self.run >= c.lock_frames
+        return est if self.localized else gf.estimate()
+
+    def mode(self) -> tuple[Estimate, float]:
+        """The belief's dominant mode (peak of the position marginal and the cells within
+        ``lock_radius_m``: their mean pose and covariance) and its mass."""
+        g = self.feats.grid
+        prob = np.exp(self.filter.log_belief)
+        pos = prob.sum(axis=0)
+        h, w = pos.shape
+        v, u = (int(i) for i in np.unravel_index(int(np.argmax(pos)), pos.shape))
+        r = int(np.ceil(self.config.lock_radius_m / g.resolution))
+        v0, v1, u0, u1 = max(v - r, 0), min(v + r + 1, h), max(u - r, 0), min(u + r + 1, w)
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        inside = (vv - v) ** 2 + (uu - u) ** 2 <= r * r
+        win = prob[:, v0:v1, u0:u1] * inside[None]
+        mass = float(win.sum())
+        x0, y0 = (float(a) for a in g.pixel_to_world((u0, v0)))
+        sub = GridFilter(RasterGrid(x0, y0, g.resolution, u1 - u0, v1 - v0), self.filter.config)
+        with np.errstate(divide="ignore"):
+            sub.log_belief = np.log(np.maximum(win / max(mass, 1e-300), 0.0))
+        return sub.estimate(), mass

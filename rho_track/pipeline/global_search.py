@@ -92,9 +92,11 @@ class MapFeatures:
     log_prior: F64  # [Hc, Wc]: log of the prior weight of each cell (-inf: a building)
 
 
-def walkable_prior(osm: OsmMap, pool: int, margin_m: float, off: float) -> F64:
-    """Log prior ``[Hc, Wc]`` of the coarse cells (module docstring)."""
-    canvas, res = osm.canvas, osm.grid.resolution
+def walkable_prior(
+    canvas: NDArray[np.uint8], res: float, pool: int, margin_m: float, off: float
+) -> F64:
+    """Log prior ``[Hc, Wc]`` of the coarse cells of a raster ``canvas`` (module
+    docstring)."""
     ways = np.isin(canvas[1], [WAYS.index(n) + 1 for n in WALKABLE_WAYS])
     areas = np.isin(canvas[0], [AREAS.index(n) + 1 for n in WALKABLE_AREAS])
     building = canvas[0] == AREAS.index("building") + 1
@@ -118,11 +120,11 @@ def coarse_grid(grid: RasterGrid, pool: int, height: int, width: int) -> RasterG
     return RasterGrid(grid.x0 + off, grid.y0 - off, grid.resolution * pool, width, height)
 
 
-def encode_map(model: RhoModel, osm: OsmMap, pool: int, batch: int = 16) -> Tensor:
-    """The map encoder over the whole canvas in tiles of the training tile's size (stride
+def encode_map(model: RhoModel, raster: NDArray[np.uint8], pool: int, batch: int = 16) -> Tensor:
+    """The map encoder over a whole raster in tiles of the training tile's size (stride
     half of it, each tile's centre half kept), average-pooled by ``pool``: ``[1, M, Hc,
     Wc]``."""
-    canvas = torch.from_numpy(osm.canvas.astype(np.int64))
+    canvas = torch.from_numpy(raster.astype(np.int64))
     _, h, w = canvas.shape
     t = model.cfg.tile_size_px
     s = t // 2
@@ -157,9 +159,15 @@ def map_features(
 ) -> MapFeatures:
     """The coarse map features, from the cache when it has them (module docstring)."""
     c = config
-    g = osm.grid
+    # the canvas padded by the template's reach: outside the map the encoder sees empty
+    # cells, as a tile that reaches past the map does, not nothing
+    pad = -(-model.radius // c.pool) * c.pool
+    canvas = np.pad(osm.canvas, ((0, 0), (pad, pad), (pad, pad)))
+    g0 = osm.grid
+    g = RasterGrid(g0.x0 - pad * g0.resolution, g0.y0 + pad * g0.resolution, g0.resolution,
+                   g0.width + 2 * pad, g0.height + 2 * pad)  # fmt: skip
     h = hashlib.sha256()
-    h.update(np.ascontiguousarray(osm.canvas).tobytes())
+    h.update(np.ascontiguousarray(canvas).tobytes())
     h.update(repr((g.x0, g.y0, g.resolution, g.width, g.height, c.pool)).encode())
     h.update(weights_sha256(model.state_dict()).encode())
     path = Path(cache_dir) / f"{h.hexdigest()[:32]}.npy" if cache_dir is not None else None
@@ -170,12 +178,11 @@ def map_features(
         except (OSError, ValueError):
             logger.warning("%s: unreadable map feature cache, computing it again", path)
     if feats is None:
-        feats = encode_map(model, osm, c.pool)
+        feats = encode_map(model, canvas, c.pool)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            buf = _npy_bytes(feats.numpy().astype(np.float32))
-            atomic_write_bytes(path, buf)
-    prior = walkable_prior(osm, c.pool, c.walkable_margin_m, c.off_walkable)
+            atomic_write_bytes(path, _npy_bytes(feats.numpy().astype(np.float32)))
+    prior = walkable_prior(canvas, g.resolution, c.pool, c.walkable_margin_m, c.off_walkable)
     hc, wc = feats.shape[-2:]
     return MapFeatures(feats, coarse_grid(g, c.pool, hc, wc), prior[:hc, :wc])
 

@@ -1,0 +1,151 @@
+"""``rho_track.pipeline.global_search``: the whole-map search without GPS.
+
+Synthetic likelihoods on a large map check the filter's logic (two look-alike places stay
+two hypotheses until a frame tells them apart; the prior keeps the belief out of
+buildings); a planted template checks the coarse matching; a rendered walk without GPS
+checks the whole chain with the shipped model."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from filters.likelihood import cell_poses
+from rho_track.geo import compose, yaw_difference
+from rho_track.osm.classes import AREAS, WAYS
+from rho_track.osm.raster import RasterGrid
+from rho_track.pipeline.global_search import (
+    GlobalSearch,
+    MapFeatures,
+    SearchConfig,
+    walkable_prior,
+)
+from rho_track.pipeline.localize import LocalizeConfig, localize
+from rho_track.pipeline.results import read_result
+from rho_track.pipeline.sequential import SequentialConfig
+from sequences.synth import write_synth_log
+
+K = 16
+
+
+def _search(h: int = 400, w: int = 600, prior: np.ndarray | None = None, **cfg) -> GlobalSearch:
+    """A search over an ``h`` x ``w`` map of 2 m cells (0.8 x 1.2 km by default)."""
+    grid = RasterGrid(0.0, 0.0, 2.0, w, h)
+    lp = np.zeros((h, w)) if prior is None else prior
+    feats = MapFeatures(torch.zeros(1, 8, h, w), grid, lp)
+    conf = SearchConfig(num_rotations=K, **cfg)
+    return GlobalSearch(feats, None, 1.0, conf)  # type: ignore[arg-type]
+
+
+def _peaks(s: GlobalSearch, poses: list[np.ndarray], heights: list[float]) -> np.ndarray:
+    """A log-likelihood ``[K, H, W]``: a Gaussian bump (4 m, 20 deg) of ``heights`` nats
+    at each of ``poses``, 0 elsewhere."""
+    g = s.feats.grid
+    cells = cell_poses(g, K)
+    ll = np.zeros(cells.shape[:3])
+    for p, a in zip(poses, heights, strict=True):
+        d2 = ((cells[..., :2] - p[:2]) ** 2).sum(-1) / 4.0**2
+        dy = yaw_difference(cells[..., 2], p[2]) / 20.0
+        ll = np.maximum(ll, a * np.exp(-0.5 * (d2 + dy**2)))
+    return ll
+
+
+def test_two_look_alike_places_stay_searching_until_a_frame_separates_them() -> None:
+    """Two places 600 m apart explain frames 0-5 equally: the search keeps both (each
+    about half the belief) and says ``searching``; from frame 6 on only the first explains
+    the images, and the search localizes there, within a few frames."""
+    s = _search()
+    a = np.array([300.0, -200.0, 90.0])
+    b = np.array([900.0, -500.0, 90.0])
+    step = np.array([4.0, 0.0, 0.0])  # 4 m forward per frame, odometry given
+    states, masses = [], []
+    for i in range(12):
+        if i:
+            a, b = compose(a, step), compose(b, step)
+        ll = _peaks(s, [a, b], [6.0, 6.0 if i < 6 else 0.0])
+        s.log_likelihood = lambda enc, t=None, ll=ll: ll  # type: ignore[method-assign]
+        est = s.step(object(), step if i else None, 1.0)  # type: ignore[arg-type]
+        states.append(s.localized)
+        _, m = s.mode()
+        masses.append(m)
+        if i == 5:
+            prob = np.exp(s.filter.log_belief).sum(0)
+            ga, gb = (np.round(s.feats.grid.world_to_pixel(p[:2])).astype(int) for p in (a, b))
+            near_a = prob[ga[1] - 3 : ga[1] + 4, ga[0] - 3 : ga[0] + 4].sum()
+            near_b = prob[gb[1] - 3 : gb[1] + 4, gb[0] - 3 : gb[0] + 4].sum()
+            assert 0.35 < near_a < 0.65 and 0.35 < near_b < 0.65, (near_a, near_b)
+            assert np.sqrt(est.covariance[0, 0]) > 100.0  # the spread, not a point
+    assert not any(states[:6]), states
+    first = states.index(True)
+    assert first <= 9, states
+    assert all(states[first:])
+    assert np.hypot(*(est.pose[:2] - a[:2])) < 3.0
+    assert abs(yaw_difference(est.pose[2], a[2])) < 15.0
+
+
+def test_hypotheses_never_start_or_stay_inside_buildings() -> None:
+    """A raster with a building block beside a road: the prior is -inf in the block's
+    interior and 0 along the road; after frames of a random walk (no odometry) and flat
+    likelihoods no belief leaks into the building."""
+    canvas = np.zeros((3, 200, 200), np.uint8)
+    canvas[0, 40:160, 100:180] = AREAS.index("building") + 1
+    canvas[1, 100, :] = WAYS.index("road") + 1
+    lp = walkable_prior(canvas, 0.5, 4, 6.0, 1e-3)
+    assert lp.shape == (50, 50)
+    assert np.all(np.isneginf(lp[12:38, 27:43]))  # inside the building
+    assert np.all(lp[25, :20] == 0.0)  # on the road, off the building
+    s = _search(50, 50, prior=lp)
+    s.log_likelihood = lambda enc, t=None: np.zeros((K, 50, 50))  # type: ignore[method-assign]
+    for _ in range(4):
+        s.step(object(), None, 2.0)  # type: ignore[arg-type]
+        prob = np.exp(s.filter.log_belief).sum(0)
+        assert prob[np.isneginf(lp)].sum() == 0.0
+        assert prob[lp == 0.0].sum() > 0.99
+
+
+@pytest.mark.parametrize(("pool", "k"), [(1, 0), (1, 4), (2, 0), (2, 12)])
+def test_the_coarse_match_finds_a_planted_place_anywhere(pool: int, k: int) -> None:
+    """Map features with the frame's BEV planted at a random place and heading (yaw bin
+    ``k``; a quarter turn is an exact rot90): the coarse log-likelihood peaks there."""
+    rng = np.random.default_rng(pool * 10 + k)
+    h, w, r = 90, 120, 8
+    fmap = torch.from_numpy(rng.normal(size=(1, 4, h, w))).float()
+    v0, u0 = int(rng.integers(r + 2, h - r - 2)), int(rng.integers(r + 2, w - r - 2))
+    crop = fmap[0, :, v0 - r : v0 + r + 1, u0 - r : u0 + r + 1]
+    # the camera heading k * 360 / K sees the map turned by that much: east up for 90 deg
+    bev = torch.rot90(crop, k * 4 // K, dims=(-2, -1))
+    valid = torch.ones(1, 2 * r + 1, 2 * r + 1, dtype=torch.bool)
+    enc = SimpleNamespace(templates=SimpleNamespace(merged=bev[None], merged_valid=valid))
+    model = SimpleNamespace(radius=r, log_temperature=torch.tensor(0.0))
+    pooled = torch.nn.functional.avg_pool2d(fmap, pool)
+    grid = RasterGrid(0.0, 0.0, 0.5 * pool, pooled.shape[-1], pooled.shape[-2])
+    feats = MapFeatures(pooled, grid, np.zeros(pooled.shape[-2:]))
+    s = GlobalSearch(feats, model, 1.0, SearchConfig(pool=pool, num_rotations=K))  # type: ignore[arg-type]
+    ll = s.log_likelihood(enc)  # type: ignore[arg-type]
+    kb, vb, ub = np.unravel_index(int(np.argmax(ll)), ll.shape)
+    assert abs(vb - v0 / pool) <= 1 and abs(ub - u0 / pool) <= 1, ((vb, ub), (v0, u0))
+    assert (kb - k) % K in (0, 1, K - 1), (kb, k)
+
+
+def test_a_rendered_walk_without_gps_is_found_on_the_map(tmp_path, checkpoint) -> None:
+    """30 frames of a rendered walk on a map the model never saw (bavaria_small), its GPS
+    ignored: the search localizes within 10 frames and every frame from then on is within
+    5 m of the truth (no frame reported localized far off); before it the track is the
+    belief's spread (tens of metres)."""
+    log = write_synth_log("bavaria_small", tmp_path / "walk.mcap", 30, seed=11)
+    cfg = LocalizeConfig(
+        cache_dir=str(tmp_path / "cache"), tracking=SequentialConfig(use_gps=False)
+    )
+    res = localize(log, "bavaria_small", tmp_path / "walk.rho.mcap", cfg, checkpoint)
+    lock = res.counts["localized_at_frame"]
+    assert lock <= 10 and res.counts["searching"] == lock and res.counts["gps_off"] == 30
+    r = read_result(res.path)
+    err = np.hypot(*(r.tracks["filtered"][:, :2] - r.truth[:, :2]).T)
+    assert np.all(err[lock:] < 5.0), err
+    assert np.median(err[lock:]) < 2.0
+    sd = r.sigma_m("filtered")
+    assert np.all(sd[: max(lock - 2, 1)] > 5.0), sd[:lock]  # searching: no confident point
+    assert list((tmp_path / "cache").glob("*.npy"))  # the map's features were cached

@@ -10,6 +10,8 @@ GPS_TRACK = "gps"  # the raw fixes as a track (position only): what the localize
 REPORT_TRACKS: tuple[str, ...] = (*TRACKS, GPS_TRACK)
 
 LOG_TOPIC = "/rho/log"  # one JSON record: config, counts, timings
+STATE_TOPIC = "/rho/state"  # per frame: searching | localized (foxglove.Log / String)
+STATES = ("searching", "localized")
 PARTICLES_TOPIC = "/rho/particles"  # PosesInFrame, a sample of the filter's particles
 LIKELIHOOD_TOPIC = "/rho/likelihood"  # Grid, the filter volume's max over yaw (map frame)
 MAP_TOPIC = "/rho/map"  # Grid, the OSM raster around the result (Foxglove results)
@@ -34,6 +36,8 @@ __all__ = [
     "PARTICLES_TOPIC",
     "RECALL_KEYS",
     "REPORT_TRACKS",
+    "STATES",
+    "STATE_TOPIC",
     "TF_TOPIC",
     "TRACKS",
     "fix_topic",

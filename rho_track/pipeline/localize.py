@@ -367,7 +367,7 @@ class Localizer:
         self, r: FrameResult, tracker: Any, odom: F64 | None, replaced: bool
     ) -> FrameOutputs:
         c = self.config
-        o = FrameOutputs(odom=odom, odom_replaced=replaced)
+        o = FrameOutputs(odom=odom, odom_replaced=replaced, state=r.state)
         if r.per_frame is not None:
             cov = None
             if r.per_frame_cov is not None:

@@ -51,6 +51,7 @@ from rho_track.pipeline.keys import (
     LOG_TOPIC,
     MAP_TOPIC,
     PARTICLES_TOPIC,
+    STATE_TOPIC,
     TF_TOPIC,
     fix_topic,
     pose_topic,
@@ -87,6 +88,7 @@ class ResultWriter(Protocol):
     def write_particles(self, t: int, poses: F64) -> None: ...
     def write_likelihood(self, t: int, marginal: F64, grid: RasterGrid) -> None: ...
     def write_summary(self, t: int, summary: dict[str, Any]) -> None: ...
+    def write_state(self, t: int, state: str) -> None: ...
     def write_map(self, osm_map: OsmMap) -> None: ...
 
 
@@ -100,6 +102,7 @@ class FrameOutputs:
     tracks: list[tuple[str, F64, F64 | None]] = field(default_factory=list)
     particles: F64 | None = None
     likelihood: tuple[F64, RasterGrid] | None = None
+    state: str | None = None  # searching | localized
 
     def write(self, w: ResultWriter, t: int) -> None:
         """Every track's pose and fix, the particles and the likelihood, at time ``t``."""
@@ -109,6 +112,8 @@ class FrameOutputs:
             w.write_particles(t, self.particles)
         if self.likelihood is not None:
             w.write_likelihood(t, *self.likelihood)
+        if self.state is not None:
+            w.write_state(t, self.state)
 
 
 class _Base:
@@ -224,6 +229,11 @@ class FoxgloveResult(_Base):
                   name="rho-track localize")  # fmt: skip
         self.w.write_message(LOG_TOPIC, msg, t)
 
+    def write_state(self, t: int, state: str) -> None:
+        msg = Log(timestamp=timestamp_msg(t), level=Log.INFO, message=state,
+                  name="rho-track state")  # fmt: skip
+        self.w.write_message(STATE_TOPIC, msg, t)
+
 
 class Ros2Result(_Base):
     def _write_pose(self, track: str, t: int, pose: F64, cov: F64 | None) -> None:
@@ -245,6 +255,9 @@ class Ros2Result(_Base):
 
     def write_summary(self, t: int, summary: dict[str, Any]) -> None:
         self.w.write_string(LOG_TOPIC, t, json.dumps(summary))
+
+    def write_state(self, t: int, state: str) -> None:
+        self.w.write_string(STATE_TOPIC, t, state)
 
 
 def open_result(

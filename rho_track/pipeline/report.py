@@ -41,6 +41,7 @@ from rho_track.io_utils import atomic_write_text, writable_folder
 from rho_track.osm.map import OsmMap, load_map
 from rho_track.pipeline.plots import recall_picture, report_pictures
 from rho_track.pipeline.report_metrics import (
+    lock_summary,
     no_truth_summary,
     recall_table,
     track_summary,
@@ -65,6 +66,9 @@ def build_report(results: Sequence[ResultLog], align: bool = False) -> dict[str,
         rep["per_sequence"] = {}
     if no_gt:
         rep["without_ground_truth"] = {r.name: no_truth_summary(r) for r in no_gt}
+    locks = {r.name: lock_summary(r) for r in results}
+    if any(v is not None for v in locks.values()):
+        rep["global_search"] = {k: v for k, v in locks.items() if v is not None}
     rep["notes"] = {r.name: r.notes for r in results if r.notes}
     rep["counts"] = {r.name: r.summary.get("counts", {}) for r in results}
     rep["timings_s"] = {r.name: r.summary.get("timings_s", {}) for r in results}

@@ -209,3 +209,37 @@ def no_truth_table(e: dict[str, Any]) -> str:
                 f"| {fmt(t['sigma_m'])} |"
             )
     return "\n".join(lines) + "\n"
+
+
+FALSE_LOCK_M = 10.0  # a frame reported localized this far off is a false lock
+LOCK_KEYS = ["frames", "frames_searching", "frames_localized", "time_to_localize_frames",
+             "false_lock_frames", "PR@5m_localized"]  # fmt: skip
+
+
+def lock_summary(r: ResultLog) -> dict[str, Any] | None:
+    """The global search's record of a log (its ``/rho/state`` per frame), or None when
+    the log has none: frames searching and localized, the first localized frame, and with
+    ground truth the *false locks* (frames reported localized more than ``FALSE_LOCK_M``
+    off) and the filtered track's PR@5m over the localized frames."""
+    st = np.array(r.states, dtype=object)
+    loc, searching = st == "localized", st == "searching"
+    if not searching.any():
+        return None
+    out: dict[str, Any] = {
+        "frames": len(st),
+        "frames_searching": int(searching.sum()),
+        "frames_localized": int(loc.sum()),
+        "time_to_localize_frames": int(np.argmax(loc)) if loc.any() else -1,
+    }
+    f = r.tracks.get("filtered")
+    if r.has_truth and f is not None:
+        err = np.hypot(*(f[:, :2] - r.truth[:, :2]).T)
+        err = np.where(np.isfinite(err), err, np.inf)
+        out["false_lock_frames"] = int((loc & (err > FALSE_LOCK_M)).sum())
+        if loc.any():
+            out["PR@5m_localized"] = round(100.0 * float(np.mean(err[loc] < 5.0)), 2)
+    return out
+
+
+def lock_table(rows: dict[str, dict[str, Any]]) -> str:
+    return markdown_table(rows, LOCK_KEYS)

@@ -16,9 +16,11 @@ from rho_track.metrics import markdown_table
 from rho_track.osm.render import OSM_CREDIT
 from rho_track.pipeline.keys import REPORT_TRACKS
 from rho_track.pipeline.report_metrics import (
+    FALSE_LOCK_M,
     KEYS,
     consistency_table,
     evo_table,
+    lock_table,
     no_truth_table,
     recall_table,
 )
@@ -67,6 +69,14 @@ def report_blocks(rep: dict[str, Any], pngs: list[str]) -> list[Block]:
                 rows = {k: e[k] for k in REPORT_TRACKS if k in e}
                 b += [("h3", name), ("table", markdown_table(rows, [*KEYS, "ate_m"])),
                       ("table", evo_table(e["evo"]))]  # fmt: skip
+    if rep.get("global_search"):
+        b += [("h2", "Global search (no GPS)"),
+              ("p", "Logs localized without a prior position: per log the frames the search "
+                    "reported searching (the published covariance then is the spread of its "
+                    "hypotheses) and localized, the first localized frame (-1: never), the "
+                    f"false locks (frames reported localized more than {FALSE_LOCK_M:g} m "
+                    "off) and the filtered track's PR@5m over the localized frames."),
+              ("table", lock_table(rep["global_search"]))]  # fmt: skip
     no_gt = rep.get("without_ground_truth", {})
     if no_gt:
         b += [("h2", "Without ground truth"),

@@ -26,7 +26,14 @@ from numpy.typing import NDArray
 
 from rho_track.errors import LogError
 from rho_track.geo import LocalFrame
-from rho_track.pipeline.keys import GPS_TRACK, LOG_TOPIC, TRACKS, fix_topic, pose_topic
+from rho_track.pipeline.keys import (
+    GPS_TRACK,
+    LOG_TOPIC,
+    STATE_TOPIC,
+    TRACKS,
+    fix_topic,
+    pose_topic,
+)
 from sequences import open_log
 from sequences.log.reader import DATA_ERRORS
 from sequences.log.schema import fix_covariance, quaternion_to_yaw
@@ -52,6 +59,7 @@ class ResultLog:
     notes: list[str] = field(default_factory=list)  # what a reader of the numbers must know
     gps_covariance: F64 = field(default_factory=lambda: np.zeros((0, 2, 2)))  # [M x 2 x 2]
     gps_t: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))  # [M]
+    states: list[str] = field(default_factory=list)  # per frame: searching | localized | ""
 
     @property
     def has_truth(self) -> bool:
@@ -145,6 +153,7 @@ def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None =
     fix_cov: list[F64] = []
     fix_t: list[int] = []
     summary: dict[str, Any] = {}
+    state_of: dict[int, str] = {}
     decode = Decoders(reader.family)
     try:
         with open(p, "rb") as f:
@@ -162,6 +171,9 @@ def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None =
                     fix_t.append(msg.log_time)
                 elif ch.topic == LOG_TOPIC:
                     summary = summary_record(decode(schema, ch, msg.data))
+                elif ch.topic == STATE_TOPIC:
+                    m = decode(schema, ch, msg.data)
+                    state_of[msg.log_time] = str(getattr(m, "message", getattr(m, "data", "")))
     except DATA_ERRORS as e:
         raise LogError(f"{p}: unreadable result log ({type(e).__name__}: {e})") from None
     if not any(poses[k] for k in TRACKS):
@@ -190,7 +202,7 @@ def read_result(path: str | os.PathLike[str], topics: Mapping[str, str] | None =
     return ResultLog(
         p, meta.name or p.name.removesuffix(".mcap"), t, column(poses["truth"]),
         tracks, gps, settings, summary, (meta.origin_lat, meta.origin_lon),
-        cov, result_notes(meta.extra), gps_cov, gps_t,
+        cov, result_notes(meta.extra), gps_cov, gps_t, [state_of.get(int(ti), "") for ti in t],
     )  # fmt: skip
 
 

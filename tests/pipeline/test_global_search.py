@@ -24,6 +24,7 @@ from rho_track.pipeline.global_search import (
     walkable_prior,
 )
 from rho_track.pipeline.localize import LocalizeConfig, localize
+from rho_track.pipeline.report_metrics import lock_summary
 from rho_track.pipeline.results import read_result
 from rho_track.pipeline.sequential import SequentialConfig
 from sequences.synth import write_synth_log
@@ -148,4 +149,8 @@ def test_a_rendered_walk_without_gps_is_found_on_the_map(tmp_path, checkpoint) -
     assert np.median(err[lock:]) < 2.0
     sd = r.sigma_m("filtered")
     assert np.all(sd[: max(lock - 2, 1)] > 5.0), sd[:lock]  # searching: no confident point
+    assert r.states == ["searching"] * lock + ["localized"] * (30 - lock)  # /rho/state
+    rep = lock_summary(r)
+    assert rep is not None and rep["time_to_localize_frames"] == lock
+    assert rep["false_lock_frames"] == 0 and rep["PR@5m_localized"] == 100.0
     assert list((tmp_path / "cache").glob("*.npy"))  # the map's features were cached

@@ -31,7 +31,6 @@ from rho_track.geo import wrap_yaw, yaw_difference, yaw_to_direction
 from rho_track.osm.raster import RasterGrid
 
 F64 = NDArray[np.float64]
-_TINY = 1e-300
 
 
 @dataclass(frozen=True)
@@ -135,7 +134,9 @@ class GridFilter:
         cov = increment_covariance(d, noise if noise is not None else self.odometry)
         k_n, h, w = self.log_belief.shape
         res = self.region.resolution
-        p = np.exp(self.log_belief - self.log_belief.max())
+        # the shift and blur in float32 (half the memory traffic of a large grid; cells
+        # below exp(-87) of the peak are 0 after it, as below exp(-745) in float64)
+        p = np.exp(self.log_belief - self.log_belief.max()).astype(np.float32)
         out = np.empty_like(p)
         for k in range(k_n):
             fwd = yaw_to_direction(k * self.yaw_step_deg)
@@ -159,7 +160,8 @@ class GridFilter:
         for i, t in enumerate(taps):
             if t > 1e-12:
                 rolled += t * np.roll(out, j0 + i, axis=0)
-        self.log_belief = self._normalized(np.log(np.maximum(rolled, _TINY)))
+        tiny = np.finfo(np.float32).tiny
+        self.log_belief = self._normalized(np.log(np.maximum(rolled, tiny)).astype(np.float64))
 
     def update(
         self,

@@ -49,7 +49,7 @@ from rho_track._logger import logger
 from rho_track.config import check
 from rho_track.io_utils import atomic_write_bytes
 from rho_track.model.checkpoint import weights_sha256
-from rho_track.model.matching import correlate, make_templates
+from rho_track.model.matching import correlate, fft_size, make_templates, map_spectra
 from rho_track.model.rho import RhoModel
 from rho_track.osm.classes import AREAS, WAYS
 from rho_track.osm.map import OsmMap
@@ -232,6 +232,7 @@ class GlobalSearch:
         self.filter.update_log_likelihood(
             np.broadcast_to(feats.log_prior, (k, *feats.log_prior.shape))
         )
+        self._spectra: dict[int, list[Tensor]] = {}
         self.frames = 0
         self.run = 0  # frames in a row with the mode above lock_mass
         self.localized = False
@@ -241,9 +242,13 @@ class GlobalSearch:
         c = self.config
         bev, valid, rc = coarse_template(enc, self.model, c.pool)
         r = max(rc[0], rc[1], bev.shape[-1] - rc[1], bev.shape[-2] - rc[0])
+        f = self.feats.features
+        n = fft_size(f.shape[-2], f.shape[-1], r)
         with torch.inference_mode():
+            if n not in self._spectra:  # the map's spectra: once per FFT size, not per frame
+                self._spectra[n] = map_spectra(f, n)
             tm = make_templates(bev, valid, c.num_rotations, rc, r)
-            s = correlate(self.feats.features, tm, scale=self.model.log_temperature.exp())[0]
+            s = correlate(f, tm, self._spectra[n], scale=self.model.log_temperature.exp())[0]
         t = (temperature or self.temperature) * c.temperature
         return np.asarray(s.numpy(), np.float64) / t
 
@@ -265,9 +270,13 @@ class GlobalSearch:
                 sd = c.speed_mps * (dt if dt is not None and dt > 0 else 1.0)
                 walk = OdometryNoise(0.0, sd, 30.0, 0.0, 0.0)
                 gf.predict(np.zeros(3), walk)
-            gf.update_log_likelihood(self.feats.log_prior[None])
+        terms = []  # the prior again (the motion blurred it), the image's evidence
+        if self.frames > 0:
+            terms.append(self.feats.log_prior[None])
         if enc is not None:
-            gf.update_log_likelihood(self.log_likelihood(enc, temperature))
+            terms.append(self.log_likelihood(enc, temperature))
+        if terms:
+            gf.update_log_likelihood(sum(terms[1:], terms[0]))
         self.frames += 1
         est, mass = self.mode()
         self.run = self.run + 1 if mass >= c.lock_mass else 0

@@ -257,8 +257,8 @@ class SequentialEstimator:
         mode (on the per-frame tile there) and the smoother's records begin."""
         assert self.tracker is not None and self.searcher is not None
         self.search = self.search or self.searcher()
-        enc = self.matcher.encode(frame)
-        with self._timed("search_s"):
+        with self._timed("search_s"):  # the view encoding included
+            enc = self.matcher.encode(frame)
             t = self.matcher.temperature_pinhole if enc is not None and enc.pinhole_only else None
             est: Estimate = self.search.step(enc, inp.delta, inp.dt, t)
         out = FrameResult(filtered=est, state="searching")

@@ -23,6 +23,11 @@ at 2 m and 32 yaws is 13.5 M cells, a predict and an update take well under a se
 - **Motion**: the odometry increment (``filters.GridFilter.predict``: the increment
   rotated by each yaw bin, blurred by its noise); without odometry a random walk of
   ``speed_mps`` per second.
+- **Lost**: after the lock the filter tracks on its own tiles; when its evidence (its
+  update's log marginal likelihood, ``LockWatch``) over the last ``lost_frames`` frames
+  falls ``lost_drop_nats`` below its level (median over the first ``level_frames``
+  frames after the lock), as when the camera was carried elsewhere, the search starts
+  again.
 - **Lock**: the position marginal's peak and the belief's mass within ``lock_radius_m`` of
   it; the search reports ``localized`` once that mass is at least ``lock_mass`` in
   ``lock_frames`` frames in a row, and the estimate of that mode. While ``searching`` the
@@ -34,7 +39,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -72,13 +77,24 @@ class SearchConfig:
     walkable_margin_m: float = 6.0  # walkable: within this of a road, path, ...
     off_walkable: float = 1e-3  # prior weight of open cells that are not walkable
     speed_mps: float = 2.0  # without odometry: a random walk of this speed
+    # after the lock, the filter is lost (back to the search) when its evidence over the
+    # last lost_frames frames falls lost_drop_nats below its level over level_frames
+    lost_drop_nats: float = 6.0  # 0: never
+    lost_frames: int = 3
+    level_frames: int = 10
 
     def __post_init__(self) -> None:
         check(
             self,
-            at_least={"pool": 1, "num_rotations": 4, "lock_frames": 1},
+            at_least={
+                "pool": 1,
+                "num_rotations": 4,
+                "lock_frames": 1,
+                "lost_frames": 1,
+                "level_frames": 1,
+            },
             positive=("temperature", "lock_radius_m", "speed_mps"),
-            non_negative=("walkable_margin_m",),
+            non_negative=("walkable_margin_m", "lost_drop_nats"),
             fraction=("lock_mass", "off_walkable"),
         )
 
@@ -302,3 +318,26 @@ class GlobalSearch:
         with np.errstate(divide="ignore"):
             sub.log_belief = np.log(np.maximum(win / max(mass, 1e-300), 0.0))
         return sub.estimate(), mass
+
+
+@dataclass
+class LockWatch:
+    """Whether a filter that the search started is still where the images are (module
+    docstring, Lost)."""
+
+    config: SearchConfig
+    level: list[float] = field(default_factory=list)  # its first log_ml after the lock
+    recent: list[float] = field(default_factory=list)
+
+    def lost(self, log_ml: float, scale: float = 1.0) -> bool:
+        """One frame's evidence of the filter; ``scale``: the frame's nats against a
+        panorama's (``VolumeMatcher.evidence_scale``)."""
+        c = self.config
+        if c.lost_drop_nats <= 0:
+            return False
+        if len(self.level) < c.level_frames:
+            self.level.append(log_ml)
+            return False
+        self.recent = [*self.recent, log_ml][-c.lost_frames :]
+        drop = float(np.median(self.level)) - float(np.mean(self.recent))
+        return len(self.recent) == c.lost_frames and drop > scale * c.lost_drop_nats

@@ -48,6 +48,7 @@ from rho_track import statefile
 from rho_track._logger import logger
 from rho_track.io_utils import atomic_write_bytes
 from rho_track.osm.raster import RasterGrid
+from rho_track.pipeline.global_search import LockWatch, SearchConfig
 from rho_track.pipeline.outputs import FrameOutputs
 from rho_track.pipeline.relocalize import GpsHypothesis, RelocalizeConfig, Relocalizer
 from rho_track.pipeline.sensors import SensorReader
@@ -66,6 +67,7 @@ STATE_TYPES: tuple[type, ...] = (
     SensorReader, GpsMotion, GpsMotionConfig, GridFilter, GridFilterConfig, GridTracker,
     LikelihoodConfig, VolumeMode, OdometryNoise, SensorNoise, VelocityNoise, Estimate,
     ParticleFilter, ParticleFilterConfig, VisualOdometry, VoConfig, VoIncrement, _Prev,
+    LockWatch, SearchConfig,
 )  # fmt: skip
 
 

@@ -59,7 +59,7 @@ from filters.trackers import GridTrackerConfig, Tracker, make_tracker
 from rho_track._logger import logger
 from rho_track.config import check
 from rho_track.osm.map import OsmMap, Tile
-from rho_track.pipeline.global_search import GlobalSearch, SearchConfig
+from rho_track.pipeline.global_search import GlobalSearch, LockWatch, SearchConfig
 from rho_track.pipeline.relocalize import RelocalizeConfig, Relocalizer
 from rho_track.pipeline.sensors import FrameSensors, SensorReader
 from rho_track.pipeline.smoothing import (
@@ -154,6 +154,7 @@ class SequentialEstimator:
     smooth_records: bool = True  # keep the smoother's inputs (False: no smoothing)
     searcher: Callable[[], GlobalSearch] | None = None  # the whole-map search, when needed
     search: GlobalSearch | None = None  # ... while it runs
+    watch: LockWatch | None = None  # ... and after its lock, until the filter is lost
     counts: Counter[str] = field(default_factory=Counter)
     timings: dict[str, float] = field(default_factory=lambda: defaultdict(float))  # s per stage
     records: list[FrameRecord] = field(default_factory=list)
@@ -167,8 +168,7 @@ class SequentialEstimator:
         self.relocalizer = Relocalizer(self.config.relocalize)
         self._temperature = self.config.likelihood_temperature
 
-    # what a checkpoint must not hold: the map, the model, the settings, the spawner (its
-    # random stream is saved by its owner)
+    # not in a checkpoint: the map, the model, the settings, the factories (their owners')
     _NOT_STATE = ("osm", "matcher", "config", "spawn", "smooth_records", "searcher")
 
     def state(self) -> dict[str, Any]:
@@ -181,8 +181,7 @@ class SequentialEstimator:
 
     def restore(self, state: dict[str, Any]) -> None:
         """The state of ``state()``, continued from (a resumed log)."""
-        for k, v in state.items():
-            setattr(self, k, v)
+        self.__dict__.update(state)
 
     @property
     def per_frame_half_m(self) -> float:
@@ -253,13 +252,12 @@ class SequentialEstimator:
         return out
 
     def _search(self, frame: Frame, inp: FrameSensors) -> FrameResult:
-        """A frame of the whole-map search; when it localizes, the filter starts on its
-        mode (on the per-frame tile there) and the smoother's records begin."""
+        """A frame of the whole-map search; when it localizes, the filter starts there."""
         assert self.tracker is not None and self.searcher is not None
         self.search = self.search or self.searcher()
         with self._timed("search_s"):  # the view encoding included
             enc = self.matcher.encode(frame)
-            t = self.matcher.temperature_pinhole if enc is not None and enc.pinhole_only else None
+            t = self.matcher.temperature_of(enc) if enc is not None else None
             est: Estimate = self.search.step(enc, inp.delta, inp.dt, t)
         out = FrameResult(filtered=est, state="searching")
         self.counts.update(frames=1, filtered=1)
@@ -271,7 +269,7 @@ class SequentialEstimator:
             est = self.tracker.update(lik, None, None)
             out.filtered, out.state, initial = est, "localized", est.pose
             self.counts["localized_at_frame"] = self.counts["frames"] - 1
-            self.search = None
+            self.search, self.watch = None, LockWatch(self.config.search)
             if self.smooth_records:
                 modes = frame_modes(self.config.modes, lik, None, est)
         self.counts["searching"] += out.state == "searching"
@@ -352,14 +350,9 @@ class SequentialEstimator:
             out.per_frame_cov = position_covariance(v.pf_vol, v.pf_tile.grid, out.per_frame[:2])
 
     def _filter(
-        self,
-        enc: EncodedFrame | None,
-        inp: FrameSensors,
-        prediction: Estimate | None,
-        use_gps: tuple[F64, F64] | None,
-        v: _Volumes,
-        out: FrameResult,
-    ) -> None:
+        self, enc: EncodedFrame | None, inp: FrameSensors, prediction: Estimate | None,
+        use_gps: tuple[F64, F64] | None, v: _Volumes, out: FrameResult,
+    ) -> None:  # fmt: skip
         """Initialize or update the tracker, then the GPS hypothesis test (5.)."""
         tr, gps = self.tracker, inp.gps
         g_xy, g_cov = use_gps if use_gps is not None else (None, None)
@@ -374,6 +367,10 @@ class SequentialEstimator:
                 out.filtered = tr.update(v.lik, g_xy, g_cov, other)
                 if g_xy is not None and tr.log_ml is not None:  # the GPS agreed with it
                     self.relocalizer.agreed(tr.log_ml)
+                w, k = self.watch, self.matcher.evidence_scale(enc) if enc is not None else 1.0
+                if w is not None and self.spawn and tr.log_ml is not None and w.lost(tr.log_ml, k):
+                    self.tracker, self.watch = self.spawn(), None  # search again
+                    self.counts["lost_lock"] += 1
             elif prediction is not None:
                 out.filtered = prediction
             out.filtered = self._relocalize(enc, inp, v.pf_lik, out.filtered)

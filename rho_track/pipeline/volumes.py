@@ -94,6 +94,10 @@ class VolumeMatcher:
             )
         return EncodedFrame(f_bev, valid, pinhole_only, tmpl)
 
+    def temperature_of(self, enc: EncodedFrame) -> float:
+        """The calibration of this frame's camera: pinhole frames have their own."""
+        return self.temperature_pinhole if enc.pinhole_only else self.temperature
+
     def evidence_scale(self, enc: EncodedFrame) -> float:
         """How much a nat of this frame's tempered evidence is worth against a panorama's:
         ``temperature / temperature_pinhole`` for a pinhole frame (its log-likelihood

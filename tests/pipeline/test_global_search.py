@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from filters.likelihood import cell_poses
+from rho_track.config import override
 from rho_track.geo import compose, yaw_difference
 from rho_track.osm.classes import AREAS, WAYS
 from rho_track.osm.raster import RasterGrid
@@ -27,6 +28,7 @@ from rho_track.pipeline.localize import LocalizeConfig, localize
 from rho_track.pipeline.report_metrics import lock_summary
 from rho_track.pipeline.results import read_result
 from rho_track.pipeline.sequential import SequentialConfig
+from rho_track.pipeline.tiles import TileConfig
 from sequences.synth import write_synth_log
 
 K = 16
@@ -154,3 +156,52 @@ def test_a_rendered_walk_without_gps_is_found_on_the_map(tmp_path, checkpoint) -
     assert rep is not None and rep["time_to_localize_frames"] == lock
     assert rep["false_lock_frames"] == 0 and rep["PR@5m_localized"] == 100.0
     assert list((tmp_path / "cache").glob("*.npy"))  # the map's features were cached
+
+
+def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
+    """No GPS. A search (here a fake one: a peak at each frame's truth) localizes and the
+    filter tracks on its own tiles; at frame 30 the camera is carried 150 m east while the
+    odometry sees an ordinary step. The filter's evidence falls, it is found lost within a
+    few frames, the state is ``searching`` again, and it relocks at the new place."""
+    from filters import ParticleFilter, ParticleFilterConfig, simulate
+    from rho_track.pipeline.sequential import SequentialEstimator
+    from tests.pipeline.test_sequential_faults import FakeMap, FakeMatcher, _frames
+
+    rng = np.random.default_rng(3)
+    n = 60
+    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
+    inc = simulate.drifting_odometry(truth, rng)
+    truth[30:, 0] += 150.0
+    frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
+    prng = np.random.default_rng(5)
+
+    def searcher() -> GlobalSearch:
+        s = _search(300, 300)
+        s.feats.grid = RasterGrid(-200.0, 300.0, 2.0, 300, 300)
+        s.filter.region = s.feats.grid
+        s.log_likelihood = lambda enc, t=None: _peaks(s, [enc[:3]], [6.0])  # type: ignore[method-assign]
+        return s
+
+    def tracker() -> ParticleFilter:
+        return ParticleFilter(ParticleFilterConfig(num_particles=2000), prng)
+
+    cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
+    cfg = override(cfg, {"search.lost_drop_nats": 3.0})
+    seq = SequentialEstimator(
+        FakeMap(), FakeMatcher(seed=3), tracker(), cfg, tracker,  # type: ignore[arg-type]
+        np.random.default_rng(1), smooth_records=False, searcher=searcher,
+    )  # fmt: skip
+    states, err = [], []
+    for f in frames:
+        r = seq.step(f)
+        states.append(r.state)
+        err.append(float(np.hypot(*(r.filtered.pose[:2] - f.ground_truth[:2]))))
+    first = states.index("localized")
+    assert first <= 5 and all(s == "localized" for s in states[first:30]), states
+    assert max(err[first:30]) < 5.0, err
+    again = states.index("searching", 30)
+    assert again <= 36, states  # found lost within a few frames of the jump
+    assert seq.counts["lost_lock"] == 1
+    relock = states.index("localized", again)
+    assert relock <= again + 6 and all(s == "localized" for s in states[relock:]), states
+    assert max(err[relock:]) < 5.0, err[relock:]

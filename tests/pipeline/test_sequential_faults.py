@@ -81,6 +81,9 @@ class FakeMatcher:
     def evidence_scale(self, enc: Any) -> float:
         return 1.0  # panorama-like volumes (VolumeMatcher.evidence_scale)
 
+    def temperature_of(self, enc: Any) -> float:
+        return 1.0
+
     def scored_volume(self, enc: Any, tile: Tile) -> tuple[np.ndarray, float]:
         g = tile.grid
         xs = g.x0 + np.arange(g.width) * g.resolution

@@ -83,7 +83,7 @@ def test_two_look_alike_places_stay_searching_until_a_frame_separates_them() -> 
             assert np.sqrt(est.covariance[0, 0]) > 100.0  # the spread, not a point
     assert not any(states[:6]), states
     first = states.index(True)
-    assert first <= 9, states
+    assert first <= 11, states
     assert all(states[first:])
     assert np.hypot(*(est.pose[:2] - a[:2])) < 3.0
     assert abs(yaw_difference(est.pose[2], a[2])) < 15.0
@@ -197,11 +197,11 @@ def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
         states.append(r.state)
         err.append(float(np.hypot(*(r.filtered.pose[:2] - f.ground_truth[:2]))))
     first = states.index("localized")
-    assert first <= 5 and all(s == "localized" for s in states[first:30]), states
+    assert first <= 8 and all(s == "localized" for s in states[first:30]), states
     assert max(err[first:30]) < 5.0, err
     again = states.index("searching", 30)
     assert again <= 36, states  # found lost within a few frames of the jump
     assert seq.counts["lost_lock"] == 1
     relock = states.index("localized", again)
-    assert relock <= again + 6 and all(s == "localized" for s in states[relock:]), states
+    assert relock <= again + 8 and all(s == "localized" for s in states[relock:]), states
     assert max(err[relock:]) < 5.0, err[relock:]

@@ -4,7 +4,8 @@ motion alone (no GPS, no prior position).
 A histogram filter (Markov localization) over the whole map at a coarse resolution
 (``pool`` x 0.5 m cells, 2 m by default) and ``num_rotations`` yaws keeps every
 hypothesis alive exactly, with no particle to lose: the belief over 1.7 km^2 of Helsinki
-at 2 m and 32 yaws is 13.5 M cells, a predict and an update take well under a second.
+at 2 m and 32 yaws is 15 M cells; a frame (encoding, coarse match, predict, update) takes
+about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
 
 - **Where a camera can be**: the prior is uniform over *walkable* cells (within
   ``walkable_margin_m`` of a road, path, cycleway or busway, or on a parking or playground
@@ -13,8 +14,10 @@ at 2 m and 32 yaws is 13.5 M cells, a predict and an update take well under a se
 - **Map features once per map and checkpoint**: the model's map encoder over the whole map
   in overlapping tiles of the training tile's size (its GroupNorm statistics then match
   the ones it was trained with), each tile's centre kept, then average-pooled to the
-  coarse cells. They are cached on disk (``cache_dir``; 13.5 MB for Helsinki), keyed by
-  the map raster, its grid, the weights' SHA-256 and the pooling.
+  coarse cells, over the canvas padded by the template's reach (outside the map the
+  encoder sees empty cells, as a tile that reaches past the map does). They are cached on
+  disk (``cache_dir``; for Helsinki 15 MB, 32 s to compute on one thread), keyed by the
+  padded raster, its grid, the weights' SHA-256 and the pooling.
 - **Coarse matching**: the frame's BEV (the SUM-merged one of a panorama, the front view
   of a pinhole frame), average-pooled the same way, is correlated with the coarse map
   features over the whole map by the model's own FFT matching (``correlate``): the model's

@@ -321,7 +321,7 @@ class Localizer:
         o.write(w, frame.timestamp_ns)
         if self.config.checkpoint_every > 0:
             ckpt.append(o)
-            if ckpt.due():
+            if ckpt.due() and seq.search is None:  # not mid-search: its belief is the map's size
                 ckpt.save({"estimator": seq.state(), "vo": run.vo,
                            "spawn_rng": run.spawn.rng if run.spawn else None})  # fmt: skip
 

@@ -260,7 +260,7 @@ class SequentialEstimator:
             t = self.matcher.temperature_of(enc) if enc is not None else None
             est: Estimate = self.search.step(enc, inp.delta, inp.dt, t)
         out = FrameResult(filtered=est, state="searching")
-        self.counts.update(frames=1, filtered=1)
+        self.counts.update(frames=1, filtered=1, with_volume=int(enc is not None))
         modes, initial = [], None
         if self.search.localized and enc is not None:
             tile = map_tile(self.osm, float(est.pose[0]), float(est.pose[1]), self.per_frame_half_m)

@@ -205,3 +205,31 @@ def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
     relock = states.index("localized", again)
     assert relock <= again + 8 and all(s == "localized" for s in states[relock:]), states
     assert max(err[relock:]) < 5.0, err[relock:]
+
+
+def test_a_search_that_never_localizes_still_writes_its_track() -> None:
+    """A log the search never localizes (flat evidence: a fake search over a featureless
+    map) is no error: every frame is ``searching`` with the belief's spread, and counted
+    as a frame with image evidence."""
+    from filters import ParticleFilter, ParticleFilterConfig, simulate
+    from rho_track.pipeline.sequential import SequentialEstimator
+    from tests.pipeline.test_sequential_faults import FakeMap, FakeMatcher, _frames
+
+    rng = np.random.default_rng(4)
+    truth = simulate.trajectory(12, rng, step_m=1.5, turn_sd_deg=2.0)
+    frames = _frames(truth, None, truth[:, :2], gps_ok=np.zeros(12, bool))
+
+    def searcher() -> GlobalSearch:
+        s = _search(100, 100)
+        s.log_likelihood = lambda enc, t=None: np.zeros((K, 100, 100))  # type: ignore[method-assign]
+        return s
+
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=500), np.random.default_rng(0))
+    seq = SequentialEstimator(
+        FakeMap(), FakeMatcher(), pf, SequentialConfig(), None,  # type: ignore[arg-type]
+        smooth_records=False, searcher=searcher,
+    )  # fmt: skip
+    states = [seq.step(f).state for f in frames]
+    assert states == ["searching"] * 12
+    assert seq.counts["with_volume"] == 12 and seq.counts["searching"] == 12
+    assert seq.smooth() is None  # nothing localized: nothing to smooth

@@ -24,8 +24,9 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   score of every coarse cell and yaw, calibrated (``/ T``) and tempered by
   ``temperature`` (consecutive frames err together).
 - **Motion**: the odometry increment (``filters.GridFilter.predict``: the increment
-  rotated by each yaw bin, blurred by its noise); without odometry a random walk of
-  ``speed_mps`` per second.
+  rotated by each yaw bin, blurred by its noise); without odometry each yaw bin moves
+  forward by ``speed_mps`` (+-50 %, a walk's 1.5 m/s by default; a drive wants about 10)
+  over the frame interval, so the images select the heading as well as the place.
 - **Lost**: after the lock the filter tracks on its own tiles; when its evidence (its
   update's log marginal likelihood, ``LockWatch``) over the last ``lost_frames`` frames
   falls ``lost_drop_nats`` below its level (median over the first ``level_frames``
@@ -79,7 +80,7 @@ class SearchConfig:
     lock_frames: int = 5  # ... in this many frames in a row: localized
     walkable_margin_m: float = 6.0  # walkable: within this of a road, path, ...
     off_walkable: float = 1e-3  # prior weight of open cells that are not walkable
-    speed_mps: float = 2.0  # without odometry: a random walk of this speed
+    speed_mps: float = 1.5  # without odometry: forward at this speed (+-50 %; a walk)
     # after the lock, the filter is lost (back to the search) when its evidence over the
     # last lost_frames frames falls lost_drop_nats below its level over level_frames
     lost_drop_nats: float = 6.0  # 0: never
@@ -285,10 +286,11 @@ class GlobalSearch:
         if self.frames > 0:
             if delta is not None:
                 gf.predict(delta)
-            else:
-                sd = c.speed_mps * (dt if dt is not None and dt > 0 else 1.0)
-                walk = OdometryNoise(0.0, sd, 30.0, 0.0, 0.0)
-                gf.predict(np.zeros(3), walk)
+            else:  # forward along each yaw bin at the typical speed, half of it either way
+                step = c.speed_mps * (dt if dt is not None and dt > 0 else 1.0)
+                gf.predict(
+                    np.array([step, 0.0, 0.0]), OdometryNoise(0.5, 0.25 * step, 15.0, 0.0, 0.0)
+                )
         terms = []  # the prior again (the motion blurred it), the image's evidence
         if self.frames > 0:
             terms.append(self.feats.log_prior[None])

@@ -193,21 +193,26 @@ class GridFilter:
 
     def estimate(self) -> Estimate:
         """Posterior mean (circular in yaw) and covariance over the whole grid."""
-        prob = np.exp(self.log_belief)
-        prob /= prob.sum()
-        k_n, h, w = prob.shape
-        res = self.region.resolution
-        xs = self.region.x0 + np.arange(w) * res
-        ys = self.region.y0 - np.arange(h) * res
-        yaws = np.arange(k_n) * self.yaw_step_deg
-        pk, pv, pu = prob.sum((1, 2)), prob.sum((0, 2)), prob.sum((0, 1))
-        r = np.radians(yaws)
-        mean_yaw = float(wrap_yaw(np.degrees(np.arctan2(pk @ np.sin(r), pk @ np.cos(r)))))
-        mean = np.array([pu @ xs, pv @ ys, mean_yaw])
-        cx, cy, cd = xs - mean[0], ys - mean[1], yaw_difference(yaws, mean_yaw)
-        cov = np.empty((3, 3))
-        cov[0, 0], cov[1, 1], cov[2, 2] = pu @ cx**2, pv @ cy**2, pk @ cd**2
-        cov[0, 1] = cov[1, 0] = float(np.einsum("kvu,v,u->", prob, cy, cx))
-        cov[0, 2] = cov[2, 0] = float(np.einsum("kvu,k,u->", prob, cd, cx))
-        cov[1, 2] = cov[2, 1] = float(np.einsum("kvu,k,v->", prob, cd, cy))
-        return Estimate(mean, cov, 1.0)
+        return belief_estimate(np.exp(self.log_belief), self.region)
+
+
+def belief_estimate(prob: F64, region: RasterGrid) -> Estimate:
+    """Mean (circular in yaw) and covariance of a belief ``prob [K, H, W]`` over ``region``
+    (not necessarily normalized; yaw bin ``k`` at ``k * 360 / K`` deg)."""
+    prob = prob / prob.sum()
+    k_n, h, w = prob.shape
+    res = region.resolution
+    xs = region.x0 + np.arange(w) * res
+    ys = region.y0 - np.arange(h) * res
+    yaws = np.arange(k_n) * (360.0 / k_n)
+    pk, pv, pu = prob.sum((1, 2)), prob.sum((0, 2)), prob.sum((0, 1))
+    r = np.radians(yaws)
+    mean_yaw = float(wrap_yaw(np.degrees(np.arctan2(pk @ np.sin(r), pk @ np.cos(r)))))
+    mean = np.array([pu @ xs, pv @ ys, mean_yaw])
+    cx, cy, cd = xs - mean[0], ys - mean[1], yaw_difference(yaws, mean_yaw)
+    cov = np.empty((3, 3))
+    cov[0, 0], cov[1, 1], cov[2, 2] = pu @ cx**2, pv @ cy**2, pk @ cd**2
+    cov[0, 1] = cov[1, 0] = float(np.einsum("kvu,v,u->", prob, cy, cx))
+    cov[0, 2] = cov[2, 0] = float(np.einsum("kvu,k,u->", prob, cd, cx))
+    cov[1, 2] = cov[2, 1] = float(np.einsum("kvu,k,v->", prob, cd, cy))
+    return Estimate(mean, cov, 1.0)

@@ -65,9 +65,10 @@ def truth(path: Path) -> np.ndarray:
     return np.stack([f.ground_truth for f in open_log(path, decode_images=False)])
 
 
-def shift_gps(first: int, dx: float):
-    """Move the GPS fixes of frames ``first``.. by ``dx`` metres east."""
-    enu = LocalFrame(60.1716313, 24.9442949)  # the bundled Helsinki map's origin
+def shift_gps(first: int, dx: float, origin: tuple[float, float] = (60.1716313, 24.9442949)):
+    """Move the GPS fixes of frames ``first``.. by ``dx`` metres east (``origin``: the
+    log's ENU origin, by default the bundled Helsinki map's)."""
+    enu = LocalFrame(*origin)
 
     def edit(f: Frame) -> Frame:
         if f.index < first or f.gps is None:

@@ -50,6 +50,7 @@ def floats(counts: tuple[int, ...], expect: str) -> Callable[[str], tuple[float,
 
 
 _XY = floats((2,), "'x,y' in metres")
+_BOX = floats((4,), "'whole' or X0,Y0,X1,Y1 in metres")
 FOV_RANGE = floats((2,), "LO,HI in degrees")
 DISTORTION = floats((4, 5), "K1,K2,P1,P2[,K3]")
 
@@ -57,6 +58,16 @@ DISTORTION = floats((4, 5), "K1,K2,P1,P2[,K3]")
 def parse_xy(text: str) -> tuple[float, float]:
     x, y = _XY(text)
     return x, y
+
+
+def parse_area(text: str) -> tuple[float, float, float, float] | None:
+    """``whole`` (None: the whole map) or an ENU box ``X0,Y0,X1,Y1`` (x0 < x1, y0 < y1)."""
+    if text.strip().lower() == "whole":
+        return None
+    x0, y0, x1, y1 = _BOX(text)
+    if not (x0 < x1 and y0 < y1):
+        raise argparse.ArgumentTypeError(f"{text!r}: needs X0 < X1 and Y0 < Y1")
+    return x0, y0, x1, y1
 
 
 def parse_latlon(text: str) -> tuple[float, float]:

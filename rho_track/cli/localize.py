@@ -6,7 +6,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rho_track.cli._args import COUNT, SEED, THREADS, add_log_input_args, default, parse_xy
+from rho_track.cli._args import (
+    COUNT,
+    SEED,
+    THREADS,
+    add_log_input_args,
+    default,
+    parse_area,
+    parse_xy,
+)
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -69,6 +77,8 @@ def _localize(args: argparse.Namespace) -> int:
         "tracking.initial_xy": args.initial_xy,
         "tracking.use_gps": args.gps == "on",
     }
+    if args.search_area is not False:  # given: search first, GPS or not
+        options |= {"tracking.search.always": True, "tracking.search.area": args.search_area}
     cfg = override(override(LocalizeConfig(), options), args.set or ())  # --set applies last
     logs = expand_logs(args.logs, args.manifest or ())
     b = localize_batch(
@@ -186,8 +196,14 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--fixed-tile", action="store_true",
                     help="filter tiles always of the model's size (no adaptive size)")  # fmt: skip
     sp.add_argument("--initial-xy", type=parse_xy, metavar="X,Y",
-                    help="prior position (log ENU metres) for a log without GPS; without "
-                    "it, and without GPS, the whole map is searched")  # fmt: skip
+                    help="prior position (log ENU metres) for a log without GPS: the "
+                    "search looks within tracking.search.hint_radius_m "
+                    f"({c.tracking.search.hint_radius_m:g} m) of it; without it, and "
+                    "without GPS, the whole map is searched")  # fmt: skip
+    sp.add_argument("--search-area", type=parse_area, default=False, metavar="whole|X0,Y0,X1,Y1",
+                    help="search first, GPS or not: the whole map or this ENU box (metres; "
+                    "--search-area=-100,-50,200,80 when X0 < 0); the log's fixes are used "
+                    "after the lock")  # fmt: skip
     sp.add_argument("--gps", choices=("on", "off"), default="on" if c.tracking.use_gps else "off",
                     help="off: ignore the log's GPS fixes (the whole map is searched)")  # fmt: skip
     sp.add_argument("--seed", type=SEED, default=c.seed, help=f"seed of the filter ({c.seed})")

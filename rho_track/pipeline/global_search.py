@@ -54,6 +54,7 @@ from numpy.typing import NDArray
 from torch import Tensor
 
 from filters import Estimate, GridFilter, GridFilterConfig, OdometryNoise
+from filters.grid import belief_estimate
 from rho_track._logger import logger
 from rho_track.config import check
 from rho_track.io_utils import atomic_write_bytes
@@ -86,6 +87,21 @@ class SearchConfig:
     lost_drop_nats: float = 6.0  # 0: never
     lost_frames: int = 3
     level_frames: int = 10
+    # where to search (ENU x0, y0, x1, y1; None: the whole map), and with an initial
+    # position (``initial_xy``, a hint) the square within hint_radius_m of it
+    area: tuple[float, float, float, float] | None = None
+    hint_radius_m: float = 60.0
+    always: bool = False  # search first even when the log has GPS (its fixes wait for the lock)
+
+    def area_for(
+        self, hint: tuple[float, float] | None
+    ) -> tuple[float, float, float, float] | None:
+        """The area to search: ``area``, else the square within ``hint_radius_m`` of an
+        initial position ``hint``, else None (the whole map)."""
+        if self.area is not None or hint is None:
+            return self.area
+        r = self.hint_radius_m
+        return (hint[0] - r, hint[1] - r, hint[0] + r, hint[1] + r)
 
     def __post_init__(self) -> None:
         check(
@@ -97,10 +113,13 @@ class SearchConfig:
                 "lost_frames": 1,
                 "level_frames": 1,
             },
-            positive=("temperature", "lock_radius_m", "speed_mps"),
+            positive=("temperature", "lock_radius_m", "speed_mps", "hint_radius_m"),
             non_negative=("walkable_margin_m", "lost_drop_nats"),
             fraction=("lock_mass", "off_walkable"),
         )
+        a = self.area
+        if a is not None and not (a[0] < a[2] and a[1] < a[3]):
+            raise ValueError(f"search area {a}: needs x0 < x1 and y0 < y1 (ENU metres)")
 
 
 @dataclass
@@ -110,6 +129,37 @@ class MapFeatures:
     features: Tensor  # [1, M, Hc, Wc]
     grid: RasterGrid  # of the coarse cells
     log_prior: F64  # [Hc, Wc]: log of the prior weight of each cell (-inf: a building)
+
+    def window(self, area: tuple[float, float, float, float], reach_m: float) -> MapFeatures:
+        """The features of the cells within ``reach_m`` of ``area`` (ENU x0, y0, x1, y1),
+        with no camera outside ``area`` itself: the search of a smaller area, which costs
+        in proportion to it. ValueError when no walkable cell of the map is in it."""
+        x0, y0, x1, y1 = area
+        (u0, v0, u1, v1), sub = pixel_box(self.grid, area, reach_m)
+        xs = sub.x0 + np.arange(sub.width) * sub.resolution
+        ys = sub.y0 - np.arange(sub.height) * sub.resolution
+        inside = ((ys >= y0) & (ys <= y1))[:, None] & ((xs >= x0) & (xs <= x1))[None, :]
+        prior = np.where(inside, self.log_prior[v0:v1, u0:u1], -np.inf)
+        if not np.isfinite(prior).any():
+            raise ValueError(f"search area {area} has no place a camera can be on the map")
+        return MapFeatures(self.features[..., v0:v1, u0:u1].contiguous(), sub, prior)
+
+
+def pixel_box(
+    grid: RasterGrid, area: tuple[float, float, float, float], margin_m: float
+) -> tuple[tuple[int, int, int, int], RasterGrid]:
+    """The pixels ``(u0, v0, u1, v1)`` (end exclusive) of ``grid`` within ``margin_m`` of
+    the ENU box ``area`` (x0, y0, x1, y1), clipped to the grid, and their grid.
+    ValueError: none."""
+    x0, y0, x1, y1 = area
+    (ua, va), (ub, vb) = grid.world_to_pixel([(x0 - margin_m, y1 + margin_m),
+                                              (x1 + margin_m, y0 - margin_m)])  # fmt: skip
+    u0, v0 = max(int(np.floor(ua)), 0), max(int(np.floor(va)), 0)
+    u1, v1 = min(int(np.ceil(ub)) + 1, grid.width), min(int(np.ceil(vb)) + 1, grid.height)
+    if u1 <= u0 or v1 <= v0:
+        raise ValueError(f"search area {area} is outside the map")
+    x, y = (float(v) for v in grid.pixel_to_world((u0, v0)))
+    return (u0, v0, u1, v1), RasterGrid(x, y, grid.resolution, u1 - u0, v1 - v0)
 
 
 def walkable_prior(
@@ -175,15 +225,27 @@ def default_cache_dir() -> Path:
 
 
 def map_features(
-    model: RhoModel, osm: OsmMap, config: SearchConfig, cache_dir: str | os.PathLike[str] | None
+    model: RhoModel,
+    osm: OsmMap,
+    config: SearchConfig,
+    cache_dir: str | os.PathLike[str] | None,
+    area: tuple[float, float, float, float] | None = None,
 ) -> MapFeatures:
-    """The coarse map features, from the cache when it has them (module docstring)."""
+    """The coarse map features, from the cache when it has them (module docstring);
+    ``area`` (ENU x0, y0, x1, y1): only the map within the template's reach and half a
+    training tile of it is encoded, and the search is confined to it
+    (``MapFeatures.window``). ValueError: an area with no place for a camera."""
     c = config
+    canvas, g0 = osm.canvas, osm.grid
+    reach_m = model.radius * g0.resolution
+    if area is not None:  # the raster around the area only: cost in proportion to it
+        m = reach_m + 0.5 * model.cfg.tile_size_px * g0.resolution
+        (u0, v0, u1, v1), g0 = pixel_box(g0, area, m)
+        canvas = canvas[:, v0:v1, u0:u1]
     # the canvas padded by the template's reach: outside the map the encoder sees empty
     # cells, as a tile that reaches past the map does, not nothing
     pad = -(-model.radius // c.pool) * c.pool
-    canvas = np.pad(osm.canvas, ((0, 0), (pad, pad), (pad, pad)))
-    g0 = osm.grid
+    canvas = np.pad(canvas, ((0, 0), (pad, pad), (pad, pad)))
     g = RasterGrid(g0.x0 - pad * g0.resolution, g0.y0 + pad * g0.resolution, g0.resolution,
                    g0.width + 2 * pad, g0.height + 2 * pad)  # fmt: skip
     h = hashlib.sha256()
@@ -204,7 +266,8 @@ def map_features(
             atomic_write_bytes(path, _npy_bytes(feats.numpy().astype(np.float32)))
     prior = walkable_prior(canvas, g.resolution, c.pool, c.walkable_margin_m, c.off_walkable)
     hc, wc = feats.shape[-2:]
-    return MapFeatures(feats, coarse_grid(g, c.pool, hc, wc), prior[:hc, :wc])
+    out = MapFeatures(feats, coarse_grid(g, c.pool, hc, wc), prior[:hc, :wc])
+    return out if area is None else out.window(area, reach_m)
 
 
 def _npy_bytes(a: NDArray[np.float32]) -> bytes:
@@ -299,16 +362,19 @@ class GlobalSearch:
         if terms:
             gf.update_log_likelihood(sum(terms[1:], terms[0]))
         self.frames += 1
-        est, mass = self.mode()
+        prob = np.exp(gf.log_belief)  # once per frame: 15 M cells for a whole city map
+        est, mass = self.mode(prob)
         self.run = self.run + 1 if mass >= c.lock_mass else 0
         self.localized = self.run >= c.lock_frames
-        return est if self.localized else gf.estimate()
+        return est if self.localized else belief_estimate(prob, self.feats.grid)
 
-    def mode(self) -> tuple[Estimate, float]:
+    def mode(self, prob: F64 | None = None) -> tuple[Estimate, float]:
         """The belief's dominant mode (peak of the position marginal and the cells within
-        ``lock_radius_m``: their mean pose and covariance) and its mass."""
+        ``lock_radius_m``: their mean pose and covariance) and its mass. ``prob``: the
+        belief as probabilities, if already at hand."""
         g = self.feats.grid
-        prob = np.exp(self.filter.log_belief)
+        if prob is None:
+            prob = np.exp(self.filter.log_belief)
         pos = prob.sum(axis=0)
         h, w = pos.shape
         v, u = (int(i) for i in np.unravel_index(int(np.argmax(pos)), pos.shape))
@@ -319,10 +385,11 @@ class GlobalSearch:
         win = prob[:, v0:v1, u0:u1] * inside[None]
         mass = float(win.sum())
         x0, y0 = (float(a) for a in g.pixel_to_world((u0, v0)))
-        sub = GridFilter(RasterGrid(x0, y0, g.resolution, u1 - u0, v1 - v0), self.filter.config)
-        with np.errstate(divide="ignore"):
-            sub.log_belief = np.log(np.maximum(win / max(mass, 1e-300), 0.0))
-        return sub.estimate(), mass
+        region = RasterGrid(x0, y0, g.resolution, u1 - u0, v1 - v0)
+        if mass <= 0.0:  # nothing there (underflow): the peak cell alone
+            win = np.zeros_like(win)
+            win[:, v - v0, u - u0] = 1.0
+        return belief_estimate(win, region), mass
 
 
 @dataclass

@@ -172,7 +172,9 @@ class Localizer:
             tc = dataclasses.replace(tc, tiles=tiles)
         self.tracking = tc
         self._maps: dict[tuple[float, float], OsmMap] = {}
-        self._features: dict[int, MapFeatures] = {}  # per map, for the whole-map search
+        self._features: dict[
+            tuple[int, object], MapFeatures
+        ] = {}  # per map, for the whole-map search
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
         key = (meta.origin_lat, meta.origin_lon)
@@ -181,17 +183,23 @@ class Localizer:
         return self._maps[key]
 
     def global_search(self, osm_map: OsmMap) -> GlobalSearch:
-        """A whole-map search on ``osm_map`` (its features made once, cached on disk)."""
+        """A search on ``osm_map`` (the whole map, ``tracking.search.area``, or near
+        ``tracking.initial_xy``); its features made once, cached on disk."""
         tc = self.tracking
-        if id(osm_map) not in self._features:
+        area = tc.search.area_for(tc.initial_xy)
+        key = (id(osm_map), area)
+        if key not in self._features:
             cache = self.config.cache_dir or default_cache_dir()
-            self._features[id(osm_map)] = map_features(
-                self.matcher.model, osm_map, tc.search, cache
-            )
-        feats = self._features[id(osm_map)]
+            try:
+                self._features[key] = map_features(
+                    self.matcher.model, osm_map, tc.search, cache, area
+                )
+            except ValueError as e:
+                raise ConfigError(f"tracking.search: {e}") from None
         return GlobalSearch(
-            feats, self.matcher.model, self.temperature, tc.search, tc.noise.odometry
-        )
+            self._features[key], self.matcher.model, self.temperature, tc.search,
+            tc.noise.odometry,
+        )  # fmt: skip
 
     def _settings(self, osm_map: OsmMap) -> dict[str, Any]:
         c = self.config
@@ -401,6 +409,8 @@ _WARNINGS = {
     "nan_fix": "had a NaN GPS fix (dropped)",
     "no_odometry": "have no odometry (constant-velocity prediction)",
     "off_map": "fall off the map (no volume; the filter only predicted)",
+    "gps_off_map": "have a GPS fix off the map (a wrong --osm or --origin?)",
+    "searching": "were searching the map, not localized (/rho/state)",
     "undecodable": "have an image that does not decode (skipped)",
     "pinhole_without_calibration": "are pinhole images without calibration (no volume)",
     "no_gps_no_filter": "have neither GPS nor a filter to place a tile (skipped)",

@@ -11,8 +11,8 @@ Per frame (``SequentialEstimator.step``):
 3. **Tiles** (``rho_track.pipeline.tiles``). The filter's tile is centred on the
    prediction and sized by its uncertainty, plus a border band that is cropped from its
    volume (the model's scores fall off within about its BEV depth of the tile border).
-   Before the filter starts it is the GPS tile, or without GPS a search tile around
-   ``initial_xy``. The per-frame tile is the model's tile size on the frame's own fix
+   Before the filter starts it is the GPS tile (without GPS, the search below). The
+   per-frame tile is the model's tile size on the frame's own fix
    (the single-image protocol; without a fix, the filter's tile). The views are encoded
    once per frame; when both tiles are one the matching is shared. A tile off the map or
    without map data gives no volume: the filter only predicts.
@@ -27,10 +27,10 @@ Per frame (``SequentialEstimator.step``):
 6. **Smoother record** (``rho_track.pipeline.smoothing``): the frame's modes, the fix,
    the motion, the filter's estimate as the initial guess.
 
-Without GPS and without ``initial_xy`` the frames go to the whole-map search
-(``rho_track.pipeline.global_search``, state ``searching``) until it localizes; the filter
-then starts on the mode it found (state ``localized``). ``smooth()`` runs GTSAM batch
-smoothing over the records at the end.
+Without GPS, with a fix off the map, or with ``search.always`` the frames go to the search
+(``rho_track.pipeline.global_search``, state ``searching``: the whole map, ``search.area``
+or near ``initial_xy``) until it localizes; the filter then starts on the mode it found
+(``localized``). ``smooth()`` runs GTSAM batch smoothing over the records at the end.
 """
 
 from __future__ import annotations
@@ -104,7 +104,7 @@ class SequentialConfig:
     modes: ModesConfig = field(default_factory=ModesConfig)  # the smoother's measurements
     relocalize: RelocalizeConfig = field(default_factory=RelocalizeConfig)
     gps_motion: GpsMotionConfig = field(default_factory=GpsMotionConfig)  # no odometry
-    search: SearchConfig = field(default_factory=SearchConfig)  # no GPS, no initial_xy
+    search: SearchConfig = field(default_factory=SearchConfig)  # no GPS (or always)
 
     def __post_init__(self) -> None:
         check(
@@ -220,10 +220,14 @@ class SequentialEstimator:
             )  # fmt: skip
             prediction, use_gps = self._predict_and_gate(inp)
             tr = self.tracker
-            if self.searcher is not None and tr is not None and not tr.initialized:
-                if inp.gps is None and c.initial_xy is None:
-                    return self._search(frame, inp)
+            idle = self.searcher is not None and tr is not None and not tr.initialized
+            if idle and (inp.gps is None or c.search.always):
+                return self._search(frame, inp)
             pf_tile, f_tile = self._tiles(inp, prediction)
+            if idle:
+                if pf_tile is None:  # a fix off the map (a wrong origin): search too
+                    return self._search(frame, inp)
+                self.search = None  # a fix on the map starts the filter instead
         with self._timed("encode_s"):
             enc: EncodedFrame | None = None
             if pf_tile is not None or f_tile is not None:

@@ -142,3 +142,20 @@ def test_options_and_set_reach_nested_configs(monkeypatch, capsys) -> None:
     assert _parsed(monkeypatch, [*base, "--set", "tracking.filter.inject_max=2"])[0] == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "inject_max must be in [0, 1]" in err[0], err
+
+
+def test_search_area_and_gps_options(monkeypatch, capsys) -> None:
+    """``--search-area whole`` searches first over the whole map, a box there; ``--gps
+    off`` ignores the fixes; a box with X0 >= X1 or the wrong count is one line, exit 2."""
+    code, (cfg,) = _parsed(monkeypatch, [*BASE, "--search-area", "whole"])
+    s = cfg.tracking.search
+    assert code == 0 and s.always and s.area is None and cfg.tracking.use_gps
+    code, (cfg,) = _parsed(monkeypatch, [*BASE, "--search-area=-100,-50,200,80.5"])
+    assert cfg.tracking.search.always and cfg.tracking.search.area == (-100.0, -50.0, 200.0, 80.5)
+    code, (cfg,) = _parsed(monkeypatch, [*BASE, "--gps", "off", "--initial-xy", "3,4"])
+    assert not cfg.tracking.use_gps and cfg.tracking.initial_xy == (3.0, 4.0)
+    assert not cfg.tracking.search.always  # searched because there is no fix, near (3, 4)
+    for bad in ("10,0,5,20", "1,2,3"):
+        assert _parsed(monkeypatch, [*BASE, "--search-area", bad]) == (2, [])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert "--search-area" in err[-1] and len(err[-1]) < 200

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import re
 import shutil
 from pathlib import Path
@@ -10,7 +11,8 @@ import pytest
 
 from rho_track.cli import main
 from rho_track.pipeline.localize import LocalizeResult
-from tests.conftest import rewrite, shift_gps
+from rho_track.pipeline.results import read_result
+from tests.conftest import rewrite
 
 # a tqdm progress bar: localize shows one when a log takes longer than its delay, which a
 # loaded machine makes happen on these short logs; it is progress, not an error line
@@ -57,15 +59,20 @@ def test_bad_outputs_maps_and_checkpoints(
                             str(out), *ck], "no.osm")  # fmt: skip
 
 
-def test_a_log_entirely_off_the_map(
-    capsys: pytest.CaptureFixture[str], tmp_path: Path, seq_log: Path, checkpoint: Path
+def test_a_log_searched_to_its_end_says_so(
+    caplog: pytest.LogCaptureFixture, tmp_path: Path, seq_log: Path, checkpoint: Path
 ) -> None:
-    log = rewrite(seq_log, tmp_path / "far.mcap", shift_gps(0, 5000.0))
+    """Four frames without GPS, searched near a hint (too few to localize): no error, every
+    frame ``searching``, and the command's warnings say so."""
+    log = rewrite(seq_log, tmp_path / "short.mcap", lambda f: f, lambda f, w: f.index > 3)
     out = tmp_path / "out.mcap"
-    argv = ["localize", str(log), "--osm", "helsinki", "--out", str(out)]
-    one_line_error(capsys, [*argv, "--checkpoint", str(checkpoint)], "no frame could be localized")
-    assert not out.exists()  # nothing half-written under the final name
-    assert not list(tmp_path.glob(".*.part"))
+    argv = ["localize", str(log), "--osm", "helsinki", "--out", str(out), "--gps", "off",
+            "--initial-xy", "0,0", "--checkpoint", str(checkpoint),
+            "--set", f"cache_dir={tmp_path / 'cache'}"]  # fmt: skip
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        assert main(argv) == 0
+    assert "4 of 4 frame(s) were searching the map, not localized" in caplog.text
+    assert read_result(out).states == ["searching"] * 4
 
 
 def test_report_of_logs_that_were_not_localized(

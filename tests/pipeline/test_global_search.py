@@ -7,6 +7,8 @@ checks the whole chain with the shipped model."""
 
 from __future__ import annotations
 
+import logging
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -29,7 +31,9 @@ from rho_track.pipeline.report_metrics import lock_summary
 from rho_track.pipeline.results import read_result
 from rho_track.pipeline.sequential import SequentialConfig
 from rho_track.pipeline.tiles import TileConfig
+from sequences import open_log
 from sequences.synth import write_synth_log
+from tests.conftest import rewrite, shift_gps
 
 K = 16
 
@@ -89,6 +93,48 @@ def test_two_look_alike_places_stay_searching_until_a_frame_separates_them() -> 
     assert abs(yaw_difference(est.pose[2], a[2])) < 15.0
 
 
+def test_a_search_area_keeps_only_its_own_place() -> None:
+    """The two look-alike places of the test above, the search confined to a box around the
+    first (``MapFeatures.window``): the belief is the box's cells alone, none outside the
+    box, and it localizes on the first place after ``lock_frames`` frames instead of
+    waiting for a frame that separates them. A box off the map is a ValueError."""
+    full = _search()
+    a = np.array([300.0, -200.0, 90.0])
+    b = np.array([900.0, -500.0, 90.0])
+    box = (250.0, -260.0, 380.0, -150.0)
+    feats = full.feats.window(box, reach_m=16.0)
+    g = feats.grid
+    assert g.width * g.height < full.feats.grid.width * full.feats.grid.height / 20
+    x0, y0, x1, y1 = g.extent
+    assert (
+        x0 <= box[0] - 14.0 and x1 >= box[2] + 14.0 and y0 <= box[1] - 14.0 and y1 >= box[3] + 14.0
+    )
+    s = GlobalSearch(feats, None, 1.0, SearchConfig(num_rotations=K))  # type: ignore[arg-type]
+    step = np.array([4.0, 0.0, 0.0])
+    inside = np.isfinite(feats.log_prior)
+    states, whole = [], []
+    for i in range(10):
+        if i:
+            a, b = compose(a, step), compose(b, step)
+        for search, out in ((s, states), (full, whole)):
+            ll = _peaks(search, [a, b], [6.0, 6.0])  # b is off the box: it cannot compete
+            search.log_likelihood = lambda enc, t=None, ll=ll: ll  # type: ignore[method-assign]
+            est = search.step(object(), step if i else None, 1.0)  # type: ignore[arg-type]
+            out.append(search.localized)
+        assert np.exp(s.filter.log_belief).sum(0)[~inside].sum() == 0.0
+    assert not any(whole), whole  # the whole map: two places, still searching
+    first = states.index(True)
+    assert 5 <= first <= 7 and all(states[first:]), states  # lock_frames = 5 in a row
+    est = s.mode()[0]
+    assert np.hypot(*(est.pose[:2] - a[:2])) < 3.0
+    with pytest.raises(ValueError, match="outside the map"):
+        full.feats.window((5000.0, 0.0, 5100.0, 100.0), reach_m=16.0)
+    with pytest.raises(ValueError, match="x0 < x1"):
+        SearchConfig(area=(10.0, 0.0, 5.0, 20.0))
+    assert SearchConfig(hint_radius_m=50.0).area_for((10.0, 20.0)) == (-40.0, -30.0, 60.0, 70.0)
+    assert SearchConfig(area=box).area_for((10.0, 20.0)) == box  # the area wins
+
+
 def test_hypotheses_never_start_or_stay_inside_buildings() -> None:
     """A raster with a building block beside a road: the prior is -inf in the block's
     interior and 0 along the road; after frames of a random walk (no odometry) and flat
@@ -133,15 +179,22 @@ def test_the_coarse_match_finds_a_planted_place_anywhere(pool: int, k: int) -> N
     assert (kb - k) % K in (0, 1, K - 1), (kb, k)
 
 
-def test_a_rendered_walk_without_gps_is_found_on_the_map(tmp_path, checkpoint) -> None:
+@pytest.fixture(scope="module")
+def feature_cache(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """One map-feature cache for the rendered tests of this module (bavaria_small's
+    features are made once)."""
+    return str(tmp_path_factory.mktemp("map_features"))
+
+
+def test_a_rendered_walk_without_gps_is_found_on_the_map(
+    tmp_path, checkpoint, feature_cache
+) -> None:
     """30 frames of a rendered walk on a map the model never saw (bavaria_small), its GPS
     ignored: the search localizes within 10 frames and every frame from then on is within
     5 m of the truth (no frame reported localized far off); before it the track is the
     belief's spread (tens of metres)."""
     log = write_synth_log("bavaria_small", tmp_path / "walk.mcap", 30, seed=11)
-    cfg = LocalizeConfig(
-        cache_dir=str(tmp_path / "cache"), tracking=SequentialConfig(use_gps=False)
-    )
+    cfg = LocalizeConfig(cache_dir=feature_cache, tracking=SequentialConfig(use_gps=False))
     res = localize(log, "bavaria_small", tmp_path / "walk.rho.mcap", cfg, checkpoint)
     lock = res.counts["localized_at_frame"]
     assert lock <= 10 and res.counts["searching"] == lock and res.counts["gps_off"] == 30
@@ -155,7 +208,50 @@ def test_a_rendered_walk_without_gps_is_found_on_the_map(tmp_path, checkpoint) -
     rep = lock_summary(r)
     assert rep is not None and rep["time_to_localize_frames"] == lock
     assert rep["false_lock_frames"] == 0 and rep["PR@5m_localized"] == 100.0
-    assert list((tmp_path / "cache").glob("*.npy"))  # the map's features were cached
+    assert list(Path(feature_cache).glob("*.npy"))  # the map's features were cached
+
+
+def test_a_gps_500_m_off_is_recovered_by_searching_first(
+    tmp_path, checkpoint, feature_cache
+) -> None:
+    """The walk above with every GPS fix 500 m east of the camera (a wrong origin), run
+    with ``search.always`` (``--search-area whole``): the search ignores the fixes until it
+    localizes, then the filter's gate rejects them, and every localized frame is within 5 m
+    of the truth."""
+    log = write_synth_log("bavaria_small", tmp_path / "walk.mcap", 30, seed=11)
+    meta = open_log(log, decode_images=False).meta
+    off = rewrite(
+        log, tmp_path / "off.mcap", shift_gps(0, 500.0, (meta.origin_lat, meta.origin_lon))
+    )
+    tracking = override(SequentialConfig(), {"search.always": True})
+    cfg = LocalizeConfig(cache_dir=feature_cache, tracking=tracking)
+    res = localize(off, "bavaria_small", tmp_path / "off.rho.mcap", cfg, checkpoint)
+    lock = res.counts["localized_at_frame"]
+    assert lock <= 10 and res.counts["searching"] == lock
+    r = read_result(res.path)
+    err = np.hypot(*(r.tracks["filtered"][:, :2] - r.truth[:, :2]).T)
+    assert np.all(err[lock:] < 5.0), err
+    assert res.counts["gps_gated"] >= 30 - lock - 1  # the wrong fixes never reached it
+
+
+def test_fixes_all_off_the_map_are_searched(tmp_path, checkpoint, feature_cache, caplog) -> None:
+    """Every fix 5 km east of a walk on bavaria_small, off the map (a wrong origin): the
+    map is searched instead of failing, the walk is localized, and the warnings say
+    why."""
+    log = write_synth_log("bavaria_small", tmp_path / "walk.mcap", 20, seed=11)
+    meta = open_log(log, decode_images=False).meta
+    far = rewrite(
+        log, tmp_path / "far.mcap", shift_gps(0, 5000.0, (meta.origin_lat, meta.origin_lon))
+    )
+    cfg = LocalizeConfig(cache_dir=feature_cache)
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        res = localize(far, "bavaria_small", tmp_path / "far.rho.mcap", cfg, checkpoint)
+    lock = res.counts["localized_at_frame"]
+    assert lock <= 10 and res.counts["gps_off_map"] == 20
+    r = read_result(res.path)
+    err = np.hypot(*(r.tracks["filtered"][:, :2] - r.truth[:, :2]).T)
+    assert np.all(err[lock:] < 5.0), err
+    assert "20 of 20 frame(s) have a GPS fix off the map" in caplog.text
 
 
 def test_a_kidnapped_filter_searches_again_and_relocks() -> None:

@@ -103,19 +103,33 @@ def test_auto_odometry_runs_visual_odometry_on_a_log_without_odom(
     np.testing.assert_allclose(odom[0], 0.0, atol=1e-9)  # the chain starts at the origin
 
 
-def test_no_gps_initializes_from_a_search_tile(
+def test_no_gps_with_an_initial_position_searches_near_it(
     seq_log: Path, checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
+    """No GPS, a rough prior 7 m off (``initial_xy``): the search is confined to the square
+    within ``search.hint_radius_m`` of it; the frames are ``searching`` until it locks,
+    ``localized`` after, and every localized frame is within 5 m."""
     log = rewrite(seq_log, tmp_path / "nogps.mcap", _strip(gps=None))
-    start = truth(seq_log)[0, :2] + np.array([6.0, -4.0])  # a rough prior, 7 m off
-    cfg = LocalizeConfig(tracking=SequentialConfig(initial_xy=(float(start[0]), float(start[1]))))
+    start = truth(seq_log)[0, :2] + np.array([6.0, -4.0])
+    cfg = LocalizeConfig(
+        cache_dir=str(tmp_path / "cache"),
+        tracking=SequentialConfig(initial_xy=(float(start[0]), float(start[1]))),
+    )
     with caplog.at_level(logging.WARNING, logger="rho_track"):
         res = localize(log, "helsinki", tmp_path / "out.mcap", cfg, checkpoint)
     assert res.counts["no_gps"] == FRAMES
-    assert res.counts["filtered"] == res.counts["per_frame"] == FRAMES
     assert any("no GPS fix" in m for m in caplog.messages)
-    # without GPS, per_frame is read on the filter's tile: its poses lie on those tiles
-    assert np.all(np.isfinite(errors(res, "smoothed")))
+    lock = res.counts["localized_at_frame"]
+    assert 5 <= lock <= 10 and res.counts["searching"] == lock  # 5: lock_frames in a row
+    r = read_result(res.path)
+    assert r.states == ["searching"] * lock + ["localized"] * (FRAMES - lock)
+    assert np.all(errors(res, "filtered")[lock:] < 5.0)
+    assert res.counts["filtered"] == FRAMES
+    assert res.counts["per_frame"] == FRAMES - lock - 1  # none at the lock frame itself
+    # the hint's square alone was encoded: its cached features are a small fraction of the
+    # whole map's (15 MB for Helsinki)
+    (cached,) = (tmp_path / "cache").glob("*.npy")
+    assert cached.stat().st_size < 1_000_000
 
 
 def test_no_odometry_uses_constant_velocity(

@@ -1,15 +1,21 @@
 """Global localization benchmark: rendered sequences localized without GPS (the whole map
 searched, ``rho_track.pipeline.global_search``), with the shipped checkpoint.
 
-Per map, ``--sequences`` rendered walks and drives (``rho-track synth``, seeds from
-``--seed``, 512 x 256 panoramas), each localized with ``--gps off`` in every case of
-``--cases``: ``odom`` (the log's drifting odometry), ``no_odom`` (the motion model alone).
-Per case: the share of sequences localized, the median frames to localize, false-lock
-frames (reported localized more than 10 m off), PR@1/5 m over the localized frames, the
-whole sequence's filtered PR@5m, seconds per frame while searching and after.
+Per map, ``--walks`` rendered walks (seeds from ``--seed``) and ``--drives`` drives (seeds
+from ``--seed`` + 100), 512 x 256 panoramas, each localized with ``--gps off`` in every case
+of ``--cases``: ``odom`` (the log's drifting odometry), ``vo`` (the project's visual
+odometry from the images), ``no_odom`` (the search's forward motion model alone, at a
+walk's 1.5 m/s or, for drives, ``--drive-speed``). Per case and travel mode: the share of
+sequences localized, the median frames to localize, false-lock frames (reported localized
+more than 10 m off), PR@1/5 m over the localized frames, the whole sequence's filtered
+PR@5m, seconds per frame while searching and after.
 
-    .venv/bin/python -m bench.bench_global --map helsinki --sequences 10 --frames 150 \\
-        --out bench/results/global_helsinki.json
+    .venv/bin/python -m bench.bench_global --map helsinki --walks 5 --drives 5 \\
+        --frames 150 --out bench/results/global_helsinki.json
+
+``--areas`` instead times one searching frame (median of ``--repeats``) and the belief's
+memory on squares of the map of the given areas (km^2, ``--search-area`` boxes about the
+map's centre), with a rendered frame of the map.
 """
 
 from __future__ import annotations
@@ -18,20 +24,23 @@ import argparse
 import json
 import statistics
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from bench._common import machine
+from bench._common import machine, median_time
 from rho_track.config import override
 from rho_track.io_utils import atomic_write_text
+from rho_track.osm.map import load_map
+from rho_track.pipeline.global_search import GlobalSearch, map_features
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report_metrics import lock_summary
 from rho_track.pipeline.results import read_result
-from sequences.synth import write_synth_log
+from sequences.synth import SynthConfig, write_synth_log
 
-CASES = {"odom": {"odometry": "log"}, "no_odom": {"odometry": "none"}}
+CASES = {"odom": {"odometry": "log"}, "vo": {"odometry": "vo"}, "no_odom": {"odometry": "none"}}
 
 
 def run_case(loc: Localizer, log: Path, out: Path) -> dict[str, Any]:
@@ -78,38 +87,102 @@ def summarize_case(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def render(map_name: str, out: Path, travel: str, seed: int, frames: int) -> Path:
+    scene_cfg = override(SynthConfig(), {"trajectory.travel_modes": travel,
+                                         "trajectory.travel_weights": "1"})  # fmt: skip
+    return write_synth_log(map_name, out, frames, seed=seed, config=scene_cfg)
+
+
+def time_areas(a: argparse.Namespace) -> dict[str, Any]:
+    """Seconds per searching frame and the belief's size on squares of ``a.areas`` km^2."""
+    from rho_track.pipeline.volumes import VolumeMatcher
+    from sequences import open_log
+
+    loc = Localizer(a.map, LocalizeConfig())
+    osm = load_map(a.map)
+    x0, y0, x1, y1 = osm.grid.extent
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        log = render(a.map, Path(tmp) / "f.mcap", "walk", a.seed, 2)
+        frame = next(iter(open_log(log)))
+        matcher: VolumeMatcher = loc.matcher
+        enc = matcher.encode(frame)
+        for km2 in (float(v) for v in a.areas.split(",")):
+            r = 500.0 * km2**0.5
+            box = (cx - r, cy - r, cx + r, cy + r)
+            cfg = override(LocalizeConfig(), {"tracking.search.area": ",".join(map(str, box))})
+            t0 = time.perf_counter()
+            feats = map_features(matcher.model, osm, cfg.tracking.search, None, box)
+            feats_s = time.perf_counter() - t0
+            search = GlobalSearch(feats, matcher.model, loc.temperature, cfg.tracking.search)
+            search.step(enc, None, 1.0)
+
+            def one_frame(s: GlobalSearch = search) -> None:
+                s.step(enc, np.array([3.0, 0.0, 0.0]), 1.0)
+
+            med, times = median_time(one_frame, a.repeats)
+            inside = float(np.isfinite(feats.log_prior).mean())
+            rows[f"{km2:g}"] = {
+                "box_km2": round((2 * r / 1000) ** 2, 3),
+                "cells": int(search.filter.log_belief.size),
+                "belief_MB": round(search.filter.log_belief.nbytes / 2**20, 1),
+                "features_MB": round(feats.features.numpy().nbytes / 2**20, 1),
+                "features_s": round(feats_s, 2),
+                "search_s_per_frame": round(med, 3),
+                "times_s": [round(t, 3) for t in times],
+                "share_on_map": round(inside, 3),
+            }
+            print(f"{km2:g} km^2: {json.dumps(rows[f'{km2:g}'])}", flush=True)
+    return {"machine": machine(), "map": a.map, "areas": rows}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--map", default="helsinki")
-    ap.add_argument("--sequences", type=int, default=10)
+    ap.add_argument("--walks", type=int, default=5)
+    ap.add_argument("--drives", type=int, default=5)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--seed", type=int, default=200, help="first render seed")
     ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--drive-speed", type=float, default=10.0, help="no_odom drives (m/s)")
+    ap.add_argument("--areas", help="comma-separated km^2: time the search on such areas")
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     a = ap.parse_args(argv)
+    if a.areas:
+        timed = time_areas(a)
+        if a.out:
+            atomic_write_text(a.out, json.dumps(timed, indent=2) + "\n")
+        return 0
     cases = a.cases.split(",")
     result: dict[str, Any] = {"machine": machine(), "map": a.map, "frames": a.frames,
                               "cases": {}, "sequences": {}}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         logs = []
-        for i in range(a.sequences):
-            seed = a.seed + i
-            logs.append(write_synth_log(a.map, Path(tmp) / f"s{seed}.mcap", a.frames, seed=seed))
+        for travel, n, first in (("walk", a.walks, a.seed), ("drive", a.drives, a.seed + 100)):
+            for seed in range(first, first + n):
+                path = Path(tmp) / f"{travel}{seed}.mcap"
+                logs.append((travel, render(a.map, path, travel, seed, a.frames)))
         for case in cases:
-            cfg = override(LocalizeConfig(), {**CASES[case], "tracking.use_gps": False})
-            cfg = override(cfg, a.set)
-            loc = Localizer(a.map, cfg)
-            rows = []
-            for log in logs:
+            rows: dict[str, list[dict[str, Any]]] = {"walk": [], "drive": []}
+            for travel, log in logs:
+                opts: dict[str, Any] = {**CASES[case], "tracking.use_gps": False}
+                if case == "no_odom" and travel == "drive":
+                    opts["tracking.search.speed_mps"] = a.drive_speed
+                loc = Localizer(a.map, override(override(LocalizeConfig(), opts), a.set))
                 row = run_case(loc, log, Path(tmp) / f"{log.stem}-{case}.rho.mcap")
                 result["sequences"].setdefault(log.stem, {})[case] = row
-                rows.append(row)
+                rows[travel].append(row)
                 print(f"{case} {log.stem}: {json.dumps(row)}", flush=True)
-            result["cases"][case] = summarize_case(rows)
+            result["cases"][case] = {
+                "all": summarize_case(rows["walk"] + rows["drive"]),
+                **{t: summarize_case(r) for t, r in rows.items() if r},
+            }
             print(f"{case}: {json.dumps(result['cases'][case])}", flush=True)
-    if a.out:
-        atomic_write_text(a.out, json.dumps(result, indent=2) + "\n")
+            if a.out:  # after every case: a long run keeps what it measured
+                atomic_write_text(a.out, json.dumps(result, indent=2) + "\n")
     return 0
 
 

@@ -29,6 +29,8 @@ the same, previous and next frame's truth).
 
 ``--camera pinhole``: the same trajectories seen by a dashcam instead (640 x 480, 90 deg,
 1.5 m above the ground, ``sequences.synth.render.PinholeCamera``), rendered directly.
+``--route feature_poor``: trajectories only where buildings cover at most 3 % of the map
+within 30 m (wide roads, parks, the harbour and railway areas, outskirts).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from rho_track.config import override
@@ -51,6 +54,7 @@ from rho_track.errors import RhoTrackError
 from rho_track.geo import between, compose
 from rho_track.io_utils import atomic_write_text
 from rho_track.metrics import pose_errors, summarize, time_to_localize
+from rho_track.osm.classes import AREAS
 from rho_track.pipeline.keys import REPORT_TRACKS
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report import read_result
@@ -70,16 +74,45 @@ TRACKS = REPORT_TRACKS  # "gps": the report's fix track
 KIDNAP_AT, KIDNAP_M = 60, 150.0
 
 
-def _scene(region: str, camera: str = "panorama") -> SynthScene:
+POOR_RADIUS_M, POOR_MAX_SHARE = 30.0, 0.03  # --route feature_poor
+
+
+def building_share(scene: SynthScene, radius_m: float) -> Callable[[np.ndarray], np.ndarray]:
+    """The share of the map's cells within a ``radius_m`` square of each point that are
+    buildings (0 to 1), as a function of ``[N, 2]`` ENU points."""
+    g = scene.map.grid
+    building = (scene.map.canvas[0] == AREAS.index("building") + 1).astype(np.float32)
+    r = max(1, round(radius_m / g.resolution))
+    share = cv2.blur(building, (2 * r + 1, 2 * r + 1), borderType=cv2.BORDER_CONSTANT)
+
+    def at(pts: np.ndarray) -> np.ndarray:
+        uv = np.round(g.world_to_pixel(np.asarray(pts)[:, :2])).astype(int)
+        u = np.clip(uv[:, 0], 0, g.width - 1)
+        v = np.clip(uv[:, 1], 0, g.height - 1)
+        return np.asarray(share[v, u], np.float64)
+
+    return at
+
+
+def _scene(region: str, camera: str = "panorama", route: str = "any") -> SynthScene:
+    """The region's scene; ``route`` ``feature_poor``: trajectories only where at most
+    POOR_MAX_SHARE of the map within POOR_RADIUS_M is buildings (wide roads, parks, the
+    harbour and railway areas, outskirts), where a volume says where across the road the
+    camera is, not where along it."""
     cfg = SynthConfig(512, 256)
     if camera == "pinhole":
         traj = dataclasses.replace(cfg.trajectory, camera_height_m=(1.5, 1.5))
         cfg = dataclasses.replace(cfg, pinhole=PinholeCamera(640, 480, 90.0), trajectory=traj)
     scene = SynthScene.build(region, 0, cfg)
-    if region == "helsinki":
-        x_min = heldout_x_min(scene, DatasetConfig())
-        scene = scene.restricted(lambda pts: np.asarray(pts[:, 0] >= x_min))
-    return scene
+    x_min = heldout_x_min(scene, DatasetConfig()) if region == "helsinki" else -np.inf
+    share = building_share(scene, POOR_RADIUS_M)
+    poor = route == "feature_poor"
+
+    def keep(pts: np.ndarray) -> np.ndarray:
+        ok = np.asarray(pts[:, 0] >= x_min)
+        return ok & (share(pts) <= POOR_MAX_SHARE) if poor else ok
+
+    return scene.restricted(keep) if poor or region == "helsinki" else scene
 
 
 def _moved_fix(scene: SynthScene, fix: GpsFix, dxy: np.ndarray) -> GpsFix:
@@ -212,10 +245,12 @@ def run_region(
     config: LocalizeConfig | None = None,
     checkpoint: Path | None = None,
     camera: str = "panorama",
+    route: str = "any",
 ) -> dict[str, Any]:
     """Every case on one region; ``save`` gets the results after each case.
-    ``checkpoint``: a model other than the shipped one (a candidate before shipping)."""
-    scene = _scene(region, camera)
+    ``checkpoint``: a model other than the shipped one (a candidate before shipping);
+    ``route``: ``any`` or ``feature_poor`` (``_scene``)."""
+    scene = _scene(region, camera, route)
     plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(8)]  # kidnap targets
     plan = plans[0]
     jump = jump_direction(scene, plan)
@@ -224,8 +259,11 @@ def run_region(
         cfg = dataclasses.replace(cfg, odometry="log")
     loc = Localizer(region, cfg, checkpoint)
     out: dict[str, Any] = {
-        "region": region if camera == "panorama" else f"{region} ({camera})",
-        "camera": camera, "frames": n, "sequence": sequence,
+        "region": region + (f" ({camera})" if camera != "panorama" else "")
+        + (", feature-poor" if route == "feature_poor" else ""),
+        "camera": camera, "route": route, "frames": n, "sequence": sequence,
+        "building_share_median": float(np.median(building_share(scene, POOR_RADIUS_M)(
+            plan.trajectory.poses[:n]))),
         "travel_mode": plan.trajectory.travel_mode, "speed_mps": float(plan.trajectory.speed_mps),
         "checkpoint": str(checkpoint) if checkpoint is not None else "shipped",
         "cases": {},
@@ -300,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--checkpoint", type=Path, help="a model other than the shipped one")
     ap.add_argument("--camera", choices=("panorama", "pinhole"), default="panorama")
+    ap.add_argument("--route", choices=("any", "feature_poor"), default="any",
+                    help="feature_poor: trajectories where buildings cover at most "
+                    f"{100 * POOR_MAX_SHARE:g} %% within {POOR_RADIUS_M:g} m")  # fmt: skip
     ap.add_argument("--table", nargs="+", type=Path, help="print the table of result files")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="LocalizeConfig override, as localize --set")  # fmt: skip
@@ -335,6 +376,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg,
             a.checkpoint,
             a.camera,
+            a.route,
         )
     except RhoTrackError as e:
         print(f"bench_faults: {e}", file=sys.stderr)

@@ -123,14 +123,25 @@ def trajectory_figure(
     covariances: Mapping[str, F64] | None = None,
     every: int = 10,
     margin_m: float = 25.0,
+    searching: NDArray[np.bool_] | None = None,
 ) -> Figure:
     """Tracks ``name -> [N x 3] (x_m, y_m, yaw_deg)`` or ``[N x 2]`` (names of
     ``COLOURS``; NaN rows are gaps) over the map raster ``canvas [3, H, W]`` on ``grid``
     (None: no map). Every ``every`` frames: a heading tick on tracks with headings and the
     95 % ellipse of ``covariances[name]`` ``[N x 2 x 2]``. The view covers the truth and
-    the estimates; GPS fixes far outside it are left out."""
+    the estimates; GPS fixes far outside it are left out. ``searching [N]``: the frames
+    of the whole-map search, whose filtered estimate (the belief's mean, no place of the
+    camera) is drawn apart, grey and dotted, without ellipses."""
     fig = Figure(figsize=(8.0, 7.6), layout="constrained")
     ax = fig.add_subplot()
+    if searching is not None and searching.any() and "filtered" in tracks:
+        tracks = dict(tracks)
+        f = np.array(tracks["filtered"], np.float64)
+        mean = np.where(searching[:, None], f, np.nan)
+        tracks["filtered"] = np.where(searching[:, None], np.nan, f)
+        ax.plot(mean[:, 0], mean[:, 1], linestyle=":", color="#7a7a7a", linewidth=1.2,
+                label="filtered while searching (the belief's mean)")  # fmt: skip
+    # the view: the truth and the estimates (not the GPS, not the searching belief's mean)
     main = [np.asarray(v)[:, :2] for k, v in tracks.items() if k != "gps" and len(v)]
     allp = np.concatenate(main or [np.asarray(v)[:, :2] for v in tracks.values()])
     allp = allp[np.isfinite(allp).all(axis=1)]
@@ -192,6 +203,14 @@ def trajectory_figure(
     return fig
 
 
+def _shade_searching(ax: Axes, t_s: F64, searching: NDArray[np.bool_] | None) -> None:
+    """Shade the time spans of the whole-map search (frames ``searching``)."""
+    for i, run in enumerate(_runs(searching if searching is not None else np.zeros(0, bool))):
+        hi = t_s[min(run[-1] + 1, len(t_s) - 1)]
+        ax.axvspan(t_s[run[0]], hi, color="#d9d9d9", zorder=0,
+                   label="searching (not localized)" if i == 0 else None)  # fmt: skip
+
+
 def _clipped_lines(ax: Axes, x: F64, y: F64, colour: str, label: str, ymax: float,
                    dots: bool = False) -> None:  # fmt: skip
     """``y`` against ``x`` on [0, ymax]: values above it on the top edge as triangles,
@@ -213,13 +232,16 @@ def errors_figure(
     yaw_deg: Mapping[str, F64],
     title: str,
     limits: tuple[float, float] = (20.0, 30.0),
+    searching: NDArray[np.bool_] | None = None,
 ) -> Figure:
-    """Position and heading error against time since the first frame."""
+    """Position and heading error against time since the first frame; ``searching [N]``:
+    the frames of the whole-map search, shaded."""
     fig = Figure(figsize=(9.0, 6.4), layout="constrained")
     axes = fig.subplots(2, 1, sharex=True)
     panels = ((axes[0], position_m, limits[0], "position error", "m"),
               (axes[1], yaw_deg, limits[1], "heading error", "deg"))  # fmt: skip
     for ax, errs, lim, what, unit in panels:
+        _shade_searching(ax, t_s, searching)
         for k, e in errs.items():
             _clipped_lines(ax, t_s, e, COLOURS[k], k, lim, dots=k in ("gps", "per_frame"))
         ax.set_ylim(0.0, lim)
@@ -234,12 +256,15 @@ def errors_figure(
 
 def offsets_figure(
     t_s: F64, offsets_m: Mapping[str, F64], sigmas_m: Mapping[str, F64], title: str,
-    limit_m: float = 30.0,
+    limit_m: float = 30.0, searching: NDArray[np.bool_] | None = None,
 ) -> Figure:  # fmt: skip
     """Without ground truth: each track's offset to the frame's GPS fix and its own
-    1-sigma against time, and the distribution of the offsets."""
+    1-sigma against time (the search's frames shaded), and the distribution of the
+    offsets."""
     fig = Figure(figsize=(9.0, 9.0), layout="constrained")
     ax0, ax1, ax2 = fig.subplots(3, 1)
+    _shade_searching(ax0, t_s, searching)
+    _shade_searching(ax1, t_s, searching)
     for k, d in offsets_m.items():
         _clipped_lines(ax0, t_s, d, COLOURS[k], k, limit_m, dots=k == "per_frame")
     for k, s in sigmas_m.items():
@@ -312,8 +337,10 @@ def report_pictures(
             m = maps[key]
         tracks: dict[str, F64] = {"truth": r.truth, "gps": r.gps_xy}
         tracks.update({k: v for k, v in r.tracks.items() if k != GPS_TRACK})
+        states = np.array([st == "searching" for st in r.states], bool)
+        searching = states if len(states) == len(r.truth) else None  # None: no /rho/state
         fig = trajectory_figure(tracks, r.name, m.canvas if m else None, m.grid if m else None,
-                                r.covariance)  # fmt: skip
+                                r.covariance, searching=searching)  # fmt: skip
         fn = f"trajectory_{_safe(r.name)}.png"
         save_png(fig, out / fn, osm_credit=m is not None)
         names.append(fn)
@@ -323,7 +350,7 @@ def report_pictures(
             sig = {k: r.sigma_m(k) for k in REPORT_TRACKS
                    if k in r.tracks and np.isfinite(r.sigma_m(k)).any()}  # fmt: skip
             fn = f"gps_offsets_{_safe(r.name)}.png"
-            save_png(offsets_figure(t, off, sig, r.name), out / fn)
+            save_png(offsets_figure(t, off, sig, r.name, searching=searching), out / fn)
             names.append(fn)
             continue
         pos, yaw = {}, {}
@@ -335,7 +362,7 @@ def report_pictures(
             if k != GPS_TRACK:
                 yaw[k] = err["yaw_deg"]
         fn = f"errors_{_safe(r.name)}.png"
-        save_png(errors_figure(t, pos, yaw, r.name), out / fn)
+        save_png(errors_figure(t, pos, yaw, r.name, searching=searching), out / fn)
         names.append(fn)
     return names
 

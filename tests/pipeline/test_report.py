@@ -120,6 +120,29 @@ def test_error_chart_marks_values_beyond_its_range() -> None:
     assert ax.get_xlabel() == "" and "time" in fig.axes[1].get_xlabel()
 
 
+def test_plots_show_the_frames_of_the_search_apart() -> None:
+    """Frames 0-5 searching: the trajectory draws their filtered estimate (the belief's
+    mean) as its own grey dotted line, the filtered line only the localized frames, and
+    the error chart shades the search's time span."""
+    xy = np.column_stack([np.linspace(0, 100, 20), np.zeros(20), np.full(20, 90.0)])
+    f = xy.copy()
+    f[:6, :2] += 300.0  # the belief's mean, far off
+    searching = np.arange(20) < 6
+    fig = trajectory_figure({"truth": xy, "filtered": f}, "t", searching=searching)
+    ax = fig.axes[0]
+    (mean,) = [ln for ln in ax.lines if ln.get_label().startswith("filtered while searching")]
+    assert np.isfinite(np.asarray(mean.get_xdata(), float)).sum() == 6
+    runs = [ln for ln in ax.lines if ln.get_color() == "#1e5ae6" and len(ln.get_xdata()) > 2]
+    assert [len(ln.get_xdata()) for ln in runs] == [14]  # only the localized frames
+    assert ax.get_xlim()[1] < 250.0  # the view is the truth's, not the far belief mean
+    t = np.arange(20.0)
+    fig = errors_figure(t, {"filtered": np.ones(20)}, {"filtered": np.ones(20)}, "x",
+                        searching=searching)  # fmt: skip
+    (span,) = [p for p in fig.axes[0].patches if p.get_label().startswith("searching")]
+    x0, x1 = span.get_x(), span.get_x() + span.get_width()  # a Rectangle over [t0, t6]
+    assert (x0, x1) == (0.0, 6.0)
+
+
 def test_report_html_links_only_files_that_exist_and_maps_carry_the_credit(
     localized: LocalizeResult, tmp_path: Path
 ) -> None:

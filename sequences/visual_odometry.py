@@ -144,6 +144,8 @@ class VisualOdometry:
         self._unit_pose = np.zeros(3)
         self._ratios: deque[float] = deque(maxlen=self.cfg.scale_windows)
         self.last: VoIncrement | None = None
+        self._followed: F64 | None = None  # the localizer's last position (``follow``)
+        self._followed_steps: deque[float] = deque(maxlen=self.cfg.scale_windows)
         self._clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8))
 
     # ------------------------------------------------------------ views
@@ -280,6 +282,27 @@ class VisualOdometry:
         return why, coarse
 
     # ------------------------------------------------------------ scale
+
+    @property
+    def has_gps_scale(self) -> bool:
+        """Whether GPS has given the increments a scale yet."""
+        return bool(self._ratios)
+
+    def follow(self, xy: F64 | None) -> None:
+        """The localizer's position of the frame just stepped (None: not localized). Without
+        GPS the distance between consecutive ones, the median of the recent ones, is the
+        scale ``followed_step_m`` the caller can give the next increments."""
+        if xy is not None and self._followed is not None:
+            self._followed_steps.append(float(np.linalg.norm(np.asarray(xy) - self._followed)))
+        elif xy is None:
+            self._followed_steps.clear()
+        self._followed = None if xy is None else np.asarray(xy, np.float64).copy()
+
+    @property
+    def followed_step_m(self) -> float | None:
+        """The step (m per frame) of the positions given to ``follow``, once there are 3."""
+        s = self._followed_steps
+        return float(np.median(s)) if len(s) >= 3 else None
 
     def _scale(self, gps_xy: F64 | None) -> tuple[float, bool]:
         """The current step length (m per frame) and whether it comes from GPS: the chord

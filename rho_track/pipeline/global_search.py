@@ -26,7 +26,9 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
 - **Motion**: the odometry increment (``filters.GridFilter.predict``: the increment
   rotated by each yaw bin, blurred by its noise); without odometry each yaw bin moves
   forward by ``speed_mps`` (+-50 %, a walk's 1.5 m/s by default; a drive wants about 10)
-  over the frame interval, so the images select the heading as well as the place.
+  over the frame interval, so the images select the heading as well as the place; with
+  visual odometry that has no scale (no GPS), the same step along VO's direction of
+  travel, turned by VO's heading change (3 deg).
 - **Lost**: after the lock the filter tracks on its own tiles; when its evidence (its
   update's log marginal likelihood, ``LockWatch``) over the last ``lost_frames`` frames
   falls ``lost_drop_nats`` below its level (median over the first ``level_frames``
@@ -341,19 +343,25 @@ class GlobalSearch:
         delta: F64 | None,
         dt: float | None,
         temperature: float | None = None,
+        scaled: bool = True,
     ) -> Estimate:
-        """Predict (odometry, or a random walk), apply the prior, update with the frame's
-        coarse match (``enc`` None: no image, prediction only); the estimate (module
-        docstring). ``temperature``: the frame's calibration, if not the search's own."""
+        """Predict (odometry, or the forward model), apply the prior, update with the
+        frame's coarse match (``enc`` None: no image, prediction only); the estimate
+        (module docstring). ``temperature``: the frame's calibration, if not the search's
+        own; ``scaled`` False: ``delta``'s length is unknown (VO without a scale), so only
+        its direction and turn are used, at the forward model's speed."""
         c, gf = self.config, self.filter
         if self.frames > 0:
-            if delta is not None:
+            if delta is not None and scaled:
                 gf.predict(delta)
             else:  # forward along each yaw bin at the typical speed, half of it either way
                 step = c.speed_mps * (dt if dt is not None and dt > 0 else 1.0)
-                gf.predict(
-                    np.array([step, 0.0, 0.0]), OdometryNoise(0.5, 0.25 * step, 15.0, 0.0, 0.0)
-                )
+                inc, yaw_sd = np.array([step, 0.0, 0.0]), 15.0
+                n = float(np.hypot(delta[0], delta[1])) if delta is not None else 0.0
+                if delta is not None:  # VO's direction of travel and its turn
+                    d = delta[:2] / n if n > 1e-9 else np.array([1.0, 0.0])
+                    inc, yaw_sd = np.array([d[0] * step, d[1] * step, delta[2]]), 3.0
+                gf.predict(inc, OdometryNoise(0.5, 0.25 * step, yaw_sd, 0.0, 0.05))
         terms = []  # the prior again (the motion blurred it), the image's evidence
         if self.frames > 0:
             terms.append(self.feats.log_prior[None])

@@ -323,9 +323,12 @@ class Localizer:
             return
         replaced = run.odometry != "log"
         if replaced:
-            frame = dataclasses.replace(frame, odom=run.vo.step(frame) if run.vo else None)
+            frame = self._visual_odometry(run, frame)
         w.write_frame(frame)
-        o = self._outputs(seq.step(frame), seq.tracker, frame.odom, replaced)
+        r = seq.step(frame)
+        if run.vo is not None:  # without GPS, the localized track scales VO
+            run.vo.follow(r.filtered.pose[:2] if r.filtered and r.state == "localized" else None)
+        o = self._outputs(r, seq.tracker, frame.odom, replaced)
         o.write(w, frame.timestamp_ns)
         if self.config.checkpoint_every > 0:
             ckpt.append(o)
@@ -370,6 +373,22 @@ class Localizer:
             summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
         w.write_summary(last_t, summary)
         return counts, timings
+
+    def _visual_odometry(self, run: _Run, frame: Frame) -> Frame:
+        """The frame with its VO pose as odometry (none: without VO). ``--gps off``: VO
+        never sees the fixes. Without a GPS scale the localized track's step scales it
+        (``VisualOdometry.follow``); without either, the increment's length is unknown and
+        the frame says so (``extra["odom_unscaled"]``: the search then takes only its
+        direction and turn)."""
+        vo = run.vo
+        if vo is None:
+            return dataclasses.replace(frame, odom=None)
+        seen = frame if self.tracking.use_gps else dataclasses.replace(frame, gps=None)
+        step = None if vo.has_gps_scale else vo.followed_step_m
+        out = dataclasses.replace(frame, odom=vo.step(seen, step))
+        if vo.last is not None and not vo.last.scale_from_gps and step is None:
+            out.extra = {**frame.extra, "odom_unscaled": True}
+        return out
 
     def _outputs(
         self, r: FrameResult, tracker: Any, odom: F64 | None, replaced: bool

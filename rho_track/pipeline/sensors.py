@@ -35,6 +35,7 @@ class FrameSensors:
     fresh_gps: Fix | None  # ... and not one an earlier frame already used
     fix_t: int | None  # the fix's own timestamp, ns
     delta: F64 | None  # odometry increment from the previous frame
+    delta_scaled: bool  # False: its length is unknown (VO without a scale), its direction is
     has_odometry: bool  # this frame's odometry is usable (the next increment starts here)
     dt: float | None  # s since the previous frame
     speed: tuple[float, float] | None  # without odometry: GPS speed (m/s, sd)
@@ -71,7 +72,8 @@ class SensorReader:
         if course is not None:
             counts["gps_course"] += 1
         has_odom = self.prev_odom is not None  # _delta kept this frame's usable odometry
-        return FrameSensors(t, gps, fresh_gps, fix_t, delta, has_odom, dt, speed, course)
+        scaled = not frame.extra.get("odom_unscaled", False)
+        return FrameSensors(t, gps, fresh_gps, fix_t, delta, scaled, has_odom, dt, speed, course)
 
     def accept(self, sensors: FrameSensors, fix: Fix) -> None:
         """A fix the gate passed: one more for the speed and course."""

@@ -101,3 +101,19 @@ def test_odometry_command_round_trips(tmp_path: Path, town_scene: SynthScene) ->
     got = [f.odom for f in r]
     for g, w_ in zip(got, want, strict=True):
         np.testing.assert_allclose(g, w_, atol=1e-9)
+
+
+def test_follow_gives_the_localized_tracks_step() -> None:
+    """Without GPS, the positions a localizer reports scale VO: their median step once
+    there are three, none after a frame that was not localized."""
+    from sequences.visual_odometry import VisualOdometry
+
+    vo = VisualOdometry()
+    assert vo.followed_step_m is None and not vo.has_gps_scale
+    for i, d in enumerate([0.0, 3.0, 6.2, 9.0]):
+        vo.follow(np.array([d, 0.0]))
+        assert vo.followed_step_m == (None if i < 3 else pytest.approx(3.0))
+    vo.follow(np.array([12.5, 0.0]))
+    assert vo.followed_step_m == pytest.approx(3.1)  # median of 3, 3.2, 2.8, 3.5
+    vo.follow(None)  # searching again: no scale until three steps more
+    assert vo.followed_step_m is None

@@ -10,6 +10,8 @@ default ``localize`` settings:
     clean        the synthetic GPS (drifting 5-10 m bias, white noise, rare outliers) and VO
     no_odom      the same log without /odom
     gps_jump     fixes of frames [40, 80) moved 100 m east or west (into the map)
+    gps_jump_500 the same, 500 m (a multipath jump beyond any search tile; not in the
+                 default cases: ``--cases gps_jump_500``)
     gps_dropout  no fix on frames [40, 70)
     gps_drift    an extra bias growing linearly to 20 m (north-east) over frames [30, 90)
     odom_scale   odometry with +10 % scale error and 0.5 deg/frame heading drift
@@ -69,7 +71,10 @@ CASES = (
     "clean", "no_odom", "gps_jump", "gps_dropout", "gps_drift", "odom_scale", "kidnap",
     "night", "motion_blur",
 )  # fmt: skip
-FAULT_START = {"gps_jump": 40, "gps_dropout": 40, "gps_drift": 30, "kidnap": 60}
+EXTRA_CASES = ("gps_jump_500",)
+JUMP_M = {"gps_jump": 100.0, "gps_jump_500": 500.0}
+FAULT_START = {"gps_jump": 40, "gps_jump_500": 40, "gps_dropout": 40, "gps_drift": 30,
+               "kidnap": 60}  # fmt: skip
 TRACKS = REPORT_TRACKS  # "gps": the report's fix track
 KIDNAP_AT, KIDNAP_M = 60, 150.0
 
@@ -184,8 +189,8 @@ def case_frames(scene: SynthScene, plans: list[SequencePlan], case: str, n: int)
     for k in range(n):
         f = make_frame(scene, plan, k, variation)
         gps = f.gps
-        if gps is not None and case == "gps_jump" and 40 <= k < 80:
-            gps = _moved_fix(scene, gps, 100.0 * jump_direction(scene, plan))
+        if gps is not None and case in JUMP_M and 40 <= k < 80:
+            gps = _moved_fix(scene, gps, JUMP_M[case] * jump_direction(scene, plan))
         elif case == "gps_dropout" and 40 <= k < 70:
             gps = None
         elif gps is not None and case == "gps_drift" and k >= 30:
@@ -211,8 +216,8 @@ def evaluate_case(result: Path, case: str, jump: np.ndarray) -> dict[str, Any]:
             "ttl": time_to_localize(err), "PR@5m_after": after["PR@5m"],
         }  # fmt: skip
     f = tracks["filtered"]
-    if case == "gps_jump":
-        d = (f[40:80, :2] - gt[40:80, :2]) @ jump  # the jump is 100 m along ``jump``
+    if case in JUMP_M:
+        d = (f[40:80, :2] - gt[40:80, :2]) @ jump  # the jump is JUMP_M[case] along ``jump``
         row["toward_gps_m"] = float(np.nanmax(d))
     if case == "gps_drift":
         dirn = np.array([np.sqrt(0.5), np.sqrt(0.5)])
@@ -349,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
         print(table([json.loads(p.read_text()) for p in a.table]))
         return 0
     cases = a.cases.split(",")
-    bad = sorted(set(cases) - set(CASES))
+    bad = sorted(set(cases) - set(CASES) - set(EXTRA_CASES))
     if bad:
         print(f"unknown case(s) {', '.join(bad)} (known: {', '.join(CASES)})", file=sys.stderr)
         return 2

@@ -90,7 +90,7 @@ class SequentialConfig:
     smoother and its inputs, relocalization and the GPS motion hints."""
 
     tiles: TileConfig = field(default_factory=TileConfig)  # rho_track.pipeline.tiles
-    initial_xy: tuple[float, float] | None = None  # prior position without GPS (ENU m)
+    initial_xy: tuple[float, float] | None = None  # without GPS: search near it (ENU m)
     use_gps: bool = True  # False: ignore the log's GPS (--gps off)
     likelihood_temperature: float = 3.0  # extra tempering of the filter's likelihood (4.)
     likelihood_temperature_no_odometry: float = 2.0  # on frames without odometry

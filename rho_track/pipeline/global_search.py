@@ -34,6 +34,11 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   falls ``lost_drop_nats`` below its level (median over the first ``level_frames``
   frames after the lock), as when the camera was carried elsewhere, the search starts
   again.
+- **Area**: ``area`` (an ENU box; ``--search-area``) or an initial position (the square
+  within ``hint_radius_m`` of ``initial_xy``) confines the search: only that part of the
+  map (with the template's reach and half a training tile around it) is encoded, and no
+  camera is placed outside the box (``MapFeatures.window``), so time and memory follow
+  the area (``bench_global --areas``).
 - **Lock**: the position marginal's peak and the belief's mass within ``lock_radius_m`` of
   it; the search reports ``localized`` once that mass is at least ``lock_mass`` in
   ``lock_frames`` frames in a row, and the estimate of that mode. While ``searching`` the

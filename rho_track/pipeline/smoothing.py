@@ -55,10 +55,13 @@ class ModesConfig:
     gps_tile: int = 2  # the GPS tile's top modes, on frames whose fix failed the gate
     null_mode: bool = False  # max-mixture's null hypothesis
     temperature: float = 3.0  # of the volumes the modes come from
+    # a mode's covariance divided by its share of the volume's mass (at least min_mass):
+    # a bump with a tenth of the mass is a tenth of the information (0: off)
+    min_mass: float = 0.0
 
     def __post_init__(self) -> None:
         check(self, at_least={"top": 1}, non_negative=("local", "gps_tile"),
-              positive=("temperature",))  # fmt: skip
+              positive=("temperature",), fraction=("min_mass",))  # fmt: skip
 
 
 @dataclass
@@ -106,9 +109,11 @@ def frame_modes(
         for m in ls.modes(k, near=region):
             if any(np.array_equal(m.pose, o.pose) for o in out):
                 continue
+            share = float(np.exp(m.log_weight))
             if lk is lik:
-                filter_mass += float(np.exp(m.log_weight))
-            out.append(dataclasses.replace(m, log_weight=m.log_weight + ls.offset))
+                filter_mass += share
+            cov = m.covariance / max(share, c.min_mass) if c.min_mass > 0 else m.covariance
+            out.append(dataclasses.replace(m, covariance=cov, log_weight=m.log_weight + ls.offset))
     if c.null_mode and lik is not None and id(lik) in tempered:
         out.append(null_mode(tempered[id(lik)], max(1.0 - filter_mass, 1e-3), est))
     out.sort(key=lambda m: -m.log_weight)

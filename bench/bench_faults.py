@@ -52,7 +52,7 @@ import cv2
 import numpy as np
 
 from rho_track.config import override
-from rho_track.errors import RhoTrackError
+from rho_track.errors import ConfigError, RhoTrackError
 from rho_track.geo import between, compose
 from rho_track.io_utils import atomic_write_text
 from rho_track.metrics import pose_errors, summarize, time_to_localize
@@ -256,7 +256,12 @@ def run_region(
     ``checkpoint``: a model other than the shipped one (a candidate before shipping);
     ``route``: ``any`` or ``feature_poor`` (``_scene``)."""
     scene = _scene(region, camera, route)
-    plans = [plan_sequence(scene, sequence + i, 2 * n) for i in range(8)]  # kidnap targets
+    plans = [plan_sequence(scene, sequence, 2 * n)]
+    for i in range(1, 8):  # the kidnap's targets: the plans this scene admits
+        try:
+            plans.append(plan_sequence(scene, sequence + i, 2 * n))
+        except ConfigError:  # e.g. no feature-poor road for a drive on a small map
+            continue
     plan = plans[0]
     jump = jump_direction(scene, plan)
     cfg = config or LocalizeConfig()

@@ -41,7 +41,9 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   the area (``bench_global --areas``).
 - **Lock**: the position marginal's peak and the belief's mass within ``lock_radius_m`` of
   it; the search reports ``localized`` once that mass is at least ``lock_mass`` in
-  ``lock_frames`` frames in a row, and the estimate of that mode. While ``searching`` the
+  ``lock_frames`` frames in a row and the model's fine matching agrees (``FineCheck``:
+  the per-frame pose on the tile around the mode within ``verify_m`` of it in
+  ``verify_share`` of those frames), and the estimate of that mode. While ``searching`` the
   estimate is the whole belief's mean and covariance: its spread, never a confident point.
 """
 
@@ -49,7 +51,9 @@ from __future__ import annotations
 
 import hashlib
 import io
+import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +68,7 @@ from filters import Estimate, GridFilter, GridFilterConfig, OdometryNoise
 from filters.grid import belief_estimate
 from rho_track._logger import logger
 from rho_track.config import check
+from rho_track.errors import TileError
 from rho_track.io_utils import atomic_write_bytes
 from rho_track.model.checkpoint import weights_sha256
 from rho_track.model.matching import correlate, fft_size, make_templates, map_spectra
@@ -71,7 +76,7 @@ from rho_track.model.rho import RhoModel
 from rho_track.osm.classes import AREAS, WAYS
 from rho_track.osm.map import OsmMap
 from rho_track.osm.raster import RasterGrid
-from rho_track.pipeline.volumes import EncodedFrame
+from rho_track.pipeline.volumes import EncodedFrame, VolumeMatcher, readout_pose
 
 F64 = NDArray[np.float64]
 WALKABLE_WAYS = ("road", "path", "cycleway", "busway")
@@ -99,6 +104,10 @@ class SearchConfig:
     area: tuple[float, float, float, float] | None = None
     hint_radius_m: float = 60.0
     always: bool = False  # search first even when the log has GPS (its fixes wait for the lock)
+    # the lock also needs the fine volume on the model's tile around the mode to peak
+    # within verify_m of it in verify_share of the lock_frames frames (0: no fine check)
+    verify_m: float = 5.0
+    verify_share: float = 0.6
 
     def area_for(
         self, hint: tuple[float, float] | None
@@ -121,8 +130,8 @@ class SearchConfig:
                 "level_frames": 1,
             },
             positive=("temperature", "lock_radius_m", "speed_mps", "hint_radius_m"),
-            non_negative=("walkable_margin_m", "lost_drop_nats"),
-            fraction=("lock_mass", "off_walkable"),
+            non_negative=("walkable_margin_m", "lost_drop_nats", "verify_m"),
+            fraction=("lock_mass", "off_walkable", "verify_share"),
         )
         a = self.area
         if a is not None and not (a[0] < a[2] and a[1] < a[3]):
@@ -303,6 +312,32 @@ def coarse_template(
     return num / den.clamp_min(1e-6), den[:, 0] >= 0.25, (rc[0] // pool, rc[1] // pool)
 
 
+@dataclass
+class FineCheck:
+    """Whether the model's fine matching agrees with a mode of the coarse search: the
+    per-frame pose of the volume on the model's tile (``half_m``) around the mode lies
+    within ``radius_m`` of it. On the benchmark's false locks the coarse belief held 95 %
+    on a look-alike place for frames on end while this pose lay 15-20 m from it; at the
+    right place it is mostly within 2 m (``bench/trace_global.py``)."""
+
+    matcher: VolumeMatcher
+    osm: OsmMap
+    half_m: float
+    radius_m: float
+
+    def __call__(self, enc: EncodedFrame, est: Estimate) -> bool:
+        x, y = float(est.pose[0]), float(est.pose[1])
+        try:
+            tile = self.osm.tile(x, y, self.half_m)
+        except TileError:
+            return False
+        if not tile.raster.any():
+            return False
+        vol, _ = self.matcher.scored_volume(enc, tile)
+        p = readout_pose(vol, tile.grid)
+        return float(np.hypot(p[0] - x, p[1] - y)) <= self.radius_m
+
+
 class GlobalSearch:
     """The whole-map histogram filter of one sequence (module docstring): ``step`` per
     frame."""
@@ -314,8 +349,12 @@ class GlobalSearch:
         temperature: float,
         config: SearchConfig = SearchConfig(),
         odometry: OdometryNoise | None = None,
+        check: Callable[[EncodedFrame, Estimate], bool] | None = None,
     ) -> None:
-        self.feats, self.model, self.config = feats, model, config
+        """``check``: the fine check of a mode before the lock (``FineCheck``; None: the
+        coarse belief alone decides)."""
+        self.feats, self.model, self.config, self.check = feats, model, config, check
+        self.agree: list[bool] = []  # the fine check of each frame of the current run
         self.temperature = float(temperature)  # the checkpoint's calibration (of the camera)
         k = config.num_rotations
         self.filter = GridFilter(feats.grid, GridFilterConfig(num_yaw_bins=k), odometry)
@@ -377,8 +416,14 @@ class GlobalSearch:
         self.frames += 1
         prob = np.exp(gf.log_belief)  # once per frame: 15 M cells for a whole city map
         est, mass = self.mode(prob)
-        self.run = self.run + 1 if mass >= c.lock_mass else 0
-        self.localized = self.run >= c.lock_frames
+        if mass >= c.lock_mass:
+            self.run += 1
+            if self.check is not None and enc is not None:
+                self.agree = [*self.agree, self.check(enc, est)][-c.lock_frames :]
+        else:
+            self.run, self.agree = 0, []
+        need = math.ceil(c.verify_share * c.lock_frames) if self.check is not None else 0
+        self.localized = self.run >= c.lock_frames and sum(self.agree) >= need
         return est if self.localized else belief_estimate(prob, self.feats.grid)
 
     def mode(self, prob: F64 | None = None) -> tuple[Estimate, float]:

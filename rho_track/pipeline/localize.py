@@ -58,6 +58,7 @@ from rho_track.errors import ConfigError, RhoTrackError
 from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.osm.map import OsmMap, load_map
 from rho_track.pipeline.global_search import (
+    FineCheck,
     GlobalSearch,
     MapFeatures,
     default_cache_dir,
@@ -196,9 +197,12 @@ class Localizer:
                 )
             except ValueError as e:
                 raise ConfigError(f"tracking.search: {e}") from None
+        s = tc.search
+        half = float(self.matcher.cfg.tile_half_size_m)
+        check = FineCheck(self.matcher, osm_map, half, s.verify_m) if s.verify_m > 0 else None
         return GlobalSearch(
-            self._features[key], self.matcher.model, self.temperature, tc.search,
-            tc.noise.odometry,
+            self._features[key], self.matcher.model, self.temperature, s, tc.noise.odometry,
+            check,
         )  # fmt: skip
 
     def _settings(self, osm_map: OsmMap) -> dict[str, Any]:

@@ -162,6 +162,44 @@ def test_visual_odometry_without_a_scale_gives_direction_and_turn() -> None:
     assert e_m > 5.0 and m_m < 0.5, errs  # 1 m steps as metres: spread out, behind it
 
 
+@pytest.mark.parametrize(
+    ("answers", "lock"),
+    [
+        ([True] * 10, 5),  # every frame agrees: the lock of the coarse belief alone
+        ([False] * 10, None),  # the fine matching never agrees: searching to the end
+        ([True, False, True, False, True, False, True, False, False, False], 5),  # 3 of 5
+        ([False, True, False, False, True, False, False, True, False, False], None),  # 2 of 5
+    ],
+)
+def test_the_lock_waits_for_the_fine_matching_to_agree(answers: list[bool], lock) -> None:
+    """One place explains every frame (the coarse belief holds 95 % of it from the second
+    frame on); the search localizes only when the fine check agreed in at least 3 of the 5
+    frames of the run (``verify_share`` 0.6 of ``lock_frames`` 5), and asks it about the
+    mode it would lock on, on every frame of the run."""
+    a = np.array([300.0, -200.0, 90.0])
+    asked: list[np.ndarray] = []
+    it = iter(answers)
+
+    def check(enc, est) -> bool:
+        asked.append(est.pose)
+        return next(it)
+
+    s = _search()
+    s.check = check
+    step = np.array([4.0, 0.0, 0.0])
+    states = []
+    for i in range(len(answers)):
+        if i:
+            a = compose(a, step)
+        ll = _peaks(s, [a], [12.0])
+        s.log_likelihood = lambda enc, t=None, ll=ll: ll  # type: ignore[method-assign]
+        s.step(object(), step if i else None, 1.0)  # type: ignore[arg-type]
+        states.append(s.localized)
+    assert len(asked) == len(answers) - 1  # every frame but the first (mass below 95 %)
+    assert (states.index(True) if any(states) else None) == lock, states
+    assert np.hypot(*(asked[-1][:2] - a[:2])) < 3.0  # about the mode it would lock on
+
+
 def test_hypotheses_never_start_or_stay_inside_buildings() -> None:
     """A raster with a building block beside a road: the prior is -inf in the block's
     interior and 0 along the road; after frames of a random walk (no odometry) and flat

@@ -14,6 +14,13 @@ log-evidence):
   ``modes.gps_tile`` modes, so a lost filter does not leave the smoother with only its own
   modes. Not on the other frames: there that tile's centre pull drags its modes toward a
   biased fix;
+- each mode's covariance divided by its share of the volume's mass (``modes.min_mass``,
+  at least 5 %): as a PDA filter weighs a measurement by its association probability, a
+  bump with a tenth of the mass gives a tenth of the information. Without it the
+  smoother took the small peaks that the local mode finds in a stretch of poor volumes
+  at full weight: on the demo 19 frames in a row 1-1.8 m off with a 0.35 m sigma (85 %
+  of the errors inside the 95 % ellipse; with it 93 %, and smoothed bench_faults numbers
+  equal or better in every Helsinki case but no_odom's OR@5deg, 90.0 -> 87.5);
 - optionally max-mixture's null hypothesis (``modes.null_mode``, Olson & Agarwal: the
   volume's mass outside its modes, as wide as the tile). Off by default: it keeps a flat
   volume's random modes from pulling the smoother where the odometry carries the track,
@@ -57,7 +64,7 @@ class ModesConfig:
     temperature: float = 3.0  # of the volumes the modes come from
     # a mode's covariance divided by its share of the volume's mass (at least min_mass):
     # a bump with a tenth of the mass is a tenth of the information (0: off)
-    min_mass: float = 0.0
+    min_mass: float = 0.05
 
     def __post_init__(self) -> None:
         check(self, at_least={"top": 1}, non_negative=("local", "gps_tile"),

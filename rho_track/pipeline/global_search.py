@@ -68,7 +68,7 @@ from filters import Estimate, GridFilter, GridFilterConfig, OdometryNoise
 from filters.grid import belief_estimate
 from rho_track._logger import logger
 from rho_track.config import check
-from rho_track.errors import TileError
+from rho_track.errors import ConfigError, TileError
 from rho_track.io_utils import atomic_write_bytes
 from rho_track.model.checkpoint import weights_sha256
 from rho_track.model.matching import correlate, fft_size, make_templates, map_spectra
@@ -135,7 +135,7 @@ class SearchConfig:
         )
         a = self.area
         if a is not None and not (a[0] < a[2] and a[1] < a[3]):
-            raise ValueError(f"search area {a}: needs x0 < x1 and y0 < y1 (ENU metres)")
+            raise ConfigError(f"SearchConfig.area {a}: needs x0 < x1 and y0 < y1 (ENU metres)")
 
 
 @dataclass

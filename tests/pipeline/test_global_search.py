@@ -17,6 +17,7 @@ import torch
 
 from filters.likelihood import cell_poses
 from rho_track.config import override
+from rho_track.errors import ConfigError
 from rho_track.geo import compose, yaw_difference
 from rho_track.osm.classes import AREAS, WAYS
 from rho_track.osm.raster import RasterGrid
@@ -129,7 +130,7 @@ def test_a_search_area_keeps_only_its_own_place() -> None:
     assert np.hypot(*(est.pose[:2] - a[:2])) < 3.0
     with pytest.raises(ValueError, match="outside the map"):
         full.feats.window((5000.0, 0.0, 5100.0, 100.0), reach_m=16.0)
-    with pytest.raises(ValueError, match="x0 < x1"):
+    with pytest.raises(ConfigError, match="x0 < x1"):
         SearchConfig(area=(10.0, 0.0, 5.0, 20.0))
     assert SearchConfig(hint_radius_m=50.0).area_for((10.0, 20.0)) == (-40.0, -30.0, 60.0, 70.0)
     assert SearchConfig(area=box).area_for((10.0, 20.0)) == box  # the area wins

@@ -30,7 +30,7 @@ def test_a_modes_covariance_grows_as_its_share_of_the_mass_shrinks() -> None:
     (PDA's weighting of a measurement by its association probability), never by less than
     ``min_mass``; off (0), the modes are the volume's own moments."""
     lik = _two_bumps()
-    off = frame_modes(ModesConfig(top=2, local=0, temperature=1.0), lik, lik)
+    off = frame_modes(ModesConfig(top=2, local=0, temperature=1.0, min_mass=0.0), lik, lik)
     on = frame_modes(ModesConfig(top=2, local=0, temperature=1.0, min_mass=0.05), lik, lik)
     assert len(off) == len(on) == 2
     shares = [float(np.exp(m.log_weight)) for m in lik.modes(2)]  # log of the mass share

@@ -35,15 +35,27 @@ BAD = {
         {"margin_m": -1.0},
         {"per_frame_half_size_m": 0.0},
     ],
-    ModesConfig: [{"top": 0}, {"temperature": 0.0}, {"gps_tile": -1}],
+    ModesConfig: [{"top": 0}, {"temperature": 0.0}, {"gps_tile": -1}, {"min_mass": 1.5}],
     RelocalizeConfig: [{"after": 0}, {"frames": 1}, {"margin_nats": -1.0}],
-    SearchConfig: [{"pool": 0}, {"lock_mass": 1.5}, {"temperature": 0.0}, {"num_rotations": 2}],
+    SearchConfig: [
+        {"pool": 0},
+        {"lock_mass": 1.5},
+        {"temperature": 0.0},
+        {"num_rotations": 2},
+        {"hint_radius_m": 0.0},
+        {"verify_m": -1.0},
+        {"verify_share": 1.5},
+        {"area": (10.0, 0.0, 5.0, 20.0)},
+    ],
 }
 
 GOOD = {
     LocalizeConfig: [{"checkpoint_every": 0, "particles_topic": 0, "threads": 0}],
     TileConfig: [{"min_half_size_m": 8.0, "max_half_size_m": 8.0, "jitter_m": 0.0}],
-    ModesConfig: [{"top": 1, "local": 0, "gps_tile": 0}],
+    ModesConfig: [{"top": 1, "local": 0, "gps_tile": 0, "min_mass": 0.0}, {"min_mass": 1.0}],
     RelocalizeConfig: [{"margin_nats": 0.0, "min_frames": 8, "frames": 8}],
-    SearchConfig: [{"pool": 1, "lock_mass": 1.0, "off_walkable": 0.0}],
+    SearchConfig: [
+        {"pool": 1, "lock_mass": 1.0, "off_walkable": 0.0},
+        {"verify_m": 0.0, "verify_share": 0.0, "area": (0.0, 0.0, 1.0, 1.0), "always": True},
+    ],
 }

@@ -387,24 +387,24 @@ class GlobalSearch:
         delta: F64 | None,
         dt: float | None,
         temperature: float | None = None,
-        scaled: bool = True,
+        unscaled: F64 | None = None,
     ) -> Estimate:
         """Predict (odometry, or the forward model), apply the prior, update with the
         frame's coarse match (``enc`` None: no image, prediction only); the estimate
         (module docstring). ``temperature``: the frame's calibration, if not the search's
-        own; ``scaled`` False: ``delta``'s length is unknown (VO without a scale), so only
-        its direction and turn are used, at the forward model's speed."""
+        own; ``unscaled`` (``delta`` None): an increment of unknown length (VO without a
+        scale), whose direction and turn alone are used, at the forward model's speed."""
         c, gf = self.config, self.filter
         if self.frames > 0:
-            if delta is not None and scaled:
+            if delta is not None:
                 gf.predict(delta)
             else:  # forward along each yaw bin at the typical speed, half of it either way
                 step = c.speed_mps * (dt if dt is not None and dt > 0 else 1.0)
                 inc, yaw_sd = np.array([step, 0.0, 0.0]), 15.0
-                n = float(np.hypot(delta[0], delta[1])) if delta is not None else 0.0
-                if delta is not None:  # VO's direction of travel and its turn
-                    d = delta[:2] / n if n > 1e-9 else np.array([1.0, 0.0])
-                    inc, yaw_sd = np.array([d[0] * step, d[1] * step, delta[2]]), 3.0
+                if unscaled is not None:  # VO's direction of travel and its turn
+                    n = float(np.hypot(unscaled[0], unscaled[1]))
+                    d = unscaled[:2] / n if n > 1e-9 else np.array([1.0, 0.0])
+                    inc, yaw_sd = np.array([d[0] * step, d[1] * step, unscaled[2]]), 3.0
                 gf.predict(inc, OdometryNoise(0.5, 0.25 * step, yaw_sd, 0.0, 0.05))
         terms = []  # the prior again (the motion blurred it), the image's evidence
         if self.frames > 0:

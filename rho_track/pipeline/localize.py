@@ -382,8 +382,8 @@ class Localizer:
         """The frame with its VO pose as odometry (none: without VO). ``--gps off``: VO
         never sees the fixes. Without a GPS scale the localized track's step scales it
         (``VisualOdometry.follow``); without either, the increment's length is unknown and
-        the frame says so (``extra["odom_unscaled"]``: the search then takes only its
-        direction and turn)."""
+        the frame says so (``extra["odom_unscaled"]``: the filters then move as without
+        odometry, the search takes only its direction and turn)."""
         vo = run.vo
         if vo is None:
             return dataclasses.replace(frame, odom=None)
@@ -431,6 +431,7 @@ _WARNINGS = {
     "no_gps": "have no GPS fix (per_frame used the filter's tile)",
     "nan_fix": "had a NaN GPS fix (dropped)",
     "no_odometry": "have no odometry (constant-velocity prediction)",
+    "odometry_unscaled": "have visual odometry without a scale yet (no GPS; moved as without)",
     "off_map": "fall off the map (no volume; the filter only predicted)",
     "gps_off_map": "have a GPS fix off the map (a wrong --osm or --origin?)",
     "searching": "were searching the map, not localized (/rho/state)",

@@ -7,7 +7,9 @@ positive definite) it gets ``gps_sigma_m``. A fix an earlier frame already used 
 slower than the camera: the same fix timestamp) is not *fresh*: the filter and the
 smoother take each fix once. The odometry increment is ``between(odom[i-1], odom[i])``;
 a frame without finite odometry has none, and the next frame's increment starts again
-from it.
+from it. An increment of visual odometry without a scale (``extra["odom_unscaled"]``,
+no GPS yet) is no odometry to the filters and the smoother; the whole-map search takes
+its direction and turn (``unscaled``).
 """
 
 from __future__ import annotations
@@ -35,8 +37,8 @@ class FrameSensors:
     fresh_gps: Fix | None  # ... and not one an earlier frame already used
     fix_t: int | None  # the fix's own timestamp, ns
     delta: F64 | None  # odometry increment from the previous frame
-    delta_scaled: bool  # False: its length is unknown (VO without a scale), its direction is
-    has_odometry: bool  # this frame's odometry is usable (the next increment starts here)
+    unscaled: F64 | None  # VO without a scale: an increment of unknown length (delta None)
+    has_odometry: bool  # this frame has usable, scaled odometry (the filter tempers by it)
     dt: float | None  # s since the previous frame
     speed: tuple[float, float] | None  # without odometry: GPS speed (m/s, sd)
     course: tuple[float, float] | None  # without odometry: GPS course (deg, sd)
@@ -56,7 +58,10 @@ class SensorReader:
 
     def read(self, frame: Frame, counts: Counter[str]) -> FrameSensors:
         gps = self._gps(frame, counts)
-        delta = self._delta(frame, counts)
+        delta, unscaled = self._delta(frame, counts), None
+        if delta is not None and frame.extra.get("odom_unscaled", False):
+            delta, unscaled = None, delta  # the filters move as without odometry
+            counts["odometry_unscaled"] += 1
         t = frame.timestamp_ns
         dt = (t - self.prev_t) * 1e-9 if self.prev_t is not None and t > self.prev_t else None
         self.prev_t = t
@@ -71,9 +76,9 @@ class SensorReader:
         course = self.gps_motion.course(t, speed) if delta is None else None
         if course is not None:
             counts["gps_course"] += 1
-        has_odom = self.prev_odom is not None  # _delta kept this frame's usable odometry
-        scaled = not frame.extra.get("odom_unscaled", False)
-        return FrameSensors(t, gps, fresh_gps, fix_t, delta, scaled, has_odom, dt, speed, course)
+        # _delta kept this frame's usable odometry (an unscaled increment is none)
+        has_odom = self.prev_odom is not None and unscaled is None
+        return FrameSensors(t, gps, fresh_gps, fix_t, delta, unscaled, has_odom, dt, speed, course)
 
     def accept(self, sensors: FrameSensors, fix: Fix) -> None:
         """A fix the gate passed: one more for the speed and course."""

@@ -262,7 +262,7 @@ class SequentialEstimator:
         with self._timed("search_s"):  # the view encoding included
             enc = self.matcher.encode(frame)
             t = self.matcher.temperature_of(enc) if enc is not None else None
-            est: Estimate = self.search.step(enc, inp.delta, inp.dt, t, inp.delta_scaled)
+            est: Estimate = self.search.step(enc, inp.delta, inp.dt, t, inp.unscaled)
         out = FrameResult(filtered=est, state="searching")
         self.counts.update(frames=1, filtered=1, with_volume=int(enc is not None))
         modes, initial = [], None

@@ -140,9 +140,9 @@ def test_visual_odometry_without_a_scale_gives_direction_and_turn() -> None:
     """A camera turning 8 deg and moving 3 m per 2 s frame; its increments reach the
     search as VO without a scale does (1 m long, the right direction and turn), the images
     as weak bumps (2 nats) at the truth and, for three frames, at a distractor 300 m
-    away. Taken as metres (``scaled``) the increments lag the camera by 2 m a frame and
-    the belief spreads; with ``scaled=False`` the search moves at its walking speed along
-    VO's direction and its mode follows the camera."""
+    away. Taken as metres (as ``delta``) the increments lag the camera by 2 m a frame and
+    the belief spreads; as ``unscaled`` the search moves at its walking speed along VO's
+    direction and its mode follows the camera."""
     truth = [np.array([300.0, -300.0, 0.0])]
     inc = np.array([3.0, 0.0, 8.0])
     for _ in range(11):
@@ -155,7 +155,10 @@ def test_visual_odometry_without_a_scale_gives_direction_and_turn() -> None:
             ll = _peaks(s, [p, p + off], [2.0, 2.0 if i < 3 else 0.0])
             s.log_likelihood = lambda enc, t=None, ll=ll: ll  # type: ignore[method-assign]
             unit = np.array([1.0, 0.0, 8.0]) if i else None  # VO: direction and turn only
-            s.step(object(), unit, 2.0, scaled=scaled)  # type: ignore[arg-type]
+            if scaled:
+                s.step(object(), unit, 2.0)  # type: ignore[arg-type]
+            else:
+                s.step(object(), None, 2.0, unscaled=unit)  # type: ignore[arg-type]
         est, mass = s.mode()
         errs[scaled] = (float(np.hypot(*(est.pose[:2] - truth[-1][:2]))), mass)
     (e_dir, m_dir), (e_m, m_m) = errs[False], errs[True]

@@ -4,11 +4,12 @@ searched, ``rho_track.pipeline.global_search``), with the shipped checkpoint.
 Per map, ``--walks`` rendered walks (seeds from ``--seed``) and ``--drives`` drives (seeds
 from ``--seed`` + 100), 512 x 256 panoramas, each localized with ``--gps off`` in every case
 of ``--cases``: ``odom`` (the log's drifting odometry), ``vo`` (the project's visual
-odometry from the images), ``no_odom`` (the search's forward motion model alone, at a
-walk's 1.5 m/s or, for drives, ``--drive-speed``). Per case and travel mode: the share of
-sequences localized, the median frames to localize, false-lock frames (reported localized
-more than 10 m off), PR@1/5 m over the localized frames, the whole sequence's filtered
-PR@5m, seconds per frame while searching and after.
+odometry from the images; without GPS it has no scale, and the search takes its direction
+at the forward model's speed), ``no_odom`` (the search's forward motion model alone, at a
+walk's 1.5 m/s or, for drives, ``--drive-speed``; both cases). Per case and travel
+mode: the share of sequences localized, the median frames to localize, false-lock frames
+(reported localized more than 10 m off), PR@1/5 m over the localized frames, the whole
+sequence's filtered PR@5m, seconds per frame while searching and after.
 
     .venv/bin/python -m bench.bench_global --map helsinki --walks 5 --drives 5 \\
         --frames 150 --out bench/results/global_helsinki.json
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--seed", type=int, default=200, help="first render seed")
     ap.add_argument("--cases", default=",".join(CASES))
-    ap.add_argument("--drive-speed", type=float, default=10.0, help="no_odom drives (m/s)")
+    ap.add_argument("--drive-speed", type=float, default=10.0, help="vo, no_odom drives (m/s)")
     ap.add_argument("--areas", help="comma-separated km^2: time the search on such areas")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", type=Path)
@@ -169,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
             rows: dict[str, list[dict[str, Any]]] = {"walk": [], "drive": []}
             for travel, log in logs:
                 opts: dict[str, Any] = {**CASES[case], "tracking.use_gps": False}
-                if case == "no_odom" and travel == "drive":
+                if case in ("no_odom", "vo") and travel == "drive":  # unscaled VO too
                     opts["tracking.search.speed_mps"] = a.drive_speed
                 loc = Localizer(a.map, override(override(LocalizeConfig(), opts), a.set))
                 row = run_case(loc, log, Path(tmp) / f"{log.stem}-{case}.rho.mcap")

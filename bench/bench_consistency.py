@@ -20,25 +20,22 @@ import numpy as np
 from rho_track.config import override
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.results import read_result
+from rho_track.pipeline.trajectory_metrics import consistency, nees
 from sequences.synth import write_synth_log
 
 LOGS = (("bavaria_small", 21), ("south_tyrol_small", 22), ("helsinki", 23))
-CHI2_95 = 5.991  # 2 dof
 
 
 def row(path: Path) -> dict[str, dict[str, float]]:
     r = read_result(path)
     out = {}
     for k in ("filtered", "smoothed"):
-        e = r.tracks[k][:, :2] - r.truth[:, :2]
-        d2 = np.array(
-            [ei @ np.linalg.solve(p, ei) for ei, p in zip(e, r.covariance[k], strict=True)]
-        )
-        err = np.hypot(*e.T)
+        err = np.hypot(*(r.tracks[k][:, :2] - r.truth[:, :2]).T)
+        cons = consistency(nees(r.tracks[k], r.truth, r.covariance[k])) or {}
         out[k] = {
             "PR1": round(100 * float(np.mean(err < 1)), 1),
             "PR5": round(100 * float(np.mean(err < 5)), 1),
-            "inside95": round(100 * float(np.mean(d2 <= CHI2_95)), 1),
+            "inside95": round(float(cons.get("inside_95_ellipse_percent", np.nan)), 1),
             "ate": round(float(np.sqrt(np.mean(err**2))), 2),
         }
     return out

@@ -112,11 +112,11 @@ def time_areas(a: argparse.Namespace) -> dict[str, Any]:
         for km2 in (float(v) for v in a.areas.split(",")):
             r = 500.0 * km2**0.5
             box = (cx - r, cy - r, cx + r, cy + r)
-            cfg = override(LocalizeConfig(), {"tracking.search.area": ",".join(map(str, box))})
+            sc = loc.tracking.search
             t0 = time.perf_counter()
-            feats = map_features(matcher.model, osm, cfg.tracking.search, None, box)
+            feats = map_features(matcher.model, osm, sc, None, box)
             feats_s = time.perf_counter() - t0
-            search = GlobalSearch(feats, matcher.model, loc.temperature, cfg.tracking.search)
+            search = GlobalSearch(feats, matcher.model, loc.temperature, sc)
             search.step(enc, None, 1.0)
 
             def one_frame(s: GlobalSearch = search) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +22,9 @@ import numpy as np
 from bench.bench_global import render
 from rho_track.geo import yaw_difference
 from rho_track.io_utils import atomic_write_text
+from rho_track.osm.map import map_tile
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.sensors import SensorReader
-from rho_track.pipeline.tiles import map_tile
 from sequences import open_log
 
 
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         osm = loc.map_for(reader.meta)
         search = loc.global_search(osm)
         sensors = SensorReader(use_gps=False)
-        counts: Any = __import__("collections").Counter()
+        counts: Counter[str] = Counter()
         for frame in reader:
             inp = sensors.read(frame, counts)
             enc = loc.matcher.encode(frame)

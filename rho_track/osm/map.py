@@ -118,6 +118,15 @@ class OsmMap:
         return Tile(out, tgrid, (float(x), float(y)))
 
 
+def map_tile(osm: OsmMap, x: float, y: float, half: float) -> Tile | None:
+    """The tile, or None when its centre is off the map or it holds no map data."""
+    try:
+        t = osm.tile(x, y, half)
+    except TileError:
+        return None
+    return t if t.raster.any() else None
+
+
 def load_map(
     path: str | os.PathLike[str],
     origin: tuple[float, float] | None = None,

@@ -68,13 +68,13 @@ from filters import Estimate, GridFilter, GridFilterConfig, OdometryNoise
 from filters.grid import belief_estimate
 from rho_track._logger import logger
 from rho_track.config import check
-from rho_track.errors import ConfigError, TileError
+from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_bytes
 from rho_track.model.checkpoint import weights_sha256
 from rho_track.model.matching import correlate, fft_size, make_templates, map_spectra
 from rho_track.model.rho import RhoModel
 from rho_track.osm.classes import AREAS, WAYS
-from rho_track.osm.map import OsmMap
+from rho_track.osm.map import OsmMap, map_tile
 from rho_track.osm.raster import RasterGrid
 from rho_track.pipeline.volumes import EncodedFrame, VolumeMatcher, readout_pose
 
@@ -327,11 +327,8 @@ class FineCheck:
 
     def __call__(self, enc: EncodedFrame, est: Estimate) -> bool:
         x, y = float(est.pose[0]), float(est.pose[1])
-        try:
-            tile = self.osm.tile(x, y, self.half_m)
-        except TileError:
-            return False
-        if not tile.raster.any():
+        tile = map_tile(self.osm, x, y, self.half_m)
+        if tile is None:
             return False
         vol, _ = self.matcher.scored_volume(enc, tile)
         p = readout_pose(vol, tile.grid)

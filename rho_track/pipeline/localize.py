@@ -173,9 +173,8 @@ class Localizer:
             tc = dataclasses.replace(tc, tiles=tiles)
         self.tracking = tc
         self._maps: dict[tuple[float, float], OsmMap] = {}
-        self._features: dict[
-            tuple[int, object], MapFeatures
-        ] = {}  # per map, for the whole-map search
+        # the search's features per (map, area)
+        self._features: dict[tuple[int, object], MapFeatures] = {}
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
         key = (meta.origin_lat, meta.origin_lon)

@@ -58,7 +58,7 @@ from filters.motion import SensorNoise
 from filters.trackers import GridTrackerConfig, Tracker, make_tracker
 from rho_track._logger import logger
 from rho_track.config import check
-from rho_track.osm.map import OsmMap, Tile
+from rho_track.osm.map import OsmMap, Tile, map_tile
 from rho_track.pipeline.global_search import GlobalSearch, LockWatch, SearchConfig
 from rho_track.pipeline.relocalize import RelocalizeConfig, Relocalizer
 from rho_track.pipeline.sensors import FrameSensors, SensorReader
@@ -69,7 +69,7 @@ from rho_track.pipeline.smoothing import (
     restart,
     smooth_records,
 )
-from rho_track.pipeline.tiles import TileConfig, filter_tile, map_tile
+from rho_track.pipeline.tiles import TileConfig, filter_tile
 from rho_track.pipeline.volumes import (
     EncodedFrame,
     VolumeMatcher,

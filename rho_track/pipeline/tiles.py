@@ -20,8 +20,7 @@ import numpy as np
 
 from filters import Estimate, suggest_tile
 from rho_track.config import check
-from rho_track.errors import TileError
-from rho_track.osm.map import OsmMap, Tile
+from rho_track.osm.map import OsmMap, Tile, map_tile
 
 
 @dataclass(frozen=True)
@@ -48,15 +47,6 @@ class TileConfig:
     def crop_m(self) -> float:
         """The band cut from each side of a filter volume."""
         return self.margin_m if self.adaptive else 0.0
-
-
-def map_tile(osm: OsmMap, x: float, y: float, half: float) -> Tile | None:
-    """The tile, or None when its centre is off the map or it holds no map data."""
-    try:
-        t = osm.tile(x, y, half)
-    except TileError:
-        return None
-    return t if t.raster.any() else None
 
 
 def filter_half_size(c: TileConfig, est: Estimate, per_frame_half_m: float) -> float:

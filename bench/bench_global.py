@@ -14,6 +14,9 @@ sequence's filtered PR@5m, seconds per frame while searching and after.
     .venv/bin/python -m bench.bench_global --map helsinki --walks 5 --drives 5 \\
         --frames 150 --out bench/results/global_helsinki.json
 
+``--merge A.json B.json ... --out C.json`` summarizes runs side by side (other seeds, the
+walks and the drives on two cores) as one.
+
 ``--areas`` instead times one searching frame (median of ``--repeats``) and the belief's
 memory on squares of the map of the given areas (km^2, ``--search-area`` boxes about the
 map's centre), with a rendered frame of the map.
@@ -88,6 +91,27 @@ def summarize_case(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """One result of several (same map and frames, distinct sequences): the sequences
+    together, every case summarized again as ``main`` does."""
+    first = results[0]
+    if any((r["map"], r["frames"]) != (first["map"], first["frames"]) for r in results):
+        raise SystemExit("bench_global --merge: the files differ in map or frames")
+    seqs: dict[str, dict[str, Any]] = {}
+    for r in results:
+        for name, cases in r["sequences"].items():
+            seqs.setdefault(name, {}).update(cases)
+    out: dict[str, Any] = {**first, "sequences": seqs, "cases": {}}
+    for case in dict.fromkeys(c for r in results for c in r["cases"]):
+        rows = {t: [c[case] for n, c in seqs.items() if n.startswith(t) and case in c]
+                for t in ("walk", "drive")}  # fmt: skip
+        out["cases"][case] = {
+            "all": summarize_case(rows["walk"] + rows["drive"]),
+            **{t: summarize_case(r) for t, r in rows.items() if r},
+        }
+    return out
+
+
 def render(map_name: str, out: Path, travel: str, seed: int, frames: int) -> Path:
     scene_cfg = override(SynthConfig(), {"trajectory.travel_modes": travel,
                                          "trajectory.travel_weights": "1"})  # fmt: skip
@@ -151,7 +175,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--merge", nargs="+", type=Path, metavar="JSON",
+                    help="summarize the sequences of these result files together (runs "
+                    "of other seeds or travel modes, side by side) into --out")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.merge:
+        merged = merge([json.loads(p.read_text()) for p in a.merge])
+        print(json.dumps(merged["cases"], indent=2))
+        if a.out:
+            atomic_write_text(a.out, json.dumps(merged, indent=2) + "\n")
+        return 0
     if a.areas:
         timed = time_areas(a)
         if a.out:

@@ -27,11 +27,15 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   relative to a uniform volume); ``1 - fast / slow`` of the particles (at least
   ``inject_fraction``, at most ``inject_max``) are replaced by volume samples before the
   update, so a filter that stops explaining the images re-seeds from them. After an
-  odometry step the injected samples stand for that share of the prior, spread uniformly
-  over the tile: their importance weight is uniform / sampling density, so a confident
-  peak elsewhere in one volume does not pull a filter whose prediction the volume
-  explains, while evidence that persists over frames (a kidnapping) still wins
-  (``bench/bench_faults.py``: the kidnap cases). After a constant-velocity step (no
+  odometry step the injected samples together stand for ``kidnap_prior`` of the prior
+  (however many there are: their number is how widely the tile is searched, not how
+  likely a kidnapping is; as the share itself, a few frames whose volumes preferred the
+  heading 180 deg away turned the track around), spread uniformly over the tile: their
+  importance weight is uniform / sampling density, so a confident peak elsewhere in one
+  volume does not pull a filter whose prediction the volume explains, while evidence
+  that persists over frames (a kidnapping) still wins (``bench/bench_faults.py``: the
+  kidnap cases). Samples within ``turn_gate_m`` of the prediction headed more than
+  ``turn_gate_deg`` away from it are dropped: with odometry, such a turn is no kidnap. After a constant-velocity step (no
   odometry) they keep the average weight: that guess is no prediction to hold against
   the images;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
@@ -72,6 +76,14 @@ class ParticleFilterConfig:
     resample_ess_fraction: float = 0.5  # resample when ESS < this * N
     inject_fraction: float = 0.01  # least share replaced by volume samples per update
     inject_max: float = 0.3  # most share (augmented MCL)
+    # after an odometry step the injected samples together carry this share of the prior
+    # (the chance per frame that the camera was carried elsewhere), however many there are
+    kidnap_prior: float = 0.01
+    # ... and one within turn_gate_m of a tracking prediction (its particles' position sd
+    # below that), headed more than turn_gate_deg from it, is dropped: a turn that the
+    # odometry did not see is no kidnapping (0: no gate)
+    turn_gate_m: float = 30.0
+    turn_gate_deg: float = 60.0
     aug_alpha_slow: float = 0.05  # long-term average rate of the volume fit
     aug_alpha_fast: float = 0.5  # short-term average rate
     init_gps_sigma_m: float = 15.0  # floor on the initial GPS prior's std
@@ -89,10 +101,11 @@ class ParticleFilterConfig:
             self,
             at_least={"num_particles": 100, "gps_inflation": 1.0},
             fraction=("init_volume_fraction", "resample_ess_fraction", "inject_fraction",
-                      "inject_max", "aug_alpha_slow", "aug_alpha_fast", "prediction_mode_mass",
-                      "gps_outlier_prob"),
-            positive=("mode_radius_m", "gps_outlier_radius_m"),
-            non_negative=("init_gps_sigma_m", "odometry_scale_sigma", "odometry_scale_walk"),
+                      "inject_max", "kidnap_prior", "aug_alpha_slow", "aug_alpha_fast",
+                      "prediction_mode_mass", "gps_outlier_prob"),
+            positive=("mode_radius_m", "gps_outlier_radius_m", "turn_gate_deg"),
+            non_negative=("init_gps_sigma_m", "odometry_scale_sigma", "odometry_scale_walk",
+                          "turn_gate_m"),
         )  # fmt: skip
         if self.inject_fraction > self.inject_max:
             raise ConfigError(
@@ -273,6 +286,20 @@ class ParticleFilter:
         rate = 1.0 - self._w_fast / max(self._w_slow, 1e-300)
         return float(np.clip(rate, c.inject_fraction, c.inject_max))
 
+    def _unseen_turns(self, poses: F64, before: Estimate) -> NDArray[np.bool_]:
+        """Which of ``poses`` (injected after an odometry step) turn away from the tracking
+        prediction ``before`` (``turn_gate_m``, ``turn_gate_deg``): none while the
+        prediction is spread wider than ``turn_gate_m``. On straight streets the volumes
+        of a panorama can prefer the heading 180 deg away for frames on end; samples
+        injected there turned the track around (``bench_global``: walk202, drive300)."""
+        c = self.config
+        sd = float(np.sqrt(0.5 * np.trace(before.covariance[:2, :2])))
+        if c.turn_gate_m <= 0 or sd >= c.turn_gate_m:
+            return np.zeros(len(poses), bool)
+        near = np.hypot(*(poses[:, :2] - before.pose[:2]).T) < c.turn_gate_m
+        turn = np.abs((poses[:, 2] - before.pose[2] + 180.0) % 360.0 - 180.0)
+        return near & (turn > c.turn_gate_deg)
+
     def update(
         self,
         likelihood: VolumeLikelihood | None = None,
@@ -293,6 +320,7 @@ class ParticleFilter:
             ll = likelihood.log_likelihood(self.particles)
             m = round(self._inject_rate(likelihood, ll) * n)
             if m:
+                before = posterior_mean(self.particles, log_w) if self._odometry_step else None
                 idx = self.rng.choice(n, m, replace=False)
                 self.particles = self.particles.copy()
                 k = m // 2 if proposal is not None else 0
@@ -308,12 +336,15 @@ class ParticleFilter:
                 log_w = log_w.copy()
                 log_w[idx] = -np.log(n)
                 if self._odometry_step:
-                    # the injected samples stand for the prior's "lost" share m / n, uniform
-                    # over the tile: importance weight uniform / sampling density
+                    # the injected samples stand for the kidnap_prior share of the prior,
+                    # uniform over the tile: importance weight uniform / sampling density
+                    log_w[idx] = np.log(c.kidnap_prior / m)
                     log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
                     if k:
                         assert proposal is not None
                         log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
+                    assert before is not None
+                    log_w[idx[self._unseen_turns(self.particles[idx], before)]] = -np.inf
                 ll = ll.copy()
                 ll[idx] = likelihood.log_likelihood(self.particles[idx])
                 self.injected = m

@@ -243,8 +243,8 @@ def _spurious_peak_run(odometry: bool) -> np.ndarray:
 
 
 def test_injected_samples_carry_only_the_lost_share() -> None:
-    """With odometry, recovery samples drawn from the volume stand for the prior's "lost"
-    share, uniform over the tile (importance weight uniform / sampling density): a
+    """With odometry, recovery samples drawn from the volume stand for ``kidnap_prior`` of
+    the prior, uniform over the tile (importance weight uniform / sampling density): a
     confident peak elsewhere does not pull a filter whose prediction the volume explains
     (bench_faults Helsinki clean, tiny_v3 epoch 14: filtered PR@5m 85.8 -> 100; the
     filter had followed the per-frame volumes 27 m back along a street). Evidence that
@@ -335,3 +335,54 @@ def test_a_sharp_right_volume_overrules_biased_gps() -> None:
     est = _straight_track(sharp, lambda t, i: t[:2] + np.array([10.0, 0.0]))
     err = np.hypot(est[:, 0] - np.arange(20.0), est[:, 1])
     assert np.median(err[3:]) < 1.0 and err[3:].max() < 2.0
+
+
+def _street_run(seed: int, flip: float, **overrides: object) -> np.ndarray:
+    """A camera walking east along a straight street at 1 m per frame (perfect odometry).
+    Each volume is a ridge along the street (a featureless road says where across it the
+    camera is, not where along it) in both headings, the camera's (90 deg) and the one
+    opposite (a panorama of a symmetric street); a weak blob marks the camera. On frames
+    10-19 the opposite heading holds ``flip`` times the mass, as the model's volumes did
+    on the benchmark's straight streets. Returns the estimates' yaw errors (deg)."""
+    pf = ParticleFilter(
+        ParticleFilterConfig(**{"num_particles": 2000, **overrides}), np.random.default_rng(seed)
+    )
+    truth = np.array([[float(i), 0.0, 90.0] for i in range(40)])
+    out = []
+    for i, t in enumerate(truth):
+        f = flip if 10 <= i < 20 else 1.0
+        if i == 0:
+            grid = simulate.tile_grid(t[:2], 24.0)
+        else:
+            centre, half = suggest_tile(pf.predict(np.array([1.0, 0.0, 0.0])))
+            grid = simulate.tile_grid(centre, half)
+        blobs = [simulate.Blob((t[0], t[1], 90.0), 2.0, 5.0)]
+        for x in np.arange(grid.x0, grid.x0 + grid.width * grid.resolution, 2.0):
+            blobs += [simulate.Blob((x, t[1], 90.0), 1.0, 5.0, 0.1),
+                      simulate.Blob((x, t[1], 270.0), 1.0, 5.0, 0.1 * f)]  # fmt: skip
+        blobs.append(simulate.Blob((t[0], t[1], 270.0), 2.0, 5.0, f))
+        lik = VolumeLikelihood(simulate.blob_volume(grid, K, blobs), grid)
+        if i == 0:
+            pf.initialize(lik, t[:2], np.diag([1.0, 1.0]))
+            pf.particles[:, 2] = np.random.default_rng(seed).normal(90.0, 3.0, len(pf.particles))
+        out.append(pf.update(lik).pose)
+    return simulate.yaw_errors(np.stack(out), truth)
+
+
+@pytest.mark.parametrize(
+    ("seed", "flip", "old"),
+    [(0, 5.0, {"kidnap_prior": 0.3}), (2, 5.0, {"kidnap_prior": 0.3}), (1, 10.0, {}),
+     (2, 10.0, {}), (0, 20.0, {}), (1, 20.0, {})],
+)  # fmt: skip
+def test_odometry_holds_the_heading_where_volumes_prefer_the_opposite(
+    seed: int, flip: float, old: dict[str, float]
+) -> None:
+    """Ten frames whose volumes prefer the heading 180 deg away do not turn a filter whose
+    odometry says the camera went straight on (walk202 and drive300 of ``bench_global``
+    turned 180 deg and ended 36 and 46 m off). Two parts hold it, each shown needed:
+    the injected samples together carry ``kidnap_prior`` of the prior, not the share
+    they replace (``old``: as much as ``inject_max`` when the fit drops), and samples
+    injected within ``turn_gate_m`` of the prediction with another heading are dropped
+    (at 10x and 20x the opposite heading wins without that)."""
+    assert np.all(_street_run(seed, flip) < 10.0)
+    assert np.max(_street_run(seed, flip, **old, turn_gate_m=0.0)) > 170.0

@@ -20,6 +20,7 @@ BAD = {
         {"num_particles": 99},
         {"inject_max": 1.5},
         {"inject_fraction": 0.5},  # above inject_max
+        {"kidnap_prior": 1.5},
         {"resample_ess_fraction": -0.1},
         {"mode_radius_m": 0.0},
         {"gps_inflation": 0.9},

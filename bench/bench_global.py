@@ -57,7 +57,7 @@ def run_case(loc: Localizer, log: Path, out: Path) -> dict[str, Any]:
     n_search = res.counts.get("searching", 0)
     t = res.timings
     search_s = t.get("search_s", 0.0)  # the search's frames, their view encoding included
-    after = max(len(err) - n_search, 1)
+    after = len(err) - n_search  # frames after the lock (0: it never localized)
     return {
         **lock,
         "PR@1m_localized": round(100 * float(np.mean(err[loc_frames] < 1.0)), 2)
@@ -65,7 +65,7 @@ def run_case(loc: Localizer, log: Path, out: Path) -> dict[str, Any]:
         else None,
         "PR@5m_all": round(100 * float(np.mean(err < 5.0)), 2),
         "search_s_per_frame": round(search_s / max(n_search, 1), 3),
-        "tracking_s_per_frame": round((t["wall_s"] - search_s) / after, 3),
+        "tracking_s_per_frame": round((t["wall_s"] - search_s) / after, 3) if after else None,
         "wall_s": t["wall_s"],
     }
 
@@ -101,6 +101,10 @@ def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
     for r in results:
         for name, cases in r["sequences"].items():
             seqs.setdefault(name, {}).update(cases)
+    for cases in seqs.values():  # older files timed the frames "after" a lock that never came
+        for row in cases.values():
+            if row.get("frames_localized") == 0:
+                row["tracking_s_per_frame"] = None
     out: dict[str, Any] = {**first, "sequences": seqs, "cases": {}}
     for case in dict.fromkeys(c for r in results for c in r["cases"]):
         rows = {t: [c[case] for n, c in seqs.items() if n.startswith(t) and case in c]

@@ -35,9 +35,9 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   volume does not pull a filter whose prediction the volume explains, while evidence
   that persists over frames (a kidnapping) still wins (``bench/bench_faults.py``: the
   kidnap cases). Samples within ``turn_gate_m`` of the prediction headed more than
-  ``turn_gate_deg`` away from it are dropped: with odometry, such a turn is no kidnap. After a constant-velocity step (no
-  odometry) they keep the average weight: that guess is no prediction to hold against
-  the images;
+  ``turn_gate_deg`` away from it are dropped: with odometry, such a turn is no kidnap.
+  After a constant-velocity step (no odometry) they keep the average weight: that guess
+  is no prediction to hold against the images;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
   tiles differ (``rho_track.pipeline.relocalize``);

@@ -34,10 +34,10 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   importance weight is uniform / sampling density, so a confident peak elsewhere in one
   volume does not pull a filter whose prediction the volume explains, while evidence
   that persists over frames (a kidnapping) still wins (``bench/bench_faults.py``: the
-  kidnap cases). Samples within ``turn_gate_m`` of the prediction headed more than
-  ``turn_gate_deg`` away from it are dropped: with odometry, such a turn is no kidnap.
-  After a constant-velocity step (no odometry) they keep the average weight: that guess
-  is no prediction to hold against the images;
+  kidnap cases). After a constant-velocity step (no odometry) they keep the average
+  weight: that guess is no prediction to hold against the images. After either step,
+  samples within ``turn_gate_m`` of the prediction headed more than ``turn_gate_deg``
+  away from it are dropped: such a turn is no kidnapping;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
   tiles differ (``rho_track.pipeline.relocalize``);
@@ -79,9 +79,9 @@ class ParticleFilterConfig:
     # after an odometry step the injected samples together carry this share of the prior
     # (the chance per frame that the camera was carried elsewhere), however many there are
     kidnap_prior: float = 0.01
-    # ... and one within turn_gate_m of a tracking prediction (its particles' position sd
-    # below that), headed more than turn_gate_deg from it, is dropped: a turn that the
-    # odometry did not see is no kidnapping (0: no gate)
+    # an injected sample within turn_gate_m of a tracking prediction (its particles'
+    # position sd below that), headed more than turn_gate_deg from it, is dropped (after
+    # odometry and constant-velocity steps): such a turn is no kidnapping (0: no gate)
     turn_gate_m: float = 30.0
     turn_gate_deg: float = 60.0
     aug_alpha_slow: float = 0.05  # long-term average rate of the volume fit
@@ -287,7 +287,7 @@ class ParticleFilter:
         return float(np.clip(rate, c.inject_fraction, c.inject_max))
 
     def _unseen_turns(self, poses: F64, before: Estimate) -> NDArray[np.bool_]:
-        """Which of ``poses`` (injected after an odometry step) turn away from the tracking
+        """Which of ``poses`` (injected samples) turn away from the tracking
         prediction ``before`` (``turn_gate_m``, ``turn_gate_deg``): none while the
         prediction is spread wider than ``turn_gate_m``. On straight streets the volumes
         of a panorama can prefer the heading 180 deg away for frames on end; samples
@@ -320,7 +320,7 @@ class ParticleFilter:
             ll = likelihood.log_likelihood(self.particles)
             m = round(self._inject_rate(likelihood, ll) * n)
             if m:
-                before = posterior_mean(self.particles, log_w) if self._odometry_step else None
+                before = posterior_mean(self.particles, log_w)
                 idx = self.rng.choice(n, m, replace=False)
                 self.particles = self.particles.copy()
                 k = m // 2 if proposal is not None else 0
@@ -343,8 +343,8 @@ class ParticleFilter:
                     if k:
                         assert proposal is not None
                         log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
-                    assert before is not None
-                    log_w[idx[self._unseen_turns(self.particles[idx], before)]] = -np.inf
+                # a turn that neither the odometry nor the velocity model predicts
+                log_w[idx[self._unseen_turns(self.particles[idx], before)]] = -np.inf
                 ll = ll.copy()
                 ll[idx] = likelihood.log_likelihood(self.particles[idx])
                 self.injected = m

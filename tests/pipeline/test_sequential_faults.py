@@ -442,7 +442,9 @@ def test_blind_frames_do_not_pull_the_smoother_with_the_null_mode() -> None:
 def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -> None:
     """Without odometry, on volumes that explain the heading and its reverse equally (and
     the reverse better on frames 20-27), the filter turned around walks away from the
-    camera; the GPS course (filters/gps_motion.py) keeps it on the right heading."""
+    camera; the GPS course (filters/gps_motion.py) keeps it on the right heading. Both
+    runs without the particle filter's turn gate, which holds the heading by itself (the
+    last check)."""
     rng = np.random.default_rng(5)
     n = 60
     truth = simulate.trajectory(n, rng, step_m=3.0, turn_sd_deg=1.0)
@@ -451,8 +453,10 @@ def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -
     matcher = FakeMatcher(
         seed=5, reverse=True, reverse_lead=dict.fromkeys(range(20, 28), 3.0), along_sd_m=200.0
     )
+    no_gate = {"turn_gate_m": 0.0}
     res = {
-        on: _run(frames, matcher, 5, gps_motion=GpsMotionConfig(course=on)) for on in (True, False)
+        on: _run(frames, matcher, 5, no_gate, gps_motion=GpsMotionConfig(course=on))
+        for on in (True, False)
     }
     flipped = {
         on: int((np.abs(yaw_difference(r["filtered"][5:, 2], truth[5:, 2])) > 90).sum())
@@ -463,6 +467,8 @@ def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -
     on, off = _pr5(res[True]["filtered"], truth), _pr5(res[False]["filtered"], truth)
     assert on >= _pr5(res[True]["per_frame"], truth) - 1, on
     assert on >= off + 10.0, (on, off)  # the same filter without the course gets lost
+    gated = _run(frames, matcher, 5, gps_motion=GpsMotionConfig(course=False))["filtered"]
+    assert (np.abs(yaw_difference(gated[5:, 2], truth[5:, 2])) > 90).sum() <= 2
 
 
 def test_course_log_likelihood_by_hand() -> None:

@@ -64,7 +64,7 @@ from filters.motion import (
 from filters.resample import effective_sample_size, normalize_log_weights, systematic_resample
 from rho_track.config import check
 from rho_track.errors import ConfigError
-from rho_track.geo import compose
+from rho_track.geo import compose, yaw_error
 
 F64 = NDArray[np.float64]
 
@@ -297,7 +297,7 @@ class ParticleFilter:
         if c.turn_gate_m <= 0 or sd >= c.turn_gate_m:
             return np.zeros(len(poses), bool)
         near = np.hypot(*(poses[:, :2] - before.pose[:2]).T) < c.turn_gate_m
-        turn = np.abs((poses[:, 2] - before.pose[2] + 180.0) % 360.0 - 180.0)
+        turn = yaw_error(poses[:, 2], before.pose[2])
         return near & (turn > c.turn_gate_deg)
 
     def update(
@@ -334,11 +334,11 @@ class ParticleFilter:
                 self.scale = self.scale.copy()
                 self.scale[idx] = self.scale[donors]
                 log_w = log_w.copy()
-                log_w[idx] = -np.log(n)
+                # after a constant-velocity step the average weight; after an odometry step
+                # together the kidnap_prior share of the prior, uniform over the tile:
+                # importance weight uniform / sampling density
+                log_w[idx] = np.log(c.kidnap_prior / m) if self._odometry_step else -np.log(n)
                 if self._odometry_step:
-                    # the injected samples stand for the kidnap_prior share of the prior,
-                    # uniform over the tile: importance weight uniform / sampling density
-                    log_w[idx] = np.log(c.kidnap_prior / m)
                     log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
                     if k:
                         assert proposal is not None

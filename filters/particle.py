@@ -9,7 +9,9 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   first volume; importance weights ``prior / proposal`` keep the mixture exact, so the
   first update multiplies the prior by the volume once. The GPS prior's std is floored at
   ``init_gps_sigma_m`` (15 m): a real fix can be biased by 5-10 m for minutes, and a prior
-  as narrow as its reported covariance keeps the particles off the true pose (slow lock);
+  as narrow as its reported covariance keeps the particles off the true pose (slow lock).
+  At a global search's lock the particles are drawn from its mode's poses instead, so
+  the heading the search settled on over many frames is kept;
 - predict: each particle moves by its own noisy copy of the odometry increment
   (``filters.motion``: scale error + heading noise); without odometry, by its own speed
   and turn rate (``filters.motion.VelocityNoise``: every particle carries a velocity,
@@ -34,10 +36,11 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   importance weight is uniform / sampling density, so a confident peak elsewhere in one
   volume does not pull a filter whose prediction the volume explains, while evidence
   that persists over frames (a kidnapping) still wins (``bench/bench_faults.py``: the
-  kidnap cases). After a constant-velocity step (no odometry) they keep the average
-  weight: that guess is no prediction to hold against the images. After either step,
-  samples within ``turn_gate_m`` of the prediction headed more than ``turn_gate_deg``
-  away from it are dropped: such a turn is no kidnapping;
+  kidnap cases). After a constant-velocity step (no odometry) they carry the larger
+  ``kidnap_prior_velocity``: that model predicts turns and stops less well, yet as the
+  average weight they let one volume's peak 9 m away capture a right lock. After either
+  step, samples within ``turn_gate_m`` of the prediction headed more than
+  ``turn_gate_deg`` away from it are dropped: such a turn is no kidnapping;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
   tiles differ (``rho_track.pipeline.relocalize``);
@@ -79,6 +82,9 @@ class ParticleFilterConfig:
     # after an odometry step the injected samples together carry this share of the prior
     # (the chance per frame that the camera was carried elsewhere), however many there are
     kidnap_prior: float = 0.01
+    # the same after a constant-velocity step (no odometry): that model is a weaker
+    # prediction (turns, stops), yet one volume's peak 10 m away is no reason to jump there
+    kidnap_prior_velocity: float = 0.05
     # an injected sample within turn_gate_m of a tracking prediction (its particles'
     # position sd below that), headed more than turn_gate_deg from it, is dropped (after
     # odometry and constant-velocity steps): such a turn is no kidnapping (0: no gate)
@@ -101,8 +107,8 @@ class ParticleFilterConfig:
             self,
             at_least={"num_particles": 100, "gps_inflation": 1.0},
             fraction=("init_volume_fraction", "resample_ess_fraction", "inject_fraction",
-                      "inject_max", "kidnap_prior", "aug_alpha_slow", "aug_alpha_fast",
-                      "prediction_mode_mass", "gps_outlier_prob"),
+                      "inject_max", "kidnap_prior", "kidnap_prior_velocity", "aug_alpha_slow",
+                      "aug_alpha_fast", "prediction_mode_mass", "gps_outlier_prob"),
             positive=("mode_radius_m", "gps_outlier_radius_m", "turn_gate_deg"),
             non_negative=("init_gps_sigma_m", "odometry_scale_sigma", "odometry_scale_walk",
                           "turn_gate_m"),
@@ -203,17 +209,26 @@ class ParticleFilter:
         gps_xy: ArrayLike | None = None,
         gps_cov: ArrayLike | None = None,
         speed_hint_mps: float | None = None,
+        poses: ArrayLike | None = None,
     ) -> None:
-        """Draw the prior; the first frame's volume is applied by ``update`` afterwards."""
+        """Draw the prior; the first frame's volume is applied by ``update`` afterwards.
+        ``poses`` ``[m x 3]``, samples of a belief over the pose (the global search's mode
+        at its lock), replace the GPS prior and the volume: the particles are drawn from
+        them with equal weights, their headings included."""
         c = self.config
         cov = None
-        if gps_xy is not None:
-            cov = np.asarray(gps_cov, np.float64)[:2, :2]
-            ev, vec = np.linalg.eigh(0.5 * (cov + cov.T))
-            cov = (vec * np.maximum(ev, c.init_gps_sigma_m**2)) @ vec.T
-        self.particles, self.log_weights = initial_particles(
-            c.num_particles, self.rng, likelihood, gps_xy, cov, c.init_volume_fraction
-        )
+        if poses is not None:
+            p = np.asarray(poses, np.float64).reshape(-1, 3)
+            self.particles = p[self.rng.integers(0, len(p), c.num_particles)]
+            self.log_weights = np.full(c.num_particles, -np.log(c.num_particles))
+        else:
+            if gps_xy is not None:
+                cov = np.asarray(gps_cov, np.float64)[:2, :2]
+                ev, vec = np.linalg.eigh(0.5 * (cov + cov.T))
+                cov = (vec * np.maximum(ev, c.init_gps_sigma_m**2)) @ vec.T
+            self.particles, self.log_weights = initial_particles(
+                c.num_particles, self.rng, likelihood, gps_xy, cov, c.init_volume_fraction
+            )
         n = len(self.particles)
         self.velocity = initial_velocities(n, c.velocity, self.rng, speed_hint_mps)
         self.scale = 1.0 + c.odometry_scale_sigma * self.rng.standard_normal(n)
@@ -334,15 +349,15 @@ class ParticleFilter:
                 self.scale = self.scale.copy()
                 self.scale[idx] = self.scale[donors]
                 log_w = log_w.copy()
-                # after a constant-velocity step the average weight; after an odometry step
-                # together the kidnap_prior share of the prior, uniform over the tile:
-                # importance weight uniform / sampling density
-                log_w[idx] = np.log(c.kidnap_prior / m) if self._odometry_step else -np.log(n)
-                if self._odometry_step:
-                    log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
-                    if k:
-                        assert proposal is not None
-                        log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
+                # together the kidnap_prior share of the prior (kidnap_prior_velocity after
+                # a constant-velocity step), uniform over the tile: importance weight
+                # uniform / sampling density
+                share = c.kidnap_prior if self._odometry_step else c.kidnap_prior_velocity
+                log_w[idx] = np.log(share / m)
+                log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
+                if k:
+                    assert proposal is not None
+                    log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
                 # a turn that neither the odometry nor the velocity model predicts
                 log_w[idx[self._unseen_turns(self.particles[idx], before)]] = -np.inf
                 ll = ll.copy()

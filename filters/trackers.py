@@ -82,16 +82,33 @@ class GridTracker:
         gps_xy: ArrayLike | None,
         gps_cov: ArrayLike | None,
         speed_hint_mps: float | None = None,
+        poses: ArrayLike | None = None,
     ) -> None:
+        """The window around the GPS fix (or the volume's tile) with its Gaussian; with
+        ``poses`` (samples of a belief, as ``ParticleFilter.initialize``) around their mean,
+        the belief their histogram over the cells and yaw bins."""
         self._history = []
-        if gps_xy is not None:
+        p = None if poses is None else np.asarray(poses, np.float64).reshape(-1, 3)
+        if p is not None:
+            centre = p[:, :2].mean(axis=0)
+        elif gps_xy is not None:
             centre = np.asarray(gps_xy, np.float64)
         else:
             assert likelihood is not None, "the grid filter needs a GPS fix or a volume"
             g = likelihood.grid
             centre = g.pixel_to_world(((g.width - 1) / 2, (g.height - 1) / 2))
         self.gf = GridFilter(_window(centre, self.half, self.res), self.cfg, self.noise.odometry)
-        self.gf.initialize(gps_xy, gps_cov)
+        if p is None:
+            self.gf.initialize(gps_xy, gps_cov)
+            return
+        k, h, w = self.gf.log_belief.shape
+        u, v = np.rint(self.gf.region.world_to_pixel(p[:, :2])).astype(int).T
+        kk = np.rint(p[:, 2] * k / 360.0).astype(int) % k
+        on = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        counts = np.zeros((k, h, w))
+        np.add.at(counts, (kk[on], v[on], u[on]), 1.0)
+        self.gf.initialize()
+        self.gf.update_log_likelihood(np.log(counts + 1e-6 * len(p)))
 
     def _recentre(self, est: Estimate) -> None:
         assert self.gf is not None

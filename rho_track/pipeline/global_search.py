@@ -32,8 +32,9 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
 - **Lost**: after the lock the filter tracks on its own tiles; when its evidence (its
   update's log marginal likelihood, ``LockWatch``) over the last ``lost_frames`` frames
   falls ``lost_drop_nats`` below its level (median over the first ``level_frames``
-  frames after the lock), as when the camera was carried elsewhere, the search starts
-  again.
+  frames after the lock, the last ``lost_frames`` excepted, so a filter that goes astray
+  soon after its lock is found too), as when the camera was carried elsewhere, the
+  search starts again.
 - **Area**: ``area`` (an ENU box; ``--search-area``) or an initial position (the square
   within ``hint_radius_m`` of ``initial_xy``) confines the search: only that part of the
   map (with the template's reach and half a training tile around it) is encoded, and no
@@ -66,6 +67,7 @@ from torch import Tensor
 
 from filters import Estimate, GridFilter, GridFilterConfig, OdometryNoise
 from filters.grid import belief_estimate
+from filters.likelihood import cell_poses
 from rho_track._logger import logger
 from rho_track.config import check
 from rho_track.errors import ConfigError
@@ -423,10 +425,10 @@ class GlobalSearch:
         self.localized = self.run >= c.lock_frames and sum(self.agree) >= need
         return est if self.localized else belief_estimate(prob, self.feats.grid)
 
-    def mode(self, prob: F64 | None = None) -> tuple[Estimate, float]:
-        """The belief's dominant mode (peak of the position marginal and the cells within
-        ``lock_radius_m``: their mean pose and covariance) and its mass. ``prob``: the
-        belief as probabilities, if already at hand."""
+    def _mode_window(self, prob: F64 | None) -> tuple[F64, RasterGrid, float]:
+        """The belief ``[K, h, w]`` within ``lock_radius_m`` of the position marginal's
+        peak (zero outside the disc; the peak cell alone if all of it underflowed), the
+        window's grid, and its mass."""
         g = self.feats.grid
         if prob is None:
             prob = np.exp(self.filter.log_belief)
@@ -444,7 +446,28 @@ class GlobalSearch:
         if mass <= 0.0:  # nothing there (underflow): the peak cell alone
             win = np.zeros_like(win)
             win[:, v - v0, u - u0] = 1.0
+        return win, region, mass
+
+    def mode(self, prob: F64 | None = None) -> tuple[Estimate, float]:
+        """The belief's dominant mode (peak of the position marginal and the cells within
+        ``lock_radius_m``: their mean pose and covariance) and its mass. ``prob``: the
+        belief as probabilities, if already at hand."""
+        win, region, mass = self._mode_window(prob)
         return belief_estimate(win, region), mass
+
+    def mode_poses(self, n: int, rng: np.random.Generator) -> F64:
+        """``[n x 3]`` poses drawn from the dominant mode's cells and yaw bins by their
+        belief, uniform within a cell and a bin: the filter starts from them at the lock,
+        with the heading the search found (on a straight street the mode can hold both
+        directions; a heading drawn from one frame's volume was the wrong one there)."""
+        win, region, _ = self._mode_window(None)
+        k = win.shape[0]
+        p = win.ravel() / win.sum()
+        poses = cell_poses(region, k).reshape(-1, 3)[rng.choice(p.size, n, p=p)]
+        half = 0.5 * np.array([region.resolution, region.resolution, 360.0 / k])
+        poses += rng.uniform(-half, half, (n, 3))
+        poses[:, 2] %= 360.0
+        return poses
 
 
 @dataclass
@@ -454,17 +477,23 @@ class LockWatch:
 
     config: SearchConfig
     level: list[float] = field(default_factory=list)  # its first log_ml after the lock
-    recent: list[float] = field(default_factory=list)
+    recent: list[float] = field(default_factory=list)  # its last lost_frames log_ml
 
     def lost(self, log_ml: float, scale: float = 1.0) -> bool:
         """One frame's evidence of the filter; ``scale``: the frame's nats against a
-        panorama's (``VolumeMatcher.evidence_scale``)."""
+        panorama's (``VolumeMatcher.evidence_scale``). The level is the first
+        ``level_frames`` after the lock but never the last ``lost_frames``, so a filter
+        that goes astray within ``level_frames`` of its lock is found as well (from the
+        lock's sixth frame on with the defaults: three of level, three recent)."""
         c = self.config
         if c.lost_drop_nats <= 0:
             return False
-        if len(self.level) < c.level_frames:
-            self.level.append(log_ml)
+        self.recent.append(log_ml)
+        if len(self.recent) > c.lost_frames:
+            oldest = self.recent.pop(0)
+            if len(self.level) < c.level_frames:
+                self.level.append(oldest)
+        if len(self.recent) < c.lost_frames or len(self.level) < min(3, c.level_frames):
             return False
-        self.recent = [*self.recent, log_ml][-c.lost_frames :]
         drop = float(np.median(self.level)) - float(np.mean(self.recent))
-        return len(self.recent) == c.lost_frames and drop > scale * c.lost_drop_nats
+        return drop > scale * c.lost_drop_nats

@@ -269,13 +269,13 @@ class SequentialEstimator:
         if self.search.localized and enc is not None:
             tile = map_tile(self.osm, float(est.pose[0]), float(est.pose[1]), self.per_frame_half_m)
             lik = self._likelihood(enc, tile)[1] if tile is not None else None
-            self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2])
+            poses = self.search.mode_poses(self.config.filter.num_particles, self.rng)
+            self.tracker.initialize(lik, None, None, self.search.config.speed_mps, poses)
             est = self.tracker.update(lik, None, None)
             out.filtered, out.state, initial = est, "localized", est.pose
             self.counts["localized_at_frame"] = self.counts["frames"] - 1
             self.search, self.watch = None, LockWatch(self.config.search)
-            if self.smooth_records:
-                modes = frame_modes(self.config.modes, lik, None, est)
+            modes = frame_modes(self.config.modes, lik, None, est) if self.smooth_records else []
         self.counts["searching"] += out.state == "searching"
         self.records.append(FrameRecord(inp.t, inp.delta, None, modes, None, initial))
         return out

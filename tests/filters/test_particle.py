@@ -105,6 +105,25 @@ def test_recovers_after_a_kidnapping() -> None:
     assert np.all(err[22:] < 1.5), err  # found again within 2 frames
 
 
+@pytest.mark.parametrize(("share", "lag"), [(0.05, 1), (0.3, 0)])
+def test_constant_velocity_recovers_after_a_kidnapping(share: float, lag: int) -> None:
+    """Without odometry (constant velocity) the injected samples carry
+    ``kidnap_prior_velocity`` of the prior: the default holds the prediction for one frame
+    against the new place, then the persisting evidence wins; a larger share jumps at
+    once."""
+    truth, _, _ = _sequence(5, n=45)
+    truth = simulate.kidnap(truth, 20, (25.0, -10.0), 60.0)
+    gps = truth[:, :2] + np.random.default_rng(6).normal(0, GPS_SD, (len(truth), 2))
+    est = run_filter(
+        truth, [None] * len(truth), 5, gps, centre_on_prediction=False,
+        use_gps_likelihood=False, kidnap_prior_velocity=share,
+    )  # fmt: skip
+    err = simulate.position_errors(est, truth)
+    assert np.all(err[5:20] < 1.5)
+    assert np.all(err[20 + lag :] < 1.5), err[20:]
+    assert lag == 0 or err[20] > 10.0
+
+
 def test_no_injection_stays_lost_after_a_kidnapping() -> None:
     """The recovery comes from the injected volume samples (the test above is not vacuous)."""
     truth, deltas, _ = _sequence(5, n=45)
@@ -221,12 +240,13 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
 SPURIOUS = [(-20.0, 0.0), (-10.0, 15.0), (5.0, -15.0), (-25.0, -10.0), (10.0, 10.0), (-15.0, -18.0)]
 
 
-def _spurious_peak_run(odometry: bool) -> np.ndarray:
+def _spurious_peak_run(odometry: bool, **config: float) -> np.ndarray:
     """A filter on a standing camera at the origin; each frame's volume puts 20x the mass
     of the camera's blob on a spurious peak elsewhere (another place every frame, as a
     volume's confident errors come). Returns the position errors of the estimates."""
     grid = simulate.tile_grid((-8.0, 0.0), 24.0)
-    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(6))
+    cfg = ParticleFilterConfig(num_particles=2000, **config)
+    pf = ParticleFilter(cfg, np.random.default_rng(6))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.04, 0.04]))
     pf.particles = np.column_stack(  # tracking: on the camera (the GPS prior is >= 15 m)
         [np.random.default_rng(7).normal(0.0, 0.3, (len(pf.particles), 2)),
@@ -248,11 +268,11 @@ def test_injected_samples_carry_only_the_lost_share() -> None:
     confident peak elsewhere does not pull a filter whose prediction the volume explains
     (bench_faults Helsinki clean, tiny_v3 epoch 14: filtered PR@5m 85.8 -> 100; the
     filter had followed the per-frame volumes 27 m back along a street). Evidence that
-    persists still wins (the kidnapping tests). Without odometry the samples keep the
-    average weight (the constant-velocity guess is no prediction to hold against the
-    images): the filter jumps to the spurious peaks."""
+    persists still wins (the kidnapping tests). The same after constant-velocity steps,
+    with ``kidnap_prior_velocity`` (bench_global walk204 without odometry: one volume's
+    peak 9 m away had captured a right lock)."""
     assert np.all(_spurious_peak_run(odometry=True) < 1.0)
-    assert np.max(_spurious_peak_run(odometry=False)) > 10.0
+    assert np.all(_spurious_peak_run(odometry=False) < 1.0)
 
 
 def test_injection_weights_are_neutral_on_a_flat_volume() -> None:

@@ -23,6 +23,7 @@ from rho_track.osm.classes import AREAS, WAYS
 from rho_track.osm.raster import RasterGrid
 from rho_track.pipeline.global_search import (
     GlobalSearch,
+    LockWatch,
     MapFeatures,
     SearchConfig,
     walkable_prior,
@@ -92,6 +93,48 @@ def test_two_look_alike_places_stay_searching_until_a_frame_separates_them() -> 
     assert all(states[first:])
     assert np.hypot(*(est.pose[:2] - a[:2])) < 3.0
     assert abs(yaw_difference(est.pose[2], a[2])) < 15.0
+
+
+@pytest.mark.parametrize("kind", ["particle", "grid"])
+def test_the_filter_starts_with_the_heading_of_the_search(kind: str) -> None:
+    """At the lock the filter starts from poses drawn from the search's mode
+    (``mode_poses``): within its radius, with its heading. On a straight street whose
+    frame prefers the heading 180 deg away (3x), the filter so started keeps the search's
+    heading; started as from a GPS fix (the mode's mean, uniform headings) it turns
+    around (``bench_global``: walk204 without odometry)."""
+    from filters import ParticleFilter, ParticleFilterConfig, simulate
+    from filters.likelihood import VolumeLikelihood
+    from filters.trackers import GridTracker
+    from rho_track.geo import yaw_error
+
+    s = _search()
+    a = np.array([300.0, -200.0, 90.0])
+    step = np.array([4.0, 0.0, 0.0])
+    for i in range(8):
+        a = compose(a, step) if i else a
+        ll = _peaks(s, [a], [6.0])
+        s.log_likelihood = lambda enc, t=None, ll=ll: ll  # type: ignore[method-assign]
+        s.step(object(), step if i else None, 1.0)  # type: ignore[arg-type]
+    assert s.localized
+    poses = s.mode_poses(4000, np.random.default_rng(0))
+    assert np.hypot(*(poses[:, :2] - a[:2]).T).max() <= s.config.lock_radius_m + 2.0
+    assert np.percentile(yaw_error(poses[:, 2], a[2]), 95) < 25.0
+    grid = simulate.tile_grid(a[:2], 32.0)
+    street = [
+        simulate.Blob((a[0], a[1], 90.0), 2.0, 10.0),
+        simulate.Blob((a[0], a[1], 270.0), 2.0, 10.0, 3.0),
+    ]
+    lik = VolumeLikelihood(simulate.blob_volume(grid, 32, street), grid)
+
+    def started(**prior: object) -> float:
+        tr = (ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(1))
+              if kind == "particle" else GridTracker())  # fmt: skip
+        tr.initialize(lik, **prior)  # type: ignore[arg-type]
+        return float(yaw_error(tr.update(lik, None, None).pose[2], a[2]))
+
+    assert started(gps_xy=None, gps_cov=None, poses=poses) < 15.0
+    est, _ = s.mode()
+    assert started(gps_xy=est.pose[:2], gps_cov=est.covariance[:2, :2]) > 165.0
 
 
 def test_a_search_area_keeps_only_its_own_place() -> None:
@@ -370,6 +413,28 @@ def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
     relock = states.index("localized", again)
     assert relock <= again + 8 and all(s == "localized" for s in states[relock:]), states
     assert max(err[relock:]) < 5.0, err[relock:]
+
+
+@pytest.mark.parametrize("astray", [5, 12, 40])
+def test_the_lock_watch_finds_a_filter_astray_soon_after_its_lock(astray: int) -> None:
+    """Evidence 0 nats after the lock, -10 from frame ``astray`` on (the filter left the
+    camera): the watch (6 nats over 3 frames) fires once the recent mean is -10 * 2/3
+    (its third bad frame: -20/3 < -6), also when that is within the 10 level frames; a
+    level that never saw the drop stays high. Without the drop it never fires."""
+    cfg = SearchConfig()
+    assert (cfg.lost_drop_nats, cfg.lost_frames, cfg.level_frames) == (6.0, 3, 10)
+    watch = LockWatch(cfg)
+    fired = [watch.lost(0.0 if i < astray else -10.0) for i in range(astray + 6)]
+    assert fired.index(True) == astray + 1, fired  # recent: [0, -10, -10]
+    steady = LockWatch(cfg)
+    rng = np.random.default_rng(0)
+    assert not any(steady.lost(float(v)) for v in rng.normal(0.0, 1.5, 200))
+    # half the scale of a panorama's nats: the same drop is twice the evidence
+    assert LockWatch(cfg).lost(0.0) is False
+    drops = [0.0] * 3 + [-4.0] * 3  # from the sixth frame on: level 0, recent -4
+    half, full = LockWatch(cfg), LockWatch(cfg)
+    assert [half.lost(v, 0.5) for v in drops] == [False] * 5 + [True]
+    assert not any(full.lost(v, 1.0) for v in drops)
 
 
 def test_a_search_that_never_localizes_still_writes_its_track() -> None:

@@ -443,8 +443,9 @@ def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -
     """Without odometry, on volumes that explain the heading and its reverse equally (and
     the reverse better on frames 20-27), the filter turned around walks away from the
     camera; the GPS course (filters/gps_motion.py) keeps it on the right heading. Both
-    runs without the particle filter's turn gate, which holds the heading by itself (the
-    last check)."""
+    runs without the particle filter's turn gate and with recovery samples that carry all
+    of the prior (``kidnap_prior_velocity`` 1: as much as the tracked particles; at 0.3
+    neither run turns): its defaults hold the heading by themselves (the last check)."""
     rng = np.random.default_rng(5)
     n = 60
     truth = simulate.trajectory(n, rng, step_m=3.0, turn_sd_deg=1.0)
@@ -453,7 +454,7 @@ def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -
     matcher = FakeMatcher(
         seed=5, reverse=True, reverse_lead=dict.fromkeys(range(20, 28), 3.0), along_sd_m=200.0
     )
-    no_gate = {"turn_gate_m": 0.0}
+    no_gate = {"turn_gate_m": 0.0, "kidnap_prior_velocity": 1.0}
     res = {
         on: _run(frames, matcher, 5, no_gate, gps_motion=GpsMotionConfig(course=on))
         for on in (True, False)

@@ -36,9 +36,13 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   importance weight is uniform / sampling density, so a confident peak elsewhere in one
   volume does not pull a filter whose prediction the volume explains, while evidence
   that persists over frames (a kidnapping) still wins (``bench/bench_faults.py``: the
-  kidnap cases). After a constant-velocity step (no odometry) they carry the larger
-  ``kidnap_prior_velocity``: that model predicts turns and stops less well, yet as the
-  average weight they let one volume's peak 9 m away capture a right lock. After either
+  kidnap cases). After a constant-velocity step (no odometry) of a filter that has had
+  GPS fixes they keep the average weight: the fixes weigh them, and the images must be
+  free to correct a guess that predicts turns and stops poorly (as 5 % or 30 % of the
+  prior they lowered bench_faults' Helsinki no_odom filtered PR@5m from 80.8 to 74.2 and
+  76.7; only on the frames without an accepted fix, smoothed 92.5 -> 87.5). A filter
+  that never had a fix (the global search's) gives them ``kidnap_prior_velocity`` (5 %):
+  with the average weight one volume's peak 9 m away captured a right lock. After either
   step, samples within ``turn_gate_m`` of the prediction headed more than
   ``turn_gate_deg`` away from it are dropped: such a turn is no kidnapping;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
@@ -82,8 +86,10 @@ class ParticleFilterConfig:
     # after an odometry step the injected samples together carry this share of the prior
     # (the chance per frame that the camera was carried elsewhere), however many there are
     kidnap_prior: float = 0.01
-    # the same after a constant-velocity step (no odometry): that model is a weaker
-    # prediction (turns, stops), yet one volume's peak 10 m away is no reason to jump there
+    # the same after a constant-velocity step (no odometry) of a filter that never had a
+    # GPS fix: that model is a weaker prediction (turns, stops), yet one volume's peak
+    # 10 m away is no reason to jump there; with fixes the samples keep the average weight
+    # (the fixes weigh them)
     kidnap_prior_velocity: float = 0.05
     # an injected sample within turn_gate_m of a tracking prediction (its particles'
     # position sd below that), headed more than turn_gate_deg from it, is dropped (after
@@ -198,6 +204,7 @@ class ParticleFilter:
         self._w_fast: float | None = None
         self._velocity_from_hint = False
         self._odometry_step = False  # whether the last prediction had odometry
+        self._had_fix = False  # whether any update had a GPS fix
 
     @property
     def initialized(self) -> bool:
@@ -231,6 +238,7 @@ class ParticleFilter:
             )
         n = len(self.particles)
         self.velocity = initial_velocities(n, c.velocity, self.rng, speed_hint_mps)
+        self._had_fix = False
         self.scale = 1.0 + c.odometry_scale_sigma * self.rng.standard_normal(n)
         self._velocity_from_hint = speed_hint_mps is not None
         self._w_slow = self._w_fast = None
@@ -331,6 +339,7 @@ class ParticleFilter:
         log_w = self.log_weights
         self.injected = 0
         self.log_ml = None
+        self._had_fix |= gps_xy is not None
         if likelihood is not None:
             ll = likelihood.log_likelihood(self.particles)
             m = round(self._inject_rate(likelihood, ll) * n)
@@ -349,15 +358,18 @@ class ParticleFilter:
                 self.scale = self.scale.copy()
                 self.scale[idx] = self.scale[donors]
                 log_w = log_w.copy()
-                # together the kidnap_prior share of the prior (kidnap_prior_velocity after
-                # a constant-velocity step), uniform over the tile: importance weight
-                # uniform / sampling density
-                share = c.kidnap_prior if self._odometry_step else c.kidnap_prior_velocity
-                log_w[idx] = np.log(share / m)
-                log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
-                if k:
-                    assert proposal is not None
-                    log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
+                if self._odometry_step or not self._had_fix:
+                    # together the kidnap_prior share of the prior (kidnap_prior_velocity
+                    # after a constant-velocity step), uniform over the tile: importance
+                    # weight uniform / sampling density
+                    share = c.kidnap_prior if self._odometry_step else c.kidnap_prior_velocity
+                    log_w[idx] = np.log(share / m)
+                    log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
+                    if k:
+                        assert proposal is not None
+                        log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
+                else:  # a constant-velocity step of a filter with fixes: they weigh them
+                    log_w[idx] = -np.log(n)
                 # a turn that neither the odometry nor the velocity model predicts
                 log_w[idx[self._unseen_turns(self.particles[idx], before)]] = -np.inf
                 ll = ll.copy()

@@ -240,10 +240,11 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
 SPURIOUS = [(-20.0, 0.0), (-10.0, 15.0), (5.0, -15.0), (-25.0, -10.0), (10.0, 10.0), (-15.0, -18.0)]
 
 
-def _spurious_peak_run(odometry: bool, **config: float) -> np.ndarray:
+def _spurious_peak_run(odometry: bool, gps_sd_m: float = 0.0, **config: float) -> np.ndarray:
     """A filter on a standing camera at the origin; each frame's volume puts 20x the mass
     of the camera's blob on a spurious peak elsewhere (another place every frame, as a
-    volume's confident errors come). Returns the position errors of the estimates."""
+    volume's confident errors come), with a fix at the camera of ``gps_sd_m`` (0: none).
+    Returns the position errors of the estimates."""
     grid = simulate.tile_grid((-8.0, 0.0), 24.0)
     cfg = ParticleFilterConfig(num_particles=2000, **config)
     pf = ParticleFilter(cfg, np.random.default_rng(6))
@@ -258,7 +259,8 @@ def _spurious_peak_run(odometry: bool, **config: float) -> np.ndarray:
         blobs = [simulate.Blob((0.0, 0.0, 90.0)), simulate.Blob((*xy, 90.0), weight=20.0)]
         lik = VolumeLikelihood(simulate.blob_volume(grid, K, blobs), grid)
         pf.predict([0.0, 0.0, 0.0] if odometry else None, dt_s=0.5)
-        err.append(float(np.hypot(*pf.update(lik).pose[:2])))
+        fix = ([0.0, 0.0], np.eye(2) * gps_sd_m**2) if gps_sd_m else (None, None)
+        err.append(float(np.hypot(*pf.update(lik, *fix).pose[:2])))
     return np.array(err)
 
 
@@ -268,11 +270,16 @@ def test_injected_samples_carry_only_the_lost_share() -> None:
     confident peak elsewhere does not pull a filter whose prediction the volume explains
     (bench_faults Helsinki clean, tiny_v3 epoch 14: filtered PR@5m 85.8 -> 100; the
     filter had followed the per-frame volumes 27 m back along a street). Evidence that
-    persists still wins (the kidnapping tests). The same after constant-velocity steps,
-    with ``kidnap_prior_velocity`` (bench_global walk204 without odometry: one volume's
-    peak 9 m away had captured a right lock)."""
+    persists still wins (the kidnapping tests). The same after constant-velocity steps
+    without a fix, with ``kidnap_prior_velocity`` (bench_global walk204 without odometry:
+    one volume's peak 9 m away had captured a right lock). With fixes the samples keep the
+    average weight and the fix weighs them: a 3 m fix holds the filter (a 5 m one lets
+    three of the six peaks, 14-23 m away, take it for a frame: the price of letting the
+    images correct the constant-velocity guess, bench_faults' no_odom)."""
     assert np.all(_spurious_peak_run(odometry=True) < 1.0)
+    assert np.all(_spurious_peak_run(odometry=True, gps_sd_m=5.0) < 1.0)
     assert np.all(_spurious_peak_run(odometry=False) < 1.0)
+    assert np.all(_spurious_peak_run(odometry=False, gps_sd_m=3.0) < 1.0)
 
 
 def test_injection_weights_are_neutral_on_a_flat_volume() -> None:

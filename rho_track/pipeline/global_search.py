@@ -110,6 +110,11 @@ class SearchConfig:
     # within verify_m of it in verify_share of the lock_frames frames (0: no fine check)
     verify_m: float = 5.0
     verify_share: float = 0.6
+    # at the lock the filter starts from the mode as a GPS-like prior mixed with the tile's
+    # volume; True: from poses drawn from the mode's cells and yaw bins (mode_poses), which
+    # keep the search's heading but not the fine volume's position (bench_global drive300
+    # without odometry: 125 false-lock frames against 0)
+    start_from_mode_poses: bool = False
 
     def area_for(
         self, hint: tuple[float, float] | None

@@ -269,8 +269,11 @@ class SequentialEstimator:
         if self.search.localized and enc is not None:
             tile = map_tile(self.osm, float(est.pose[0]), float(est.pose[1]), self.per_frame_half_m)
             lik = self._likelihood(enc, tile)[1] if tile is not None else None
-            poses = self.search.mode_poses(self.config.filter.num_particles, self.rng)
-            self.tracker.initialize(lik, None, None, self.search.config.speed_mps, poses)
+            if self.search.config.start_from_mode_poses:
+                poses = self.search.mode_poses(self.config.filter.num_particles, self.rng)
+                self.tracker.initialize(lik, None, None, self.search.config.speed_mps, poses)
+            else:  # the mode as a GPS-like prior mixed with the tile's volume
+                self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2])
             est = self.tracker.update(lik, None, None)
             out.filtered, out.state, initial = est, "localized", est.pose
             self.counts["localized_at_frame"] = self.counts["frames"] - 1

@@ -33,8 +33,9 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   update's log marginal likelihood, ``LockWatch``) over the last ``lost_frames`` frames
   falls ``lost_drop_nats`` below its level (median over the first ``level_frames``
   frames after the lock, the last ``lost_frames`` excepted, so a filter that goes astray
-  soon after its lock is found too), as when the camera was carried elsewhere, the
-  search starts again.
+  soon after its lock is found too), as when the camera was carried elsewhere, or when
+  its tile has been off the map for ``lost_frames`` frames in a row (no volume to weigh
+  it by: a filter that went on where its camera turned), the search starts again.
 - **Area**: ``area`` (an ENU box; ``--search-area``) or an initial position (the square
   within ``hint_radius_m`` of ``initial_xy``) confines the search: only that part of the
   map (with the template's reach and half a training tile around it) is encoded, and no
@@ -483,6 +484,7 @@ class LockWatch:
     config: SearchConfig
     level: list[float] = field(default_factory=list)  # its first log_ml after the lock
     recent: list[float] = field(default_factory=list)  # its last lost_frames log_ml
+    off: int = 0  # frames in a row whose filter tile was off the map
 
     def lost(self, log_ml: float, scale: float = 1.0) -> bool:
         """One frame's evidence of the filter; ``scale``: the frame's nats against a
@@ -491,6 +493,7 @@ class LockWatch:
         that goes astray within ``level_frames`` of its lock is found as well (from the
         lock's sixth frame on with the defaults: three of level, three recent)."""
         c = self.config
+        self.off = 0
         if c.lost_drop_nats <= 0:
             return False
         self.recent.append(log_ml)
@@ -502,3 +505,14 @@ class LockWatch:
             return False
         drop = float(np.median(self.level)) - float(np.mean(self.recent))
         return drop > scale * c.lost_drop_nats
+
+    def off_map(self) -> bool:
+        """One frame whose filter tile is off the map (no volume: the filter can only
+        predict): lost at the ``lost_frames``-th such frame in a row. The search keeps
+        every camera on the map, so a filter that left it has left its camera (bench_global
+        walk204 without odometry: the filter went on straight off the map's edge where the
+        camera turned back, and was reported localized for 64 frames of prediction)."""
+        if self.config.lost_drop_nats <= 0:
+            return False
+        self.off += 1
+        return self.off >= self.config.lost_frames

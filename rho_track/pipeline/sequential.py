@@ -374,14 +374,23 @@ class SequentialEstimator:
                 out.filtered = tr.update(v.lik, g_xy, g_cov, other)
                 if g_xy is not None and tr.log_ml is not None:  # the GPS agreed with it
                     self.relocalizer.agreed(tr.log_ml)
-                w, k = self.watch, self.matcher.evidence_scale(enc) if enc is not None else 1.0
-                if w is not None and self.spawn and tr.log_ml is not None and w.lost(tr.log_ml, k):
+                if self.watch is not None and self.spawn and self._lost(enc, v):
                     self.tracker, self.watch = self.spawn(), None  # search again
                     self.counts["lost_lock"] += 1
             elif prediction is not None:
                 out.filtered = prediction
             out.filtered = self._relocalize(enc, inp, v.pf_lik, out.filtered)
         out.volume, out.tile = v.f_vol, v.f_tile
+
+    def _lost(self, enc: EncodedFrame | None, v: _Volumes) -> bool:
+        """Whether the filter that the search started has lost its camera (``LockWatch``):
+        its evidence fell, or its tile has been off the map for frames on end."""
+        assert self.watch is not None and self.tracker is not None
+        log_ml = self.tracker.log_ml
+        if log_ml is not None:
+            k = self.matcher.evidence_scale(enc) if enc is not None else 1.0
+            return self.watch.lost(log_ml, k)
+        return v.f_tile is None and self.watch.off_map()
 
     def _relocalize(
         self,

@@ -463,3 +463,68 @@ def test_a_search_that_never_localizes_still_writes_its_track() -> None:
     assert states == ["searching"] * 12
     assert seq.counts["with_volume"] == 12 and seq.counts["searching"] == 12
     assert seq.smooth() is None  # nothing localized: nothing to smooth
+
+
+def test_a_filter_that_leaves_the_map_searches_again_and_relocks() -> None:
+    """No GPS; the map holds data only within 60 m of the walk. A (fake) search localizes;
+    at frame 31 the odometry reports a 200 m step that the camera never took, and the
+    filter follows it off the map, where it gets no volume and its evidence cannot fall:
+    the watch finds it lost at its third frame off the map, the state is ``searching``
+    again, and the search relocks on the camera."""
+    from filters import ParticleFilter, ParticleFilterConfig, simulate
+    from rho_track.pipeline.sequential import SequentialEstimator
+    from tests.pipeline.test_sequential_faults import FakeMap, FakeMatcher, _frames
+
+    rng = np.random.default_rng(4)
+    n = 50
+    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
+    inc = simulate.drifting_odometry(truth, rng)
+    inc[30, 0] += 200.0  # a forward step the camera never took (frame 30 to 31)
+    frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
+    prng = np.random.default_rng(5)
+
+    def off_map(x: float, y: float) -> bool:
+        return bool(np.min(np.hypot(truth[:, 0] - x, truth[:, 1] - y)) > 60.0)
+
+    def searcher() -> GlobalSearch:
+        s = _search(300, 300)
+        s.feats.grid = RasterGrid(-200.0, 300.0, 2.0, 300, 300)
+        s.filter.region = s.feats.grid
+        s.log_likelihood = lambda enc, t=None: _peaks(s, [enc[:3]], [6.0])  # type: ignore[method-assign]
+        return s
+
+    def tracker() -> ParticleFilter:
+        return ParticleFilter(ParticleFilterConfig(num_particles=2000), prng)
+
+    cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
+    seq = SequentialEstimator(
+        FakeMap(off_map), FakeMatcher(seed=4), tracker(), cfg, tracker,  # type: ignore[arg-type]
+        np.random.default_rng(1), smooth_records=False, searcher=searcher,
+    )  # fmt: skip
+    states, err = [], []
+    for f in frames:
+        r = seq.step(f)
+        states.append(r.state)
+        err.append(float(np.hypot(*(r.filtered.pose[:2] - f.ground_truth[:2]))))
+    first = states.index("localized")
+    assert first <= 8 and max(err[first:30]) < 5.0, err
+    again = states.index("searching", 30)
+    assert again == 34, states  # frames 31, 32, 33 off the map, then the search
+    assert seq.counts["filter_off_map"] == 3
+    assert seq.counts["lost_lock"] == 1
+    relock = states.index("localized", again)
+    assert relock <= again + 8 and all(s == "localized" for s in states[relock:]), states
+    assert max(err[relock:]) < 5.0, err[relock:]
+    localized = np.array(states) == "localized"
+    assert int((localized & (np.array(err) > 10.0)).sum()) <= 3  # false-lock frames
+
+
+def test_the_lock_watch_counts_frames_off_the_map_in_a_row() -> None:
+    """Three frames off the map in a row: lost; a frame with a volume between resets the
+    count; lost_drop_nats 0 turns it off as it turns off the evidence watch."""
+    watch = LockWatch(SearchConfig())
+    assert [watch.off_map(), watch.off_map()] == [False, False]
+    watch.lost(0.0)
+    assert [watch.off_map(), watch.off_map(), watch.off_map()] == [False, False, True]
+    never = LockWatch(SearchConfig(lost_drop_nats=0.0))
+    assert not any(never.off_map() for _ in range(10))

@@ -250,10 +250,14 @@ class ParticleFilter:
         dt_s: float | None = None,
         speed: tuple[float, float] | None = None,
         course: tuple[float, float] | None = None,
+        unscaled: ArrayLike | None = None,
     ) -> Estimate:
         """Move the particles by the odometry increment ``[3] (forward_m, left_m,
         dyaw_deg)``, or without it (``None``) by each particle's velocity over ``dt_s``
-        seconds (1 s when unknown). ``speed`` ``(mean_mps, sd_mps)``, a speed measured
+        seconds (1 s when unknown). ``unscaled`` (with ``delta`` None), an increment of
+        unknown length (visual odometry without a scale): its turn replaces the particles'
+        turn rates over this step, their speeds still give the length (the velocity
+        model's own turn cannot follow a corner taken in a frame or two). ``speed`` ``(mean_mps, sd_mps)``, a speed measured
         from GPS displacement, is a soft measurement on the particles' speeds (without
         odometry; the first one also re-draws half of the speeds around it). ``course``
         ``(deg, sd_deg)``, the direction of that displacement, is a soft measurement on
@@ -278,6 +282,9 @@ class ParticleFilter:
             if course is not None:
                 ll = course_log_likelihood(self.particles[:, 2], *course)
                 self.log_weights = normalize_log_weights(self.log_weights + ll)
+            if unscaled is not None:
+                self.velocity = self.velocity.copy()
+                self.velocity[:, 1] = float(np.asarray(unscaled, np.float64)[2]) / dt
             self.particles, self.velocity = propagate_velocity(
                 self.particles, self.velocity, dt, c.velocity, self.rng
             )

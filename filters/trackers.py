@@ -147,7 +147,10 @@ class GridTracker:
         dt_s: float | None = None,
         speed: tuple[float, float] | None = None,
         course: tuple[float, float] | None = None,
+        unscaled: ArrayLike | None = None,
     ) -> Estimate:
+        """As ``ParticleFilter.predict``; without odometry the increment between the
+        last two estimates, turned by ``unscaled``'s turn when given."""
         assert self.gf is not None
         dt = float(dt_s) if dt_s is not None and dt_s > 0 else 1.0
         if delta is None and course is not None:  # the GPS course on the yaw bins
@@ -156,9 +159,10 @@ class GridTracker:
             self.gf.log_belief = self.gf._normalized(self.gf.log_belief + ll[:, None, None])
         if delta is None:
             n = self.noise
-            self.gf.predict(
-                self.velocity_increment(dt), scaled_noise(n.odometry, n.no_odometry_inflation)
-            )
+            inc = self.velocity_increment(dt)
+            if unscaled is not None:
+                inc[2] = float(np.asarray(unscaled, np.float64)[2])
+            self.gf.predict(inc, scaled_noise(n.odometry, n.no_odometry_inflation))
         else:
             self.gf.predict(np.asarray(delta, np.float64))
         self._pending_dt = dt

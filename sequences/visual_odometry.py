@@ -246,8 +246,6 @@ class VisualOdometry:
         if parallax < c.min_parallax_px:
             return "no parallax (standing or rotating only)"
         fwd, left = float(centre[2]), float(-centre[0])
-        if self.cfg.forward_motion and fwd < 0:  # the sign a long street leaves open
-            fwd, left = -fwd, -left
         norm = math.hypot(fwd, left)
         if norm < 1e-6:
             return "no parallax (standing or rotating only)"
@@ -261,7 +259,7 @@ class VisualOdometry:
         side crops of the SUM split are tried in turn (``view_yaws_deg``), the direction
         of travel of the first that works turned into the body frame."""
         if prev.pano is None or cur.pano is None:
-            return self.relative_motion(prev.grey, cur.grey, cur.K), 0.0
+            return self._forward(self.relative_motion(prev.grey, cur.grey, cur.K)), 0.0
         w = cur.pano.shape[1]  # the turn to the nearest column: the one the crops apply
         coarse = round(self.panorama_yaw(prev.pano, cur.pano) * w / 360.0) * 360.0 / w
         why = ""
@@ -278,8 +276,17 @@ class VisualOdometry:
                              -f * math.sin(y) + left * math.cos(y)])  # fmt: skip
             if yaw != 0.0:
                 self.stats["side view used"] += 1
-            return (rel[0], body, rel[2]), coarse
+            return self._forward((rel[0], body, rel[2])), coarse
         return why, coarse
+
+    def _forward(self, rel: tuple[float, F64, int] | str) -> tuple[float, F64, int] | str:
+        """``forward_motion``: a direction of travel pointing backwards in the body frame
+        is the sign that a far-field view leaves open, flipped. In the body frame, not a
+        crop's: a side crop's own forward is not the direction of travel (flipped there, a
+        rendered drive's side-crop increments pointed backwards, 25 of 143)."""
+        if isinstance(rel, str) or not self.cfg.forward_motion or rel[1][0] >= 0:
+            return rel
+        return rel[0], -rel[1], rel[2]
 
     # ------------------------------------------------------------ scale
 

@@ -299,7 +299,7 @@ class SequentialEstimator:
         tr = self.tracker
         prediction = None
         if tr is not None and tr.initialized:
-            prediction = tr.predict(inp.delta, inp.dt, inp.speed, inp.course)
+            prediction = tr.predict(inp.delta, inp.dt, inp.speed, inp.course, inp.unscaled)
         use_gps = inp.fresh_gps
         if prediction is not None and inp.fresh_gps is not None:
             passed = gps_nis(prediction, *inp.fresh_gps) <= self.config.gps_gate_chi2

@@ -86,3 +86,28 @@ def test_unnormalized_score_agrees_between_overlapping_tiles() -> None:
         a, b = (lk for tt, lk in out if tt == t)
         np.testing.assert_allclose(a.log_score(poses), b.log_score(poses), atol=1e-3)
         assert not np.allclose(a.log_likelihood(poses), b.log_likelihood(poses), atol=0.1)
+
+
+def test_the_turn_of_odometry_without_a_scale_steers_the_particles_through_a_corner() -> None:
+    """A camera at 4 m/s (1 s frames) turns by 90 deg over two frames. Particles at
+    its speed, moved noise-free with visual odometry's turns (its step lengths are
+    meaningless without a scale), follow the camera's path exactly (the increments
+    composed by hand); on their own turn rates they go on straight, 19.8 m off at the end."""
+    from filters import ParticleFilter, ParticleFilterConfig
+
+    def filter_at_speed() -> ParticleFilter:
+        pf = ParticleFilter(ParticleFilterConfig(num_particles=100, velocity=QUIET),
+                            np.random.default_rng(0))  # fmt: skip
+        pf.initialize(None, [0.0, 0.0], np.eye(2))
+        pf.particles = np.zeros((100, 3))
+        pf.velocity = np.column_stack([np.full(100, 4.0), np.zeros(100)])
+        return pf
+
+    vo, alone = filter_at_speed(), filter_at_speed()
+    truth = np.zeros(3)
+    for turn in (0.0, -45.0, -45.0, 0.0, 0.0, 0.0):
+        truth = compose(truth, np.array([4.0, 0.0, turn]))
+        vo.predict(None, 1.0, unscaled=np.array([0.6, 0.02, turn]))
+        alone.predict(None, 1.0)
+        np.testing.assert_allclose(vo.particles, np.broadcast_to(truth, (100, 3)), atol=1e-9)
+    np.testing.assert_allclose(np.hypot(*(alone.particles[:, :2] - truth[:2]).T), 19.83, atol=0.01)

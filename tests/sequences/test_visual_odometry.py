@@ -61,6 +61,26 @@ def test_ninety_degree_turn(town_scene: SynthScene) -> None:
         assert abs(yaw_difference(between(out[k - 1], out[k])[2], 9.0)) < 1.5, k
 
 
+def test_a_side_view_gives_the_direction_of_travel_forwards(town_scene: SynthScene) -> None:
+    """The straight segment with the forward third of every panorama blanked (a wall, a
+    blank sky): the forward crop finds no features, the side crops (+-120 deg) measure the
+    motion, and the direction of travel turned into the body frame points ahead, as the
+    camera went (the forward-motion prior applied in a side crop's own frame turned it
+    backwards)."""
+    poses = [(3.0, 5.0 + 2.0 * k, 0.0) for k in range(8)]
+    frames = _frames(town_scene, poses)
+    for f in frames:
+        img = f.image.copy()
+        img[:, W // 2 - W // 6 : W // 2 + W // 6] = 128  # yaw -60..60 deg: the forward crop
+        f.image = img
+    vo, out = _run(frames, step_m=2.0)
+    assert vo.stats["side view used"] >= 5 and vo.stats["increments"] >= 5, vo.stats
+    steps = [between(a, b) for a, b in itertools.pairwise(out) if a is not None and b is not None]
+    assert len(steps) >= 5
+    for d in steps:
+        assert np.degrees(abs(np.arctan2(d[1], d[0]))) < 20.0, d  # ahead, not behind
+
+
 def test_standing_still_gives_no_increment(town_scene: SynthScene) -> None:
     """Two renders at one pose (sensor noise differs) have no parallax: no increment,
     counted; nor has a turn on the spot; a step forward afterwards is measured again."""

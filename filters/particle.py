@@ -257,9 +257,10 @@ class ParticleFilter:
         seconds (1 s when unknown). ``unscaled`` (with ``delta`` None), an increment of
         unknown length (visual odometry without a scale): its turn replaces the particles'
         turn rates over this step, their speeds still give the length (the velocity
-        model's own turn cannot follow a corner taken in a frame or two). ``speed`` ``(mean_mps, sd_mps)``, a speed measured
-        from GPS displacement, is a soft measurement on the particles' speeds (without
-        odometry; the first one also re-draws half of the speeds around it). ``course``
+        model's own turn cannot follow a corner taken in a frame or two). ``speed``
+        ``(mean_mps, sd_mps)``, a speed measured from GPS displacement, is a soft
+        measurement on the particles' speeds (without odometry; the first one also
+        re-draws half of the speeds around it). ``course``
         ``(deg, sd_deg)``, the direction of that displacement, is a soft measurement on
         their headings (``course_log_likelihood``): the velocity model moves each particle
         forward along its heading, so a particle turned against the motion cannot follow

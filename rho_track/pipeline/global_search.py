@@ -31,11 +31,13 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   travel, turned by VO's heading change (3 deg).
 - **Lost**: after the lock the filter tracks on its own tiles; when its evidence (its
   update's log marginal likelihood, ``LockWatch``) over the last ``lost_frames`` frames
-  falls ``lost_drop_nats`` below its level (median over the first ``level_frames``
-  frames after the lock, the last ``lost_frames`` excepted, so a filter that goes astray
-  soon after its lock is found too), as when the camera was carried elsewhere, or when
+  falls ``lost_drop_nats`` below its level (median over the ``level_frames`` frames
+  before those, fewer soon after the lock, so a filter that goes astray then is found
+  too), as when the camera was carried elsewhere, or when
   its tile has been off the map for ``lost_frames`` frames in a row (no volume to weigh
-  it by: a filter that went on where its camera turned), the search starts again.
+  it by: a filter that went on where its camera turned), the search starts again, with
+  ``relock_share`` of its belief within ``relock_radius_m`` of the lost filter's estimate
+  (``GlobalSearch.favour``).
 - **Area**: ``area`` (an ENU box; ``--search-area``) or an initial position (the square
   within ``hint_radius_m`` of ``initial_xy``) confines the search: only that part of the
   map (with the template's reach and half a training tile around it) is encoded, and no
@@ -98,7 +100,8 @@ class SearchConfig:
     off_walkable: float = 1e-3  # prior weight of open cells that are not walkable
     speed_mps: float = 1.5  # without odometry: forward at this speed (+-50 %; a walk)
     # after the lock, the filter is lost (back to the search) when its evidence over the
-    # last lost_frames frames falls lost_drop_nats below its level over level_frames
+    # last lost_frames frames falls lost_drop_nats below its level over the level_frames
+    # before them
     lost_drop_nats: float = 6.0  # 0: never
     lost_frames: int = 3
     level_frames: int = 10
@@ -116,6 +119,10 @@ class SearchConfig:
     # keep the search's heading but not the fine volume's position (bench_global drive300
     # without odometry: 125 false-lock frames against 0)
     start_from_mode_poses: bool = False
+    # after a lost lock the search starts again with relock_share of its belief within
+    # relock_radius_m of the lost filter's last estimate (0: uniform over the map again)
+    relock_share: float = 0.5
+    relock_radius_m: float = 100.0
 
     def area_for(
         self, hint: tuple[float, float] | None
@@ -137,9 +144,15 @@ class SearchConfig:
                 "lost_frames": 1,
                 "level_frames": 1,
             },
-            positive=("temperature", "lock_radius_m", "speed_mps", "hint_radius_m"),
+            positive=(
+                "temperature",
+                "lock_radius_m",
+                "speed_mps",
+                "hint_radius_m",
+                "relock_radius_m",
+            ),
             non_negative=("walkable_margin_m", "lost_drop_nats", "verify_m"),
-            fraction=("lock_mass", "off_walkable", "verify_share"),
+            fraction=("lock_mass", "off_walkable", "verify_share", "relock_share"),
         )
         a = self.area
         if a is not None and not (a[0] < a[2] and a[1] < a[3]):
@@ -371,6 +384,24 @@ class GlobalSearch:
         self.run = 0  # frames in a row with the mode above lock_mass
         self.localized = False
 
+    def favour(self, xy: F64, radius_m: float, share: float) -> None:
+        """Give the cells within ``radius_m`` of ``xy`` ``share`` of the belief, the rest
+        of the map the rest (each part keeps its own shape): the search after a lost lock
+        starts near the lost filter, since a lock is lost on a stretch of weak frames as
+        often as by a camera carried elsewhere (no-op for a share of 0 or a disc that
+        holds none or all of the belief)."""
+        if share <= 0.0:
+            return
+        g = self.feats.grid
+        xs = g.x0 + np.arange(g.width) * g.resolution
+        ys = g.y0 - np.arange(g.height) * g.resolution
+        near = (xs[None, :] - xy[0]) ** 2 + (ys[:, None] - xy[1]) ** 2 <= radius_m**2
+        m_in = float(np.exp(self.filter.log_belief).sum(axis=0)[near].sum())
+        if not 0.0 < m_in < 1.0:
+            return
+        add = np.where(near, np.log(share / m_in), np.log((1.0 - share) / (1.0 - m_in)))
+        self.filter.update_log_likelihood(np.broadcast_to(add, self.filter.log_belief.shape))
+
     def log_likelihood(self, enc: EncodedFrame, temperature: float | None = None) -> F64:
         """The coarse match's tempered log-likelihood ``[K, Hc, Wc]`` of every cell."""
         c = self.config
@@ -482,25 +513,27 @@ class LockWatch:
     docstring, Lost)."""
 
     config: SearchConfig
-    level: list[float] = field(default_factory=list)  # its first log_ml after the lock
+    level: list[float] = field(default_factory=list)  # its log_ml before the recent ones
     recent: list[float] = field(default_factory=list)  # its last lost_frames log_ml
     off: int = 0  # frames in a row whose filter tile was off the map
 
     def lost(self, log_ml: float, scale: float = 1.0) -> bool:
         """One frame's evidence of the filter; ``scale``: the frame's nats against a
-        panorama's (``VolumeMatcher.evidence_scale``). The level is the first
-        ``level_frames`` after the lock but never the last ``lost_frames``, so a filter
-        that goes astray within ``level_frames`` of its lock is found as well (from the
-        lock's sixth frame on with the defaults: three of level, three recent)."""
+        panorama's (``VolumeMatcher.evidence_scale``). The level is the ``level_frames``
+        frames before the last ``lost_frames``, a window that moves on with the track, so
+        a filter that drifts away after a stretch of strong frames is found against
+        those, not against its first frames after the lock (bench_global walk204 with
+        visual odometry: 10 nats a frame at the lock, 16 later, then 5 for 29 frames up
+        to 23 m off), and one that goes astray within ``level_frames`` of its lock is
+        found as well (from the lock's sixth frame on with the defaults: three of level,
+        three recent)."""
         c = self.config
         self.off = 0
         if c.lost_drop_nats <= 0:
             return False
         self.recent.append(log_ml)
         if len(self.recent) > c.lost_frames:
-            oldest = self.recent.pop(0)
-            if len(self.level) < c.level_frames:
-                self.level.append(oldest)
+            self.level = [*self.level, self.recent.pop(0)][-c.level_frames :]
         if len(self.recent) < c.lost_frames or len(self.level) < min(3, c.level_frames):
             return False
         drop = float(np.median(self.level)) - float(np.mean(self.recent))

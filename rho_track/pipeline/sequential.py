@@ -155,6 +155,7 @@ class SequentialEstimator:
     searcher: Callable[[], GlobalSearch] | None = None  # the whole-map search, when needed
     search: GlobalSearch | None = None  # ... while it runs
     watch: LockWatch | None = None  # ... and after its lock, until the filter is lost
+    lost_xy: F64 | None = None  # where a lost filter was: the next search favours it
     counts: Counter[str] = field(default_factory=Counter)
     timings: dict[str, float] = field(default_factory=lambda: defaultdict(float))  # s per stage
     records: list[FrameRecord] = field(default_factory=list)
@@ -258,7 +259,12 @@ class SequentialEstimator:
     def _search(self, frame: Frame, inp: FrameSensors) -> FrameResult:
         """A frame of the whole-map search; when it localizes, the filter starts there."""
         assert self.tracker is not None and self.searcher is not None
-        self.search = self.search or self.searcher()
+        if self.search is None:
+            self.search = self.searcher()
+            if self.lost_xy is not None:
+                c = self.search.config
+                self.search.favour(self.lost_xy, c.relock_radius_m, c.relock_share)
+                self.lost_xy = None
         with self._timed("search_s"):  # the view encoding included
             enc = self.matcher.encode(frame)
             t = self.matcher.temperature_of(enc) if enc is not None else None
@@ -376,6 +382,7 @@ class SequentialEstimator:
                     self.relocalizer.agreed(tr.log_ml)
                 if self.watch is not None and self.spawn and self._lost(enc, v):
                     self.tracker, self.watch = self.spawn(), None  # search again
+                    self.lost_xy = out.filtered.pose[:2].copy()
                     self.counts["lost_lock"] += 1
             elif prediction is not None:
                 out.filtered = prediction

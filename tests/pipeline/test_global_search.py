@@ -95,6 +95,45 @@ def test_two_look_alike_places_stay_searching_until_a_frame_separates_them() -> 
     assert abs(yaw_difference(est.pose[2], a[2])) < 15.0
 
 
+def test_a_search_favoured_near_a_lost_filter_relocks_there_first() -> None:
+    """After a lost lock the search starts with half its belief within 100 m of the lost
+    filter (``favour``): exactly half of the mass lands in that disc, the rest keeps its
+    shape. Two look-alike places 600 m apart then explain every frame equally: the
+    favoured search localizes on the one near the lost filter within lock_frames + 2 frames;
+    the uniform one stays ``searching``, both places alive."""
+    a = np.array([300.0, -200.0, 90.0])
+    b = np.array([900.0, -500.0, 90.0])
+    step = np.array([4.0, 0.0, 0.0])
+    favoured, uniform = _search(), _search()
+    favoured.favour(a[:2] + np.array([30.0, 20.0]), 100.0, 0.5)
+    g = favoured.feats.grid
+    xs = g.x0 + np.arange(g.width) * g.resolution
+    ys = g.y0 - np.arange(g.height) * g.resolution
+    disc = (xs[None] - a[0] - 30.0) ** 2 + (ys[:, None] - a[1] - 20.0) ** 2 <= 100.0**2
+    pos = np.exp(favoured.filter.log_belief).sum(0)
+    assert pos[disc].sum() == pytest.approx(0.5, abs=1e-9)
+    inside, outside = pos[disc], pos[~disc]
+    assert np.ptp(inside) < 1e-12 and np.ptp(outside) < 1e-12  # uniform within each part
+    states: dict[str, list[bool]] = {"favoured": [], "uniform": []}
+    for i in range(10):
+        if i:
+            a, b = compose(a, step), compose(b, step)
+        for name, s in (("favoured", favoured), ("uniform", uniform)):
+            ll = _peaks(s, [a, b], [6.0, 6.0])
+            s.log_likelihood = lambda enc, t=None, ll=ll: ll  # type: ignore[method-assign]
+            est = s.step(object(), step if i else None, 1.0)  # type: ignore[arg-type]
+            states[name].append(s.localized)
+            if name == "favoured" and s.localized:
+                assert np.hypot(*(est.pose[:2] - a[:2])) < 3.0
+    # the mode holds 95 % within 8 m from the second frame on, then lock_frames in a row
+    assert states["favoured"].index(True) <= favoured.config.lock_frames + 1, states
+    assert all(states["favoured"][states["favoured"].index(True) :]), states
+    assert not any(states["uniform"]), states
+    unchanged = _search()
+    unchanged.favour(a[:2], 100.0, 0.0)  # a share of 0: the belief as it was
+    np.testing.assert_array_equal(unchanged.filter.log_belief, _search().filter.log_belief)
+
+
 @pytest.mark.parametrize("kind", ["particle", "grid"])
 def test_the_filter_starts_with_the_heading_of_the_search(kind: str) -> None:
     """At the lock the filter starts from poses drawn from the search's mode
@@ -435,6 +474,20 @@ def test_the_lock_watch_finds_a_filter_astray_soon_after_its_lock(astray: int) -
     half, full = LockWatch(cfg), LockWatch(cfg)
     assert [half.lost(v, 0.5) for v in drops] == [False] * 5 + [True]
     assert not any(full.lost(v, 1.0) for v in drops)
+
+
+def test_the_lock_watch_level_follows_the_track() -> None:
+    """Evidence 10 nats a frame for 10 frames after the lock, 16 for 30 frames, then 5 (a
+    filter drifting off its camera, as bench_global walk204 with visual odometry): the
+    level is the 10 frames before the recent three, so the drop is found at its second
+    frame (recent 16, 5, 5: 7.3 below 16); against the first frames after the lock (10)
+    it would be at most 5 nats, under the 6 of lost_drop_nats."""
+    seq = [10.0] * 10 + [16.0] * 30 + [5.0] * 10
+    watch = LockWatch(SearchConfig())
+    fired = [watch.lost(v) for v in seq]
+    assert fired.index(True) == 41, fired
+    at = LockWatch(SearchConfig())
+    assert [at.lost(v) for v in seq[:42]][-1] and at.level == [16.0] * 10
 
 
 def test_a_search_that_never_localizes_still_writes_its_track() -> None:

@@ -173,13 +173,18 @@ class MapFeatures:
         in proportion to it. ValueError when no walkable cell of the map is in it."""
         x0, y0, x1, y1 = area
         (u0, v0, u1, v1), sub = pixel_box(self.grid, area, reach_m)
-        xs = sub.x0 + np.arange(sub.width) * sub.resolution
-        ys = sub.y0 - np.arange(sub.height) * sub.resolution
+        xs, ys = cell_centres(sub)
         inside = ((ys >= y0) & (ys <= y1))[:, None] & ((xs >= x0) & (xs <= x1))[None, :]
         prior = np.where(inside, self.log_prior[v0:v1, u0:u1], -np.inf)
         if not np.isfinite(prior).any():
             raise ValueError(f"search area {area} has no place a camera can be on the map")
         return MapFeatures(self.features[..., v0:v1, u0:u1].contiguous(), sub, prior)
+
+
+def cell_centres(grid: RasterGrid) -> tuple[F64, F64]:
+    """The x of each column's cells and the y of each row's cells of ``grid`` (ENU m)."""
+    return (grid.x0 + np.arange(grid.width) * grid.resolution,
+            grid.y0 - np.arange(grid.height) * grid.resolution)  # fmt: skip
 
 
 def pixel_box(
@@ -392,9 +397,7 @@ class GlobalSearch:
         holds none or all of the belief)."""
         if share <= 0.0:
             return
-        g = self.feats.grid
-        xs = g.x0 + np.arange(g.width) * g.resolution
-        ys = g.y0 - np.arange(g.height) * g.resolution
+        xs, ys = cell_centres(self.feats.grid)
         near = (xs[None, :] - xy[0]) ** 2 + (ys[:, None] - xy[1]) ** 2 <= radius_m**2
         m_in = float(np.exp(self.filter.log_belief).sum(axis=0)[near].sum())
         if not 0.0 < m_in < 1.0:

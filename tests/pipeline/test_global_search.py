@@ -405,21 +405,13 @@ def test_fixes_all_off_the_map_are_searched(tmp_path, checkpoint, feature_cache,
     assert "20 of 20 frame(s) have a GPS fix off the map" in caplog.text
 
 
-def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
-    """No GPS. A search (here a fake one: a peak at each frame's truth) localizes and the
-    filter tracks on its own tiles; at frame 30 the camera is carried 150 m east while the
-    odometry sees an ordinary step. The filter's evidence falls, it is found lost within a
-    few frames, the state is ``searching`` again, and it relocks at the new place."""
-    from filters import ParticleFilter, ParticleFilterConfig, simulate
+def _searching_estimator(fake_map, matcher_seed: int, cfg: SequentialConfig):
+    """A sequential estimator without GPS whose (fake) search peaks at each frame's truth,
+    on particle filters of 2000 particles."""
+    from filters import ParticleFilter, ParticleFilterConfig
     from rho_track.pipeline.sequential import SequentialEstimator
-    from tests.pipeline.test_sequential_faults import FakeMap, FakeMatcher, _frames
+    from tests.pipeline.test_sequential_faults import FakeMatcher
 
-    rng = np.random.default_rng(3)
-    n = 60
-    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
-    inc = simulate.drifting_odometry(truth, rng)
-    truth[30:, 0] += 150.0
-    frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
     prng = np.random.default_rng(5)
 
     def searcher() -> GlobalSearch:
@@ -432,17 +424,40 @@ def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
     def tracker() -> ParticleFilter:
         return ParticleFilter(ParticleFilterConfig(num_particles=2000), prng)
 
-    cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
-    cfg = override(cfg, {"search.lost_drop_nats": 3.0})
-    seq = SequentialEstimator(
-        FakeMap(), FakeMatcher(seed=3), tracker(), cfg, tracker,  # type: ignore[arg-type]
+    return SequentialEstimator(
+        fake_map, FakeMatcher(seed=matcher_seed), tracker(), cfg, tracker,
         np.random.default_rng(1), smooth_records=False, searcher=searcher,
     )  # fmt: skip
+
+
+def _states_and_errors(seq, frames) -> tuple[list[str], list[float]]:
+    """Each frame's state and filtered position error."""
     states, err = [], []
     for f in frames:
         r = seq.step(f)
         states.append(r.state)
         err.append(float(np.hypot(*(r.filtered.pose[:2] - f.ground_truth[:2]))))
+    return states, err
+
+
+def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
+    """No GPS. A search (here a fake one: a peak at each frame's truth) localizes and the
+    filter tracks on its own tiles; at frame 30 the camera is carried 150 m east while the
+    odometry sees an ordinary step. The filter's evidence falls, it is found lost within a
+    few frames, the state is ``searching`` again, and it relocks at the new place."""
+    from filters import simulate
+    from tests.pipeline.test_sequential_faults import FakeMap, _frames
+
+    rng = np.random.default_rng(3)
+    n = 60
+    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
+    inc = simulate.drifting_odometry(truth, rng)
+    truth[30:, 0] += 150.0
+    frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
+    cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
+    cfg = override(cfg, {"search.lost_drop_nats": 3.0})
+    seq = _searching_estimator(FakeMap(), 3, cfg)
+    states, err = _states_and_errors(seq, frames)
     first = states.index("localized")
     assert first <= 8 and all(s == "localized" for s in states[first:30]), states
     assert max(err[first:30]) < 5.0, err
@@ -524,9 +539,8 @@ def test_a_filter_that_leaves_the_map_searches_again_and_relocks() -> None:
     filter follows it off the map, where it gets no volume and its evidence cannot fall:
     the watch finds it lost at its third frame off the map, the state is ``searching``
     again, and the search relocks on the camera."""
-    from filters import ParticleFilter, ParticleFilterConfig, simulate
-    from rho_track.pipeline.sequential import SequentialEstimator
-    from tests.pipeline.test_sequential_faults import FakeMap, FakeMatcher, _frames
+    from filters import simulate
+    from tests.pipeline.test_sequential_faults import FakeMap, _frames
 
     rng = np.random.default_rng(4)
     n = 50
@@ -534,31 +548,13 @@ def test_a_filter_that_leaves_the_map_searches_again_and_relocks() -> None:
     inc = simulate.drifting_odometry(truth, rng)
     inc[30, 0] += 200.0  # a forward step the camera never took (frame 30 to 31)
     frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
-    prng = np.random.default_rng(5)
 
     def off_map(x: float, y: float) -> bool:
         return bool(np.min(np.hypot(truth[:, 0] - x, truth[:, 1] - y)) > 60.0)
 
-    def searcher() -> GlobalSearch:
-        s = _search(300, 300)
-        s.feats.grid = RasterGrid(-200.0, 300.0, 2.0, 300, 300)
-        s.filter.region = s.feats.grid
-        s.log_likelihood = lambda enc, t=None: _peaks(s, [enc[:3]], [6.0])  # type: ignore[method-assign]
-        return s
-
-    def tracker() -> ParticleFilter:
-        return ParticleFilter(ParticleFilterConfig(num_particles=2000), prng)
-
     cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
-    seq = SequentialEstimator(
-        FakeMap(off_map), FakeMatcher(seed=4), tracker(), cfg, tracker,  # type: ignore[arg-type]
-        np.random.default_rng(1), smooth_records=False, searcher=searcher,
-    )  # fmt: skip
-    states, err = [], []
-    for f in frames:
-        r = seq.step(f)
-        states.append(r.state)
-        err.append(float(np.hypot(*(r.filtered.pose[:2] - f.ground_truth[:2]))))
+    seq = _searching_estimator(FakeMap(off_map), 4, cfg)
+    states, err = _states_and_errors(seq, frames)
     first = states.index("localized")
     assert first <= 8 and max(err[first:30]) < 5.0, err
     again = states.index("searching", 30)

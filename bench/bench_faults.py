@@ -20,7 +20,9 @@ default ``localize`` settings:
     night, motion_blur   the image variations (sequences.variations), sensors as clean
 
 Per case and track: PR@1m, PR@5m, OR@5deg, time to localize (frames), PR@5m from the fault
-on (``after``), and for the GPS faults the largest displacement of the filtered track
+on (``after``), for the filtered and smoothed tracks the consistency of their covariance
+(the share of errors inside the 95 % ellipse, ``inside95``, and the mean NEES: 95 % and 2
+when honest), and for the GPS faults the largest displacement of the filtered track
 toward the faulty GPS (``toward_gps_m``); for the kidnapping the frames until the filtered
 error is back below 5 m; for clean, the lag check (median filtered / smoothed error against
 the same, previous and next frame's truth).
@@ -60,6 +62,7 @@ from rho_track.osm.classes import AREAS
 from rho_track.pipeline.keys import REPORT_TRACKS
 from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report import read_result
+from rho_track.pipeline.trajectory_metrics import consistency, nees
 from sequences import LogWriter
 from sequences.frame import Frame, GpsFix
 from sequences.synth import SynthConfig, SynthScene, plan_sequence
@@ -215,6 +218,11 @@ def evaluate_case(result: Path, case: str, jump: np.ndarray) -> dict[str, Any]:
             "OR@5deg": s["OR@5deg"] if k != "gps" else None,
             "ttl": time_to_localize(err), "PR@5m_after": after["PR@5m"],
         }  # fmt: skip
+        cov = r.covariance.get(k) if k in ("filtered", "smoothed") else None
+        cons = consistency(nees(est, gt, cov)) if cov is not None else None
+        if cons is not None:  # how honest the track's covariance is
+            row[k]["inside95"] = cons["inside_95_ellipse_percent"]
+            row[k]["mean_nees"] = cons["mean_nees"]
     f = tracks["filtered"]
     if case in JUMP_M:
         d = (f[40:80, :2] - gt[40:80, :2]) @ jump  # the jump is JUMP_M[case] along ``jump``
@@ -308,8 +316,8 @@ def _fmt(v: Any) -> str:
 def table(results: list[dict[str, Any]]) -> str:
     lines = [
         "| region | case | track | PR@1m | PR@5m | OR@5deg | time to localize "
-        "| PR@5m from the fault on |",
-        "|---|---|---|---|---|---|---|---|",
+        "| PR@5m from the fault on | inside 95 % ellipse | mean NEES |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     notes = []
     for res in results:
@@ -319,7 +327,8 @@ def table(results: list[dict[str, Any]]) -> str:
                 after = _fmt(t["PR@5m_after"]) if case in FAULT_START else "-"
                 lines.append(
                     f"| {res['region']} | {case} | {k} | {_fmt(t['PR@1m'])} | {_fmt(t['PR@5m'])} "
-                    f"| {_fmt(t['OR@5deg'])} | {t['ttl']} | {after} |"
+                    f"| {_fmt(t['OR@5deg'])} | {t['ttl']} | {after} "
+                    f"| {_fmt(t.get('inside95'))} | {_fmt(t.get('mean_nees'))} |"
                 )
             if "toward_gps_m" in row:
                 notes.append(f"- {res['region']} {case}: the filtered track moved at most "

@@ -46,7 +46,12 @@ def posterior_mean(particles: ArrayLike, log_w: ArrayLike) -> Estimate:
 def dominant_mode(particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0) -> Estimate:
     """The heaviest mode: the position cell (side ``radius_m``) with the most weight, a few
     mean-shift steps within ``radius_m``, then the heaviest yaw sector (+-45 deg around the
-    peak of a 10 deg histogram) of the particles there."""
+    peak of a 10 deg histogram) of the particles there: its weighted mean is the pose, the
+    weight there the mass. The covariance is the spread about that pose of the sector's
+    particles within a window wide enough to hold the mode (``_mode_spread``): measured
+    within ``radius_m`` alone, a cloud wider than the window reported at most
+    ``radius_m / 2`` per axis whatever its spread (a cloud of 10 m sd: 2.5 m), and a
+    filter predicting without volumes for 60 frames published 2.5 m throughout."""
     p = np.asarray(particles, np.float64)
     w = np.exp(normalize_log_weights(log_w))
     x, y, yaw = (np.ascontiguousarray(p[:, i]) for i in range(3))
@@ -67,7 +72,26 @@ def dominant_mode(particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0)
     wn = ws / mass
     mean = np.array([wn @ x, wn @ y, _circular_mean(yaw, wn)])
     d = np.column_stack([x - mean[0], y - mean[1], dev - float(yaw_difference(mean[2], peak))])
-    return Estimate(mean, (d * wn[:, None]).T @ d, mass)
+    sector = np.where(np.abs(dev) <= 45.0, w, 0.0)
+    return Estimate(mean, _mode_spread(d, sector, radius_m), mass)
+
+
+def _mode_spread(d: F64, w: F64, radius_m: float, n_sigma: float = 3.0) -> F64:
+    """The weighted second moment of the offsets ``d [N x 3]`` from a mode's pose, over a
+    window that holds the mode: starting at ``radius_m``, doubled while the position sd
+    found within it exceeds ``radius / n_sigma`` (the window is cutting the mode off), up
+    to the whole set. A mode narrower than ``radius_m / n_sigma`` keeps its window; its
+    neighbours farther away than the window stay out."""
+    r2 = np.einsum("ni,ni->n", d[:, :2], d[:, :2])
+    radius = radius_m
+    while True:
+        inside = r2 <= radius**2
+        wi = np.where(inside, w, 0.0)
+        cov = (d * (wi / wi.sum())[:, None]).T @ d
+        sd = float(np.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0)))
+        if n_sigma * sd <= radius or inside[w > 0].all():
+            return np.asarray(cov)
+        radius *= 2.0
 
 
 def prediction_estimate(

@@ -13,6 +13,7 @@ from filters import (
 )
 from filters.estimates import dominant_mode, gps_nis, posterior_mean
 from rho_track.errors import ConfigError
+from rho_track.geo import yaw_difference
 
 K = 64
 GPS_SD = 5.0
@@ -184,6 +185,46 @@ def test_dominant_mode_and_circular_yaw() -> None:
     assert np.sqrt(est.covariance[2, 2]) == pytest.approx(3.0, rel=0.15)
 
 
+@pytest.mark.parametrize("sd", [0.5, 2.0, 5.0, 10.0, 20.0])
+def test_the_dominant_mode_covariance_is_the_spread_of_a_wide_mode(sd: float) -> None:
+    """A Gaussian cloud as wide as or wider than the 5 m mode window: the mode's position
+    sd is the cloud's (the window alone would report at most 2.5 m: 10 m sd -> 2.5 m)."""
+    rng = np.random.default_rng(int(sd * 10))
+    n = 20000
+    p = np.column_stack([rng.normal(0, sd, n), rng.normal(0, sd, n), rng.normal(90, 5, n)])
+    est = dominant_mode(p, np.zeros(n), radius_m=5.0)
+    np.testing.assert_allclose(np.sqrt(np.diag(est.covariance)[:2]), sd, rtol=0.1)
+    assert np.sqrt(est.covariance[2, 2]) == pytest.approx(5.0, rel=0.1)
+
+
+def test_a_wide_mode_window_keeps_a_tight_neighbour_out() -> None:
+    """Two tight modes 12 m apart: the heavier one's covariance is its own (0.5 m sd), the
+    neighbour's particles do not widen it."""
+    rng = np.random.default_rng(5)
+    a = np.column_stack([rng.normal(0, 0.5, 600), rng.normal(0, 0.5, 600), np.full(600, 10.0)])
+    b = np.column_stack([rng.normal(12, 0.5, 400), rng.normal(0, 0.5, 400), np.full(400, 10.0)])
+    est = dominant_mode(np.vstack([a, b]), np.zeros(1000), radius_m=5.0)
+    np.testing.assert_allclose(np.sqrt(np.diag(est.covariance)[:2]), 0.5, rtol=0.15)
+    assert est.mass == pytest.approx(0.6, abs=0.01)
+
+
+def test_the_published_spread_grows_while_predicting_without_volumes() -> None:
+    """Prediction alone (no volume, no odometry) for 30 frames from a 0.3 m cloud: the
+    filter's estimate covariance follows its particles' spread to ~20 m (the 5 m window
+    alone held it below 2.5 m)."""
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(7))
+    pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([1.0, 1.0]))
+    pf.particles[:, :2] = np.random.default_rng(1).normal(0.0, 0.3, (4000, 2))
+    pf.particles[:, 2] = 90.0
+    pf.predict([1.5, 0.0, 0.0])
+    for _ in range(30):
+        pf.predict(None)
+        est, cover = pf.estimate(), posterior_mean(pf.particles, pf.log_weights)
+        sd, cover_sd = (np.sqrt(np.trace(e.covariance[:2, :2]) / 2) for e in (est, cover))
+        assert 0.75 * cover_sd < sd < 1.25 * cover_sd
+    assert sd > 15.0
+
+
 def test_suggest_tile_grows_with_uncertainty() -> None:
     tight = suggest_tile(Estimate(np.array([1.0, 2.0, 0.0]), np.diag([0.25, 0.25, 1.0])))
     loose = suggest_tile(Estimate(np.array([1.0, 2.0, 0.0]), np.diag([100.0, 1.0, 1.0])))
@@ -200,6 +241,26 @@ def test_constant_velocity_without_odometry() -> None:
     pf.predict(None)
     after = pf.mean().pose
     assert after[0] - before[0] == pytest.approx(2.0, abs=0.1)
+
+
+def test_the_gps_course_weighs_the_particles_by_their_heading() -> None:
+    """Half the particles head north, half south, no odometry: a course of 0 deg (20 deg
+    sd) leaves the northbound ones the weight (their share by hand: the ratio of the two
+    densities, 1 - 0.05 outlier mass against a Gaussian 9 sd away) and the estimate on
+    them."""
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(2))
+    pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([1.0, 1.0]))
+    pf.particles[:, :2] = 0.0
+    pf.particles[:, 2] = np.where(np.arange(2000) < 1000, 0.0, 180.0)
+    pf.velocity[:, 1] = 0.0
+    heading0 = pf.particles[:, 2].copy()
+    pf.predict(None, course=(0.0, 20.0))
+    w = np.exp(pf.log_weights)
+    north = w[heading0 == 0.0].sum()
+    peak = 0.95 / (20 * np.sqrt(2 * np.pi)) + 0.05 / 360
+    away = 0.95 * np.exp(-0.5 * 81.0) / (20 * np.sqrt(2 * np.pi)) + 0.05 / 360
+    assert north == pytest.approx(peak / (peak + away), rel=1e-6)
+    assert abs(yaw_difference(pf.estimate().pose[2], 0.0)) < 10.0
 
 
 def test_a_diffuse_prediction_covers_its_particles() -> None:
@@ -220,12 +281,13 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
     (cx, _), half = suggest_tile(pred)
     inside = np.abs(pf.particles[:, 0] - cx) <= half
     assert inside.mean() > 0.99  # the tile holds (nearly) every particle ...
-    (mx, _), mhalf = suggest_tile(mode)
-    assert (np.abs(pf.particles[:, 0] - mx) <= mhalf).mean() < 0.6  # ... the mode's does not
     # a camera at the line's far end from the mode, its fix there (6 m std): passes the
-    # 0.999 gate against the cover, not against the mode
+    # 0.999 gate against the cover
     fix, cov = np.array([0.0 if mode.pose[0] > 28.0 else 57.0, 0.0]), np.diag([36.0, 36.0])
-    assert gps_nis(pred, fix, cov) < 13.8 < gps_nis(mode, fix, cov)
+    assert gps_nis(pred, fix, cov) < 13.8
+    # the mode's own covariance is the line's spread about the mode, not the 5 m window's
+    spread = np.average((pf.particles[:, 0] - mode.pose[0]) ** 2, weights=np.exp(pf.log_weights))
+    assert mode.covariance[0, 0] == pytest.approx(spread, rel=0.05)
     # compact: one step of odometry keeps one mode, which is the prediction
     pf2 = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(4))
     pf2.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))

@@ -445,7 +445,12 @@ def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -
     camera; the GPS course (filters/gps_motion.py) keeps it on the right heading. Both
     runs without the particle filter's turn gate and with recovery samples that carry all
     of the prior (``kidnap_prior_velocity`` 1: as much as the tracked particles; at 0.3
-    neither run turns): its defaults hold the heading by themselves (the last check)."""
+    neither run turns): its defaults hold the heading by themselves (the last check).
+    Without the course the filter turned around for 5+ frames while its estimate's
+    covariance was cut off by the 5 m mode window (the gate then refused the fixes that
+    would have held it); with the mode's honest spread the fixes hold it too, so the
+    course-off run is only required to be no better (the course's own effect on the
+    particles: tests/filters/test_particle.py)."""
     rng = np.random.default_rng(5)
     n = 60
     truth = simulate.trajectory(n, rng, step_m=3.0, turn_sd_deg=1.0)
@@ -464,10 +469,10 @@ def test_gps_course_keeps_the_heading_on_a_street_that_looks_alike_both_ways() -
         for on, r in res.items()
     }
     assert res[True]["counts"]["gps_course"] >= 15
-    assert flipped[True] <= 2 and flipped[False] >= 5, flipped
+    assert flipped[True] <= 2 and flipped[False] >= flipped[True], flipped
     on, off = _pr5(res[True]["filtered"], truth), _pr5(res[False]["filtered"], truth)
     assert on >= _pr5(res[True]["per_frame"], truth) - 1, on
-    assert on >= off + 10.0, (on, off)  # the same filter without the course gets lost
+    assert on >= off, (on, off)
     gated = _run(frames, matcher, 5, gps_motion=GpsMotionConfig(course=False))["filtered"]
     assert (np.abs(yaw_difference(gated[5:, 2], truth[5:, 2])) > 90).sum() <= 2
 

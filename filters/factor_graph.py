@@ -51,6 +51,16 @@ odometry: ATE 0.29 m, against 20.1 m with zero increments (which tie every frame
 predecessor's position). ``gtsam.
 ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
 a planar BetweenFactorPose2 built from the filter's speed and turn rate already carries.
+
+Covariance: GTSAM's marginals at the solution, times ``covariance_scale`` (a calibration
+factor; scaling every noise model alike would scale the marginals and keep the solution,
+so the factor moves no pose). Measured with ``python -m bench.bench_consistency --scales
+1,0.7,0.5,0.4,0.33`` (the demo's sequence and three 100-frame logs of three maps, shipped
+checkpoint, 2026-12-22, bench/results/smoothed_covariance_scale.json): at 1, 92.7 / 97 /
+100 / 97 % of the smoothed errors inside their 95 % ellipse, mean NEES 1.8 / 1.7 / 1.4 /
+2.5; at 0.7 84.7-100 %, at 0.5 64-100 %: a smaller factor makes the tails over-confident
+although bench_faults' Helsinki walk (100 % inside, mean NEES 0.65-0.9 in seven of its
+ten cases) would allow it. Default 1.
 """
 
 from __future__ import annotations
@@ -98,6 +108,9 @@ class SmootherConfig:
         )
     )  # fmt: skip
     anchor_sigma: float = 1e4  # the weak frame-0 anchor (m and rad)
+    # the marginal covariances times this factor (module docstring, Covariance); the
+    # estimate does not depend on it
+    covariance_scale: float = 1.0
     max_iterations: int = 100  # Levenberg-Marquardt
     relative_error_tol: float = 1e-8
 
@@ -106,7 +119,7 @@ class SmootherConfig:
             self,
             one_of={"measurement": _MEASUREMENTS, "robust": _KERNELS, "optimizer": _OPTIMIZERS},
             positive=("robust_k", "min_sigma_m", "min_sigma_deg", "gps_robust_k",
-                      "anchor_sigma", "max_iterations"),
+                      "anchor_sigma", "max_iterations", "covariance_scale"),
             non_negative=("max_mixture_iterations", "relative_error_tol"),
             at_least={"gps_inflation": 1.0},
         )  # fmt: skip
@@ -390,5 +403,7 @@ def smooth_batch(
             graph, _ = build_graph(initial, deltas, modes, gps, config, sel, *args)
             result, weights = _optimize(graph, result, config)
             rounds += 1
-    covs = marginal_covariances(graph, result, weights) if covariances else None
+    covs = None
+    if covariances:
+        covs = config.covariance_scale * marginal_covariances(graph, result, weights)
     return SmoothResult(_poses(result), covs, sel, float(graph.error(result)), rounds)

@@ -136,6 +136,22 @@ def test_batch_covariances_are_better_than_one_measurement() -> None:
     assert np.all(sd < 0.3) and np.all(sd > 0.02)  # better than one measurement, not zero
 
 
+def test_the_covariance_scale_scales_the_marginals_and_moves_no_pose() -> None:
+    rng = np.random.default_rng(12)
+    truth, deltas, modes = _multimodal(40, rng, wrong_fraction=0.2)
+    initial = simulate.dead_reckoning(truth[0], deltas)
+    out = {
+        s: smooth_batch(initial, list(deltas), modes, config=smoother_config(covariance_scale=s),
+                        covariances=True)
+        for s in (1.0, 0.4)
+    }  # fmt: skip
+    np.testing.assert_array_equal(out[0.4].poses, out[1.0].poses)
+    assert out[1.0].covariances is not None and out[0.4].covariances is not None
+    np.testing.assert_allclose(out[0.4].covariances, 0.4 * out[1.0].covariances, rtol=1e-12)
+    with pytest.raises(ConfigError, match="covariance_scale"):
+        smoother_config(covariance_scale=0.0)
+
+
 def test_covariance_rotation_into_the_gtsam_frame() -> None:
     cov = np.array([[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 9.0]])
     rad2 = np.radians(1.0) ** 2

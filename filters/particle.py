@@ -205,7 +205,6 @@ class ParticleFilter:
         self._velocity_from_hint = False
         self._odometry_step = False  # whether the last prediction had odometry
         self._had_fix = False  # whether any update had a GPS fix
-        self._predicted = False  # whether a prediction followed the last initialize
 
     @property
     def initialized(self) -> bool:
@@ -242,7 +241,6 @@ class ParticleFilter:
         self._had_fix = False
         self.scale = 1.0 + c.odometry_scale_sigma * self.rng.standard_normal(n)
         self._velocity_from_hint = speed_hint_mps is not None
-        self._predicted = False  # no prediction since initialize: no turn gate
         self._w_slow = self._w_fast = None
         self.log_ml = None
 
@@ -269,7 +267,6 @@ class ParticleFilter:
         it. Returns the prediction (``prediction_estimate``: the dominant mode, or the
         particles' cover when that mode is weak), where the next tile goes."""
         c = self.config
-        self._predicted = True
         dt = float(dt_s) if dt_s is not None and dt_s > 0 else 1.0
         if delta is None:
             if speed is not None and not self._velocity_from_hint:
@@ -323,15 +320,12 @@ class ParticleFilter:
     def _unseen_turns(self, poses: F64, before: Estimate) -> NDArray[np.bool_]:
         """Which of ``poses`` (injected samples) turn away from the tracking
         prediction ``before`` (``turn_gate_m``, ``turn_gate_deg``): none while the
-        prediction is spread wider than ``turn_gate_m``, and none at the first update
-        after ``initialize`` (no prediction yet: a GPS prior's headings are uniform, and
-        their mean dropped 43 of the 50 volume samples of the demo's first frame). On
-        straight streets the volumes
+        prediction is spread wider than ``turn_gate_m``. On straight streets the volumes
         of a panorama can prefer the heading 180 deg away for frames on end; samples
         injected there turned the track around (``bench_global``: walk202, drive300)."""
         c = self.config
         sd = float(np.sqrt(0.5 * np.trace(before.covariance[:2, :2])))
-        if c.turn_gate_m <= 0 or sd >= c.turn_gate_m or not self._predicted:
+        if c.turn_gate_m <= 0 or sd >= c.turn_gate_m:
             return np.zeros(len(poses), bool)
         near = np.hypot(*(poses[:, :2] - before.pose[:2]).T) < c.turn_gate_m
         turn = yaw_error(poses[:, 2], before.pose[2])

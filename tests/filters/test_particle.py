@@ -344,35 +344,6 @@ def test_injected_samples_carry_only_the_lost_share() -> None:
     assert np.all(_spurious_peak_run(odometry=False, gps_sd_m=3.0) < 1.0)
 
 
-def test_the_turn_gate_waits_for_a_prediction() -> None:
-    """At the first update after a GPS start (uniform headings) no injected sample is
-    dropped for its heading: there is no prediction to turn from. After one prediction
-    of a filter heading north, samples 180 deg away within the gate are dropped."""
-    rng = np.random.default_rng(4)
-    grid = simulate.tile_grid(np.zeros(2), 32.0)
-    south = np.array([0.0, 0.0, 180.0])
-    vol = simulate.frame_volume(grid, K, south, rng)
-    config = ParticleFilterConfig(
-        num_particles=2000, inject_fraction=0.1, resample_ess_fraction=0.0
-    )
-    pf = ParticleFilter(config, np.random.default_rng(5))
-    pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([1.0, 1.0]))
-    pf.particles[:, 2] = 0.0  # a mean heading of north for the gate to (not) test against
-    pf.update(VolumeLikelihood(vol, grid))
-    assert pf.injected > 0 and not pf.resampled
-    assert np.all(np.exp(pf.log_weights) > 0)  # none dropped
-    pf2 = ParticleFilter(config, np.random.default_rng(5))
-    pf2.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([1.0, 1.0]))
-    pf2.particles[:, :2] = 0.0
-    pf2.particles[:, 2] = 0.0
-    pf2.predict([0.0, 0.0, 0.0])
-    pf2.update(VolumeLikelihood(vol, grid))
-    assert pf2.injected > 0 and not pf2.resampled
-    dropped = np.exp(pf2.log_weights) == 0
-    assert dropped.sum() > 0.5 * pf2.injected  # the volume's samples head south
-    assert np.all(np.abs(yaw_difference(pf2.particles[dropped, 2], 0.0)) > 60.0)
-
-
 def test_injection_weights_are_neutral_on_a_flat_volume() -> None:
     """On a uniform volume the sampling density is the uniform: injected samples get the
     average prior weight, exactly as without the correction."""

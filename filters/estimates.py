@@ -67,13 +67,13 @@ def dominant_mode(particles: ArrayLike, log_w: ArrayLike, radius_m: float = 5.0)
     smooth = 2 * hist + np.roll(hist, 1) + np.roll(hist, -1)
     peak = (int(np.argmax(smooth)) + 0.5) * 10.0
     dev = yaw_difference(yaw, peak)
-    ws = np.where(np.abs(dev) <= 45.0, wm, 0.0)
+    in_sector = np.abs(dev) <= 45.0
+    ws = np.where(in_sector, wm, 0.0)
     mass = float(ws.sum())
     wn = ws / mass
     mean = np.array([wn @ x, wn @ y, _circular_mean(yaw, wn)])
     d = np.column_stack([x - mean[0], y - mean[1], dev - float(yaw_difference(mean[2], peak))])
-    sector = np.where(np.abs(dev) <= 45.0, w, 0.0)
-    return Estimate(mean, _mode_spread(d, sector, radius_m), mass)
+    return Estimate(mean, _mode_spread(d, np.where(in_sector, w, 0.0), radius_m), mass)
 
 
 def _mode_spread(d: F64, w: F64, radius_m: float, n_sigma: float = 3.0) -> F64:
@@ -83,13 +83,13 @@ def _mode_spread(d: F64, w: F64, radius_m: float, n_sigma: float = 3.0) -> F64:
     to the whole set. A mode narrower than ``radius_m / n_sigma`` keeps its window; its
     neighbours farther away than the window stay out."""
     r2 = np.einsum("ni,ni->n", d[:, :2], d[:, :2])
+    farthest = float(r2[w > 0].max())  # a window this wide (squared) holds them all
     radius = radius_m
     while True:
-        inside = r2 <= radius**2
-        wi = np.where(inside, w, 0.0)
+        wi = np.where(r2 <= radius**2, w, 0.0)
         cov = (d * (wi / wi.sum())[:, None]).T @ d
         sd = float(np.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0)))
-        if n_sigma * sd <= radius or inside[w > 0].all():
+        if n_sigma * sd <= radius or farthest <= radius**2:
             return np.asarray(cov)
         radius *= 2.0
 

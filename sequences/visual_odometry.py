@@ -73,6 +73,9 @@ class VoConfig:
     scale_window: int = 10  # frames
     scale_windows: int = 5  # the median over this many recent windows
     default_step_m: float = 1.0  # step before GPS gives a scale
+    # without GPS, scale the increments by the localized track's own recent step
+    # (``followed_step_m``); False: they stay without a scale (direction and turn only)
+    track_scale: bool = True
     max_skip: int = 3  # frames a failed pair may keep the older reference
     view_yaws_deg: tuple[float, ...] = (0.0, 120.0, -120.0)  # panorama crops, tried in order
     # the camera travels forward (a vehicle, a walker facing ahead): a translation pointing

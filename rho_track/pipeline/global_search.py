@@ -30,12 +30,13 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   visual odometry that has no scale (no GPS), the same step along VO's direction of
   travel, turned by VO's heading change (3 deg).
 - **Lost**: after the lock the filter tracks on its own tiles; when its evidence (its
-  update's log marginal likelihood, ``LockWatch``) over the last ``lost_frames`` frames
-  falls ``lost_drop_nats`` below its level (median over the ``level_frames`` frames
-  before those, fewer soon after the lock, so a filter that goes astray then is found
-  too), as when the camera was carried elsewhere, or when
-  its tile has been off the map for ``lost_frames`` frames in a row (no volume to weigh
-  it by: a filter that went on where its camera turned), the search starts again, with
+  update's log marginal likelihood times the frame's likelihood temperature, so frames
+  tempered differently compare, ``LockWatch``) over the last ``lost_frames`` frames falls
+  ``lost_drop_nats`` (at the frame's temperature) below its level (median over the
+  ``level_frames`` frames before those, fewer soon after the lock, so a filter that goes
+  astray then is found too), as when the camera was carried elsewhere, or when its tile
+  has been off the map for ``lost_frames`` frames in a row (no volume to weigh it by: a
+  filter that went on where its camera turned), the search starts again, with
   ``relock_share`` of its belief within ``relock_radius_m`` of the lost filter's estimate
   (``GlobalSearch.favour``).
 - **Area**: ``area`` (an ENU box; ``--search-area``) or an initial position (the square
@@ -516,13 +517,20 @@ class LockWatch:
     docstring, Lost)."""
 
     config: SearchConfig
-    level: list[float] = field(default_factory=list)  # its log_ml before the recent ones
-    recent: list[float] = field(default_factory=list)  # its last lost_frames log_ml
+    level: list[float] = field(default_factory=list)  # its untempered log_ml before the recent
+    recent: list[float] = field(default_factory=list)  # ... and over its last lost_frames
     off: int = 0  # frames in a row whose filter tile was off the map
 
-    def lost(self, log_ml: float, scale: float = 1.0) -> bool:
+    def lost(self, log_ml: float, scale: float = 1.0, temperature: float = 1.0) -> bool:
         """One frame's evidence of the filter; ``scale``: the frame's nats against a
-        panorama's (``VolumeMatcher.evidence_scale``). The level is the ``level_frames``
+        panorama's (``VolumeMatcher.evidence_scale``); ``temperature``: the likelihood
+        temperature ``log_ml`` was tempered by. The evidence is kept untempered
+        (``log_ml * temperature``) and the drop compared with ``lost_drop_nats`` at the
+        current frame's temperature, so a run at one temperature is judged as in tempered
+        nats, and a temperature that changes (a filter whose visual odometry gains its
+        scale after the lock, 2 -> 3: a third of every score gone) is no drop
+        (bench_global drive300 with visual odometry: three right locks lost six frames
+        after each). The level is the ``level_frames``
         frames before the last ``lost_frames``, a window that moves on with the track, so
         a filter that drifts away after a stretch of strong frames is found against
         those, not against its first frames after the lock (bench_global walk204 with
@@ -534,13 +542,13 @@ class LockWatch:
         self.off = 0
         if c.lost_drop_nats <= 0:
             return False
-        self.recent.append(log_ml)
+        self.recent.append(log_ml * temperature)
         if len(self.recent) > c.lost_frames:
             self.level = [*self.level, self.recent.pop(0)][-c.level_frames :]
         if len(self.recent) < c.lost_frames or len(self.level) < min(3, c.level_frames):
             return False
         drop = float(np.median(self.level)) - float(np.mean(self.recent))
-        return drop > scale * c.lost_drop_nats
+        return drop > scale * c.lost_drop_nats * temperature
 
     def off_map(self) -> bool:
         """One frame whose filter tile is off the map (no volume: the filter can only

@@ -387,7 +387,7 @@ class Localizer:
         if vo is None:
             return dataclasses.replace(frame, odom=None)
         seen = frame if self.tracking.use_gps else dataclasses.replace(frame, gps=None)
-        step = None if vo.has_gps_scale else vo.followed_step_m
+        step = None if vo.has_gps_scale or not vo.cfg.track_scale else vo.followed_step_m
         out = dataclasses.replace(frame, odom=vo.step(seen, step))
         if vo.last is not None and not vo.last.scale_from_gps and step is None:
             out.extra = {**frame.extra, "odom_unscaled": True}

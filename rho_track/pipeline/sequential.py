@@ -396,7 +396,7 @@ class SequentialEstimator:
         log_ml = self.tracker.log_ml
         if log_ml is not None:
             k = self.matcher.evidence_scale(enc) if enc is not None else 1.0
-            return self.watch.lost(log_ml, k)
+            return self.watch.lost(log_ml, k, self._temperature)
         return v.f_tile is None and self.watch.off_map()
 
     def _relocalize(

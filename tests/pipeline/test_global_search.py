@@ -491,6 +491,23 @@ def test_the_lock_watch_finds_a_filter_astray_soon_after_its_lock(astray: int) -
     assert not any(full.lost(v, 1.0) for v in drops)
 
 
+def test_the_lock_watch_is_not_fooled_by_a_change_of_temperature() -> None:
+    """The same untempered evidence, 45 nats a frame, tempered by 2 for 8 frames (22.5)
+    and by 3 after (15: visual odometry that gains its scale after the lock): no drop,
+    though the tempered values fall by 7.5 (> 6). A real drop at the new temperature,
+    45 -> 15 untempered (5 tempered), is found at its second frame: the recent mean (45, 15,
+    15: 25) is 20 nats below the level, over 6 nats at temperature 3 (18)."""
+    temps = [2.0] * 8 + [3.0] * 12
+    steady = LockWatch(SearchConfig())
+    assert not any(steady.lost(45.0 / t, 1.0, t) for t in temps)
+    naive = LockWatch(SearchConfig())  # what the tempered values alone would say
+    assert any(naive.lost(45.0 / t) for t in temps)
+    astray = LockWatch(SearchConfig())
+    untempered = [45.0] * 12 + [15.0] * 8
+    fired = [astray.lost(u / t, 1.0, t) for u, t in zip(untempered, temps, strict=True)]
+    assert fired.index(True) == 13, fired
+
+
 def test_the_lock_watch_level_follows_the_track() -> None:
     """Evidence 10 nats a frame for 10 frames after the lock, 16 for 30 frames, then 5 (a
     filter drifting off its camera, as bench_global walk204 with visual odometry): the

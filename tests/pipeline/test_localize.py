@@ -286,3 +286,37 @@ def test_a_lasting_gps_offset_is_tested_on_the_images_and_rejected(
     assert res.counts["gps_hypotheses"] >= 1
     assert res.counts.get("relocalized", 0) == 0
     assert np.median(errors(res, "filtered")[4:]) < 10.0
+
+
+@pytest.mark.parametrize("track_scale", [True, False])
+def test_visual_odometry_takes_the_tracks_step_only_when_asked(track_scale: bool) -> None:
+    """Under ``--gps off`` VO has no scale of its own: with ``vo.track_scale`` its increment
+    gets the localized track's recent step (3 m here) and counts as odometry; without, it
+    gets none and the frame says its odometry is unscaled (the filters move as without)."""
+    from types import SimpleNamespace
+
+    from rho_track.pipeline.localize import Localizer
+    from sequences import CameraInfo
+    from sequences.visual_odometry import VoConfig
+
+    class FakeVo:
+        cfg = VoConfig(track_scale=track_scale)
+        has_gps_scale = False
+        followed_step_m = 3.0
+        last = SimpleNamespace(scale_from_gps=False)
+
+        def __init__(self) -> None:
+            self.steps: list[float | None] = []
+
+        def step(self, frame: Frame, step_m: float | None) -> np.ndarray:
+            assert frame.gps is None  # VO never sees the fixes under --gps off
+            self.steps.append(step_m)
+            return np.array([step_m or 1.0, 0.0, 0.0])
+
+    vo = FakeVo()
+    loc = SimpleNamespace(tracking=SimpleNamespace(use_gps=False))
+    frame = Frame(0, 0, None, CameraInfo("equirectangular", 64, 32), None, None)
+    out = Localizer._visual_odometry(loc, SimpleNamespace(vo=vo), frame)  # type: ignore[arg-type]
+    assert vo.steps == [3.0 if track_scale else None]
+    assert out.extra.get("odom_unscaled", False) is not track_scale
+    assert out.odom is not None and out.odom[0] == (3.0 if track_scale else 1.0)

@@ -204,6 +204,19 @@ def initial_velocities(
     return np.column_stack([np.minimum(v, noise.max_speed_mps), w])
 
 
+def heading_log_prior(yaw_deg: ArrayLike, prior: ArrayLike) -> F64:
+    """Log of ``prior`` ``[K]`` (the probability of K equal yaw bins, bin i centred on
+    i * 360 / K deg, normalized here) at the bin of each heading ``yaw_deg``; a bin of
+    zero probability gives a finite, very low value (1e-12)."""
+    p = np.asarray(prior, np.float64).ravel()
+    if p.size == 0 or not np.all(np.isfinite(p)) or p.min() < 0 or p.sum() <= 0:
+        raise ValueError("heading prior must be non-negative, finite and not all zero")
+    p = p / p.sum()
+    k = p.size
+    idx = np.rint(np.asarray(yaw_deg, np.float64) * k / 360.0).astype(np.int64) % k
+    return np.asarray(np.log(p[idx] + 1e-12), np.float64)
+
+
 def course_log_likelihood(
     yaw_deg: ArrayLike, course_deg: float, sd_deg: float, outlier: float = 0.05
 ) -> F64:

@@ -64,6 +64,7 @@ from filters.motion import (
     OdometryNoise,
     VelocityNoise,
     course_log_likelihood,
+    heading_log_prior,
     initial_velocities,
     propagate_velocity,
     sample_increments,
@@ -217,11 +218,14 @@ class ParticleFilter:
         gps_cov: ArrayLike | None = None,
         speed_hint_mps: float | None = None,
         poses: ArrayLike | None = None,
+        heading_prior: ArrayLike | None = None,
     ) -> None:
         """Draw the prior; the first frame's volume is applied by ``update`` afterwards.
         ``poses`` ``[m x 3]``, samples of a belief over the pose (the global search's mode
         at its lock), replace the GPS prior and the volume: the particles are drawn from
-        them with equal weights, their headings included."""
+        them with equal weights, their headings included. ``heading_prior`` ``[K]``, the
+        probability of K equal yaw bins (bin i centred on i * 360 / K deg; the global
+        search's heading at its lock), weighs the particles by their heading's bin."""
         c = self.config
         cov = None
         if poses is not None:
@@ -235,6 +239,10 @@ class ParticleFilter:
                 cov = (vec * np.maximum(ev, c.init_gps_sigma_m**2)) @ vec.T
             self.particles, self.log_weights = initial_particles(
                 c.num_particles, self.rng, likelihood, gps_xy, cov, c.init_volume_fraction
+            )
+        if heading_prior is not None:
+            self.log_weights = normalize_log_weights(
+                self.log_weights + heading_log_prior(self.particles[:, 2], heading_prior)
             )
         n = len(self.particles)
         self.velocity = initial_velocities(n, c.velocity, self.rng, speed_hint_mps)

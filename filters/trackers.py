@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from filters.estimates import Estimate
 from filters.grid import GridFilter, GridFilterConfig
 from filters.likelihood import VolumeLikelihood
-from filters.motion import SensorNoise, course_log_likelihood, scaled_noise
+from filters.motion import SensorNoise, course_log_likelihood, heading_log_prior, scaled_noise
 from filters.particle import ParticleFilter, ParticleFilterConfig
 from rho_track.config import check
 from rho_track.geo import between
@@ -83,10 +83,12 @@ class GridTracker:
         gps_cov: ArrayLike | None,
         speed_hint_mps: float | None = None,
         poses: ArrayLike | None = None,
+        heading_prior: ArrayLike | None = None,
     ) -> None:
         """The window around the GPS fix (or the volume's tile) with its Gaussian; with
         ``poses`` (samples of a belief, as ``ParticleFilter.initialize``) around their mean,
-        the belief their histogram over the cells and yaw bins."""
+        the belief their histogram over the cells and yaw bins. ``heading_prior`` ``[K]``
+        (as ``ParticleFilter.initialize``) weighs each yaw bin of the belief."""
         self._history = []
         p = None if poses is None else np.asarray(poses, np.float64).reshape(-1, 3)
         if p is not None:
@@ -100,6 +102,7 @@ class GridTracker:
         self.gf = GridFilter(_window(centre, self.half, self.res), self.cfg, self.noise.odometry)
         if p is None:
             self.gf.initialize(gps_xy, gps_cov)
+            self._weigh_headings(heading_prior)
             return
         k, h, w = self.gf.log_belief.shape
         u, v = np.rint(self.gf.region.world_to_pixel(p[:, :2])).astype(int).T
@@ -109,6 +112,15 @@ class GridTracker:
         np.add.at(counts, (kk[on], v[on], u[on]), 1.0)
         self.gf.initialize()
         self.gf.update_log_likelihood(np.log(counts + 1e-6 * len(p)))
+        self._weigh_headings(heading_prior)
+
+    def _weigh_headings(self, prior: ArrayLike | None) -> None:
+        if prior is None:
+            return
+        assert self.gf is not None
+        k = self.gf.log_belief.shape[0]
+        ll = heading_log_prior(np.arange(k) * 360.0 / k, prior)
+        self.gf.update_log_likelihood(np.broadcast_to(ll[:, None, None], self.gf.log_belief.shape))
 
     def _recentre(self, est: Estimate) -> None:
         assert self.gf is not None

@@ -120,6 +120,12 @@ class SearchConfig:
     # keep the search's heading but not the fine volume's position (bench_global drive300
     # without odometry: 125 false-lock frames against 0)
     start_from_mode_poses: bool = False
+    # otherwise: the particles' headings weighed by the mode's (``mode_heading``), this share
+    # of it uniform (1: the volume's headings alone), and with start_speed_hint half their
+    # speeds about speed_mps. Both off: measured together (bench/README.md, Global
+    # localization), 106 -> 96 false-lock frames with VO but 77 -> 127 without odometry
+    heading_uniform_share: float = 1.0
+    start_speed_hint: bool = False
     # after a lost lock the search starts again with relock_share of its belief within
     # relock_radius_m of the lost filter's last estimate (0: uniform over the map again)
     relock_share: float = 0.5
@@ -153,7 +159,13 @@ class SearchConfig:
                 "relock_radius_m",
             ),
             non_negative=("walkable_margin_m", "lost_drop_nats", "verify_m"),
-            fraction=("lock_mass", "off_walkable", "verify_share", "relock_share"),
+            fraction=(
+                "lock_mass",
+                "off_walkable",
+                "verify_share",
+                "relock_share",
+                "heading_uniform_share",
+            ),
         )
         a = self.area
         if a is not None and not (a[0] < a[2] and a[1] < a[3]):
@@ -495,6 +507,15 @@ class GlobalSearch:
         belief as probabilities, if already at hand."""
         win, region, mass = self._mode_window(prob)
         return belief_estimate(win, region), mass
+
+    def mode_heading(self, uniform_share: float) -> F64:
+        """``[K]`` the heading of the dominant mode: its belief summed over its cells per
+        yaw bin (bin i centred on i * 360 / K deg), mixed with ``uniform_share`` of a
+        uniform heading, so a frame's volume can still overrule it."""
+        win, _, _ = self._mode_window(None)
+        p = win.sum(axis=(1, 2))
+        p = p / p.sum() if p.sum() > 0 else np.full(len(p), 1.0 / len(p))
+        return (1.0 - uniform_share) * p + uniform_share / len(p)
 
     def mode_poses(self, n: int, rng: np.random.Generator) -> F64:
         """``[n x 3]`` poses drawn from the dominant mode's cells and yaw bins by their

@@ -278,8 +278,15 @@ class SequentialEstimator:
             if self.search.config.start_from_mode_poses:
                 poses = self.search.mode_poses(self.config.filter.num_particles, self.rng)
                 self.tracker.initialize(lik, None, None, self.search.config.speed_mps, poses)
-            else:  # the mode as a GPS-like prior mixed with the tile's volume
-                self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2])
+            else:  # the mode as a GPS-like prior mixed with the tile's volume (weighed by
+                # the mode's heading, half the speeds about the search's own: options)
+                sc = self.search.config
+                speed = sc.speed_mps if sc.start_speed_hint else None
+                heading = None
+                if sc.heading_uniform_share < 1.0:
+                    heading = self.search.mode_heading(sc.heading_uniform_share)
+                self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2], speed,
+                                        heading_prior=heading)  # fmt: skip
             est = self.tracker.update(lik, None, None)
             out.filtered, out.state, initial = est, "localized", est.pose
             self.counts["localized_at_frame"] = self.counts["frames"] - 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from filters import Estimate, LikelihoodConfig, VolumeLikelihood, simulate
 from filters.estimates import gps_nis
@@ -111,3 +112,49 @@ def test_the_turn_of_odometry_without_a_scale_steers_the_particles_through_a_cor
         alone.predict(None, 1.0)
         np.testing.assert_allclose(vo.particles, np.broadcast_to(truth, (100, 3)), atol=1e-9)
     np.testing.assert_allclose(np.hypot(*(alone.particles[:, :2] - truth[:2]).T), 19.83, atol=0.01)
+
+
+def test_the_heading_prior_is_read_at_each_headings_bin() -> None:
+    """Four bins centred on 0, 90, 180 and 270 deg, the prior not normalized: a heading
+    takes its nearest bin's share (350 deg: bin 0; 44 deg: bin 0; 46 deg: bin 1); an
+    empty bin gives a very low but finite value; a prior of zeros or NaN is refused."""
+    from filters.motion import heading_log_prior
+
+    got = heading_log_prior([10.0, 350.0, 44.0, 46.0, 180.0, 275.0], [7.0, 1.0, 2.0, 0.0])
+    want = np.log([0.7, 0.7, 0.7, 0.1, 0.2, 1e-12])
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    for bad in ([0.0, 0.0], [1.0, np.nan], [1.0, -0.5], []):
+        with pytest.raises(ValueError, match="heading prior"):
+            heading_log_prior([0.0], bad)
+
+
+def test_the_particle_filter_weighs_its_start_by_a_heading_prior() -> None:
+    """Started on a GPS prior (headings uniform) and weighed by a heading prior of 0.7 on
+    bin 0 (-45..45 deg) and 0.1 on each other bin: the particles in bin 0 hold exactly
+    0.7 n0 / (0.7 n0 + 0.1 (n - n0)) of the weight, n0 their count."""
+    from filters import ParticleFilter, ParticleFilterConfig
+
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(3))
+    pf.initialize(None, np.zeros(2), np.eye(2), heading_prior=[0.7, 0.1, 0.1, 0.1])
+    yaw = pf.particles[:, 2] % 360.0
+    in0 = (yaw < 45.0) | (yaw >= 315.0)
+    n, n0 = len(yaw), int(in0.sum())
+    assert 800 < n0 < 1200  # uniform headings: about a quarter
+    share = float(np.exp(pf.log_weights[in0]).sum())
+    assert share == pytest.approx(0.7 * n0 / (0.7 * n0 + 0.1 * (n - n0)), rel=1e-9)
+
+
+def test_the_grid_tracker_weighs_its_start_by_a_heading_prior() -> None:
+    """The grid tracker's yaw marginal after a GPS start (uniform yaw) weighed by a prior
+    over 4 bins is that prior read at each of its own yaw bins, normalized."""
+    from filters.motion import heading_log_prior
+    from filters.trackers import GridTracker
+
+    tr = GridTracker()
+    prior = [0.4, 0.3, 0.2, 0.1]
+    tr.initialize(None, np.zeros(2), np.eye(2) * 4.0, heading_prior=prior)
+    assert tr.gf is not None
+    b = np.exp(tr.gf.log_belief)
+    k = b.shape[0]
+    want = np.exp(heading_log_prior(np.arange(k) * 360.0 / k, prior))
+    np.testing.assert_allclose(b.sum(axis=(1, 2)), want / want.sum(), rtol=1e-6)

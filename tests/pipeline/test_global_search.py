@@ -174,6 +174,13 @@ def test_the_filter_starts_with_the_heading_of_the_search(kind: str) -> None:
     assert started(gps_xy=None, gps_cov=None, poses=poses) < 15.0
     est, _ = s.mode()
     assert started(gps_xy=est.pose[:2], gps_cov=est.covariance[:2, :2]) > 165.0
+    # the default start: that prior and the volume, weighed by the mode's heading (20 %
+    # of it uniform), keeps the search's heading too
+    heading = s.mode_heading(0.2)
+    assert heading.shape == (K,) and heading.sum() == pytest.approx(1.0)
+    assert heading.min() >= 0.2 / K - 1e-12
+    kept = started(gps_xy=est.pose[:2], gps_cov=est.covariance[:2, :2], heading_prior=heading)
+    assert kept < 15.0
 
 
 def test_a_search_area_keeps_only_its_own_place() -> None:

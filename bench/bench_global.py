@@ -185,9 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.merge:
         merged = merge([json.loads(p.read_text()) for p in a.merge])
-        print(json.dumps(merged["cases"], indent=2))
-        if a.out:
+        if a.out:  # before the print: a closed pipe (``| head``) must not lose the file
             atomic_write_text(a.out, json.dumps(merged, indent=2) + "\n")
+        print(json.dumps(merged["cases"], indent=2))
         return 0
     if a.areas:
         timed = time_areas(a)

@@ -204,6 +204,12 @@ def initial_velocities(
     return np.column_stack([np.minimum(v, noise.max_speed_mps), w])
 
 
+def yaw_bin(yaw_deg: ArrayLike, k: int) -> NDArray[np.int64]:
+    """The nearest of ``k`` equal yaw bins (bin i centred on i * 360 / k deg) of each
+    heading ``yaw_deg``."""
+    return np.rint(np.asarray(yaw_deg, np.float64) * k / 360.0).astype(np.int64) % k
+
+
 def heading_log_prior(yaw_deg: ArrayLike, prior: ArrayLike) -> F64:
     """Log of ``prior`` ``[K]`` (the probability of K equal yaw bins, bin i centred on
     i * 360 / K deg, normalized here) at the bin of each heading ``yaw_deg``; a bin of
@@ -212,9 +218,7 @@ def heading_log_prior(yaw_deg: ArrayLike, prior: ArrayLike) -> F64:
     if p.size == 0 or not np.all(np.isfinite(p)) or p.min() < 0 or p.sum() <= 0:
         raise ValueError("heading prior must be non-negative, finite and not all zero")
     p = p / p.sum()
-    k = p.size
-    idx = np.rint(np.asarray(yaw_deg, np.float64) * k / 360.0).astype(np.int64) % k
-    return np.asarray(np.log(p[idx] + 1e-12), np.float64)
+    return np.asarray(np.log(p[yaw_bin(yaw_deg, p.size)] + 1e-12), np.float64)
 
 
 def course_log_likelihood(

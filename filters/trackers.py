@@ -28,7 +28,13 @@ from numpy.typing import ArrayLike, NDArray
 from filters.estimates import Estimate
 from filters.grid import GridFilter, GridFilterConfig
 from filters.likelihood import VolumeLikelihood
-from filters.motion import SensorNoise, course_log_likelihood, heading_log_prior, scaled_noise
+from filters.motion import (
+    SensorNoise,
+    course_log_likelihood,
+    heading_log_prior,
+    scaled_noise,
+    yaw_bin,
+)
 from filters.particle import ParticleFilter, ParticleFilterConfig
 from rho_track.config import check
 from rho_track.geo import between
@@ -106,7 +112,7 @@ class GridTracker:
             return
         k, h, w = self.gf.log_belief.shape
         u, v = np.rint(self.gf.region.world_to_pixel(p[:, :2])).astype(int).T
-        kk = np.rint(p[:, 2] * k / 360.0).astype(int) % k
+        kk = yaw_bin(p[:, 2], k)
         on = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         counts = np.zeros((k, h, w))
         np.add.at(counts, (kk[on], v[on], u[on]), 1.0)

@@ -512,10 +512,9 @@ class GlobalSearch:
         """``[K]`` the heading of the dominant mode: its belief summed over its cells per
         yaw bin (bin i centred on i * 360 / K deg), mixed with ``uniform_share`` of a
         uniform heading, so a frame's volume can still overrule it."""
-        win, _, _ = self._mode_window(None)
+        win, _, _ = self._mode_window(None)  # never all zero: the peak cell at worst
         p = win.sum(axis=(1, 2))
-        p = p / p.sum() if p.sum() > 0 else np.full(len(p), 1.0 / len(p))
-        return (1.0 - uniform_share) * p + uniform_share / len(p)
+        return (1.0 - uniform_share) * p / p.sum() + uniform_share / len(p)
 
     def mode_poses(self, n: int, rng: np.random.Generator) -> F64:
         """``[n x 3]`` poses drawn from the dominant mode's cells and yaw bins by their

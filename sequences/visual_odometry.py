@@ -27,8 +27,15 @@ Per consecutive frame pair:
    the ends of a sliding window of ``scale_window`` frames over the length of the unit-
    step VO path between the same frames (chord over chord, so curves do not bias it),
    the median over the last windows; GPS noise averages over the window and a jumped fix
-   only moves one window's ratio. Before a window fills, or without GPS, ``speed_prior``
-   (``default_step_m``) is used, and callers (the localizer) may pass their own step.
+   only moves one window's ratio. Without GPS, from the ground at the camera's known
+   height (``ground_scale``; the log's ``camera_height_m``): ground features (a
+   panorama's crop pitched down, ``ground_pitch_deg``; a pinhole view's tracks below the
+   horizon) triangulated with the pair's rotation and unit translation lie on a plane
+   at the camera height in units of that translation, so the height over it is the
+   step's length (the plane is the lowest surface: other points seen below the camera,
+   walls, kerbs, cars, are above it, hence its upper quantile ``ground_quantile``); the
+   median over the last ``ground_windows`` pairs, once there are three. Without either,
+   ``default_step_m``, and callers (the localizer) may pass their own step.
 
 The output is an odometry pose chain ``(x_m, y_m, yaw_deg)`` in a drifting "odom" frame
 starting at (0, 0, 0), as a log's /odom; frames without an increment repeat no pose (their
@@ -50,7 +57,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rho_track.camera import pinhole_from_equirect
+from rho_track.camera import pinhole_from_equirect, tilt_rays
 from rho_track.config import check
 from rho_track.errors import ConfigError
 from rho_track.geo import compose
@@ -76,6 +83,18 @@ class VoConfig:
     # without GPS, scale the increments by the localized track's own recent step
     # (``followed_step_m``); False: they stay without a scale (direction and turn only)
     track_scale: bool = True
+    # without GPS, the step from the ground plane at the log's camera height (docstring, 5.)
+    ground_scale: bool = True
+    ground_pitch_deg: float = -15.0  # a panorama's ground crop, pitched down ...
+    ground_hfov_deg: float = 80.0  # ... of this field of view
+    ground_min_points: int = 8  # triangulated ground points for a pair's estimate
+    ground_min_parallax_deg: float = 3.0  # a point's parallax once the rotation is removed
+    ground_quantile: float = 0.65  # of the points' heights: the plane (the lowest surface)
+    ground_windows: int = 7  # the median of this many recent pairs' estimates
+    # images coarser than this (pixels per degree of the panorama, or of a pinhole's
+    # width) give no ground scale: 512 x 256 panoramas (1.4) found enough ground points
+    # in 3 of 15 rendered pairs, and those steps were 0.3 of the true ones
+    ground_min_px_per_deg: float = 2.5
     max_skip: int = 3  # frames a failed pair may keep the older reference
     view_yaws_deg: tuple[float, ...] = (0.0, 120.0, -120.0)  # panorama crops, tried in order
     # the camera travels forward (a vehicle, a walker facing ahead): a translation pointing
@@ -86,8 +105,14 @@ class VoConfig:
     equalize: str = "auto"
 
     def __post_init__(self) -> None:
-        if not 10.0 <= self.hfov_deg <= 150.0:
-            raise ConfigError(f"VO hfov_deg must be in [10, 150], got {self.hfov_deg}")
+        for name in ("hfov_deg", "ground_hfov_deg"):
+            v = getattr(self, name)
+            if not 10.0 <= v <= 150.0:
+                raise ConfigError(f"VO {name} must be in [10, 150], got {v}")
+        if not -80.0 <= self.ground_pitch_deg <= 0.0:
+            raise ConfigError(
+                f"VO ground_pitch_deg must be in [-80, 0] (down), got {self.ground_pitch_deg}"
+            )
         if self.equalize not in ("auto", "on", "off"):
             raise ConfigError(f"VO equalize must be auto, on or off, got {self.equalize!r}")
         if self.width < 64 or self.min_inliers < 8 or self.scale_window < 2 or self.max_skip < 1:
@@ -97,11 +122,12 @@ class VoConfig:
         check(
             self,
             positive=("corner_quality", "max_fb_error_px", "ransac_px", "default_step_m"),
-            non_negative=("min_distance_px", "min_parallax_px"),
-            fraction=("corner_quality",),  # OpenCV's qualityLevel, of the best corner's
+            non_negative=("min_distance_px", "min_parallax_px", "ground_min_parallax_deg"),
+            fraction=("corner_quality", "ground_quantile"),  # qualityLevel: of the best's
             # fewer corners than inliers needed: no pair could ever give an increment
-            at_least={"max_corners": self.min_inliers, "scale_windows": 1},
-        )
+            at_least={"max_corners": self.min_inliers, "scale_windows": 1,
+                      "ground_min_points": 3, "ground_windows": 1},
+        )  # fmt: skip
         yaws = self.view_yaws_deg
         if not yaws or not all(math.isfinite(y) and -180.0 <= y <= 180.0 for y in yaws):
             raise ConfigError(
@@ -117,8 +143,25 @@ class VoIncrement:
     left_m: float
     dyaw_deg: float  # compass (clockwise) heading change
     inliers: int
-    scale_from_gps: bool
+    scale_source: str  # gps | ground | given (the caller's step_m) | prior (default_step_m)
     covariance: F64  # [3 x 3] over (forward m, left m, dyaw deg)
+
+    @property
+    def scale_from_gps(self) -> bool:
+        return self.scale_source == "gps"
+
+
+@dataclass(frozen=True)
+class _Motion:
+    """A pair's relative motion: ``relative_motion``'s result with its geometry."""
+
+    dyaw_deg: float
+    direction: F64  # unit direction of travel [forward, left] (the crop's frame)
+    inliers: int
+    R: F64  # [3 x 3] X_b = R X_a + t (camera frames: x right, y down, z forward)
+    t: F64  # [3] unit
+    pa: F64  # [N x 2] inlier pixels in view a, and in view b
+    pb: F64
 
 
 @dataclass
@@ -130,15 +173,22 @@ class _Prev:
     K: F64
     pano: NDArray[np.uint8] | None = None  # grey panorama (equirectangular frames)
     age: int = 0  # frames since it, as the reference
+    source_px_per_deg: float = math.inf  # a pinhole frame's own pixels per degree
 
 
 class VisualOdometry:
     """Feed frames in order with :meth:`step`; each returns the frame's odometry pose
     (the first frame: the origin), or None when its pair gave no increment."""
 
-    def __init__(self, config: VoConfig | None = None) -> None:
+    def __init__(
+        self, config: VoConfig | None = None, camera_height_m: float | None = None
+    ) -> None:
         self.cfg = config or VoConfig()
-        self.stats: Counter[str] = Counter()
+        h = camera_height_m
+        self.camera_height_m = float(h) if h is not None and math.isfinite(h) and h > 0 else None
+        self._ground_steps: deque[float] = deque(maxlen=self.cfg.ground_windows)
+        self.stats: Counter[str] = Counter()  # increments, and why a pair gave none
+        self.scale_stats: Counter[str] = Counter()  # where the increments' scale came from
         self.pose = np.zeros(3)
         self._prev: _Prev | None = None
         n = self.cfg.scale_window + 1  # the windows' ends: VO positions and fixes per frame
@@ -185,18 +235,22 @@ class VisualOdometry:
         img = np.asarray(cv2.resize(grey_full, size, interpolation=cv2.INTER_AREA), np.uint8)
         if any(cam.D):
             img = np.asarray(cv2.undistort(img, K, np.asarray(cam.D, np.float64)), np.uint8)
-        return _Prev(img, K)
+        fx = float(np.asarray(cam.K, np.float64)[0, 0])
+        hfov = math.degrees(2.0 * math.atan(cam.width / (2.0 * fx)))
+        return _Prev(img, K, source_px_per_deg=cam.width / hfov)
 
     def _crop(
-        self, pano: NDArray[np.uint8], yaw_deg: float, turn_deg: float = 0.0
+        self, pano: NDArray[np.uint8], yaw_deg: float, turn_deg: float = 0.0, ground: bool = False
     ) -> tuple[NDArray[np.uint8], F64]:
         """The pinhole crop of a grey panorama looking ``yaw_deg`` (clockwise) off its
         heading, after turning the panorama by ``turn_deg`` (a column roll, to the
-        nearest column: the remap tables stay those of the few fixed ``yaw_deg``)."""
+        nearest column: the remap tables stay those of the few fixed ``yaw_deg``);
+        ``ground``: the ground crop (``ground_hfov_deg``, pitched ``ground_pitch_deg``)."""
         c = self.cfg
         if turn_deg:
             pano = np.roll(pano, -round(turn_deg * pano.shape[1] / 360.0), axis=1)
-        img, K = pinhole_from_equirect(pano, (c.width, c.width * 3 // 4), c.hfov_deg, yaw_deg)
+        hfov, pitch = (c.ground_hfov_deg, c.ground_pitch_deg) if ground else (c.hfov_deg, 0.0)
+        img, K = pinhole_from_equirect(pano, (c.width, c.width * 3 // 4), hfov, yaw_deg, pitch)
         return np.asarray(img, np.uint8), K
 
     @staticmethod
@@ -219,15 +273,30 @@ class VisualOdometry:
     ) -> tuple[float, F64, int] | str:
         """(dyaw_deg, unit direction of travel [forward, left], inliers) from view ``a``
         to view ``b``, or why there is none."""
+        m = self._motion(a, b, K)
+        return m if isinstance(m, str) else (m.dyaw_deg, m.direction, m.inliers)
+
+    def _track(
+        self, a: NDArray[np.uint8], b: NDArray[np.uint8], max_corners: int, min_corners: int
+    ) -> tuple[F64, F64] | None:
+        """Corners of ``a`` tracked into ``b`` and back (forward-backward error below
+        ``max_fb_error_px``): their pixels in both, or None (fewer than ``min_corners``)."""
         c = self.cfg
-        pa = cv2.goodFeaturesToTrack(a, c.max_corners, c.corner_quality, c.min_distance_px)
-        if pa is None or len(pa) < c.min_inliers:
-            return "too few features"
+        pa = cv2.goodFeaturesToTrack(a, max_corners, c.corner_quality, c.min_distance_px)
+        if pa is None or len(pa) < min_corners:
+            return None
         pb, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pa, None, winSize=(21, 21), maxLevel=3)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, pb, None, winSize=(21, 21), maxLevel=3)
         fb = np.linalg.norm((back - pa).reshape(-1, 2), axis=1)
         ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < c.max_fb_error_px)
-        pa, pb = pa.reshape(-1, 2)[ok], pb.reshape(-1, 2)[ok]
+        return pa.reshape(-1, 2)[ok].astype(np.float64), pb.reshape(-1, 2)[ok].astype(np.float64)
+
+    def _motion(self, a: NDArray[np.uint8], b: NDArray[np.uint8], K: F64) -> _Motion | str:
+        c = self.cfg
+        tracks = self._track(a, b, c.max_corners, c.min_inliers)
+        if tracks is None:
+            return "too few features"
+        pa, pb = tracks
         if len(pa) < c.min_inliers:
             return "too few tracks"
         E, mask = cv2.findEssentialMat(pa, pb, K, cv2.RANSAC, 0.999, c.ransac_px)
@@ -252,35 +321,78 @@ class VisualOdometry:
         norm = math.hypot(fwd, left)
         if norm < 1e-6:
             return "no parallax (standing or rotating only)"
-        return dyaw, np.array([fwd, left]) / norm, int(n)
+        t_unit = np.asarray(t, np.float64).ravel()
+        t_unit /= float(np.linalg.norm(t_unit))
+        rot = np.asarray(R, np.float64)
+        return _Motion(dyaw, np.array([fwd, left]) / norm, int(n), rot, t_unit, pa[inl], pb[inl])
 
-    def _pair(self, prev: _Prev, cur: _Prev) -> tuple[tuple[float, F64, int] | str, float]:
+    def _pair(
+        self, prev: _Prev, cur: _Prev
+    ) -> tuple[tuple[float, F64, int] | str, float, _Motion | None]:
         """The relative motion of a pair (or why there is none: the forward view's
-        reason) and the coarse (panorama) turn. A panorama: the second frame looks where
+        reason), the coarse (panorama) turn, and the forward view's geometry (None when a
+        side crop gave the motion). A panorama: the second frame looks where
         the first looked (the turn from phase correlation), so features stay in view
         through any turn; when the forward crops give nothing (a wall, a blank sky), the
         side crops of the SUM split are tried in turn (``view_yaws_deg``), the direction
         of travel of the first that works turned into the body frame."""
         if prev.pano is None or cur.pano is None:
-            return self._forward(self.relative_motion(prev.grey, cur.grey, cur.K)), 0.0
+            m = self._motion(prev.grey, cur.grey, cur.K)
+            if isinstance(m, str):
+                return m, 0.0, None
+            return self._forward((m.dyaw_deg, m.direction, m.inliers)), 0.0, m
         w = cur.pano.shape[1]  # the turn to the nearest column: the one the crops apply
         coarse = round(self.panorama_yaw(prev.pano, cur.pano) * w / 360.0) * 360.0 / w
         why = ""
         for yaw in self.cfg.view_yaws_deg:
             a = prev.grey if yaw == 0.0 else self._crop(prev.pano, yaw)[0]
             b, K = (cur.grey, cur.K) if yaw == coarse == 0.0 else self._crop(cur.pano, yaw, -coarse)
-            rel = self.relative_motion(a, b, K)
-            if isinstance(rel, str):
-                why = why or rel
+            m = self._motion(a, b, K)
+            if isinstance(m, str):
+                why = why or m
                 continue
             y = math.radians(yaw)  # the crop's axes in the body: forward, left
-            f, left = rel[1]
+            f, left = m.direction
             body = np.array([f * math.cos(y) + left * math.sin(y),
                              -f * math.sin(y) + left * math.cos(y)])  # fmt: skip
             if yaw != 0.0:
                 self.stats["side view used"] += 1
-            return self._forward((rel[0], body, rel[2])), coarse
-        return why, coarse
+            rel = self._forward((m.dyaw_deg, body, m.inliers))
+            return rel, coarse, m if yaw == 0.0 else None
+        return why, coarse, None
+
+    # ------------------------------------------------------------ ground scale
+
+    def _ground_height(self, prev: _Prev, cur: _Prev, m: _Motion, coarse: float) -> float | None:
+        """The camera's height over the ground in units of the pair's translation
+        (docstring, 5.), or None (too few ground points). A panorama: corners of the
+        ground crops, the second turned by the coarse turn as the forward crops are; a
+        pinhole view: its own inlier tracks below the horizon (the camera taken as level)."""
+        c = self.cfg
+        if prev.pano is not None and cur.pano is not None:
+            a, K = self._crop(prev.pano, 0.0, 0.0, ground=True)
+            b, _ = self._crop(cur.pano, 0.0, -coarse, ground=True)
+            tracks = self._track(a, b, c.max_corners, c.ground_min_points)
+            if tracks is None:
+                return None
+            pitch = c.ground_pitch_deg
+        else:
+            tracks, K, pitch = (m.pa, m.pb), cur.K, 0.0
+        ra, rb = (tilt_rays(_rays(p, K), pitch, 0.0) for p in tracks)
+        return ground_height(ra, rb, m.R, m.t, c.ground_min_parallax_deg, c.ground_quantile,
+                             c.ground_min_points)  # fmt: skip
+
+    @property
+    def ground_step_m(self) -> float | None:
+        """The step (m per frame) the ground gives, the median of the recent pairs' once
+        there are three (None: no camera height, or too few yet)."""
+        g = self._ground_steps
+        return float(np.median(g)) if len(g) >= 3 else None
+
+    @property
+    def has_ground_scale(self) -> bool:
+        """Whether the ground gives the increments a scale."""
+        return self.ground_step_m is not None
 
     def _forward(self, rel: tuple[float, F64, int] | str) -> tuple[float, F64, int] | str:
         """``forward_motion``: a direction of travel pointing backwards in the body frame
@@ -353,7 +465,7 @@ class VisualOdometry:
             self._scale(gps)
             return self.pose.copy() if prev is None else None
         prev.age += 1
-        rel, coarse = self._pair(prev, cur)
+        rel, coarse, geometry = self._pair(prev, cur)
         if isinstance(rel, str):
             self.stats[rel] += 1
             if prev.age >= self.cfg.max_skip:  # give the gap up: start from this frame
@@ -365,18 +477,71 @@ class VisualOdometry:
         dyaw = coarse + residual
         frames = prev.age  # frames the increment spans (constant speed across a gap)
         self._unit_pose = compose(self._unit_pose, np.array([*(direction * frames), dyaw]))
+        if geometry is not None and self.camera_height_m is not None and self.cfg.ground_scale:
+            px_per_deg = cur.source_px_per_deg if cur.pano is None else cur.pano.shape[1] / 360
+            if px_per_deg < self.cfg.ground_min_px_per_deg:
+                self.scale_stats["no ground: image too coarse"] += 1
+            elif (units := self._ground_height(prev, cur, geometry, coarse)) is not None:
+                self._ground_steps.append(self.camera_height_m / units / frames)
+                self.scale_stats["ground measured"] += 1
+            else:
+                self.scale_stats["no ground: too few ground points"] += 1
         scale, from_gps = self._scale(gps)
+        source = "gps" if from_gps else "prior"
+        if not from_gps and self.ground_step_m is not None:
+            scale, source = self.ground_step_m, "ground"
         if step_m is not None:
-            scale, from_gps = float(step_m), False
+            scale, source = float(step_m), "given"
         scale *= frames
         inc = np.array([direction[0] * scale, direction[1] * scale, dyaw])
         sd_yaw = 0.05 + 2.0 / math.sqrt(inliers)  # deg
-        sd_len = 0.05 * scale + (0.0 if from_gps else 0.3 * scale)
+        sd_len = scale * (0.05 + {"gps": 0.0, "ground": 0.25}.get(source, 0.3))
         cov = np.diag([sd_len**2, (0.02 * scale + 0.05) ** 2, sd_yaw**2])
-        self.last = VoIncrement(inc[0], inc[1], dyaw, inliers, from_gps, cov)
+        self.last = VoIncrement(inc[0], inc[1], dyaw, inliers, source, cov)
+        self.scale_stats[f"scaled by {source}"] += 1
         self.pose = compose(self.pose, inc)
         self.stats["increments"] += 1
         return self.pose.copy()
+
+
+def _rays(px: F64, K: F64) -> F64:
+    """Camera-frame rays ``[N x 3]`` (x right, y down, z forward) of pixels ``[N x 2]``."""
+    return np.stack([(px[:, 0] - K[0, 2]) / K[0, 0], (px[:, 1] - K[1, 2]) / K[1, 1],
+                     np.ones(len(px))], axis=1)  # fmt: skip
+
+
+def ground_height(
+    ra: F64, rb: F64, R: F64, t: F64,
+    min_parallax_deg: float = 3.0, quantile: float = 0.65, min_points: int = 8,
+) -> float | None:  # fmt: skip
+    """The height of the ground under camera a in units of the translation ``t``: rays
+    ``ra``, ``rb`` ``[N x 3]`` of tracked points in two gravity-aligned camera frames
+    (x right, y down, z forward) with ``X_b = R X_a + t``, each triangulated (the depths
+    along both rays that best close ``la R ra - lb rb = -t``); the points in front of both
+    cameras, whose rays agree with their triangulation to 0.5 deg, with at least
+    ``min_parallax_deg`` of parallax once the rotation is removed, and below the camera
+    (y > 0), their heights' ``quantile`` (the ground is the lowest surface). None: fewer
+    than ``min_points`` such points."""
+    a = ra @ R.T  # R ra per row
+    # the 2 x 2 normal equations of [a, -rb] [la, lb]^T = -t, solved per point
+    aa, bb, ab = (a * a).sum(1), (rb * rb).sum(1), (a * rb).sum(1)
+    at, bt = a @ t, rb @ t
+    det = aa * bb - ab * ab
+    with np.errstate(divide="ignore", invalid="ignore"):
+        la = (-bb * at + ab * bt) / det
+        lb = (aa * bt - ab * at) / det
+        xa = la[:, None] * ra
+        xb = xa @ R.T + t
+        cos_fit = (xb * rb).sum(1) / (np.linalg.norm(xb, axis=1) * np.sqrt(bb))
+        cos_par = ab / np.sqrt(aa * bb)
+    ok = (
+        (det > 1e-12) & (la > 0) & (lb > 0) & (xa[:, 1] > 0)
+        & (cos_fit > math.cos(math.radians(0.5)))
+        & (cos_par < math.cos(math.radians(min_parallax_deg)))
+    )  # fmt: skip
+    if int(ok.sum()) < min_points:
+        return None
+    return float(np.quantile(xa[ok, 1], quantile))
 
 
 def _low_contrast(grey: NDArray[np.uint8]) -> bool:
@@ -402,7 +567,7 @@ def write_vo_log(
     reader = open_log(src, topics=topics, origin=origin)
     extra = {**reader.meta.extra, "odometry_source": "visual_odometry",
              "vo": json.dumps(asdict(cfg))}  # fmt: skip
-    vo = VisualOdometry(cfg)
+    vo = VisualOdometry(cfg, reader.meta.camera_height_m)
     with LogWriter(out, dataclasses.replace(reader.meta, extra=extra)) as w:
         for f in reader:
             f = dataclasses.replace(f, odom=vo.step(f))

@@ -283,7 +283,7 @@ class Localizer:
         odometry = c.odometry
         if odometry == "auto":
             odometry = "log" if reader.has_role("odom") else "vo"
-        vo = VisualOdometry(c.vo) if odometry == "vo" else None
+        vo = VisualOdometry(c.vo, reader.meta.camera_height_m) if odometry == "vo" else None
         settings = {**self._settings(osm_map), "odometry": odometry}
         key = fingerprint(log, {**settings, "config": dataclasses.asdict(c), "topics": topics,
                                 "origin": origin})  # fmt: skip
@@ -371,6 +371,7 @@ class Localizer:
             summary["resumed_from_frame"] = int(run.saved["frames"])
         if run.vo is not None:
             summary["visual_odometry"] = dict(sorted(run.vo.stats.items()))
+            summary["visual_odometry_scale"] = dict(sorted(run.vo.scale_stats.items()))
         if seq.tracker is not None and counts.get("no_odometry", 0) < counts.get("frames", 0):
             # the filter's estimate of the odometry's scale factor (the smoother's)
             summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
@@ -379,17 +380,19 @@ class Localizer:
 
     def _visual_odometry(self, run: _Run, frame: Frame) -> Frame:
         """The frame with its VO pose as odometry (none: without VO). ``--gps off``: VO
-        never sees the fixes. Without a GPS scale the localized track's step scales it
-        (``VisualOdometry.follow``); without either, the increment's length is unknown and
-        the frame says so (``extra["odom_unscaled"]``: the filters then move as without
-        odometry, the search takes only its direction and turn)."""
+        never sees the fixes. Its scale: GPS's, else the ground's at the log's camera
+        height (``VoConfig.ground_scale``), else the localized track's step
+        (``VisualOdometry.follow``, ``track_scale``); without any, the increment's length
+        is unknown and the frame says so (``extra["odom_unscaled"]``: the filters then move
+        as without odometry, the search takes only its direction and turn)."""
         vo = run.vo
         if vo is None:
             return dataclasses.replace(frame, odom=None)
         seen = frame if self.tracking.use_gps else dataclasses.replace(frame, gps=None)
-        step = None if vo.has_gps_scale or not vo.cfg.track_scale else vo.followed_step_m
+        scaled = vo.has_gps_scale or vo.has_ground_scale
+        step = None if scaled or not vo.cfg.track_scale else vo.followed_step_m
         out = dataclasses.replace(frame, odom=vo.step(seen, step))
-        if vo.last is not None and not vo.last.scale_from_gps and step is None:
+        if vo.last is not None and vo.last.scale_source == "prior":
             out.extra = {**frame.extra, "odom_unscaled": True}
         return out
 

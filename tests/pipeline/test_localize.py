@@ -97,6 +97,8 @@ def test_auto_odometry_runs_visual_odometry_on_a_log_without_odom(
     failed = sum(v for k, v in vo.items() if k not in ("first frame", "increments",
                                                         "side view used"))  # fmt: skip
     assert vo["first frame"] == 1 and measured + failed == FRAMES - 1 and measured > 0
+    scale = read_result(res.path).summary["visual_odometry_scale"]  # each increment's source
+    assert sum(v for k, v in scale.items() if k.startswith("scaled by ")) == measured
     assert res.counts.get("no_odometry", 0) == failed  # the frames VO left without one
     odom = [f.odom for f in out]
     assert sum(o is not None for o in odom) >= measured  # written as the result's /odom
@@ -288,11 +290,14 @@ def test_a_lasting_gps_offset_is_tested_on_the_images_and_rejected(
     assert np.median(errors(res, "filtered")[4:]) < 10.0
 
 
-@pytest.mark.parametrize("track_scale", [True, False])
-def test_visual_odometry_takes_the_tracks_step_only_when_asked(track_scale: bool) -> None:
-    """Under ``--gps off`` VO has no scale of its own: with ``vo.track_scale`` its increment
-    gets the localized track's recent step (3 m here) and counts as odometry; without, it
-    gets none and the frame says its odometry is unscaled (the filters move as without)."""
+@pytest.mark.parametrize(("track_scale", "ground"), [(True, False), (False, False), (True, True)])
+def test_visual_odometry_takes_the_tracks_step_only_when_asked(track_scale: bool,
+                                                               ground: bool) -> None:  # fmt: skip
+    """Under ``--gps off`` VO has no GPS scale: with a scale from the ground it keeps that
+    (the track's step is not asked for) and counts as odometry; else with
+    ``vo.track_scale`` its increment gets the localized track's recent step (3 m here) and
+    counts as odometry; without either it gets none and the frame says its odometry is
+    unscaled (the filters move as without)."""
     from types import SimpleNamespace
 
     from rho_track.pipeline.localize import Localizer
@@ -302,21 +307,25 @@ def test_visual_odometry_takes_the_tracks_step_only_when_asked(track_scale: bool
     class FakeVo:
         cfg = VoConfig(track_scale=track_scale)
         has_gps_scale = False
+        has_ground_scale = ground
         followed_step_m = 3.0
-        last = SimpleNamespace(scale_from_gps=False)
 
         def __init__(self) -> None:
             self.steps: list[float | None] = []
+            self.last: SimpleNamespace | None = None
 
         def step(self, frame: Frame, step_m: float | None) -> np.ndarray:
             assert frame.gps is None  # VO never sees the fixes under --gps off
             self.steps.append(step_m)
-            return np.array([step_m or 1.0, 0.0, 0.0])
+            source = "given" if step_m else "ground" if ground else "prior"
+            self.last = SimpleNamespace(scale_source=source)
+            return np.array([step_m or (2.5 if ground else 1.0), 0.0, 0.0])
 
     vo = FakeVo()
     loc = SimpleNamespace(tracking=SimpleNamespace(use_gps=False))
     frame = Frame(0, 0, None, CameraInfo("equirectangular", 64, 32), None, None)
     out = Localizer._visual_odometry(loc, SimpleNamespace(vo=vo), frame)  # type: ignore[arg-type]
-    assert vo.steps == [3.0 if track_scale else None]
-    assert out.extra.get("odom_unscaled", False) is not track_scale
-    assert out.odom is not None and out.odom[0] == (3.0 if track_scale else 1.0)
+    given = track_scale and not ground
+    assert vo.steps == [3.0 if given else None]
+    assert out.extra.get("odom_unscaled", False) is not (given or ground)
+    assert out.odom is not None and out.odom[0] == (3.0 if given else 2.5 if ground else 1.0)

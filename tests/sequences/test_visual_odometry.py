@@ -137,3 +137,92 @@ def test_follow_gives_the_localized_tracks_step() -> None:
     assert vo.followed_step_m == pytest.approx(3.1)  # median of 3, 3.2, 2.8, 3.5
     vo.follow(None)  # searching again: no scale until three steps more
     assert vo.followed_step_m is None
+
+
+def _rays_between(pts: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit rays of points ``[N x 3]`` (camera a's frame) from camera a and from camera b
+    (``X_b = R X_a + t``)."""
+    xb = pts @ R.T + t
+    return (pts / np.linalg.norm(pts, axis=1, keepdims=True),
+            xb / np.linalg.norm(xb, axis=1, keepdims=True))  # fmt: skip
+
+
+def test_ground_height_is_the_plane_under_the_camera() -> None:
+    """Points on a ground plane 1.6 units below camera a, and fewer on a wall above it,
+    seen from a camera 1 unit ahead and turned 5 deg: the height is the plane's (the walls
+    are above it), in units of the translation, whatever its length; points too far to
+    have parallax, or above the camera, do not count, and too few points give None."""
+    from sequences.visual_odometry import ground_height
+
+    rng = np.random.default_rng(3)
+    yaw = np.radians(5.0)  # camera b turned right: its z axis rotated towards a's x
+    R = np.array([[np.cos(yaw), 0.0, -np.sin(yaw)], [0.0, 1.0, 0.0],
+                  [np.sin(yaw), 0.0, np.cos(yaw)]])  # fmt: skip
+    centre_b = np.array([0.0, 0.0, 1.0])  # one unit ahead
+    t = -R @ centre_b
+    ground = np.c_[rng.uniform(-4, 4, 70), np.full(70, 1.6), rng.uniform(4, 12, 70)]
+    wall = np.c_[np.full(30, 3.0), rng.uniform(-2.0, 1.2, 30), rng.uniform(4, 12, 30)]
+    far = np.c_[rng.uniform(-4, 4, 40), np.full(40, 1.6), rng.uniform(400, 900, 40)]
+    sky = np.c_[rng.uniform(-4, 4, 40), rng.uniform(-5, -1, 40), rng.uniform(4, 12, 40)]
+    pts = np.vstack([ground, wall, far, sky])
+    ra, rb = _rays_between(pts, R, t)
+    assert ground_height(ra, rb, R, t) == pytest.approx(1.6, rel=1e-6)
+    # the same scene with the translation twice as long: the plane is half as high
+    ra2, rb2 = _rays_between(pts, R, 2.0 * t)
+    assert ground_height(ra2, rb2, R, t) == pytest.approx(0.8, rel=1e-6)
+    # far points and points above the camera alone: nothing to measure
+    only = np.vstack([far, sky])
+    assert ground_height(*_rays_between(only, R, t), R, t) is None
+    assert ground_height(*_rays_between(ground[:5], R, t), R, t, min_points=8) is None
+
+
+def test_without_gps_the_ground_scales_the_steps(tmp_path: Path) -> None:
+    """A rendered walk (1024 x 512 panoramas of the Helsinki map, 3.5 m a frame, the
+    camera 2.2 m above textured ground) with neither GPS nor a given step: from the third
+    pair with enough ground points on the ground gives the scale, within 20 % of the true
+    steps; without the log's camera height (or with ``ground_scale`` off), or at 512 x
+    256, the steps stay at ``default_step_m``, and say so."""
+    import dataclasses
+
+    from rho_track.config import override
+    from sequences.synth import SynthConfig, write_synth_log
+
+    walk = override(SynthConfig(), {"trajectory.travel_modes": "walk",
+                                    "trajectory.travel_weights": "1"})  # fmt: skip
+    log = open_log(write_synth_log("helsinki", tmp_path / "walk.mcap", 16, seed=202, config=walk))
+    frames = [dataclasses.replace(f, gps=None) for f in log]
+    height = log.meta.camera_height_m
+
+    def steps(vo: VisualOdometry) -> list[tuple[str, float, float]]:
+        got: list[tuple[str, float, float]] = []
+        vo.step(frames[0])
+        for a, b in itertools.pairwise(frames):
+            vo.step(b)
+            if vo.last is not None and a.ground_truth is not None and b.ground_truth is not None:
+                true = float(np.hypot(*(b.ground_truth[:2] - a.ground_truth[:2])))
+                got.append((vo.last.scale_source,
+                            float(np.hypot(vo.last.forward_m, vo.last.left_m)), true))  # fmt: skip
+        return got
+
+    got = steps(VisualOdometry(VoConfig(), camera_height_m=height))
+    sources = [s for s, *_ in got]
+    first = sources.index("ground")  # three pairs with enough ground points
+    assert first >= 3 and set(sources[:first]) == {"prior"}, sources
+    assert set(sources[first:]) == {"ground"} and len(sources) - first >= 6, sources
+    assert np.median([d / t for _, d, t in got[first:]]) == pytest.approx(1.0, abs=0.2), got
+    for vo in (VisualOdometry(VoConfig()), VisualOdometry(VoConfig(ground_scale=False), height)):
+        assert {s for s, *_ in steps(vo)} == {"prior"}
+        assert vo.last is not None and np.hypot(vo.last.forward_m, vo.last.left_m) == 1.0
+    # the same frames at 512 x 256 (1.4 px per degree): too coarse for the ground, said so
+    import cv2
+
+    small = CameraInfo("equirectangular", 512, 256)
+    frames = [
+        dataclasses.replace(f, image=cv2.resize(f.image, (512, 256), interpolation=cv2.INTER_AREA),
+                            camera=small)
+        for f in frames if f.image is not None
+    ]  # fmt: skip
+    vo = VisualOdometry(VoConfig(), height)
+    assert {s for s, *_ in steps(vo)} == {"prior"}
+    assert vo.ground_step_m is None and vo.scale_stats["no ground: image too coarse"] >= 10
+    assert vo.scale_stats["scaled by prior"] == vo.stats["increments"]

@@ -5,8 +5,10 @@ Part 1, VO alone, per sequence and image variation, at ``--width x --width/2`` p
 increments and failed pairs (by reason), heading drift (the heading error of the VO chain
 at the end, and its largest over the sequence, per 100 m of path), the relative pose error
 per frame pair (translation m, rotation deg, medians), the step-length error of the GPS
-scale (median |VO step / true step - 1|), the direction-of-travel error (median, p90) and
-VO's time per frame (median over the frames, images already decoded).
+scale (median |VO step / true step - 1|), the direction-of-travel error (median, p90),
+VO's time per frame (median over the frames, images already decoded), and VO again
+without GPS, scaled by the ground at the log's camera height: the share of increments
+the ground scaled, their step-length error and path length over the true one.
 
 Part 2, the localizer (shipped checkpoint, default settings) on the demo sequence at the
 model's 512 x 256 with the log's simulated odometry (``--odometry log``), visual odometry
@@ -19,6 +21,7 @@ model's 512 x 256 with the log's simulated odometry (``--odometry log``), visual
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -36,6 +39,31 @@ from rho_track.pipeline.localize import LocalizeConfig, Localizer
 from rho_track.pipeline.report import build_report, read_result
 from sequences import open_log
 from sequences.visual_odometry import VisualOdometry, VoConfig
+
+
+def ground_metrics(log: Path, cfg: VoConfig) -> dict[str, Any]:
+    """VO without GPS, scaled by the ground at the log's camera height: the share of the
+    increments the ground scaled, their median |step / true step - 1| and the ratio of
+    their path length to the true one."""
+    reader = open_log(log)
+    vo = VisualOdometry(cfg, reader.meta.camera_height_m)
+    rows, prev = [], None
+    for f in reader:
+        vo.step(dataclasses.replace(f, gps=None))
+        if prev is not None and vo.last is not None and vo.last.scale_source == "ground":
+            assert f.ground_truth is not None
+            rows.append((float(np.hypot(vo.last.forward_m, vo.last.left_m)),
+                         float(np.hypot(*(f.ground_truth[:2] - prev[:2])))))  # fmt: skip
+        prev = f.ground_truth
+    n = vo.stats["increments"]
+    if not rows:
+        return {"ground_share": 0.0, "step_error_median": None, "path_ratio": None}
+    est, true = np.array(rows).T
+    return {
+        "ground_share": round(len(rows) / max(n, 1), 3),
+        "step_error_median": round(float(np.median(np.abs(est / np.maximum(true, 1e-6) - 1))), 3),
+        "path_ratio": round(float(est.sum() / true.sum()), 3),
+    }
 
 
 def vo_metrics(log: Path, cfg: VoConfig) -> dict[str, Any]:
@@ -93,8 +121,9 @@ def localize_modes(log: Path, modes: list[str], tmp: Path) -> dict[str, Any]:
 def table(res: dict[str, Any]) -> str:
     lines = [
         "| sequence | variation | increments / pairs | drift deg/100 m end (max) | RPE m / deg "
-        "| step err | direction err med / p90 deg | ms / frame |",
-        "|---|---|---|---|---|---|---|---|",
+        "| step err | direction err med / p90 deg | ms / frame | no GPS: ground-scaled share, "
+        "step err, path ratio |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in res["vo"]:
         m = row["metrics"]
@@ -104,7 +133,7 @@ def table(res: dict[str, Any]) -> str:
             f"({m['heading_drift_max_deg_per_100m']}) | {m['rpe_translation_m_median']} / "
             f"{m['rpe_rotation_deg_median']} | {m['step_error_median']} | "
             f"{m['direction_error_deg_median']} / {m['direction_error_deg_p90']} | "
-            f"{m['ms_per_frame_median']} |"
+            f"{m['ms_per_frame_median']} | {_ground_cell(row.get('ground'))} |"
         )
     if res.get("localize"):
         lines += ["", "| odometry | track | PR@1m | PR@5m | OR@5deg | frames/s |",
@@ -116,6 +145,12 @@ def table(res: dict[str, Any]) -> str:
                     lines.append(f"| {mode} | {k} | {t['PR@1m']:.1f} | {t['PR@5m']:.1f} | "
                                  f"{t['OR@5deg']:.1f} | {r['frames_per_s']:.2f} |")  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def _ground_cell(g: dict[str, Any] | None) -> str:
+    if not g:
+        return "-"
+    return f"{g['ground_share']} / {g['step_error_median']} / {g['path_ratio']}"
 
 
 def main() -> None:
@@ -141,9 +176,11 @@ def main() -> None:
                                  height=args.width // 2, variation=var)  # fmt: skip
                 log, info = render_sequence(tmp / f"q{q}-{var}.mcap", cfg)
                 m = vo_metrics(log, VoConfig())
+                g = ground_metrics(log, VoConfig())
                 res["vo"].append({"sequence": q, "travel_mode": info["travel_mode"],
-                                  "variation": var, "width": args.width, "metrics": m})  # fmt: skip
-                print(f"q{q} {var}: {m}", flush=True)
+                                  "variation": var, "width": args.width, "metrics": m,
+                                  "ground": g})  # fmt: skip
+                print(f"q{q} {var}: {m} ground {g}", flush=True)
         if args.localize_frames > 0:
             log, _ = render_sequence(tmp / "loc.mcap", DemoConfig(frames=args.localize_frames))
             res["localize_frames"] = args.localize_frames

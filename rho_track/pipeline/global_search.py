@@ -130,6 +130,12 @@ class SearchConfig:
     # relock_radius_m of the lost filter's last estimate (0: uniform over the map again)
     relock_share: float = 0.5
     relock_radius_m: float = 100.0
+    # the particle filter the lock starts injects at most this share of volume samples
+    # per frame (None: its own ``inject_max``). Without GPS its recovery samples come from
+    # its own tile, whose look-alike places along a street it jumped to at weak frames
+    # (bench_global drive300 with VO). Off: measured at 0.01 (bench/README.md, Global
+    # localization), VO false-lock frames 122 -> 109 but the log's odometry 4 -> 11
+    inject_max_after_lock: float | None = None
 
     def area_for(
         self, hint: tuple[float, float] | None
@@ -165,6 +171,7 @@ class SearchConfig:
                 "verify_share",
                 "relock_share",
                 "heading_uniform_share",
+                "inject_max_after_lock",
             ),
         )
         a = self.area

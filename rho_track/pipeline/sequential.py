@@ -39,7 +39,7 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -48,6 +48,7 @@ from numpy.typing import NDArray
 from filters import (
     Estimate,
     LikelihoodConfig,
+    ParticleFilter,
     ParticleFilterConfig,
     SmootherConfig,
     VolumeLikelihood,
@@ -287,6 +288,7 @@ class SequentialEstimator:
                     heading = self.search.mode_heading(sc.heading_uniform_share)
                 self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2], speed,
                                         heading_prior=heading)  # fmt: skip
+            self._cap_injection(self.config.search.inject_max_after_lock)
             est = self.tracker.update(lik, None, None)
             out.filtered, out.state, initial = est, "localized", est.pose
             self.counts["localized_at_frame"] = self.counts["frames"] - 1
@@ -295,6 +297,16 @@ class SequentialEstimator:
         self.counts["searching"] += out.state == "searching"
         self.records.append(FrameRecord(inp.t, inp.delta, None, modes, None, initial))
         return out
+
+    def _cap_injection(self, cap: float | None) -> None:
+        """The locked particle filter's share of volume samples per frame at most ``cap``
+        (``SearchConfig.inject_max_after_lock``; the grid tracker injects none)."""
+        tr = self.tracker
+        if cap is None or not isinstance(tr, ParticleFilter):
+            return
+        c = tr.config
+        tr.config = replace(c, inject_max=min(c.inject_max, cap),
+                            inject_fraction=min(c.inject_fraction, cap))  # fmt: skip
 
     @contextmanager
     def _timed(self, stage: str) -> Iterator[None]:

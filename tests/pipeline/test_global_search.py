@@ -476,6 +476,37 @@ def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
     assert max(err[relock:]) < 5.0, err[relock:]
 
 
+def test_the_locked_filter_injects_at_most_its_cap() -> None:
+    """The kidnapping above with ``search.inject_max_after_lock`` 0.01: each filter a lock
+    starts (the first, and the one after the relock) replaces at most 1 % of its 2000
+    particles by volume samples per frame, where the filter's own cap is 30 %; the
+    kidnapped filter is still found lost by its evidence and relocks at the new place."""
+    from filters import simulate
+    from tests.pipeline.test_sequential_faults import FakeMap, _frames
+
+    rng = np.random.default_rng(3)
+    n = 60
+    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
+    inc = simulate.drifting_odometry(truth, rng)
+    truth[30:, 0] += 150.0
+    frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
+    cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
+    cfg = override(cfg, {"search.lost_drop_nats": 3.0, "search.inject_max_after_lock": 0.01})
+    seq = _searching_estimator(FakeMap(), 3, cfg)
+    assert seq.tracker.config.inject_max == 0.3
+    states, err, injected = [], [], []
+    for f in frames:
+        r = seq.step(f)
+        states.append(r.state)
+        err.append(float(np.hypot(*(r.filtered.pose[:2] - f.ground_truth[:2]))))
+        if r.state == "localized" and seq.watch is not None:  # (not the frame found lost)
+            assert seq.tracker.config.inject_max == 0.01
+            injected.append(seq.tracker.injected)
+    assert max(injected) <= 20 and seq.counts["lost_lock"] == 1, injected
+    relock = states.index("localized", states.index("searching", 30))
+    assert all(s == "localized" for s in states[relock:]) and max(err[relock:]) < 5.0, err
+
+
 @pytest.mark.parametrize("astray", [5, 12, 40])
 def test_the_lock_watch_finds_a_filter_astray_soon_after_its_lock(astray: int) -> None:
     """Evidence 0 nats after the lock, -10 from frame ``astray`` on (the filter left the

@@ -92,6 +92,7 @@ def vo_metrics(log: Path, cfg: VoConfig) -> dict[str, Any]:
         "path_m": round(length, 1),
         "increments": stats.pop("increments", 0),
         "side_view_used": stats.pop("side view used", 0),
+        "turns_reversed": stats.pop("turn reversed (the forward crops' inliers)", 0),
         "no_increment": {k: v for k, v in sorted(stats.items()) if k not in ("first frame",)},
         "heading_drift_end_deg_per_100m": round(100 * abs(float(drift[-1])) / length, 2),
         "heading_drift_max_deg_per_100m": round(100 * float(np.abs(drift).max()) / length, 2),

@@ -8,7 +8,9 @@ Per consecutive frame pair:
    in grey at ``width`` pixels. For panoramas the heading change is first found on the
    whole panorama (phase correlation of the horizon bands: any turn, no features) and
    the second frame's crop looks that much back, where the first looked, so the
-   features of a sharp turn stay in both views; the essential matrix then gives the
+   features of a sharp turn stay in both views (the turn 180 deg from it is tried too,
+   and taken when the forward crops agree on it by far more inliers: a street's bands
+   look alike ahead and behind); the essential matrix then gives the
    residual rotation and the direction of travel.
 2. Features: Shi-Tomasi corners (``cv2.goodFeaturesToTrack``) tracked with pyramidal
    Lucas-Kanade into the next view and back (forward-backward error below
@@ -97,6 +99,10 @@ class VoConfig:
     ground_min_px_per_deg: float = 2.5
     max_skip: int = 3  # frames a failed pair may keep the older reference
     view_yaws_deg: tuple[float, ...] = (0.0, 120.0, -120.0)  # panorama crops, tried in order
+    # the coarse turn checked against the one 180 deg from it on the forward crops' inliers
+    # (``VisualOdometry._reverse_check``): the other wins with this many times the inliers
+    reverse_turn_check: bool = True
+    reverse_inlier_ratio: float = 1.5
     # the camera travels forward (a vehicle, a walker facing ahead): a translation pointing
     # backwards is the sign ambiguity of a far-field view, flipped; False for free motion
     forward_motion: bool = True
@@ -121,7 +127,8 @@ class VoConfig:
             )
         check(
             self,
-            positive=("corner_quality", "max_fb_error_px", "ransac_px", "default_step_m"),
+            positive=("corner_quality", "max_fb_error_px", "ransac_px", "default_step_m",
+                      "reverse_inlier_ratio"),
             non_negative=("min_distance_px", "min_parallax_px", "ground_min_parallax_deg"),
             fraction=("corner_quality", "ground_quantile"),  # qualityLevel: of the best's
             # fewer corners than inliers needed: no pair could ever give an increment
@@ -343,11 +350,19 @@ class VisualOdometry:
             return self._forward((m.dyaw_deg, m.direction, m.inliers)), 0.0, m
         w = cur.pano.shape[1]  # the turn to the nearest column: the one the crops apply
         coarse = round(self.panorama_yaw(prev.pano, cur.pano) * w / 360.0) * 360.0 / w
+        coarse, forward = self._reverse_check(prev, cur, coarse)
         why = ""
         for yaw in self.cfg.view_yaws_deg:
-            a = prev.grey if yaw == 0.0 else self._crop(prev.pano, yaw)[0]
-            b, K = (cur.grey, cur.K) if yaw == coarse == 0.0 else self._crop(cur.pano, yaw, -coarse)
-            m = self._motion(a, b, K)
+            if yaw == 0.0 and forward is not None:
+                m = forward
+            else:
+                a = prev.grey if yaw == 0.0 else self._crop(prev.pano, yaw)[0]
+                b, K = (
+                    (cur.grey, cur.K)
+                    if yaw == coarse == 0.0
+                    else self._crop(cur.pano, yaw, -coarse)
+                )
+                m = self._motion(a, b, K)
             if isinstance(m, str):
                 why = why or m
                 continue
@@ -360,6 +375,30 @@ class VisualOdometry:
             rel = self._forward((m.dyaw_deg, body, m.inliers))
             return rel, coarse, m if yaw == 0.0 else None
         return why, coarse, None
+
+    def _reverse_check(
+        self, prev: _Prev, cur: _Prev, coarse: float
+    ) -> tuple[float, _Motion | str | None]:
+        """The coarse turn, or the turn 180 deg from it when the forward crops agree on
+        that one by ``reverse_inlier_ratio`` times the inliers (``reverse_turn_check``):
+        the horizon bands of a street look alike ahead and behind, and phase correlation
+        can take one for the other (a rendered drive: -178 deg between two frames of a
+        3-deg turn, the filter turned around with it; a walk that turned back: 0 for 159).
+        Also the forward crops' motion at the chosen turn (None: not computed)."""
+        c = self.cfg
+        if not c.reverse_turn_check or prev.pano is None or cur.pano is None:
+            return coarse, None
+        w = cur.pano.shape[1]
+        alt = round(((coarse + 360.0) % 360.0 - 180.0) * w / 360.0) * 360.0 / w
+        b = cur.grey if coarse == 0.0 else self._crop(cur.pano, 0.0, -coarse)[0]
+        m = self._motion(prev.grey, b, cur.K)
+        m_alt = self._motion(prev.grey, self._crop(cur.pano, 0.0, -alt)[0], cur.K)
+        n = 0 if isinstance(m, str) else m.inliers
+        n_alt = 0 if isinstance(m_alt, str) else m_alt.inliers
+        if n_alt >= c.min_inliers and n_alt > c.reverse_inlier_ratio * n:
+            self.stats["turn reversed (the forward crops' inliers)"] += 1
+            return alt, m_alt
+        return coarse, m
 
     # ------------------------------------------------------------ ground scale
 

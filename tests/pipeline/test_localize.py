@@ -95,7 +95,7 @@ def test_auto_odometry_runs_visual_odometry_on_a_log_without_odom(
     vo = read_result(res.path).summary["visual_odometry"]
     measured = vo.get("increments", 0)
     failed = sum(v for k, v in vo.items() if k not in ("first frame", "increments",
-                                                        "side view used"))  # fmt: skip
+                 "side view used") and not k.startswith("turn reversed"))  # fmt: skip
     assert vo["first frame"] == 1 and measured + failed == FRAMES - 1 and measured > 0
     scale = read_result(res.path).summary["visual_odometry_scale"]  # each increment's source
     assert sum(v for k, v in scale.items() if k.startswith("scaled by ")) == measured

@@ -81,13 +81,35 @@ def test_a_side_view_gives_the_direction_of_travel_forwards(town_scene: SynthSce
         assert np.degrees(abs(np.arctan2(d[1], d[0]))) < 20.0, d  # ahead, not behind
 
 
+def test_a_coarse_turn_taken_backwards_is_reversed(
+    town_scene: SynthScene, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The straight segment with the panorama's coarse turn forced 180 deg off (phase
+    correlation taking the street behind for the street ahead): the forward crops'
+    inliers at the turn 180 deg from it win, so every heading change stays near 0 and the
+    reversals are counted; with the check off no pair is measured."""
+    poses = [(3.0, 5.0 + 2.0 * k, 0.0) for k in range(6)]
+    frames = _frames(town_scene, poses)
+    real = VisualOdometry.panorama_yaw
+    monkeypatch.setattr(VisualOdometry, "panorama_yaw",
+                        staticmethod(lambda a, b: real(a, b) + 180.0))  # fmt: skip
+    vo = VisualOdometry(VoConfig())
+    out = [vo.step(f, step_m=2.0) for f in frames]
+    assert vo.stats["turn reversed (the forward crops' inliers)"] == 5, vo.stats
+    for a, b in itertools.pairwise(out):
+        assert abs(yaw_difference(between(a, b)[2], 0.0)) < 1.0
+    off = VisualOdometry(VoConfig(reverse_turn_check=False))  # the crops never overlap
+    assert [off.step(f, step_m=2.0) is None for f in frames] == [False] + [True] * 5, off.stats
+
+
 def test_standing_still_gives_no_increment(town_scene: SynthScene) -> None:
     """Two renders at one pose (sensor noise differs) have no parallax: no increment,
     counted; nor has a turn on the spot; a step forward afterwards is measured again."""
     poses = [(3.0, 20.0, 0.0), (3.0, 20.0, 0.0), (3.0, 20.0, 15.0), (3.0, 22.0, 15.0)]
     vo, out = _run(_frames(town_scene, poses), step_m=2.0)
     assert out[0] is not None and out[1] is None and out[2] is None
-    failed = sum(v for k, v in vo.stats.items() if k not in ("first frame", "increments"))
+    failed = sum(v for k, v in vo.stats.items() if k not in ("first frame", "increments")
+                 and not k.startswith("turn reversed"))  # fmt: skip
     assert failed == 2 and vo.stats["increments"] == 1
     # the reference stayed frame 0: the last increment spans the turn and the step
     assert out[3] is not None and abs(yaw_difference(out[3][2], 15.0)) < 1.5

@@ -126,6 +126,13 @@ class SearchConfig:
     # localization), 106 -> 96 false-lock frames with VO but 77 -> 127 without odometry
     heading_uniform_share: float = 1.0
     start_speed_hint: bool = False
+    # the hand-off: the filter's first estimate must be within lock_radius_m and
+    # handoff_yaw_deg of the mode it started from, else the search goes on (and tries
+    # again at the next frame). Off by default: measured with VO only (bench/README.md,
+    # Global localization); bench_global drive302 with VO started 19.7 m and 92 deg off a
+    # mode 2 m and 0 deg off the camera, and drove sideways to 127 m
+    handoff_check: bool = False
+    handoff_yaw_deg: float = 45.0
     # after a lost lock the search starts again with relock_share of its belief within
     # relock_radius_m of the lost filter's last estimate (0: uniform over the map again)
     relock_share: float = 0.5
@@ -163,6 +170,7 @@ class SearchConfig:
                 "speed_mps",
                 "hint_radius_m",
                 "relock_radius_m",
+                "handoff_yaw_deg",
             ),
             non_negative=("walkable_margin_m", "lost_drop_nats", "verify_m"),
             fraction=(

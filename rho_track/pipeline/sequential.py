@@ -289,7 +289,13 @@ class SequentialEstimator:
                 self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2], speed,
                                         heading_prior=heading)  # fmt: skip
             self._cap_injection(self.config.search.inject_max_after_lock)
+            mode = est
             est = self.tracker.update(lik, None, None)
+            if not self._handed_off(mode, est):  # the search goes on, and tries again
+                self.counts["handoff_rejected"] += 1
+                self.counts["searching"] += 1
+                self.records.append(FrameRecord(inp.t, inp.delta, None, [], None, None))
+                return out
             out.filtered, out.state, initial = est, "localized", est.pose
             self.counts["localized_at_frame"] = self.counts["frames"] - 1
             self.search, self.watch = None, LockWatch(self.config.search)
@@ -297,6 +303,21 @@ class SequentialEstimator:
         self.counts["searching"] += out.state == "searching"
         self.records.append(FrameRecord(inp.t, inp.delta, None, modes, None, initial))
         return out
+
+    def _handed_off(self, mode: Estimate, first: Estimate) -> bool:
+        """Whether the filter that the search's lock started agrees with the mode it
+        started from (``SearchConfig.handoff_check``): its first estimate within
+        ``lock_radius_m`` and ``handoff_yaw_deg`` of it. If not, the filter is replaced
+        by a fresh one (it has not started) and the frame stays ``searching``."""
+        c = self.config.search
+        if not c.handoff_check or self.spawn is None:
+            return True
+        d = float(np.hypot(*(first.pose[:2] - mode.pose[:2])))
+        turn = abs((float(first.pose[2] - mode.pose[2]) + 180.0) % 360.0 - 180.0)
+        if d <= c.lock_radius_m and turn <= c.handoff_yaw_deg:
+            return True
+        self.tracker = self.spawn()
+        return False
 
     def _cap_injection(self, cap: float | None) -> None:
         """The locked particle filter's share of volume samples per frame at most ``cap``

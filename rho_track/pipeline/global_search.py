@@ -128,9 +128,10 @@ class SearchConfig:
     start_speed_hint: bool = False
     # the hand-off: the filter's first estimate must be within lock_radius_m and
     # handoff_yaw_deg of the mode it started from, else the search goes on (and tries
-    # again at the next frame). Off by default: measured with VO only (bench/README.md,
-    # Global localization); bench_global drive302 with VO started 19.7 m and 92 deg off a
-    # mode 2 m and 0 deg off the camera, and drove sideways to 127 m
+    # again at the next frame). bench_global drive302 with VO started 19.7 m and 92 deg
+    # off a mode 2 m and 0 deg off the camera and drove sideways to 127 m. Off by default:
+    # measured with VO only, false-lock frames 122 -> 67 (bench/README.md, Global
+    # localization); with the log's odometry and without odometry not yet
     handoff_check: bool = False
     handoff_yaw_deg: float = 45.0
     # after a lost lock the search starts again with relock_share of its belief within

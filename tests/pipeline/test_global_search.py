@@ -447,20 +447,27 @@ def _states_and_errors(seq, frames) -> tuple[list[str], list[float]]:
     return states, err
 
 
+def _kidnapped_walk(n: int = 60, at: int = 30) -> list:
+    """Frames of a seeded walk without GPS whose camera is carried 150 m east at frame
+    ``at`` while the odometry sees an ordinary step."""
+    from filters import simulate
+    from tests.pipeline.test_sequential_faults import _frames
+
+    rng = np.random.default_rng(3)
+    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
+    inc = simulate.drifting_odometry(truth, rng)
+    truth[at:, 0] += 150.0
+    return _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
+
+
 def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
     """No GPS. A search (here a fake one: a peak at each frame's truth) localizes and the
     filter tracks on its own tiles; at frame 30 the camera is carried 150 m east while the
     odometry sees an ordinary step. The filter's evidence falls, it is found lost within a
     few frames, the state is ``searching`` again, and it relocks at the new place."""
-    from filters import simulate
-    from tests.pipeline.test_sequential_faults import FakeMap, _frames
+    from tests.pipeline.test_sequential_faults import FakeMap
 
-    rng = np.random.default_rng(3)
-    n = 60
-    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
-    inc = simulate.drifting_odometry(truth, rng)
-    truth[30:, 0] += 150.0
-    frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
+    frames = _kidnapped_walk()
     cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
     cfg = override(cfg, {"search.lost_drop_nats": 3.0})
     seq = _searching_estimator(FakeMap(), 3, cfg)
@@ -481,15 +488,9 @@ def test_the_locked_filter_injects_at_most_its_cap() -> None:
     starts (the first, and the one after the relock) replaces at most 1 % of its 2000
     particles by volume samples per frame, where the filter's own cap is 30 %; the
     kidnapped filter is still found lost by its evidence and relocks at the new place."""
-    from filters import simulate
-    from tests.pipeline.test_sequential_faults import FakeMap, _frames
+    from tests.pipeline.test_sequential_faults import FakeMap
 
-    rng = np.random.default_rng(3)
-    n = 60
-    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
-    inc = simulate.drifting_odometry(truth, rng)
-    truth[30:, 0] += 150.0
-    frames = _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
+    frames = _kidnapped_walk()
     cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
     cfg = override(cfg, {"search.lost_drop_nats": 3.0, "search.inject_max_after_lock": 0.01})
     seq = _searching_estimator(FakeMap(), 3, cfg)

@@ -2,14 +2,16 @@
 searched, ``rho_track.pipeline.global_search``), with the shipped checkpoint.
 
 Per map, ``--walks`` rendered walks (seeds from ``--seed``) and ``--drives`` drives (seeds
-from ``--seed`` + 100), 512 x 256 panoramas, each localized with ``--gps off`` in every case
-of ``--cases``: ``odom`` (the log's drifting odometry), ``vo`` (the project's visual
-odometry from the images; without GPS it has no scale, and the search takes its direction
-at the forward model's speed), ``no_odom`` (the search's forward motion model alone, at a
+from ``--seed`` + 100), 1024 x 512 panoramas (the renderer's default), each localized with
+``--gps off`` in every case of ``--cases``: ``odom`` (the log's drifting odometry), ``vo``
+(the project's visual odometry from the images; without GPS its scale comes from the ground
+at the log's camera height, and before that the search takes its direction at the forward
+model's speed), ``no_odom`` (the search's forward motion model alone, at a
 walk's 1.5 m/s or, for drives, ``--drive-speed``; both cases). Per case and travel
 mode: the share of sequences localized, the median frames to localize, false-lock frames
 (reported localized more than 10 m off), PR@1/5 m over the localized frames, the whole
-sequence's filtered PR@5m, seconds per frame while searching and after.
+sequence's filtered PR@5m, seconds per frame while searching and after; per sequence also
+the hand-offs refused (``tracking.search.handoff_check``).
 
     .venv/bin/python -m bench.bench_global --map helsinki --walks 5 --drives 5 \\
         --frames 150 --out bench/results/global_helsinki.json
@@ -67,6 +69,7 @@ def run_case(loc: Localizer, log: Path, out: Path) -> dict[str, Any]:
         "search_s_per_frame": round(search_s / max(n_search, 1), 3),
         "tracking_s_per_frame": round((t["wall_s"] - search_s) / after, 3) if after else None,
         "wall_s": t["wall_s"],
+        "handoff_rejected": res.counts.get("handoff_rejected", 0),
     }
 
 

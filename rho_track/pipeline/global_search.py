@@ -50,6 +50,11 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   the per-frame pose on the tile around the mode within ``verify_m`` of it in
   ``verify_share`` of those frames), and the estimate of that mode. While ``searching`` the
   estimate is the whole belief's mean and covariance: its spread, never a confident point.
+- **Hand-off**: at the lock the tile tracker starts from the mode (a GPS-like prior mixed
+  with the tile's volume); its first estimate must lie within ``lock_radius_m`` and
+  ``handoff_yaw_deg`` of the mode (``handoff_check``), else it is dropped, the frame stays
+  ``searching`` and the next frame tries again: a right mode whose volume's best heading
+  there points across the street must not start a filter that drives sideways.
 """
 
 from __future__ import annotations
@@ -129,10 +134,11 @@ class SearchConfig:
     # the hand-off: the filter's first estimate must be within lock_radius_m and
     # handoff_yaw_deg of the mode it started from, else the search goes on (and tries
     # again at the next frame). bench_global drive302 with VO started 19.7 m and 92 deg
-    # off a mode 2 m and 0 deg off the camera and drove sideways to 127 m. Off by default:
-    # measured with VO only, false-lock frames 122 -> 67 (bench/README.md, Global
-    # localization); with the log's odometry and without odometry not yet
-    handoff_check: bool = False
+    # off a mode 2 m and 0 deg off the camera and drove sideways to 127 m. Measured
+    # (bench/README.md, Global localization): with VO false-lock frames 122 -> 67; with
+    # the log's odometry all ten sequences the same; without odometry one right lock
+    # refused (drive300 localized 11 frames later), the other nine the same
+    handoff_check: bool = True
     handoff_yaw_deg: float = 45.0
     # after a lost lock the search starts again with relock_share of its belief within
     # relock_radius_m of the lost filter's last estimate (0: uniform over the map again)

@@ -508,13 +508,14 @@ def test_the_locked_filter_injects_at_most_its_cap() -> None:
     assert all(s == "localized" for s in states[relock:]) and max(err[relock:]) < 5.0, err
 
 
-@pytest.mark.parametrize("yaw_deg", [45.0, 1e-6])
-def test_the_hand_off_needs_the_filter_to_agree_with_the_mode(yaw_deg: float) -> None:
-    """``search.handoff_check``: the filter the lock starts must come out within the lock
-    radius and ``handoff_yaw_deg`` of the mode. At 45 deg the fake search's mode (a peak at
-    the truth) hands off as without the check and the track stays within 5 m; at 1e-6 deg
-    no first estimate agrees, so every frame after the mode's lock stays ``searching``
-    and each is counted as a refused hand-off, with a fresh filter each time."""
+@pytest.mark.parametrize(("check", "yaw_deg"), [(True, 45.0), (True, 1e-6), (False, 1e-6)])
+def test_the_hand_off_needs_the_filter_to_agree_with_the_mode(check: bool, yaw_deg: float) -> None:
+    """``search.handoff_check`` (on by default): the filter the lock starts must come out
+    within the lock radius and ``handoff_yaw_deg`` of the mode. At 45 deg the fake
+    search's mode (a peak at the truth) hands off and the track stays within 5 m; at
+    1e-6 deg no first estimate agrees, so every frame after the mode's lock stays
+    ``searching`` and each is counted as a refused hand-off, with a fresh filter each
+    time; with the check off, 1e-6 deg hands off as 45 deg does."""
     from filters import simulate
     from tests.pipeline.test_sequential_faults import FakeMap, _frames
 
@@ -524,10 +525,11 @@ def test_the_hand_off_needs_the_filter_to_agree_with_the_mode(yaw_deg: float) ->
     frames = _frames(truth, simulate.drifting_odometry(truth, rng), truth[:, :2],
                      gps_ok=np.zeros(n, bool))  # fmt: skip
     cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
-    cfg = override(cfg, {"search.handoff_check": True, "search.handoff_yaw_deg": yaw_deg})
+    assert cfg.search.handoff_check
+    cfg = override(cfg, {"search.handoff_check": check, "search.handoff_yaw_deg": yaw_deg})
     seq = _searching_estimator(FakeMap(), 3, cfg)
     states, err = _states_and_errors(seq, frames)
-    if yaw_deg > 1.0:
+    if yaw_deg > 1.0 or not check:
         first = states.index("localized")
         assert first <= 8 and all(s == "localized" for s in states[first:]), states
         assert max(err[first:]) < 5.0 and seq.counts["handoff_rejected"] == 0

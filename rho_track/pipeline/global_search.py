@@ -140,6 +140,14 @@ class SearchConfig:
     # refused (drive300 localized 11 frames later), the other nine the same
     handoff_check: bool = True
     handoff_yaw_deg: float = 45.0
+    # after the lock a frame is reported localized only while the filter's position spread
+    # (the root of its covariance's trace) is at most settled_sd_m; a wider one (a filter
+    # still over two places just after its lock: bench_global drive302 with the log's
+    # odometry, sd 5-7 m and its mean 10-12 m off for three frames) is reported searching,
+    # its estimate and covariance published as they are. 0: off. At 4 m (bench/README.md,
+    # Global localization) false-lock frames with the log's odometry 6 -> 3, with VO
+    # 67 -> 31, for 8 and 56 frames fewer localized; off until measured without odometry
+    settled_sd_m: float = 0.0
     # after a lost lock the search starts again with relock_share of its belief within
     # relock_radius_m of the lost filter's last estimate (0: uniform over the map again)
     relock_share: float = 0.5
@@ -179,7 +187,7 @@ class SearchConfig:
                 "relock_radius_m",
                 "handoff_yaw_deg",
             ),
-            non_negative=("walkable_margin_m", "lost_drop_nats", "verify_m"),
+            non_negative=("walkable_margin_m", "lost_drop_nats", "verify_m", "settled_sd_m"),
             fraction=(
                 "lock_mass",
                 "off_walkable",

@@ -437,6 +437,7 @@ _WARNINGS = {
     "off_map": "fall off the map (no volume; the filter only predicted)",
     "gps_off_map": "have a GPS fix off the map (a wrong --osm or --origin?)",
     "searching": "were searching the map, not localized (/rho/state)",
+    "unsettled": "were tracked by a filter still wider than search.settled_sd_m (searching)",
     "undecodable": "have an image that does not decode (skipped)",
     "pinhole_without_calibration": "are pinhole images without calibration (no volume)",
     "no_gps_no_filter": "have neither GPS nor a filter to place a tile (skipped)",

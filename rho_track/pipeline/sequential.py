@@ -254,8 +254,18 @@ class SequentialEstimator:
         self.counts["per_frame"] += out.per_frame is not None
         self.counts["filtered"] += out.filtered is not None
         if out.filtered is not None:
-            out.state = "localized"
+            out.state = "localized" if self.watch is None else self._settled(out.filtered)
         return out
+
+    def _settled(self, est: Estimate) -> str:
+        """The state of a frame tracked by the filter a lock started: ``localized`` while
+        its position spread is within ``SearchConfig.settled_sd_m`` (0: always), else
+        ``searching`` (counted ``unsettled``)."""
+        bound = self.config.search.settled_sd_m
+        if bound <= 0.0 or float(np.sqrt(np.trace(est.covariance[:2, :2]))) <= bound:
+            return "localized"
+        self.counts["unsettled"] += 1
+        return "searching"
 
     def _search(self, frame: Frame, inp: FrameSensors) -> FrameResult:
         """A frame of the whole-map search; when it localizes, the filter starts there."""
@@ -296,9 +306,10 @@ class SequentialEstimator:
                 self.counts["searching"] += 1
                 self.records.append(FrameRecord(inp.t, inp.delta, None, [], None, None))
                 return out
-            out.filtered, out.state, initial = est, "localized", est.pose
+            out.filtered, initial = est, est.pose
             self.counts["localized_at_frame"] = self.counts["frames"] - 1
             self.search, self.watch = None, LockWatch(self.config.search)
+            out.state = self._settled(est)
             modes = frame_modes(self.config.modes, lik, None, est) if self.smooth_records else []
         self.counts["searching"] += out.state == "searching"
         self.records.append(FrameRecord(inp.t, inp.delta, None, modes, None, initial))

@@ -508,6 +508,19 @@ def test_the_locked_filter_injects_at_most_its_cap() -> None:
     assert all(s == "localized" for s in states[relock:]) and max(err[relock:]) < 5.0, err
 
 
+def _gps_free_walk(n: int = 25) -> tuple[list, SequentialConfig]:
+    """Frames of a seeded 1.5 m-a-step walk with drifting odometry and no GPS, and the
+    default sequential config on 32 m per-frame tiles."""
+    from filters import simulate
+    from tests.pipeline.test_sequential_faults import _frames
+
+    rng = np.random.default_rng(3)
+    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
+    frames = _frames(truth, simulate.drifting_odometry(truth, rng), truth[:, :2],
+                     gps_ok=np.zeros(n, bool))  # fmt: skip
+    return frames, SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
+
+
 @pytest.mark.parametrize(("check", "yaw_deg"), [(True, 45.0), (True, 1e-6), (False, 1e-6)])
 def test_the_hand_off_needs_the_filter_to_agree_with_the_mode(check: bool, yaw_deg: float) -> None:
     """``search.handoff_check`` (on by default): the filter the lock starts must come out
@@ -516,15 +529,10 @@ def test_the_hand_off_needs_the_filter_to_agree_with_the_mode(check: bool, yaw_d
     1e-6 deg no first estimate agrees, so every frame after the mode's lock stays
     ``searching`` and each is counted as a refused hand-off, with a fresh filter each
     time; with the check off, 1e-6 deg hands off as 45 deg does."""
-    from filters import simulate
-    from tests.pipeline.test_sequential_faults import FakeMap, _frames
+    from tests.pipeline.test_sequential_faults import FakeMap
 
-    rng = np.random.default_rng(3)
-    n = 25
-    truth = simulate.trajectory(n, rng, step_m=1.5, turn_sd_deg=2.0)
-    frames = _frames(truth, simulate.drifting_odometry(truth, rng), truth[:, :2],
-                     gps_ok=np.zeros(n, bool))  # fmt: skip
-    cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
+    frames, cfg = _gps_free_walk()
+    n = len(frames)
     assert cfg.search.handoff_check
     cfg = override(cfg, {"search.handoff_check": check, "search.handoff_yaw_deg": yaw_deg})
     seq = _searching_estimator(FakeMap(), 3, cfg)
@@ -536,6 +544,29 @@ def test_the_hand_off_needs_the_filter_to_agree_with_the_mode(check: bool, yaw_d
     else:
         assert set(states) == {"searching"} and seq.counts["handoff_rejected"] >= n - 8
         assert not seq.tracker.initialized
+
+
+@pytest.mark.parametrize("bound_m", [0.0, 50.0, 1e-6])
+def test_a_spread_filter_after_the_lock_is_reported_searching(bound_m: float) -> None:
+    """``search.settled_sd_m``: after the lock a frame is ``localized`` only while the
+    filter's position spread is within the bound. Off (0) and at 50 m the fake search
+    hands off and stays localized; at 1e-6 m no filter is that tight, so every frame
+    after the lock is ``searching``, counted ``unsettled``, while the same filter tracks
+    on (its estimates within 5 m of the truth as with the bound off)."""
+    from tests.pipeline.test_sequential_faults import FakeMap
+
+    frames, cfg = _gps_free_walk()
+    n = len(frames)
+    assert cfg.search.settled_sd_m == 0.0
+    seq = _searching_estimator(FakeMap(), 3, override(cfg, {"search.settled_sd_m": bound_m}))
+    states, err = _states_and_errors(seq, frames)
+    lock = seq.counts["localized_at_frame"]
+    assert lock <= 8 and seq.tracker.initialized and seq.watch is not None
+    assert max(err[lock:]) < 5.0, err
+    if bound_m == 0.0 or bound_m > 1.0:
+        assert all(s == "localized" for s in states[lock:]) and not seq.counts["unsettled"]
+    else:
+        assert set(states) == {"searching"} and seq.counts["unsettled"] == n - lock
 
 
 @pytest.mark.parametrize("astray", [5, 12, 40])

@@ -59,6 +59,7 @@ from filters.motion import SensorNoise
 from filters.trackers import GridTrackerConfig, Tracker, make_tracker
 from rho_track._logger import logger
 from rho_track.config import check
+from rho_track.geo import yaw_error
 from rho_track.osm.map import OsmMap, Tile, map_tile
 from rho_track.pipeline.global_search import GlobalSearch, LockWatch, SearchConfig
 from rho_track.pipeline.relocalize import RelocalizeConfig, Relocalizer
@@ -299,18 +300,16 @@ class SequentialEstimator:
                 self.tracker.initialize(lik, est.pose[:2], est.covariance[:2, :2], speed,
                                         heading_prior=heading)  # fmt: skip
             self._cap_injection(self.config.search.inject_max_after_lock)
-            mode = est
-            est = self.tracker.update(lik, None, None)
-            if not self._handed_off(mode, est):  # the search goes on, and tries again
+            first = self.tracker.update(lik, None, None)
+            if self._handed_off(est, first):
+                out.filtered, initial = first, first.pose
+                self.counts["localized_at_frame"] = self.counts["frames"] - 1
+                self.search, self.watch = None, LockWatch(self.config.search)
+                out.state = self._settled(first)
+                if self.smooth_records:
+                    modes = frame_modes(self.config.modes, lik, None, first)
+            else:  # the search goes on, and tries again at the next frame
                 self.counts["handoff_rejected"] += 1
-                self.counts["searching"] += 1
-                self.records.append(FrameRecord(inp.t, inp.delta, None, [], None, None))
-                return out
-            out.filtered, initial = est, est.pose
-            self.counts["localized_at_frame"] = self.counts["frames"] - 1
-            self.search, self.watch = None, LockWatch(self.config.search)
-            out.state = self._settled(est)
-            modes = frame_modes(self.config.modes, lik, None, est) if self.smooth_records else []
         self.counts["searching"] += out.state == "searching"
         self.records.append(FrameRecord(inp.t, inp.delta, None, modes, None, initial))
         return out
@@ -324,8 +323,10 @@ class SequentialEstimator:
         if not c.handoff_check or self.spawn is None:
             return True
         d = float(np.hypot(*(first.pose[:2] - mode.pose[:2])))
-        turn = abs((float(first.pose[2] - mode.pose[2]) + 180.0) % 360.0 - 180.0)
-        if d <= c.lock_radius_m and turn <= c.handoff_yaw_deg:
+        if (
+            d <= c.lock_radius_m
+            and float(yaw_error(first.pose[2], mode.pose[2])) <= c.handoff_yaw_deg
+        ):
             return True
         self.tracker = self.spawn()
         return False

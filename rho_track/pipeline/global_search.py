@@ -146,9 +146,9 @@ class SearchConfig:
     # odometry, sd 5-7 m and its mean 10-12 m off for three frames) is reported searching,
     # its estimate and covariance published as they are. 0: off. At 4 m (bench/README.md,
     # Global localization) false-lock frames with the log's odometry 6 -> 3, with VO
-    # 67 -> 31, for 8 and 56 frames fewer localized; without odometry on the five drives
-    # 34 -> 32 (2 fewer); off until the walks are measured without odometry
-    settled_sd_m: float = 0.0
+    # 67 -> 31, without odometry 77 -> 56, for 8, 56 and 37 frames fewer localized
+    # (without odometry PR@5m over the localized frames 64.3 -> 71.1)
+    settled_sd_m: float = 4.0
     # after a lost lock the search starts again with relock_share of its belief within
     # relock_radius_m of the lost filter's last estimate (0: uniform over the map again)
     relock_share: float = 0.5

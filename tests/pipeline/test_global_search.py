@@ -557,7 +557,7 @@ def test_a_spread_filter_after_the_lock_is_reported_searching(bound_m: float) ->
 
     frames, cfg = _gps_free_walk()
     n = len(frames)
-    assert cfg.search.settled_sd_m == 0.0
+    assert cfg.search.settled_sd_m == 4.0
     seq = _searching_estimator(FakeMap(), 3, override(cfg, {"search.settled_sd_m": bound_m}))
     states, err = _states_and_errors(seq, frames)
     lock = seq.counts["localized_at_frame"]
@@ -655,7 +655,9 @@ def test_a_filter_that_leaves_the_map_searches_again_and_relocks() -> None:
     at frame 31 the odometry reports a 200 m step that the camera never took, and the
     filter follows it off the map, where it gets no volume and its evidence cannot fall:
     the watch finds it lost at its third frame off the map, the state is ``searching``
-    again, and the search relocks on the camera."""
+    again, and the search relocks on the camera. That is the watch alone; with the
+    settled check (``search.settled_sd_m``, the default) the filter the false step spread
+    out is reported searching from frame 31, its first frame off the map."""
     from filters import simulate
     from tests.pipeline.test_sequential_faults import FakeMap, _frames
 
@@ -670,7 +672,7 @@ def test_a_filter_that_leaves_the_map_searches_again_and_relocks() -> None:
         return bool(np.min(np.hypot(truth[:, 0] - x, truth[:, 1] - y)) > 60.0)
 
     cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
-    seq = _searching_estimator(FakeMap(off_map), 4, cfg)
+    seq = _searching_estimator(FakeMap(off_map), 4, override(cfg, {"search.settled_sd_m": 0.0}))
     states, err = _states_and_errors(seq, frames)
     first = states.index("localized")
     assert first <= 8 and max(err[first:30]) < 5.0, err
@@ -681,8 +683,14 @@ def test_a_filter_that_leaves_the_map_searches_again_and_relocks() -> None:
     relock = states.index("localized", again)
     assert relock <= again + 8 and all(s == "localized" for s in states[relock:]), states
     assert max(err[relock:]) < 5.0, err[relock:]
-    localized = np.array(states) == "localized"
-    assert int((localized & (np.array(err) > 10.0)).sum()) <= 3  # false-lock frames
+    false_off = int(((np.array(states) == "localized") & (np.array(err) > 10.0)).sum())
+    assert false_off <= 3  # false-lock frames: those off the map before the watch fires
+    on = _searching_estimator(FakeMap(off_map), 4, cfg)  # the default: the settled check on
+    states_on, err_on = _states_and_errors(on, frames)
+    assert states_on.index("searching", 30) == 31 and on.counts["unsettled"] >= 2, states_on
+    assert on.counts["lost_lock"] == 1 and states_on[-1] == "localized"
+    false_on = int(((np.array(states_on) == "localized") & (np.array(err_on) > 10.0)).sum())
+    assert false_on < false_off, (false_on, false_off)
 
 
 def test_the_lock_watch_counts_frames_off_the_map_in_a_row() -> None:

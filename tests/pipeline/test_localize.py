@@ -109,8 +109,9 @@ def test_no_gps_with_an_initial_position_searches_near_it(
     seq_log: Path, checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     """No GPS, a rough prior 7 m off (``initial_xy``): the search is confined to the square
-    within ``search.hint_radius_m`` of it; the frames are ``searching`` until it locks,
-    ``localized`` after, and every localized frame is within 5 m."""
+    within ``search.hint_radius_m`` of it; the frames are ``searching`` until it locks and
+    its filter has settled, ``localized`` after, and every frame from the lock on is
+    within 5 m."""
     log = rewrite(seq_log, tmp_path / "nogps.mcap", _strip(gps=None))
     start = truth(seq_log)[0, :2] + np.array([6.0, -4.0])
     cfg = LocalizeConfig(
@@ -122,9 +123,13 @@ def test_no_gps_with_an_initial_position_searches_near_it(
     assert res.counts["no_gps"] == FRAMES
     assert any("no GPS fix" in m for m in caplog.messages)
     lock = res.counts["localized_at_frame"]
-    assert 5 <= lock <= 10 and res.counts["searching"] == lock  # 5: lock_frames in a row
+    # 5: lock_frames in a row; a frame whose filter is still spread wider than
+    # search.settled_sd_m right after the lock is reported searching too (``unsettled``)
+    unsettled = res.counts.get("unsettled", 0)
+    assert 5 <= lock <= 10 and unsettled <= 2 and res.counts["searching"] == lock + unsettled
     r = read_result(res.path)
-    assert r.states == ["searching"] * lock + ["localized"] * (FRAMES - lock)
+    settled = lock + unsettled
+    assert r.states == ["searching"] * settled + ["localized"] * (FRAMES - settled)
     assert np.all(errors(res, "filtered")[lock:] < 5.0)
     assert res.counts["filtered"] == FRAMES
     assert res.counts["per_frame"] == FRAMES - lock - 1  # none at the lock frame itself

@@ -11,7 +11,8 @@ walk's 1.5 m/s or, for drives, ``--drive-speed``; both cases). Per case and trav
 mode: the share of sequences localized, the median frames to localize, false-lock frames
 (reported localized more than 10 m off), PR@1/5 m over the localized frames, the whole
 sequence's filtered PR@5m, seconds per frame while searching and after; per sequence also
-the hand-offs refused (``tracking.search.handoff_check``).
+the hand-offs refused (``tracking.search.handoff_check``), the locks lost and the drops
+forgiven (``tracking.search.lost_veto_m``).
 
     .venv/bin/python -m bench.bench_global --map helsinki --walks 5 --drives 5 \\
         --frames 150 --out bench/results/global_helsinki.json
@@ -70,6 +71,8 @@ def run_case(loc: Localizer, log: Path, out: Path) -> dict[str, Any]:
         "tracking_s_per_frame": round((t["wall_s"] - search_s) / after, 3) if after else None,
         "wall_s": t["wall_s"],
         "handoff_rejected": res.counts.get("handoff_rejected", 0),
+        "lost_lock": res.counts.get("lost_lock", 0),
+        "lost_vetoed": res.counts.get("lost_vetoed", 0),
     }
 
 

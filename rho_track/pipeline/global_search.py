@@ -38,7 +38,11 @@ about 2 s on one thread of the 2-core machine (``bench/bench_global.py``).
   has been off the map for ``lost_frames`` frames in a row (no volume to weigh it by: a
   filter that went on where its camera turned), the search starts again, with
   ``relock_share`` of its belief within ``relock_radius_m`` of the lost filter's estimate
-  (``GlobalSearch.favour``).
+  (``GlobalSearch.favour``). With ``lost_veto_m`` (off by default) a drop is forgiven
+  (the watch forgets its recent frames) when the frame's own volume on the filter's tile
+  peaks within that distance of the filter's prediction: the camera is where the filter
+  expects it and the particles lag (a sharp turn the odometry missed: visual odometry
+  loses its pair there), which the filter's volume samples correct.
 - **Area**: ``area`` (an ENU box; ``--search-area``) or an initial position (the square
   within ``hint_radius_m`` of ``initial_xy``) confines the search: only that part of the
   map (with the template's reach and half a training tile around it) is encoded, and no
@@ -111,6 +115,13 @@ class SearchConfig:
     lost_drop_nats: float = 6.0  # 0: never
     lost_frames: int = 3
     level_frames: int = 10
+    # ... unless the frame's own volume on the filter's tile peaks within lost_veto_m of
+    # the filter's prediction (the drop is forgiven; 0: no veto). Off: measured at 5 m
+    # (bench/README.md, Global localization), frames localized 1,090 -> 1,103 with the
+    # log's odometry (false-lock frames 3 -> 3), 826 -> 937 with VO (31 -> 54), 232 -> 360
+    # without odometry (56 -> 98): more of the track, but more confident wrong places
+    # (the tile is centred on the prediction, so a drifting filter's volume peaks near it)
+    lost_veto_m: float = 0.0
     # where to search (ENU x0, y0, x1, y1; None: the whole map), and with an initial
     # position (``initial_xy``, a hint) the square within hint_radius_m of it
     area: tuple[float, float, float, float] | None = None
@@ -188,7 +199,13 @@ class SearchConfig:
                 "relock_radius_m",
                 "handoff_yaw_deg",
             ),
-            non_negative=("walkable_margin_m", "lost_drop_nats", "verify_m", "settled_sd_m"),
+            non_negative=(
+                "walkable_margin_m",
+                "lost_drop_nats",
+                "lost_veto_m",
+                "verify_m",
+                "settled_sd_m",
+            ),
             fraction=(
                 "lock_mass",
                 "off_walkable",
@@ -600,6 +617,11 @@ class LockWatch:
             return False
         drop = float(np.median(self.level)) - float(np.mean(self.recent))
         return drop > scale * c.lost_drop_nats * temperature
+
+    def forgive(self) -> None:
+        """Forget the recent frames (a drop explained otherwise): the next
+        ``lost_frames`` frames are compared with the level afresh."""
+        self.recent.clear()
 
     def off_map(self) -> bool:
         """One frame whose filter tile is off the map (no volume: the filter can only

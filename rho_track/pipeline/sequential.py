@@ -433,9 +433,13 @@ class SequentialEstimator:
                 if g_xy is not None and tr.log_ml is not None:  # the GPS agreed with it
                     self.relocalizer.agreed(tr.log_ml)
                 if self.watch is not None and self.spawn and self._lost(enc, v):
-                    self.tracker, self.watch = self.spawn(), None  # search again
-                    self.lost_xy = out.filtered.pose[:2].copy()
-                    self.counts["lost_lock"] += 1
+                    if self._volume_agrees(prediction, out.per_frame):
+                        self.watch.forgive()  # the turn's frames are not held against it
+                        self.counts["lost_vetoed"] += 1
+                    else:
+                        self.tracker, self.watch = self.spawn(), None  # search again
+                        self.lost_xy = out.filtered.pose[:2].copy()
+                        self.counts["lost_lock"] += 1
             elif prediction is not None:
                 out.filtered = prediction
             out.filtered = self._relocalize(enc, inp, v.pf_lik, out.filtered)
@@ -450,6 +454,18 @@ class SequentialEstimator:
             k = self.matcher.evidence_scale(enc) if enc is not None else 1.0
             return self.watch.lost(log_ml, k, self._temperature)
         return v.f_tile is None and self.watch.off_map()
+
+    def _volume_agrees(self, prediction: Estimate | None, per_frame: F64 | None) -> bool:
+        """Whether this frame's own volume on the filter's tile peaks within
+        ``search.lost_veto_m`` of the filter's prediction (the odometry's, before this
+        frame): a fallen evidence with the camera where the filter expects it is a filter
+        whose particles lag (a sharp turn the odometry missed: visual odometry loses its
+        pair there), which its volume samples correct, not a lost camera; a camera
+        carried elsewhere leaves the volume's peak anywhere on the tile."""
+        r = self.config.search.lost_veto_m
+        if r <= 0 or prediction is None or per_frame is None:
+            return False
+        return bool(np.hypot(*(per_frame[:2] - prediction.pose[:2])) <= r)
 
     def _relocalize(
         self,

@@ -460,16 +460,19 @@ def _kidnapped_walk(n: int = 60, at: int = 30) -> list:
     return _frames(truth, inc, truth[:, :2], gps_ok=np.zeros(n, bool))
 
 
-def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
+@pytest.mark.parametrize("veto_m", [0.0, 5.0])
+def test_a_kidnapped_filter_searches_again_and_relocks(veto_m: float) -> None:
     """No GPS. A search (here a fake one: a peak at each frame's truth) localizes and the
     filter tracks on its own tiles; at frame 30 the camera is carried 150 m east while the
     odometry sees an ordinary step. The filter's evidence falls, it is found lost within a
-    few frames, the state is ``searching`` again, and it relocks at the new place."""
+    few frames, the state is ``searching`` again, and it relocks at the new place; with
+    ``search.lost_veto_m`` too (the volume on the old tile peaks nowhere near the
+    prediction, so nothing is forgiven)."""
     from tests.pipeline.test_sequential_faults import FakeMap
 
     frames = _kidnapped_walk()
     cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
-    cfg = override(cfg, {"search.lost_drop_nats": 3.0})
+    cfg = override(cfg, {"search.lost_drop_nats": 3.0, "search.lost_veto_m": veto_m})
     seq = _searching_estimator(FakeMap(), 3, cfg)
     states, err = _states_and_errors(seq, frames)
     first = states.index("localized")
@@ -477,7 +480,7 @@ def test_a_kidnapped_filter_searches_again_and_relocks() -> None:
     assert max(err[first:30]) < 5.0, err
     again = states.index("searching", 30)
     assert again <= 36, states  # found lost within a few frames of the jump
-    assert seq.counts["lost_lock"] == 1
+    assert seq.counts["lost_lock"] == 1 and not seq.counts["lost_vetoed"]
     relock = states.index("localized", again)
     assert relock <= again + 8 and all(s == "localized" for s in states[relock:]), states
     assert max(err[relock:]) < 5.0, err[relock:]
@@ -506,6 +509,50 @@ def test_the_locked_filter_injects_at_most_its_cap() -> None:
     assert max(injected) <= 20 and seq.counts["lost_lock"] == 1, injected
     relock = states.index("localized", states.index("searching", 30))
     assert all(s == "localized" for s in states[relock:]) and max(err[relock:]) < 5.0, err
+
+
+def _missed_turn_walk(n: int = 50, at: int = 30, turn_deg: float = 30.0) -> list:
+    """Frames of a straight 1.5 m-a-step walk without GPS whose camera turns by
+    ``turn_deg`` at each of frames ``at`` and ``at + 1`` while the odometry reports no
+    turn (visual odometry that lost its pair in a sharp turn)."""
+    from filters import simulate
+    from tests.pipeline.test_sequential_faults import _frames
+
+    inc = np.tile([1.5, 0.0, 0.0], (n - 1, 1))
+    inc[at - 1 : at + 1, 2] = turn_deg
+    truth = simulate.dead_reckoning(np.array([0.0, 0.0, 30.0]), inc)
+    odom = inc.copy()
+    odom[at - 1 : at + 1, 2] = 0.0
+    return _frames(truth, odom, truth[:, :2], gps_ok=np.zeros(n, bool))
+
+
+@pytest.mark.parametrize("veto_m", [5.0, 0.0])
+def test_a_turn_the_odometry_missed_is_no_lost_lock(veto_m: float) -> None:
+    """The camera turns 60 deg over two frames that the odometry sees as straight: the
+    filter's prediction heads 30-60 deg off, its evidence falls and the watch (3 nats
+    here) fires. With the veto (``search.lost_veto_m`` 5 m; off by default) the frame's own
+    volume still peaks within 5 m of the prediction: the drop is forgiven, the filter
+    recovers its heading from the volume and every frame after the lock stays localized
+    within 2 m. Without it the lock is lost and the search starts again, the track tens
+    of metres off while it searches (the kidnapping above is found lost with the veto
+    on as well)."""
+    from tests.pipeline.test_sequential_faults import FakeMap
+
+    assert SearchConfig().lost_veto_m == 0.0
+    cfg = SequentialConfig(tiles=TileConfig(per_frame_half_size_m=32.0))
+    cfg = override(cfg, {"search.lost_drop_nats": 3.0, "search.lost_veto_m": veto_m})
+    seq = _searching_estimator(FakeMap(), 3, cfg)
+    states, err = _states_and_errors(seq, _missed_turn_walk())
+    first = states.index("localized")
+    assert first <= 8 and max(err[first:30]) < 2.0, err
+    if veto_m:
+        assert seq.counts["lost_lock"] == 0 and seq.counts["lost_vetoed"] >= 1, seq.counts
+        assert all(s == "localized" for s in states[first:]), states
+        assert max(err[first:]) < 2.0, err[30:]
+    else:
+        assert seq.counts["lost_lock"] == 1 and not seq.counts["lost_vetoed"], seq.counts
+        again = states.index("searching", first)
+        assert 30 <= again <= 34 and max(err[again : again + 3]) > 10.0, err[30:]
 
 
 def _gps_free_walk(n: int = 25) -> tuple[list, SequentialConfig]:
@@ -622,6 +669,21 @@ def test_the_lock_watch_level_follows_the_track() -> None:
     assert [at.lost(v) for v in seq[:42]][-1] and at.level == [16.0] * 10
 
 
+def test_a_forgiven_drop_is_judged_afresh() -> None:
+    """Evidence 0 nats for 10 frames, then -10: the watch fires at the drop's second
+    frame (recent 0, -10, -10). Forgiven there (the frame's volume agreed with the
+    filter), the recent frames are forgotten: a drop that goes on fires again once three
+    new frames are in (-10 mean, 10 below the level of 0), one that ends never does."""
+    watch, healed = LockWatch(SearchConfig()), LockWatch(SearchConfig())
+    for w in (watch, healed):
+        assert [w.lost(0.0) for _ in range(10)] == [False] * 10
+        assert [w.lost(-10.0), w.lost(-10.0)] == [False, True]
+        w.forgive()
+        assert w.recent == []
+    assert [watch.lost(-10.0) for _ in range(3)] == [False, False, True]
+    assert not any(healed.lost(0.0) for _ in range(20))
+
+
 def test_a_search_that_never_localizes_still_writes_its_track() -> None:
     """A log the search never localizes (flat evidence: a fake search over a featureless
     map) is no error: every frame is ``searching`` with the belief's spread, and counted
@@ -679,7 +741,7 @@ def test_a_filter_that_leaves_the_map_searches_again_and_relocks() -> None:
     again = states.index("searching", 30)
     assert again == 34, states  # frames 31, 32, 33 off the map, then the search
     assert seq.counts["filter_off_map"] == 3
-    assert seq.counts["lost_lock"] == 1
+    assert seq.counts["lost_lock"] == 1 and not seq.counts["lost_vetoed"]
     relock = states.index("localized", again)
     assert relock <= again + 8 and all(s == "localized" for s in states[relock:]), states
     assert max(err[relock:]) < 5.0, err[relock:]

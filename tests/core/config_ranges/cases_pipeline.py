@@ -45,6 +45,7 @@ BAD = {
         {"hint_radius_m": 0.0},
         {"verify_m": -1.0},
         {"verify_share": 1.5},
+        {"lost_veto_m": -1.0},
         {"area": (10.0, 0.0, 5.0, 20.0)},
     ],
 }
@@ -57,5 +58,6 @@ GOOD = {
     SearchConfig: [
         {"pool": 1, "lock_mass": 1.0, "off_walkable": 0.0},
         {"verify_m": 0.0, "verify_share": 0.0, "area": (0.0, 0.0, 1.0, 1.0), "always": True},
+        {"lost_veto_m": 0.0},
     ],
 }

@@ -432,40 +432,40 @@ class SequentialEstimator:
                 out.filtered = tr.update(v.lik, g_xy, g_cov, other)
                 if g_xy is not None and tr.log_ml is not None:  # the GPS agreed with it
                     self.relocalizer.agreed(tr.log_ml)
-                if self.watch is not None and self.spawn and self._lost(enc, v):
-                    if self._volume_agrees(prediction, out.per_frame):
-                        self.watch.forgive()  # the turn's frames are not held against it
-                        self.counts["lost_vetoed"] += 1
-                    else:
-                        self.tracker, self.watch = self.spawn(), None  # search again
-                        self.lost_xy = out.filtered.pose[:2].copy()
-                        self.counts["lost_lock"] += 1
+                if self.watch is not None and self.spawn and self._lost(enc, v, prediction, out):
+                    self.tracker, self.watch = self.spawn(), None  # search again
+                    self.lost_xy = out.filtered.pose[:2].copy()
+                    self.counts["lost_lock"] += 1
             elif prediction is not None:
                 out.filtered = prediction
             out.filtered = self._relocalize(enc, inp, v.pf_lik, out.filtered)
         out.volume, out.tile = v.f_vol, v.f_tile
 
-    def _lost(self, enc: EncodedFrame | None, v: _Volumes) -> bool:
+    def _lost(
+        self, enc: EncodedFrame | None, v: _Volumes, prediction: Estimate | None,
+        out: FrameResult,
+    ) -> bool:  # fmt: skip
         """Whether the filter that the search started has lost its camera (``LockWatch``):
-        its evidence fell, or its tile has been off the map for frames on end."""
+        its evidence fell, or its tile has been off the map for frames on end. A fall is
+        forgiven (``search.lost_veto_m``) where the frame's per-frame pose lies within that
+        distance of the filter's prediction (the odometry's, before this frame): the
+        camera is where the filter expects it and its particles lag (a sharp turn the
+        odometry missed), which its volume samples correct; a camera carried elsewhere
+        leaves the volume's peak anywhere on the tile."""
         assert self.watch is not None and self.tracker is not None
         log_ml = self.tracker.log_ml
-        if log_ml is not None:
-            k = self.matcher.evidence_scale(enc) if enc is not None else 1.0
-            return self.watch.lost(log_ml, k, self._temperature)
-        return v.f_tile is None and self.watch.off_map()
-
-    def _volume_agrees(self, prediction: Estimate | None, per_frame: F64 | None) -> bool:
-        """Whether this frame's own volume on the filter's tile peaks within
-        ``search.lost_veto_m`` of the filter's prediction (the odometry's, before this
-        frame): a fallen evidence with the camera where the filter expects it is a filter
-        whose particles lag (a sharp turn the odometry missed: visual odometry loses its
-        pair there), which its volume samples correct, not a lost camera; a camera
-        carried elsewhere leaves the volume's peak anywhere on the tile."""
-        r = self.config.search.lost_veto_m
-        if r <= 0 or prediction is None or per_frame is None:
+        if log_ml is None:
+            return v.f_tile is None and self.watch.off_map()
+        k = self.matcher.evidence_scale(enc) if enc is not None else 1.0
+        if not self.watch.lost(log_ml, k, self._temperature):
             return False
-        return bool(np.hypot(*(per_frame[:2] - prediction.pose[:2])) <= r)
+        r = self.config.search.lost_veto_m
+        if r > 0 and prediction is not None and out.per_frame is not None:
+            if np.hypot(*(out.per_frame[:2] - prediction.pose[:2])) <= r:
+                self.watch.forgive()
+                self.counts["lost_vetoed"] += 1
+                return False
+        return True
 
     def _relocalize(
         self,

@@ -46,9 +46,20 @@ those sequences the smoother without GPS factors was better than with them at in
 (about 2 x sqrt(8)) keeps GPS as a weak anchor.
 
 Links without odometry: the filter's velocity increment over the frame interval
-(``motions``) under the loose ``velocity`` noise. Measured on 300 synthetic frames without
-odometry: ATE 0.29 m, against 20.1 m with zero increments (which tie every frame to its
-predecessor's position). ``gtsam.
+(``motions``) under the loose ``velocity`` noise: its distance within 30 %, its turn
+hardly at all (90 deg, plus 100 % of the turn). The links are then forward-only moves,
+so the heading follows the direction of travel between the volumes' modes, not the
+filter's turn rate, which is noise where the filter hops between a weak volume's modes.
+Measured on 300 synthetic frames without odometry (``bench_filters``, sharp volumes, a
+filter that stays right): ATE 0.38 m (0.29 with the earlier 3 deg and half the turn:
+where the filter is right, its turn rate helps a little), against 20.1 m with zero
+increments (which tie every frame to its predecessor's position). On bench_faults' no-odometry sequences (120 frames, shipped
+checkpoint, the smoother re-run on the same filter records, 2026-12-24), smoothed PR@5m
+before -> now: five dashcam walks and drives 42.5 -> 55.0, 21.7 -> 68.3, 23.3 -> 42.5
+(feature-poor), 33.3 -> 62.5, 36.7 -> 69.2 (filtered 52.5, 47.5, 40.8, 53.3, 65.0),
+the tests' 24-frame dashcam 12.5 -> 45.8 (filtered 54.2); five panoramic ones 92.5 ->
+92.5 (OR@5deg 92.5 -> 99.2), 90.8 -> 98.3, 96.7 -> 100, 91.7 -> 100, 95.0 -> 100
+(bench/README.md, Faults). ``gtsam.
 ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
 a planar BetweenFactorPose2 built from the filter's speed and turn rate already carries.
 
@@ -100,11 +111,12 @@ class SmootherConfig:
     gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
     optimizer: str = "lm"  # "lm" (robust kernels) | "gnc" (GncLMOptimizer, TLS); docstring
     gnc_inlier_probability: float = 0.997  # TLS: beyond this chi-square quantile, dropped
-    # links without odometry: the filter's velocity increment, loosely
+    # links without odometry: the filter's velocity increment, loosely, and its turn
+    # hardly at all (module docstring, Links without odometry)
     velocity: OdometryNoise = field(
         default_factory=lambda: OdometryNoise(
-            sigma_scale=0.3, sigma_xy_m=0.5, sigma_yaw_deg=3.0, sigma_yaw_per_m_deg=1.0,
-            sigma_turn_scale=0.5,
+            sigma_scale=0.3, sigma_xy_m=0.5, sigma_yaw_deg=90.0, sigma_yaw_per_m_deg=1.0,
+            sigma_turn_scale=1.0,
         )
     )  # fmt: skip
     anchor_sigma: float = 1e4  # the weak frame-0 anchor (m and rad)

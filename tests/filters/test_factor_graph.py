@@ -17,6 +17,7 @@ from filters import (
 )
 from filters.factor_graph import local_cov_to_world, pose_to_gtsam, world_cov_to_local
 from rho_track.errors import ConfigError
+from rho_track.geo import between
 
 MEAS_COV = np.diag([0.3**2, 0.3**2, 2.0**2])
 
@@ -223,6 +224,26 @@ def test_filter_then_smoother_on_volumes() -> None:
     e_s = simulate.position_errors(res.poses, truth)[5:]
     assert np.mean(e_s) < np.mean(e_f)
     assert np.max(e_s) < 1.0
+
+
+def test_without_odometry_the_heading_comes_from_the_modes_not_the_filters_turns() -> None:
+    """No odometry: the links are the filter's velocity increments, here with a turn rate
+    off by 20 deg per frame (a filter hopping between a weak volume's modes), and each
+    frame's mode is right (1 m, 5 deg): the smoothed heading and position are the modes'
+    (the rendered case: tests/pipeline/test_pinhole_sequence.py)."""
+    rng = np.random.default_rng(21)
+    n = 80
+    truth = simulate.trajectory(n, rng)
+    motions = []
+    for i in range(n - 1):
+        d = between(truth[i], truth[i + 1])
+        motions.append(np.array([np.hypot(d[0], d[1]), 0.0, d[2] + rng.normal(0, 20.0)]))
+    cov = np.diag([1.0, 1.0, 25.0])
+    modes = [[_mode(t + np.r_[rng.normal(0, 1.0, 2), rng.normal(0, 5.0)], cov)] for t in truth]
+    initial = truth + rng.normal(0, [3.0, 3.0, 20.0], truth.shape)
+    res = smooth_batch(initial, [None] * (n - 1), modes, motions=motions)
+    assert np.median(np.abs(simulate.yaw_errors(res.poses, truth))) < 4.0
+    assert np.median(simulate.position_errors(res.poses, truth)) < 1.0
 
 
 def test_smoother_config_rejects_bad_values() -> None:

@@ -6,6 +6,7 @@ temperature on its pinhole frames, filtered 62.5)."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,7 @@ from rho_track.pipeline.report import report
 from sequences.synth import SynthConfig, write_synth_log
 from sequences.synth.render import PinholeCamera
 from sequences.synth.trajectory import TrajectoryConfig
+from tests.conftest import rewrite
 
 FRAMES = 24
 
@@ -28,7 +30,7 @@ def dashcam_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
                            FRAMES, seed=12, config=cfg)  # fmt: skip
 
 
-def _recall(log: Path, out: Path, checkpoint: Path) -> dict[str, float]:
+def _recall(log: Path, out: Path, checkpoint: Path | None) -> dict[str, float]:
     res = localize(log, "south_tyrol_small", out / "r.rho.mcap", LocalizeConfig(), checkpoint)
     rep = report([res.path], out / "rep")
     return {k: rep[k]["PR@5m"] for k in ("per_frame", "filtered", "smoothed", "gps")}
@@ -47,3 +49,15 @@ def test_a_dashcam_sequence_is_filtered_no_worse_than_its_inputs(
     r_pano = _recall(dashcam_log, tmp_path / "pano", flat)
     assert r_pano["per_frame"] == r["per_frame"]  # the argmax does not depend on it
     assert r_pano["filtered"] < r["filtered"], (r_pano, r)
+
+
+def test_without_odometry_the_smoothed_dashcam_is_no_worse_than_its_inputs(
+    dashcam_log: Path, tmp_path: Path
+) -> None:
+    """The same dashcam with its odometry removed: the smoother's links are the filter's
+    velocity, whose turn rate it hardly trusts (filters.factor_graph, Links without
+    odometry); smoothed PR@5m 45.8 against per_frame 25.0 and GPS 41.7 (with the earlier
+    3 deg link on the turn: 12.5)."""
+    log = rewrite(dashcam_log, tmp_path / "n.mcap", lambda f: dataclasses.replace(f, odom=None))
+    r = _recall(log, tmp_path / "noodom", None)
+    assert r["smoothed"] >= max(r["per_frame"], r["gps"]) - 1, r

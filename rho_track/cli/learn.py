@@ -121,7 +121,8 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
                     help="continue from <out>/checkpoints/last.ckpt")  # fmt: skip
     sp.add_argument("--init-from", "--init", dest="init_from", default=d("init_from"),
                     metavar="CHECKPOINT", help="warm start (fine-tune) from a rho-track "
-                    "checkpoint's weights ('shipped': the bundled model)")  # fmt: skip
+                    "checkpoint's weights ('shipped' / 'shipped-pinhole': a bundled "
+                    "model)")  # fmt: skip
     sp.add_argument("--threads", type=THREADS, default=d("threads"),
                     help="torch threads (default: all)")  # fmt: skip
     sp.add_argument("--val-seed", type=SEED, default=d("val_seed"),

@@ -16,6 +16,8 @@ from rho_track.cli._args import (
     parse_xy,
 )
 
+CHECKPOINT_HELP = "rho-track checkpoint (default: the shipped one of each log's camera model)"
+
 
 def _demo(args: argparse.Namespace) -> int:
     from rho_track._progress import Bar, progress_bar
@@ -175,7 +177,7 @@ def _localize_args(sp: argparse.ArgumentParser) -> None:
     add_log_input_args(sp)
     sp.add_argument("--osm", required=True, help="OSM file or a bundled map name")
     sp.add_argument("--out", required=True, help="output .mcap (one log) or folder")
-    sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
+    sp.add_argument("--checkpoint", help=CHECKPOINT_HELP)
     sp.add_argument("--filter", default=c.filter, choices=FILTERS)
     sp.add_argument("--smooth", default=c.smooth, choices=SMOOTHERS)
     sp.add_argument("--workers", type=COUNT, default=1, help="logs localized in parallel (1)")
@@ -227,7 +229,7 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         )
         sp.add_argument("--frames", type=COUNT, default=frames,
                         help=f"frames of the sequence ({frames})")  # fmt: skip
-        sp.add_argument("--checkpoint", help="rho-track checkpoint (default: the shipped one)")
+        sp.add_argument("--checkpoint", help=CHECKPOINT_HELP)
     elif name == "localize":
         sp.set_defaults(handler=_localize)
         _localize_args(sp)

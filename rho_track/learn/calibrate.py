@@ -21,7 +21,7 @@ import torch
 
 from rho_track.errors import ConfigError
 from rho_track.learn.evaluate import predict
-from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
+from rho_track.model.checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint
 from rho_track.model.pof import log_softmax_volume
 from rho_track.model.rho import sample_volume
 
@@ -93,7 +93,8 @@ def calibrate(
     hfovs: tuple[float, ...] = (60.0, 90.0, 120.0),
 ) -> dict[str, Any]:
     """Fit the temperature on the validation split and write it into the checkpoint."""
-    model, blob = load_checkpoint(checkpoint)
+    shipped = shipped_checkpoint("pinhole" if camera == "pinhole" else "equirectangular")
+    model, blob = load_checkpoint(checkpoint or shipped)  # a camera's own shipped model
     vols: list[torch.Tensor] = []
     gts: list[torch.Tensor] = []
     views = [(camera, h) for h in hfovs] if camera == "pinhole" else [(camera, 90.0)]

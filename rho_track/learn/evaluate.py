@@ -24,7 +24,7 @@ from torch.utils.data import DataLoader, Subset
 from rho_track.io_utils import atomic_write_text
 from rho_track.learn.data import SampleConfig, TrainingSamples
 from rho_track.metrics import markdown_table, summarize
-from rho_track.model.checkpoint import load_checkpoint
+from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
 from rho_track.model.pof import log_softmax_volume
 from rho_track.model.rho import RhoModel, readout
 
@@ -99,7 +99,8 @@ def evaluate(
 ) -> dict[str, Any]:
     """Metrics per split and variation: ``{split: {variation: summary}}`` plus config;
     ``camera="pinhole"``: of front pinhole views of ``hfov_deg`` (``predict``)."""
-    model, blob = load_checkpoint(checkpoint)
+    shipped = shipped_checkpoint("pinhole" if camera == "pinhole" else "equirectangular")
+    model, blob = load_checkpoint(checkpoint or shipped)  # a camera's own shipped model
     temp = float(blob.get("temperature", 1.0))
     results: dict[str, Any] = {}
     bar = None
@@ -128,7 +129,7 @@ def evaluate(
     if bar is not None:
         bar.close()
     return {
-        "checkpoint": str(checkpoint) if checkpoint else "shipped",
+        "checkpoint": str(checkpoint) if checkpoint else f"shipped ({shipped.name})",
         "model": blob["config"]["name"],
         "temperature": temp,
         "num_rotations": num_rotations or blob["config"]["num_rotations_eval"],

@@ -358,10 +358,11 @@ def train(cfg: TrainConfig) -> Path:
 
 
 def _warm_start(path: str) -> RhoModel:
-    """The model of a rho-track checkpoint (``shipped``: the bundled one), to continue
-    training from (its config wins over ``preset``/``overrides``; a resumed run takes its
-    weights from last.ckpt instead)."""
-    model, _ = load_checkpoint(shipped_checkpoint() if path == "shipped" else path)
+    """The model of a rho-track checkpoint (``shipped`` / ``shipped-pinhole``: the bundled
+    panoramic / pinhole one), to continue training from (its config wins over
+    ``preset``/``overrides``; a resumed run takes its weights from last.ckpt instead)."""
+    shipped = {"shipped": "equirectangular", "shipped-pinhole": "pinhole"}
+    model, _ = load_checkpoint(shipped_checkpoint(shipped[path]) if path in shipped else path)
     return model
 
 

@@ -38,7 +38,11 @@ from rho_track.model.rho import RhoModel
 
 FORMAT = "rho-track-checkpoint/2"
 OLD_FORMAT = "rho-track-checkpoint/1"
-SHIPPED = "rho_tiny.safetensors"
+# the bundled checkpoint per camera model: a log gets its camera's (localize, evaluate,
+# calibrate, train --init shipped-pinhole). Both are the panoramic model for now, which
+# matches pinhole frames with its pinhole branch: no pinhole-trained candidate has yet
+# been better on the dashcam sequences in every case (docs/MODEL_CARD.md)
+SHIPPED = {"equirectangular": "rho_tiny.safetensors", "pinhole": "rho_tiny.safetensors"}
 _ZIP = b"PK\x03\x04"  # torch.save's zip container (format 1)
 _PICKLE = b"\x80"  # a bare pickle's protocol opcode (torch.save with the legacy format)
 
@@ -47,9 +51,15 @@ class CheckpointError(RhoTrackError):
     """A model file rho-track will not load (foreign, old, truncated or edited)."""
 
 
-def shipped_checkpoint() -> Path:
-    """The checkpoint bundled with the package (trained on the Helsinki synthetic data)."""
-    return Path(str(resources.files("rho_track") / "data" / "checkpoints" / SHIPPED))
+def shipped_checkpoint(camera_model: str = "equirectangular") -> Path:
+    """The checkpoint bundled with the package for ``camera_model`` (``equirectangular``
+    or ``pinhole``; both trained on the Helsinki synthetic data, docs/MODEL_CARD.md)."""
+    if camera_model not in SHIPPED:
+        raise ConfigError(
+            f"no shipped checkpoint for camera model {camera_model!r} (have: {', '.join(SHIPPED)})"
+        )
+    folder = resources.files("rho_track") / "data" / "checkpoints"
+    return Path(str(folder / SHIPPED[camera_model]))
 
 
 def weights_sha256(state_dict: dict[str, torch.Tensor]) -> str:

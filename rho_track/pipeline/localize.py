@@ -148,8 +148,20 @@ class _Run:
     saved: dict[str, Any] | None
 
 
+@dataclass
+class _Model:
+    """A loaded checkpoint: its matcher and the tracking settings its tiles imply."""
+
+    checkpoint: Path
+    matcher: VolumeMatcher
+    temperature: float
+    tracking: SequentialConfig
+
+
 class Localizer:
-    """A loaded checkpoint and maps (cached per ENU origin) for any number of logs."""
+    """Loaded checkpoints and maps (cached per ENU origin) for any number of logs. Without
+    ``checkpoint`` each log gets the shipped checkpoint of its camera model
+    (``shipped_checkpoint``); with it, every log gets that one."""
 
     def __init__(
         self,
@@ -159,22 +171,49 @@ class Localizer:
     ) -> None:
         self.osm = osm
         self.config = config
-        self.checkpoint = Path(checkpoint) if checkpoint is not None else shipped_checkpoint()
+        self._checkpoint = Path(checkpoint) if checkpoint is not None else None
         if config.threads > 0:
             torch.set_num_threads(config.threads)
-        model, blob = load_checkpoint(self.checkpoint)
-        self.temperature = float(blob.get("temperature", 1.0))
-        self.matcher = VolumeMatcher(
-            model, self.temperature, config.num_rotations, blob.get("temperature_pinhole")
-        )
-        tc = config.tracking
-        if tc.tiles.per_frame_half_size_m is None:
-            tiles = dataclasses.replace(tc.tiles, per_frame_half_size_m=model.cfg.tile_half_size_m)
-            tc = dataclasses.replace(tc, tiles=tiles)
-        self.tracking = tc
+        self._models: dict[Path, _Model] = {}
         self._maps: dict[tuple[float, float], OsmMap] = {}
-        # the search's features per (map, area)
-        self._features: dict[tuple[int, object], MapFeatures] = {}
+        # the search's features per (checkpoint, map, area)
+        self._features: dict[tuple[Path, int, object], MapFeatures] = {}
+        self.model_for("equirectangular")  # checks the checkpoint before any log is read
+
+    def model_for(self, camera_model: str) -> _Model:
+        """The checkpoint that matches a log of ``camera_model`` (loaded once)."""
+        path = self._checkpoint or shipped_checkpoint(camera_model)
+        if path not in self._models:
+            model, blob = load_checkpoint(path)
+            temperature = float(blob.get("temperature", 1.0))
+            matcher = VolumeMatcher(
+                model, temperature, self.config.num_rotations, blob.get("temperature_pinhole")
+            )
+            tc = self.config.tracking
+            if tc.tiles.per_frame_half_size_m is None:
+                half = model.cfg.tile_half_size_m
+                tc = dataclasses.replace(
+                    tc, tiles=dataclasses.replace(tc.tiles, per_frame_half_size_m=half)
+                )
+            self._models[path] = _Model(path, matcher, temperature, tc)
+        return self._models[path]
+
+    # the panoramic (or the given) checkpoint's, for callers that match frames themselves
+    @property
+    def checkpoint(self) -> Path:
+        return self.model_for("equirectangular").checkpoint
+
+    @property
+    def matcher(self) -> VolumeMatcher:
+        return self.model_for("equirectangular").matcher
+
+    @property
+    def temperature(self) -> float:
+        return self.model_for("equirectangular").temperature
+
+    @property
+    def tracking(self) -> SequentialConfig:
+        return self.model_for("equirectangular").tracking
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
         key = (meta.origin_lat, meta.origin_lon)
@@ -182,41 +221,40 @@ class Localizer:
             self._maps[key] = load_map(self.osm, origin=key)
         return self._maps[key]
 
-    def global_search(self, osm_map: OsmMap) -> GlobalSearch:
+    def global_search(self, osm_map: OsmMap, m: _Model | None = None) -> GlobalSearch:
         """A search on ``osm_map`` (the whole map, ``tracking.search.area``, or near
-        ``tracking.initial_xy``); its features made once, cached on disk."""
-        tc = self.tracking
+        ``tracking.initial_xy``) with ``m``'s checkpoint (the panoramic one by default);
+        its features made once, cached on disk."""
+        m = m or self.model_for("equirectangular")
+        tc = m.tracking
         area = tc.search.area_for(tc.initial_xy)
-        key = (id(osm_map), area)
+        key = (m.checkpoint, id(osm_map), area)
         if key not in self._features:
             cache = self.config.cache_dir or default_cache_dir()
             try:
-                self._features[key] = map_features(
-                    self.matcher.model, osm_map, tc.search, cache, area
-                )
+                self._features[key] = map_features(m.matcher.model, osm_map, tc.search, cache, area)
             except ValueError as e:
                 raise ConfigError(f"tracking.search: {e}") from None
         s = tc.search
-        half = float(self.matcher.cfg.tile_half_size_m)
-        check = FineCheck(self.matcher, osm_map, half, s.verify_m) if s.verify_m > 0 else None
+        half = float(m.matcher.cfg.tile_half_size_m)
+        check = FineCheck(m.matcher, osm_map, half, s.verify_m) if s.verify_m > 0 else None
         return GlobalSearch(
-            self._features[key], self.matcher.model, self.temperature, s, tc.noise.odometry,
-            check,
-        )  # fmt: skip
+            self._features[key], m.matcher.model, m.temperature, s, tc.noise.odometry, check
+        )
 
-    def _settings(self, osm_map: OsmMap) -> dict[str, Any]:
+    def _settings(self, osm_map: OsmMap, m: _Model) -> dict[str, Any]:
         c = self.config
         return {
             "version": __version__,
             "osm": str(osm_map.path),
-            "checkpoint": str(self.checkpoint),
-            "temperature": self.temperature,
-            "temperature_pinhole": self.matcher.temperature_pinhole,
+            "checkpoint": str(m.checkpoint),
+            "temperature": m.temperature,
+            "temperature_pinhole": m.matcher.temperature_pinhole,
             "filter": c.filter,
             "smooth": c.smooth,
             "num_rotations": c.num_rotations,
-            "adaptive_tile": self.tracking.tiles.adaptive,
-            "per_frame_half_size_m": self.tracking.tiles.per_frame_half_size_m,
+            "adaptive_tile": m.tracking.tiles.adaptive,
+            "per_frame_half_size_m": m.tracking.tiles.per_frame_half_size_m,
         }
 
     def run(
@@ -267,24 +305,25 @@ class Localizer:
         """Open the log, build the estimator, restore a checkpoint of the same run."""
         reader = open_log(log, topics=topics, origin=origin)
         osm_map = self.map_for(reader.meta)
+        m = self.model_for(reader.meta.camera_model)
         c = self.config
         tracker = spawn = None
         if c.filter != "none":
             rng = np.random.default_rng(np.random.SeedSequence([c.seed, 7]))
-            tracker = self.tracking.tracker(c.filter, rng)
+            tracker = m.tracking.tracker(c.filter, rng)
             spawn_rng = np.random.default_rng(np.random.SeedSequence([c.seed, 8]))
-            spawn = _Spawner(self.tracking, c.filter, spawn_rng)
+            spawn = _Spawner(m.tracking, c.filter, spawn_rng)
         seq = SequentialEstimator(
-            osm_map, self.matcher, tracker, self.tracking, spawn,
+            osm_map, m.matcher, tracker, m.tracking, spawn,
             np.random.default_rng(np.random.SeedSequence([c.seed, 9])),
             smooth_records=c.smooth != "none",
-            searcher=(lambda: self.global_search(osm_map)) if tracker is not None else None,
+            searcher=(lambda: self.global_search(osm_map, m)) if tracker is not None else None,
         )  # fmt: skip
         odometry = c.odometry
         if odometry == "auto":
             odometry = "log" if reader.has_role("odom") else "vo"
         vo = VisualOdometry(c.vo, reader.meta.camera_height_m) if odometry == "vo" else None
-        settings = {**self._settings(osm_map), "odometry": odometry}
+        settings = {**self._settings(osm_map, m), "odometry": odometry}
         key = fingerprint(log, {**settings, "config": dataclasses.asdict(c), "topics": topics,
                                 "origin": origin})  # fmt: skip
         ckpt = ResumeState(out, key, c.checkpoint_every)
@@ -388,7 +427,7 @@ class Localizer:
         vo = run.vo
         if vo is None:
             return dataclasses.replace(frame, odom=None)
-        seen = frame if self.tracking.use_gps else dataclasses.replace(frame, gps=None)
+        seen = frame if self.config.tracking.use_gps else dataclasses.replace(frame, gps=None)
         scaled = vo.has_gps_scale or vo.has_ground_scale
         step = None if scaled or not vo.cfg.track_scale else vo.followed_step_m
         out = dataclasses.replace(frame, odom=vo.step(seen, step))

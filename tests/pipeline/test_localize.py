@@ -15,9 +15,11 @@ import pytest
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from mcap.reader import make_reader
 
+from rho_track.errors import ConfigError
 from rho_track.geo import LocalFrame
+from rho_track.model.checkpoint import shipped_checkpoint
 from rho_track.pipeline.batch import localize_logs
-from rho_track.pipeline.localize import LocalizeConfig, LocalizeResult, localize
+from rho_track.pipeline.localize import LocalizeConfig, Localizer, LocalizeResult, localize
 from rho_track.pipeline.relocalize import RelocalizeConfig
 from rho_track.pipeline.report import read_result
 from rho_track.pipeline.sequential import SequentialConfig
@@ -261,24 +263,63 @@ def test_ros2_input_is_localized_into_a_foxglove_log(
     )
 
 
-def test_pinhole_log_uses_the_pinhole_branch(
-    seq_log: Path, checkpoint: Path, tmp_path: Path
-) -> None:
+def _pinhole_log(seq_log: Path, out: Path, frames: int = 6) -> Path:
+    """The first ``frames`` of ``seq_log`` as a 256 x 192, 90 deg pinhole log."""
     from rho_track.camera import pinhole_from_equirect
     from sequences import CameraInfo
 
     reader = open_log(seq_log)
     meta = dataclasses.replace(reader.meta, camera_model="pinhole")
-    with LogWriter(tmp_path / "pin.mcap", meta) as w:
+    with LogWriter(out, meta) as w:
         for f in reader:
-            if f.index >= 6:
+            if f.index >= frames:
                 break
             assert f.image is not None
             view, K = pinhole_from_equirect(f.image, (256, 192), 90.0, 0.0)
             w.write(dataclasses.replace(f, image=view, camera=CameraInfo("pinhole", 256, 192, K)))
-    res = localize(tmp_path / "pin.mcap", "helsinki", tmp_path / "out.mcap", checkpoint=checkpoint)
+    return out
+
+
+def test_pinhole_log_uses_the_pinhole_branch(
+    seq_log: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    pin = _pinhole_log(seq_log, tmp_path / "pin.mcap")
+    res = localize(pin, "helsinki", tmp_path / "out.mcap", checkpoint=checkpoint)
     assert res.counts["per_frame"] == res.counts["filtered"] == 6
     assert "pinhole_without_calibration" not in res.counts
+
+
+def _checkpoint_used(result: Path) -> Path:
+    return Path(json.loads(open_log(result).meta.extra["localize"])["checkpoint"])
+
+
+def test_each_log_gets_the_shipped_checkpoint_of_its_camera(
+    seq_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One Localizer, no --checkpoint: the panorama log is matched by the panoramic
+    checkpoint, the pinhole log by the pinhole one (here a copy under another name, as
+    the package bundles one file for both today); with a checkpoint, both by it."""
+    from rho_track.pipeline import localize as localize_module
+
+    pin_ckpt = tmp_path / "pinhole.safetensors"
+    pin_ckpt.write_bytes(shipped_checkpoint("pinhole").read_bytes())
+    shipped = {"equirectangular": shipped_checkpoint(), "pinhole": pin_ckpt}
+    monkeypatch.setattr(localize_module, "shipped_checkpoint", shipped.__getitem__)
+    pin = _pinhole_log(seq_log, tmp_path / "pin.mcap", frames=2)
+    cfg = LocalizeConfig(smooth="none")
+    loc = Localizer("helsinki", cfg)
+    used = {
+        name: _checkpoint_used(loc.run(log, tmp_path / f"{name}.rho.mcap").path)
+        for name, log in (("pano", seq_log), ("pin", pin))
+    }
+    assert used == {"pano": shipped_checkpoint(), "pin": pin_ckpt}
+    mine = tmp_path / "mine.safetensors"
+    mine.write_bytes(shipped_checkpoint().read_bytes())
+    loc = Localizer("helsinki", cfg, mine)
+    for name, log in (("pano", seq_log), ("pin", pin)):
+        assert _checkpoint_used(loc.run(log, tmp_path / f"{name}-mine.rho.mcap").path) == mine
+    with pytest.raises(ConfigError, match="no shipped checkpoint for camera model 'fisheye'"):
+        shipped_checkpoint("fisheye")
 
 
 def test_a_lasting_gps_offset_is_tested_on_the_images_and_rejected(

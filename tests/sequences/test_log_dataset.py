@@ -120,7 +120,7 @@ def test_pinhole_logs_make_a_dataset_to_fine_tune_and_evaluate_on(
     pinhole_logs: list[Path], tmp_path: Path
 ) -> None:
     """Rendered dashcam logs (distorted, 320 x 240) -> a pinhole dataset (undistorted,
-    256 x 192, K per frame) -> samples of the stored frames -> ``train --init`` ->
+    256 x 192, K per frame) -> samples of the stored frames -> ``train --init shipped-pinhole`` ->
     ``evaluate``; a dataset of both camera models is refused."""
     from rho_track.learn.data import SampleConfig, TrainingSamples
     from rho_track.model.checkpoint import load_checkpoint
@@ -141,9 +141,9 @@ def test_pinhole_logs_make_a_dataset_to_fine_tune_and_evaluate_on(
     assert s["views"].shape == (1, 3, 96, 128) and s["K"].shape == (1, 3, 3)
     np.testing.assert_allclose(float(s["gt"][2]), float(split.poses[0][2]), atol=1e-4)
     run, ev = tmp_path / "run", tmp_path / "ev"
-    assert main(["train", "--dataset", str(ds), "--out", str(run), "--init", "shipped",
-                 "--max-steps", "2", "--batch-size", "2", "--val-frames", "2", "--threads",
-                 "1", "--accelerator", "cpu"]) == 0  # fmt: skip
+    assert main(["train", "--dataset", str(ds), "--out", str(run), "--init",
+                 "shipped-pinhole", "--max-steps", "2", "--batch-size", "2", "--val-frames",
+                 "2", "--threads", "1", "--accelerator", "cpu"]) == 0  # fmt: skip
     model_file = str(run / "model.safetensors")
     assert main(["evaluate", "--checkpoint", model_file, "--dataset", str(ds), "--splits",
                  "val", "--max-frames", "3", "--out", str(ev)]) == 0  # fmt: skip

@@ -53,14 +53,14 @@ filter's turn rate, which is noise where the filter hops between a weak volume's
 Measured on 300 synthetic frames without odometry (``bench_filters``, sharp volumes, a
 filter that stays right): ATE 0.38 m (0.29 with the earlier 3 deg and half the turn:
 where the filter is right, its turn rate helps a little), against 20.1 m with zero
-increments (which tie every frame to its predecessor's position). On bench_faults' no-odometry sequences (120 frames, shipped
-checkpoint, the smoother re-run on the same filter records, 2026-12-24), smoothed PR@5m
-before -> now: five dashcam walks and drives 42.5 -> 55.0, 21.7 -> 68.3, 23.3 -> 42.5
-(feature-poor), 33.3 -> 62.5, 36.7 -> 69.2 (filtered 52.5, 47.5, 40.8, 53.3, 65.0),
-the tests' 24-frame dashcam 12.5 -> 45.8 (filtered 54.2); five panoramic ones 92.5 ->
-92.5 (OR@5deg 92.5 -> 99.2), 90.8 -> 98.3, 96.7 -> 100, 91.7 -> 100, 95.0 -> 100
-(bench/README.md, Faults). ``gtsam.
-ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
+increments (which tie every frame to its predecessor's position). On bench_faults'
+no-odometry sequences (120 frames, shipped checkpoint, the smoother re-run on the same
+filter records, 2026-12-24), smoothed PR@5m before -> now: five dashcam walks and
+drives 42.5 -> 55.0, 21.7 -> 68.3, 23.3 -> 42.5 (feature-poor), 33.3 -> 62.5, 36.7 ->
+69.2 (filtered 52.5, 47.5, 40.8, 53.3, 65.0), the tests' 24-frame dashcam 12.5 -> 45.8
+(filtered 54.2); five panoramic ones 92.5 -> 92.5 (OR@5deg 92.5 -> 99.2), 90.8 -> 98.3,
+96.7 -> 100, 91.7 -> 100, 95.0 -> 100 (bench/README.md, Faults).
+``gtsam.ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
 a planar BetweenFactorPose2 built from the filter's speed and turn rate already carries.
 
 Covariance: GTSAM's marginals at the solution, times ``covariance_scale`` (a calibration

@@ -368,7 +368,7 @@ def test_visual_odometry_takes_the_tracks_step_only_when_asked(track_scale: bool
             return np.array([step_m or (2.5 if ground else 1.0), 0.0, 0.0])
 
     vo = FakeVo()
-    loc = SimpleNamespace(tracking=SimpleNamespace(use_gps=False))
+    loc = SimpleNamespace(config=SimpleNamespace(tracking=SimpleNamespace(use_gps=False)))
     frame = Frame(0, 0, None, CameraInfo("equirectangular", 64, 32), None, None)
     out = Localizer._visual_odometry(loc, SimpleNamespace(vo=vo), frame)  # type: ignore[arg-type]
     given = track_scale and not ground

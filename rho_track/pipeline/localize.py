@@ -178,7 +178,11 @@ class Localizer:
         self._maps: dict[tuple[float, float], OsmMap] = {}
         # the search's features per (checkpoint, map, area)
         self._features: dict[tuple[Path, int, object], MapFeatures] = {}
-        self.model_for("equirectangular")  # checks the checkpoint before any log is read
+        # the panoramic (or the given) checkpoint, loaded before any log is read; its
+        # parts for callers that match frames themselves
+        m = self.model_for("equirectangular")
+        self.checkpoint, self.matcher, self.temperature = m.checkpoint, m.matcher, m.temperature
+        self.tracking = m.tracking
 
     def model_for(self, camera_model: str) -> _Model:
         """The checkpoint that matches a log of ``camera_model`` (loaded once)."""
@@ -197,23 +201,6 @@ class Localizer:
                 )
             self._models[path] = _Model(path, matcher, temperature, tc)
         return self._models[path]
-
-    # the panoramic (or the given) checkpoint's, for callers that match frames themselves
-    @property
-    def checkpoint(self) -> Path:
-        return self.model_for("equirectangular").checkpoint
-
-    @property
-    def matcher(self) -> VolumeMatcher:
-        return self.model_for("equirectangular").matcher
-
-    @property
-    def temperature(self) -> float:
-        return self.model_for("equirectangular").temperature
-
-    @property
-    def tracking(self) -> SequentialConfig:
-        return self.model_for("equirectangular").tracking
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
         key = (meta.origin_lat, meta.origin_lon)

@@ -1,5 +1,6 @@
 """Global localization benchmark: rendered sequences localized without GPS (the whole map
-searched, ``rho_track.pipeline.global_search``), with the shipped checkpoint.
+searched, ``rho_track.pipeline.global_search``), with the shipped checkpoint (or
+``--checkpoint``: a candidate before shipping).
 
 Per map, ``--walks`` rendered walks (seeds from ``--seed``) and ``--drives`` drives (seeds
 from ``--seed`` + 100), 1024 x 512 panoramas (the renderer's default), each localized with
@@ -101,8 +102,12 @@ def merge(results: list[dict[str, Any]]) -> dict[str, Any]:
     """One result of several (same map and frames, distinct sequences): the sequences
     together, every case summarized again as ``main`` does."""
     first = results[0]
-    if any((r["map"], r["frames"]) != (first["map"], first["frames"]) for r in results):
-        raise SystemExit("bench_global --merge: the files differ in map or frames")
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return r["map"], r["frames"], r.get("checkpoint", "shipped")
+
+    if any(key(r) != key(first) for r in results):
+        raise SystemExit("bench_global --merge: the files differ in map, frames or checkpoint")
     seqs: dict[str, dict[str, Any]] = {}
     for r in results:
         for name, cases in r["sequences"].items():
@@ -133,7 +138,7 @@ def time_areas(a: argparse.Namespace) -> dict[str, Any]:
     from rho_track.pipeline.volumes import VolumeMatcher
     from sequences import open_log
 
-    loc = Localizer(a.map, LocalizeConfig())
+    loc = Localizer(a.map, LocalizeConfig(), a.checkpoint)
     osm = load_map(a.map)
     x0, y0, x1, y1 = osm.grid.extent
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
@@ -185,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--checkpoint", type=Path, help="a model other than the shipped one")
     ap.add_argument("--merge", nargs="+", type=Path, metavar="JSON",
                     help="summarize the sequences of these result files together (runs "
                     "of other seeds or travel modes, side by side) into --out")  # fmt: skip
@@ -202,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     cases = a.cases.split(",")
     result: dict[str, Any] = {"machine": machine(), "map": a.map, "frames": a.frames,
+                              "checkpoint": str(a.checkpoint or "shipped"),
                               "cases": {}, "sequences": {}}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         logs = []
@@ -215,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
                 opts: dict[str, Any] = {**CASES[case], "tracking.use_gps": False}
                 if case in ("no_odom", "vo") and travel == "drive":  # unscaled VO too
                     opts["tracking.search.speed_mps"] = a.drive_speed
-                loc = Localizer(a.map, override(override(LocalizeConfig(), opts), a.set))
+                cfg = override(override(LocalizeConfig(), opts), a.set)
+                loc = Localizer(a.map, cfg, a.checkpoint)
                 row = run_case(loc, log, Path(tmp) / f"{log.stem}-{case}.rho.mcap")
                 result["sequences"].setdefault(log.stem, {})[case] = row
                 rows[travel].append(row)

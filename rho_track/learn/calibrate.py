@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from rho_track._progress import progress_bar
 from rho_track.errors import ConfigError
 from rho_track.learn.evaluate import predict
 from rho_track.model.checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint
@@ -99,12 +100,14 @@ def calibrate(
     gts: list[torch.Tensor] = []
     views = [(camera, h) for h in hfovs] if camera == "pinhole" else [(camera, 90.0)]
     sets = [(v, c, h) for v in variations for c, h in views]
-    for var, cam, hfov in sets:
-        per_set = None if max_frames is None else max(1, max_frames // len(sets))
-        for p in predict(model, dataset, "val", var, 1.0, per_set, num_rotations,
-                         camera=cam, hfov_deg=hfov):  # fmt: skip
-            vols.append(p.log_probs.half())  # memory: K x H x W per frame
-            gts.append(p.gt_uvy)
+    with progress_bar(len(sets), "calibrate", unit="set") as bar:
+        for var, cam, hfov in sets:
+            per_set = None if max_frames is None else max(1, max_frames // len(sets))
+            for p in predict(model, dataset, "val", var, 1.0, per_set, num_rotations,
+                             camera=cam, hfov_deg=hfov):  # fmt: skip
+                vols.append(p.log_probs.half())  # memory: K x H x W per frame
+                gts.append(p.gt_uvy)
+            bar.update(1)
     before = {"temperature": 1.0, "nll": _nll(vols, gts, 1.0), **hdr_coverage(vols, gts, 1.0)}
     t = fit_temperature(vols, gts)
     after = {"temperature": t, "nll": _nll(vols, gts, t), **hdr_coverage(vols, gts, t)}

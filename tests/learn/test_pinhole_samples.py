@@ -145,3 +145,38 @@ def test_training_with_pinhole_batches_logs_each_kinds_validation(
     # the mixed loss is the frame-weighted mean of the two kinds' (2 pinhole frames, 1 pano)
     mixed = (2 * last["val/loss_pinhole"] + last["val/loss_pano"]) / 3
     assert last["val/loss"] == pytest.approx(mixed, rel=1e-5)
+
+
+def test_calibrating_each_camera_keeps_the_other_cameras_temperature(
+    dataset: Path, tmp_path: Path
+) -> None:
+    """``calibrate`` end to end on rendered frames: each camera's fit is the minimum of
+    its own NLL over the temperature, written into the checkpoint beside the other
+    camera's, which stays as it was (a checkpoint serves panoramas and pinhole logs)."""
+    from rho_track.learn.calibrate import _nll, calibrate
+    from rho_track.learn.evaluate import predict
+    from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
+
+    torch.manual_seed(0)  # tiles wide enough for the evaluation's 16 m offsets
+    model = RhoModel(make_config("tiny", {**SMALL, "tile_half_size_m": 20.0})).eval()
+    ck = save_checkpoint(tmp_path / "m.safetensors", model, 1.0)
+    pano = calibrate(ck, str(dataset), tmp_path / "pano.safetensors", max_frames=3)
+    t_pano = pano["after"]["temperature"]
+    pin = calibrate(tmp_path / "pano.safetensors", str(dataset), tmp_path / "both.safetensors",
+                    max_frames=6, camera="pinhole")  # fmt: skip
+    t_pin = pin["after"]["temperature"]
+    _, blob = load_checkpoint(tmp_path / "both.safetensors")
+    assert blob["temperature"] == pytest.approx(t_pano)
+    assert blob["temperature_pinhole"] == pytest.approx(t_pin)
+    assert pin["frames"] == 6 and pano["frames"] == 3  # the val split holds 3 frames
+    # the fit is the NLL's minimum: recomputed from the same frames, both neighbours are worse
+    vols, gts = [], []
+    for hfov in (60.0, 90.0, 120.0):
+        for p in predict(model, str(dataset), "val", "clean", 1.0, 2, camera="pinhole",
+                         hfov_deg=hfov):  # fmt: skip
+            vols.append(p.log_probs.half())
+            gts.append(p.gt_uvy)
+    best = _nll(vols, gts, t_pin)
+    assert best == pytest.approx(pin["after"]["nll"], rel=1e-5)
+    assert best <= min(_nll(vols, gts, t_pin * 0.8), _nll(vols, gts, t_pin * 1.25))
+    assert best <= pin["before"]["nll"] + 1e-6

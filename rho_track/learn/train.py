@@ -283,10 +283,19 @@ def train(cfg: TrainConfig) -> Path:
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    init = _warm_start(cfg.init_from) if cfg.init_from else None
+    resume = Path(cfg.out) / "checkpoints" / "last.ckpt"
+    resuming = cfg.resume and resume.exists()
+    init = _warm_start(cfg.init_from) if cfg.init_from and not resuming else None
     # a warm start keeps its checkpoint's config; --set overrides apply on top of it (only
-    # those that keep the weights' shapes, e.g. image_norm: load_state_dict checks)
-    mcfg = make_config(cfg.preset, list(cfg.overrides), base=init.cfg if init else None)
+    # those that keep the weights' shapes, e.g. image_norm: load_state_dict checks). A
+    # resumed run keeps the config it was started with (last.ckpt's), whatever its warm
+    # start or preset was: Lightning restores the weights only, and the same weights under
+    # another config (a 32 m BEV read as 16 m, another image normalization) train on wrongly
+    mcfg = (
+        _resumed_config(resume, cfg)
+        if resuming
+        else make_config(cfg.preset, list(cfg.overrides), base=init.cfg if init else None)
+    )
     if init is not None:
         try:
             RhoModel(mcfg).load_state_dict(init.state_dict())
@@ -298,8 +307,7 @@ def train(cfg: TrainConfig) -> Path:
     train_loader, val_loader = make_loaders(cfg, mcfg)  # checks the dataset first
     out = writable_folder(cfg.out)
     module = RhoLightning(config_to_dict(mcfg), cfg.lr)
-    resume = out / "checkpoints" / "last.ckpt"
-    if init is not None and not (cfg.resume and resume.exists()):
+    if init is not None:
         module.model.load_state_dict(init.state_dict())
         # the warm start's own validation (its own config) on the same frames: the number
         # to beat
@@ -341,7 +349,7 @@ def train(cfg: TrainConfig) -> Path:
         module,
         train_loader,
         val_loader,
-        ckpt_path=str(resume) if cfg.resume and resume.exists() else None,
+        ckpt_path=str(resume) if resuming else None,
     )
     minutes = (time.time() - t0) / 60
     if trainer.global_rank != 0:
@@ -355,6 +363,26 @@ def train(cfg: TrainConfig) -> Path:
             "train_minutes": round(minutes, 1),
         },
     )
+
+
+def _resumed_config(last: Path, cfg: TrainConfig) -> ModelConfig:
+    """The model config of the run whose ``last.ckpt`` is resumed. ``--set`` overrides
+    must agree with it (a resume continues a run; it does not change its model)."""
+    blob = torch.load(last, map_location="cpu", weights_only=True)  # no code from files
+    saved = config_from_dict(blob["hyper_parameters"]["model_config"])
+    asked = make_config(cfg.preset, list(cfg.overrides), base=saved)
+    changed = [
+        f"{f.name} {getattr(saved, f.name)!r} -> {getattr(asked, f.name)!r}"
+        for f in dataclasses.fields(saved)
+        if getattr(asked, f.name) != getattr(saved, f.name)
+    ]
+    if changed:
+        raise ConfigError(
+            f"--resume continues {last} with the model config it was trained with; "
+            f"--set would change {', '.join(changed)} (start a new --out to change it)"
+        )
+    logger.info("resuming %s (%s, depth_max_m %g)", last, saved.name, saved.depth_max_m)
+    return saved
 
 
 def _warm_start(path: str) -> RhoModel:

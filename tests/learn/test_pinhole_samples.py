@@ -6,6 +6,7 @@ pinhole branch alone."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 import torch
 
 from rho_track.camera import pinhole_from_equirect, tilt_rays
+from rho_track.errors import ConfigError
 from rho_track.learn.data import SampleConfig, TrainingSamples
 from rho_track.learn.samplers import MixedBatches
 from rho_track.model import RhoModel, make_config
@@ -180,3 +182,31 @@ def test_calibrating_each_camera_keeps_the_other_cameras_temperature(
     assert best == pytest.approx(pin["after"]["nll"], rel=1e-5)
     assert best <= min(_nll(vols, gts, t_pin * 0.8), _nll(vols, gts, t_pin * 1.25))
     assert best <= pin["before"]["nll"] + 1e-6
+
+
+def test_a_resumed_run_keeps_the_model_config_it_was_started_with(
+    dataset: Path, tmp_path: Path
+) -> None:
+    """``--resume`` without the first sitting's ``--init-from``: the run goes on with its
+    own config (the warm start's 'frame' normalization and BEV depth, not the preset's),
+    and a ``--set`` that would change it is refused."""
+    from rho_track.learn.train import TrainConfig, train
+    from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
+    from rho_track.model.configs import config_to_dict
+
+    torch.manual_seed(0)
+    own = {**SMALL, "image_norm": "frame", "depth_max_m": 10.0}  # neither is the preset's
+    start = RhoModel(make_config("tiny", own))
+    init = save_checkpoint(tmp_path / "init.safetensors", start)
+    run = TrainConfig(dataset=str(dataset), out=str(tmp_path / "run"), batch_size=1,
+                      val_frames=None, threads=1, seed=1, max_offset_m=8.0,
+                      pinhole_fraction=0.5)  # fmt: skip
+    train(replace(run, max_epochs=1, init_from=str(init)))
+    model_path = train(replace(run, max_epochs=2, resume=True))
+    last = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)
+    assert last["epoch"] == 1  # the second epoch ran, after the first sitting's
+    assert last["hyper_parameters"]["model_config"] == config_to_dict(start.cfg)
+    resumed, _ = load_checkpoint(model_path)
+    assert config_to_dict(resumed.cfg) == config_to_dict(start.cfg)
+    with pytest.raises(ConfigError, match=r"depth_max_m 10\.0 -> 16\.0"):
+        train(replace(run, max_epochs=3, resume=True, overrides=("depth_max_m=16",)))

@@ -365,7 +365,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="LocalizeConfig override, as localize --set")  # fmt: skip
     a = ap.parse_args(argv)
     if a.table:
-        print(table([json.loads(p.read_text()) for p in a.table]))
+        results = []
+        for p in a.table:
+            try:
+                results.append(json.loads(p.read_text()))
+            except (OSError, ValueError) as e:  # exit 2 with one line, not a traceback
+                ap.error(f"--table {p}: {e.strerror if isinstance(e, OSError) else e}")
+        print(table(results))
         return 0
     cases = a.cases.split(",")
     bad = sorted(set(cases) - set(CASES) - set(EXTRA_CASES))

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from importlib import resources
@@ -118,12 +119,25 @@ class OsmMap:
         return Tile(out, tgrid, (float(x), float(y)))
 
 
-def map_tile(osm: OsmMap, x: float, y: float, half: float) -> Tile | None:
-    """The tile, or None when its centre is off the map or it holds no map data."""
+def map_tile(osm: OsmMap, x: float, y: float, half: float, reach_m: float = 0.0) -> Tile | None:
+    """The tile, or None when its centre is off the map or it holds no map data. A centre
+    off the map by at most ``reach_m`` is moved onto the map (its nearest point, a cell
+    inside the edge): a camera at the map's edge, whose GPS fix or filter prediction falls
+    just outside it, still gets a tile that holds it (``TileConfig.edge_reach``)."""
     try:
         t = osm.tile(x, y, half)
     except TileError:
-        return None
+        if not reach_m > 0 or not (np.isfinite(x) and np.isfinite(y)):
+            return None
+        x0, y0, x1, y1 = osm.grid.extent
+        r = osm.grid.resolution
+        cx, cy = min(max(x, x0 + r), x1 - r), min(max(y, y0 + r), y1 - r)
+        if math.hypot(cx - x, cy - y) > reach_m:
+            return None
+        try:
+            t = osm.tile(cx, cy, half)
+        except TileError:
+            return None
     return t if t.raster.any() else None
 
 

@@ -285,7 +285,9 @@ class SequentialEstimator:
         self.counts.update(frames=1, filtered=1, with_volume=int(enc is not None))
         modes, initial = [], None
         if self.search.localized and enc is not None:
-            tile = map_tile(self.osm, float(est.pose[0]), float(est.pose[1]), self.per_frame_half_m)
+            half = self.per_frame_half_m
+            reach = self.config.tiles.edge_reach * half
+            tile = map_tile(self.osm, float(est.pose[0]), float(est.pose[1]), half, reach)
             lik = self._likelihood(enc, tile)[1] if tile is not None else None
             if self.search.config.start_from_mode_poses:
                 poses = self.search.mode_poses(self.config.filter.num_particles, self.rng)
@@ -377,7 +379,8 @@ class SequentialEstimator:
         c, gps, tr = self.config, inp.gps, self.tracker
         pf_tile = None
         if gps is not None:
-            pf_tile = map_tile(self.osm, gps[0][0], gps[0][1], self.per_frame_half_m)
+            half = self.per_frame_half_m
+            pf_tile = map_tile(self.osm, gps[0][0], gps[0][1], half, c.tiles.edge_reach * half)
             self.counts["gps_off_map"] += pf_tile is None
         f_tile = None
         if tr is not None:
@@ -395,7 +398,8 @@ class SequentialEstimator:
                                        "the log's ENU origin")  # fmt: skip
                     self.counts["search_at_origin"] += 1
                 half = c.tiles.search_half_size_m
-                f_tile = map_tile(self.osm, float(prior[0]), float(prior[1]), half)
+                reach = c.tiles.edge_reach * half
+                f_tile = map_tile(self.osm, float(prior[0]), float(prior[1]), half, reach)
         if pf_tile is None and f_tile is None:
             wanted = gps is not None or tr is not None
             self.counts["off_map" if wanted else "no_gps_no_filter"] += 1

@@ -33,13 +33,18 @@ class TileConfig:
     jitter_m: float = 0.0  # filter tile centre: prediction + U(-j, j) per axis
     margin_m: float = 16.0  # border band cropped from filter volumes (the BEV's reach)
     search_half_size_m: float = 64.0  # the first tiles without GPS
+    # a tile centre (GPS fix, filter prediction) off the map by at most this share of the
+    # tile's half-size moves onto the map's edge, so a camera walking along the edge keeps
+    # its volumes (0: no tile; bench_faults bavaria_small without odometry: per_frame
+    # PR@5m 90.8 -> 95.0, filtered 89.2 -> 95.0)
+    edge_reach: float = 0.5
 
     def __post_init__(self) -> None:
         check(
             self,
             positive=("per_frame_half_size_m", "min_half_size_m", "step_m",
                       "search_half_size_m"),
-            non_negative=("jitter_m", "margin_m"),
+            non_negative=("jitter_m", "margin_m", "edge_reach"),
             at_least={"max_half_size_m": self.min_half_size_m},
         )  # fmt: skip
 
@@ -69,4 +74,4 @@ def filter_tile(
     j = c.jitter_m
     off = rng.uniform(-j, j, 2) if j > 0 else np.zeros(2)
     half = filter_half_size(c, est, per_frame_half_m)
-    return map_tile(osm, est.pose[0] + off[0], est.pose[1] + off[1], half)
+    return map_tile(osm, est.pose[0] + off[0], est.pose[1] + off[1], half, c.edge_reach * half)

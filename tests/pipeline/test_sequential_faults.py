@@ -22,8 +22,9 @@ from filters.gps_motion import GpsMotionConfig
 from filters.particle import ParticleFilter
 from filters.trackers import GridTracker, make_tracker
 from rho_track.config import override
+from rho_track.errors import TileError
 from rho_track.geo import between, yaw_difference
-from rho_track.osm.map import Tile
+from rho_track.osm.map import Tile, map_tile
 from rho_track.pipeline.sequential import SequentialConfig, SequentialEstimator
 from rho_track.pipeline.tiles import TileConfig
 from rho_track.pipeline.volumes import crop_volume
@@ -514,3 +515,52 @@ def test_filter_and_smoother_share_the_runs_sensor_noise() -> None:
     links = _increments([np.array([1.0, 0.0, 0.0]), None], SmootherConfig(), noise)
     assert links[0][1] == noise.odometry
     assert links[1][1] == scaled_noise(noise.odometry, 4.5)  # a link with no motion at all
+
+
+class EdgeMap(FakeMap):
+    """A map that ends at ``y = edge`` as an ``OsmMap`` does: a tile centred beyond it is
+    a TileError (map data everywhere else)."""
+
+    def __init__(self, edge: float) -> None:
+        super().__init__()
+        self.edge = edge
+        self.grid = SimpleNamespace(extent=(-1e4, -1e4, 1e4, edge), resolution=0.5)
+
+    def tile(self, x: float, y: float, half: float) -> Tile:
+        if y > self.edge:
+            raise TileError(f"tile centre ({x:.1f}, {y:.1f}) m is outside the map")
+        return super().tile(x, y, half)
+
+
+def test_a_tile_centre_just_off_the_map_moves_onto_its_edge() -> None:
+    edge = EdgeMap(0.0)
+    t = map_tile(edge, 3.0, 5.0, 32.0, reach_m=16.0)  # type: ignore[arg-type]
+    assert t is not None and t.center_xy == pytest.approx((3.0, -0.5))  # a cell inside
+    assert map_tile(edge, 3.0, 17.0, 32.0, reach_m=16.0) is None  # type: ignore[arg-type]
+    assert map_tile(edge, 3.0, 5.0, 32.0) is None  # type: ignore[arg-type]
+    inside = map_tile(edge, 3.0, -2.0, 32.0, reach_m=16.0)  # type: ignore[arg-type]
+    assert inside is not None and inside.center_xy == (3.0, -2.0)  # on the map: as asked
+
+
+@pytest.mark.parametrize("seed", [5, 7])
+def test_a_camera_along_the_maps_edge_keeps_its_volumes(seed: int) -> None:
+    """bench_faults' bavaria_small walk runs along the map's edge, where GPS fixes and
+    filter predictions fall off the map: without odometry, frames without any tile had no
+    volume (per_frame PR@5m 90.8, the filter coasting through a U-turn to 22 m off, 89.2).
+    Here a camera walks north to 1.5 m short of the edge and turns east along it, without
+    odometry, GPS +-4 m: the filter's constant velocity carries its prediction off the map
+    at the turn. With tiles moved onto the edge every frame has its volume and the filter
+    stays on the camera; without, the filter is worse than its own frames."""
+    up = np.stack([np.zeros(20), -30.0 + 1.5 * np.arange(20), np.zeros(20)], axis=1)
+    east = np.stack([1.5 * np.arange(1, 41), np.full(40, -1.5), np.full(40, 90.0)], axis=1)
+    truth = np.concatenate([up, east])
+    gps = truth[:, :2] + np.random.default_rng(seed).normal(0, GPS_SD, (len(truth), 2))
+    res = _run(_frames(truth, None, gps), FakeMatcher(seed=seed), seed, osm=EdgeMap(0.0))
+    assert np.isfinite(res["per_frame"][:, 0]).all()
+    assert res["counts"]["gps_off_map"] == 0 and res["counts"]["filter_off_map"] == 0
+    assert _pr5(res["filtered"], truth) >= 95.0
+    assert _pr5(res["filtered"], truth) >= _pr5(res["per_frame"], truth) - 1
+    before = _run(_frames(truth, None, gps), FakeMatcher(seed=seed), seed, osm=EdgeMap(0.0),
+                  **{"tiles.edge_reach": 0.0})  # fmt: skip
+    assert before["counts"]["off_map"] >= 1  # frames without any tile, so without a volume
+    assert _pr5(before["filtered"], truth) < _pr5(before["per_frame"], truth) - 1

@@ -12,8 +12,8 @@ walk's 1.5 m/s or, for drives, ``--drive-speed``; both cases). Per case and trav
 mode: the share of sequences localized, the median frames to localize, false-lock frames
 (reported localized more than 10 m off), PR@1/5 m over the localized frames, the whole
 sequence's filtered PR@5m, seconds per frame while searching and after; per sequence also
-the hand-offs refused (``tracking.search.handoff_check``), the locks lost and the drops
-forgiven (``tracking.search.lost_veto_m``).
+the hand-offs refused (``tracking.search.handoff_check``), the locks lost, the drops
+forgiven (``tracking.search.lost_veto_m``) and the frames whose filter tile was off the map.
 
     .venv/bin/python -m bench.bench_global --map helsinki --walks 5 --drives 5 \\
         --frames 150 --out bench/results/global_helsinki.json
@@ -74,6 +74,7 @@ def run_case(loc: Localizer, log: Path, out: Path) -> dict[str, Any]:
         "handoff_rejected": res.counts.get("handoff_rejected", 0),
         "lost_lock": res.counts.get("lost_lock", 0),
         "lost_vetoed": res.counts.get("lost_vetoed", 0),
+        "filter_off_map": res.counts.get("filter_off_map", 0),  # its tile centre off the map
     }
 
 

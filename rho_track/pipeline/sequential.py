@@ -60,7 +60,7 @@ from filters.trackers import GridTrackerConfig, Tracker, make_tracker
 from rho_track._logger import logger
 from rho_track.config import check
 from rho_track.geo import yaw_error
-from rho_track.osm.map import OsmMap, Tile, map_tile
+from rho_track.osm.map import OsmMap, Tile
 from rho_track.pipeline.global_search import GlobalSearch, LockWatch, SearchConfig
 from rho_track.pipeline.relocalize import RelocalizeConfig, Relocalizer
 from rho_track.pipeline.sensors import FrameSensors, SensorReader
@@ -71,7 +71,7 @@ from rho_track.pipeline.smoothing import (
     restart,
     smooth_records,
 )
-from rho_track.pipeline.tiles import TileConfig, filter_tile
+from rho_track.pipeline.tiles import TileConfig, filter_tile, tile_at
 from rho_track.pipeline.volumes import (
     EncodedFrame,
     VolumeMatcher,
@@ -285,9 +285,8 @@ class SequentialEstimator:
         self.counts.update(frames=1, filtered=1, with_volume=int(enc is not None))
         modes, initial = [], None
         if self.search.localized and enc is not None:
-            half = self.per_frame_half_m
-            reach = self.config.tiles.edge_reach * half
-            tile = map_tile(self.osm, float(est.pose[0]), float(est.pose[1]), half, reach)
+            x, y, half = float(est.pose[0]), float(est.pose[1]), self.per_frame_half_m
+            tile = tile_at(self.osm, self.config.tiles, x, y, half)
             lik = self._likelihood(enc, tile)[1] if tile is not None else None
             if self.search.config.start_from_mode_poses:
                 poses = self.search.mode_poses(self.config.filter.num_particles, self.rng)
@@ -379,8 +378,7 @@ class SequentialEstimator:
         c, gps, tr = self.config, inp.gps, self.tracker
         pf_tile = None
         if gps is not None:
-            half = self.per_frame_half_m
-            pf_tile = map_tile(self.osm, gps[0][0], gps[0][1], half, c.tiles.edge_reach * half)
+            pf_tile = tile_at(self.osm, c.tiles, gps[0][0], gps[0][1], self.per_frame_half_m)
             self.counts["gps_off_map"] += pf_tile is None
         f_tile = None
         if tr is not None:
@@ -398,8 +396,7 @@ class SequentialEstimator:
                                        "the log's ENU origin")  # fmt: skip
                     self.counts["search_at_origin"] += 1
                 half = c.tiles.search_half_size_m
-                reach = c.tiles.edge_reach * half
-                f_tile = map_tile(self.osm, float(prior[0]), float(prior[1]), half, reach)
+                f_tile = tile_at(self.osm, c.tiles, float(prior[0]), float(prior[1]), half)
         if pf_tile is None and f_tile is None:
             wanted = gps is not None or tr is not None
             self.counts["off_map" if wanted else "no_gps_no_filter"] += 1

@@ -74,4 +74,10 @@ def filter_tile(
     j = c.jitter_m
     off = rng.uniform(-j, j, 2) if j > 0 else np.zeros(2)
     half = filter_half_size(c, est, per_frame_half_m)
-    return map_tile(osm, est.pose[0] + off[0], est.pose[1] + off[1], half, c.edge_reach * half)
+    return tile_at(osm, c, est.pose[0] + off[0], est.pose[1] + off[1], half)
+
+
+def tile_at(osm: OsmMap, c: TileConfig, x: float, y: float, half: float) -> Tile | None:
+    """``map_tile`` with the config's reach past the map's edge (``edge_reach`` of the
+    half-size): every tile of the sequential layer is cut here."""
+    return map_tile(osm, x, y, half, c.edge_reach * half)

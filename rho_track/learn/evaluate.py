@@ -102,6 +102,8 @@ def evaluate(
     shipped = shipped_checkpoint("pinhole" if camera == "pinhole" else "equirectangular")
     model, blob = load_checkpoint(checkpoint or shipped)  # a camera's own shipped model
     temp = float(blob.get("temperature", 1.0))
+    if camera == "pinhole" and blob.get("temperature_pinhole") is not None:
+        temp = float(blob["temperature_pinhole"])  # localize tempers pinhole frames with it
     results: dict[str, Any] = {}
     bar = None
     if progress:

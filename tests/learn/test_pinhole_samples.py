@@ -184,6 +184,33 @@ def test_calibrating_each_camera_keeps_the_other_cameras_temperature(
     assert best <= pin["before"]["nll"] + 1e-6
 
 
+def test_evaluate_tempers_pinhole_frames_with_the_pinhole_temperature(
+    dataset: Path, tmp_path: Path
+) -> None:
+    """``evaluate --camera pinhole`` reads its frames out as ``localize`` does, with the
+    checkpoint's pinhole temperature (the readout's sub-cell mean depends on it), and says
+    which temperature it used; panoramas keep theirs."""
+    from rho_track.learn.evaluate import evaluate, predict
+    from rho_track.metrics import summarize
+    from rho_track.model.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    model = RhoModel(make_config("tiny", {**SMALL, "tile_half_size_m": 20.0})).eval()
+    ck = save_checkpoint(tmp_path / "m.safetensors", model, 0.05, temperature_pinhole=20.0)
+    res = evaluate(ck, str(dataset), max_frames=3, progress=False, camera="pinhole")
+    assert res["temperature"] == pytest.approx(20.0)
+    assert evaluate(ck, str(dataset), max_frames=3, progress=False)["temperature"] == 0.05
+
+    def recall(t: float) -> dict[str, float]:
+        ps = list(predict(model, str(dataset), "val", "clean", t, 3, camera="pinhole"))
+        return summarize(np.concatenate([p.est_xyyaw for p in ps]),
+                         np.concatenate([p.gt_xyyaw for p in ps]))  # fmt: skip
+
+    assert res["results"]["val"]["clean"] == pytest.approx(recall(20.0))
+    # the two temperatures read the frames out differently: the check can fail
+    assert recall(20.0) != pytest.approx(recall(0.05))
+
+
 def test_a_resumed_run_keeps_the_model_config_it_was_started_with(
     dataset: Path, tmp_path: Path
 ) -> None:

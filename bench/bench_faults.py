@@ -83,6 +83,7 @@ KIDNAP_AT, KIDNAP_M = 60, 150.0
 
 
 POOR_RADIUS_M, POOR_MAX_SHARE = 30.0, 0.03  # --route feature_poor
+DASHCAM_HEIGHT_M = 1.5  # --camera pinhole: a car's dashcam (a roof rig: --camera-height 2.4)
 
 
 def building_share(scene: SynthScene, radius_m: float) -> Callable[[np.ndarray], np.ndarray]:
@@ -102,15 +103,22 @@ def building_share(scene: SynthScene, radius_m: float) -> Callable[[np.ndarray],
     return at
 
 
-def _scene(region: str, camera: str = "panorama", route: str = "any") -> SynthScene:
+def _scene(
+    region: str, camera: str = "panorama", route: str = "any", height_m: float | None = None
+) -> SynthScene:
     """The region's scene; ``route`` ``feature_poor``: trajectories only where at most
     POOR_MAX_SHARE of the map within POOR_RADIUS_M is buildings (wide roads, parks, the
     harbour and railway areas, outskirts), where a volume says where across the road the
-    camera is, not where along it."""
+    camera is, not where along it. ``height_m``: the camera's height above the ground
+    (default: a dashcam's DASHCAM_HEIGHT_M for ``pinhole``, the synth's range for panoramas);
+    the trajectory is the same at any height."""
     cfg = SynthConfig(512, 256)
     if camera == "pinhole":
-        traj = dataclasses.replace(cfg.trajectory, camera_height_m=(1.5, 1.5))
-        cfg = dataclasses.replace(cfg, pinhole=PinholeCamera(640, 480, 90.0), trajectory=traj)
+        cfg = dataclasses.replace(cfg, pinhole=PinholeCamera(640, 480, 90.0))
+        height_m = DASHCAM_HEIGHT_M if height_m is None else height_m
+    if height_m is not None:
+        traj = dataclasses.replace(cfg.trajectory, camera_height_m=(height_m, height_m))
+        cfg = dataclasses.replace(cfg, trajectory=traj)
     scene = SynthScene.build(region, 0, cfg)
     x_min = heldout_x_min(scene, DatasetConfig()) if region == "helsinki" else -np.inf
     share = building_share(scene, POOR_RADIUS_M)
@@ -259,11 +267,12 @@ def run_region(
     checkpoint: Path | None = None,
     camera: str = "panorama",
     route: str = "any",
+    height_m: float | None = None,
 ) -> dict[str, Any]:
     """Every case on one region; ``save`` gets the results after each case.
     ``checkpoint``: a model other than the shipped one (a candidate before shipping);
-    ``route``: ``any`` or ``feature_poor`` (``_scene``)."""
-    scene = _scene(region, camera, route)
+    ``route``: ``any`` or ``feature_poor``; ``height_m``: the camera's height (``_scene``)."""
+    scene = _scene(region, camera, route, height_m)
     plans = [plan_sequence(scene, sequence, 2 * n)]
     for i in range(1, 8):  # the kidnap's targets: the plans this scene admits
         try:
@@ -284,7 +293,7 @@ def run_region(
             plan.trajectory.poses[:n]))),
         "travel_mode": plan.trajectory.travel_mode, "speed_mps": float(plan.trajectory.speed_mps),
         "checkpoint": str(checkpoint) if checkpoint is not None else "shipped",
-        "cases": {},
+        "camera_height_m": float(plan.trajectory.camera_height_m), "cases": {},
     }  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for case in cases:
@@ -360,6 +369,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--route", choices=("any", "feature_poor"), default="any",
                     help="feature_poor: trajectories where buildings cover at most "
                     f"{100 * POOR_MAX_SHARE:g} %% within {POOR_RADIUS_M:g} m")  # fmt: skip
+    ap.add_argument("--camera-height", type=float, metavar="M",
+                    help="the camera's height above the ground (pinhole default "
+                    f"{DASHCAM_HEIGHT_M:g} m, a dashcam's; panoramas: the synth's "
+                    "range)")  # fmt: skip
     ap.add_argument("--table", nargs="+", type=Path, help="print the table of result files")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="LocalizeConfig override, as localize --set")  # fmt: skip
@@ -373,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
                 ap.error(f"--table {p}: {e.strerror if isinstance(e, OSError) else e}")
         print(table(results))
         return 0
+    if a.camera_height is not None and not 0.3 <= a.camera_height <= 10.0:
+        ap.error(f"--camera-height {a.camera_height:g}: a camera 0.3-10 m above the ground")
     cases = a.cases.split(",")
     bad = sorted(set(cases) - set(CASES) - set(EXTRA_CASES))
     if bad:
@@ -402,6 +417,7 @@ def main(argv: list[str] | None = None) -> int:
             a.checkpoint,
             a.camera,
             a.route,
+            a.camera_height,
         )
     except RhoTrackError as e:
         print(f"bench_faults: {e}", file=sys.stderr)

@@ -53,6 +53,7 @@ _XY = floats((2,), "'x,y' in metres")
 _BOX = floats((4,), "'whole' or X0,Y0,X1,Y1 in metres")
 FOV_RANGE = floats((2,), "LO,HI in degrees")
 DISTORTION = floats((4, 5), "K1,K2,P1,P2[,K3]")
+HEIGHT_RANGE = floats((1, 2), "LO,HI (or one height) in metres")
 
 
 def parse_xy(text: str) -> tuple[float, float]:

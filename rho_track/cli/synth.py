@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from rho_track.cli._args import COUNT, DISTORTION, SEED, default
+from rho_track.cli._args import COUNT, DISTORTION, HEIGHT_RANGE, SEED, default
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -48,12 +48,21 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _synth_dataset(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from rho_track.errors import ConfigError
-    from sequences.synth import DatasetConfig, build_dataset
+    from sequences.synth import DatasetConfig, SynthConfig, build_dataset
     from sequences.variations import parse_names
 
     if args.frames < 1 or args.sequences < 2 or args.heldout < 0:
         raise ConfigError("need --frames >= 1, --sequences >= 2 and --heldout >= 0")
+    synth = SynthConfig()
+    if args.camera_heights is not None:
+        lo, hi = args.camera_heights[0], args.camera_heights[-1]
+        if not 0.3 <= lo <= hi <= 5.0:
+            raise ConfigError(f"--camera-heights must be LO <= HI in [0.3, 5] m, got {lo:g},{hi:g}")
+        tr = dataclasses.replace(synth.trajectory, camera_height_m=(lo, hi))
+        synth = dataclasses.replace(synth, trajectory=tr)
     cfg = DatasetConfig(
         sequences=args.sequences,
         heldout_sequences=args.heldout,
@@ -62,6 +71,7 @@ def _synth_dataset(args: argparse.Namespace) -> int:
         height=args.height,
         variations=parse_names(args.variations),
         store_depth=args.depth,
+        synth=synth,
     )
     out = build_dataset(args.osm, args.out, args.seed, cfg, progress=True)
     print(f"wrote {out} (load it with sequences.synth.SynthDataset)")
@@ -117,3 +127,8 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--variations", default=",".join(d.variations),
                         help="comma-separated, or all (all eight)")  # fmt: skip
         sp.add_argument("--depth", action="store_true", help="also store depth maps (float16)")
+        lo, hi = d.synth.trajectory.camera_height_m
+        sp.add_argument("--camera-heights", type=HEIGHT_RANGE, default=None, metavar="LO,HI",
+                        help="camera height above the ground in m, drawn per sequence (default "
+                        f"{lo:g},{hi:g}: roof rigs; a pinhole model for dashcams and phones "
+                        "wants 1.2,2.6; one value: all at that height)")  # fmt: skip

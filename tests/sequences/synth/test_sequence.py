@@ -69,6 +69,16 @@ def test_cli_synth_dataset(town_osm: Path, tmp_path: Path) -> None:
     assert ds.variations == ("clean", "fog")
     assert len(ds.split("train")) + len(ds.split("val")) == 4 and len(ds.split("heldout")) == 0
     assert main([*argv[:5], "--sequences", "1"]) == 2
+    # the camera height range of the rendered sequences (a pinhole model's dashcams)
+    low = tmp_path / "low"
+    assert main([*argv[:4], str(low), *argv[5:], "--camera-heights", "1.2,1.4"]) == 0
+    h = np.concatenate([SynthDataset(low).split(s).camera_height for s in ("train", "val")])
+    assert len(h) == 4 and np.all((h >= 1.2) & (h <= 1.4)) and len(np.unique(h)) == 2
+    one = tmp_path / "one"
+    assert main([*argv[:4], str(one), *argv[5:], "--camera-heights", "1.5"]) == 0
+    assert np.allclose(SynthDataset(one).split("val").camera_height, 1.5)
+    for bad in ("1.6,1.2", "0.1", "x"):
+        assert main([*argv[:4], str(tmp_path / "bad"), *argv[5:], "--camera-heights", bad]) == 2
 
 
 def test_cli_synth_pinhole_writes_a_pinhole_log(town_osm: Path, tmp_path: Path) -> None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rho_track.cli._args import COUNT, FOV_RANGE, SEED, THREADS, default
+from rho_track.cli._args import COUNT, FOV_RANGE, HEIGHT_RANGE, SEED, THREADS, default
 
 DATASET_HELP = "folder written by synth-dataset or dataset"
 
@@ -48,6 +48,18 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _height_range(v: tuple[float, ...] | None) -> tuple[float, float] | None:
+    """``--camera-heights LO,HI`` (or one height) as ``(lo, hi)``; ConfigError if not LO <= HI."""
+    from rho_track.errors import ConfigError
+
+    if v is None:
+        return None
+    lo, hi = v[0], v[-1]
+    if not 0 <= lo <= hi:
+        raise ConfigError(f"--camera-heights must be 0 <= LO <= HI in m, got {lo:g},{hi:g}")
+    return lo, hi
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from rho_track.learn.evaluate import evaluate, write_report
     from rho_track.metrics import markdown_table
@@ -62,6 +74,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         args.num_rotations,
         camera=args.camera,
         hfov_deg=args.hfov,
+        camera_heights=_height_range(args.camera_heights),
     )
     j, m = write_report(res, Path(args.out))
     for split, rows in res["results"].items():
@@ -231,6 +244,9 @@ def register(name: str, sp: argparse.ArgumentParser) -> None:
                         help="panoramas, or each frame's front pinhole view (--hfov)")  # fmt: skip
         sp.add_argument("--hfov", type=float, default=default(evaluate, "hfov_deg"),
                         help="the pinhole view's horizontal FoV in deg")  # fmt: skip
+        sp.add_argument("--camera-heights", type=HEIGHT_RANGE, default=None, metavar="LO,HI",
+                        help="only the frames whose camera is LO-HI m above the ground (a "
+                        "dashcam's 1.2,1.7; default: all)")  # fmt: skip
         sp.add_argument("--out", required=True, help="output folder")
     elif name == "calibrate":
         from rho_track.learn.calibrate import calibrate

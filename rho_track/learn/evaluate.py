@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from rho_track.errors import ConfigError
 from rho_track.io_utils import atomic_write_text
 from rho_track.learn.data import SampleConfig, TrainingSamples
 from rho_track.metrics import markdown_table, summarize
@@ -58,15 +59,26 @@ def predict(
     max_offset_m: float = 16.0,
     camera: str = "panorama",
     hfov_deg: float = 90.0,
+    camera_heights: tuple[float, float] | None = None,
 ) -> Iterator[Prediction]:
     """Run the model over (a subset of) one split in one variation; ``camera="pinhole"``:
     on each frame's level front view of ``hfov_deg`` (a dashcam's), cut from its panorama,
-    with the same priors."""
+    with the same priors. ``camera_heights`` ``(lo, hi)``: only the frames whose camera is
+    that high above the ground (a dashcam's, a roof rig's)."""
     sc = SampleConfig(split, (variation,), max_offset_m, EVAL_SEED, True, camera=camera,
                       pinhole_hfov_deg=(hfov_deg, hfov_deg), pinhole_yaw_deg=0.0,
                       pinhole_tilt_deg=0.0)  # fmt: skip
     samples = TrainingSamples(dataset, model.cfg, sc)
-    idx = subset_indices(len(samples), max_frames)
+    rows = np.arange(len(samples))
+    if camera_heights is not None:
+        h = np.asarray(samples.split.camera_height, np.float64)
+        rows = rows[(h >= camera_heights[0]) & (h <= camera_heights[1])]
+        if len(rows) == 0:
+            raise ConfigError(
+                f"{dataset} {split}: no frame with its camera {camera_heights[0]:g}-"
+                f"{camera_heights[1]:g} m above the ground (it has {h.min():.2f}-{h.max():.2f})"
+            )
+    idx = rows[subset_indices(len(rows), max_frames)].tolist()
     loader = DataLoader(Subset(samples, idx), batch_size=batch_size, shuffle=False)
     res = model.cfg.bev_resolution_m
     model.eval()
@@ -96,9 +108,11 @@ def evaluate(
     progress: bool = True,
     camera: str = "panorama",
     hfov_deg: float = 90.0,
+    camera_heights: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
     """Metrics per split and variation: ``{split: {variation: summary}}`` plus config;
-    ``camera="pinhole"``: of front pinhole views of ``hfov_deg`` (``predict``)."""
+    ``camera="pinhole"``: of front pinhole views of ``hfov_deg``; ``camera_heights``: of
+    the frames whose camera is that high (``predict``)."""
     shipped = shipped_checkpoint("pinhole" if camera == "pinhole" else "equirectangular")
     model, blob = load_checkpoint(checkpoint or shipped)  # a camera's own shipped model
     temp = float(blob.get("temperature", 1.0))
@@ -115,7 +129,8 @@ def evaluate(
         for var in variations:
             est, gt = [], []
             for p in predict(model, dataset, split, var, temp, max_frames, num_rotations,
-                             camera=camera, hfov_deg=hfov_deg):  # fmt: skip
+                             camera=camera, hfov_deg=hfov_deg,
+                             camera_heights=camera_heights):  # fmt: skip
                 est.append(p.est_xyyaw)
                 gt.append(p.gt_xyyaw)
             results[split][var] = summarize(np.concatenate(est), np.concatenate(gt))
@@ -137,6 +152,7 @@ def evaluate(
         "num_rotations": num_rotations or blob["config"]["num_rotations_eval"],
         "max_frames": max_frames,
         "camera": camera if camera == "panorama" else f"pinhole {hfov_deg:g} deg",
+        "camera_heights_m": list(camera_heights) if camera_heights is not None else None,
         "results": results,
     }
 
@@ -147,7 +163,9 @@ def write_report(res: dict[str, Any], out_dir: str | os.PathLike[str]) -> tuple[
     lines = [
         f"# Evaluation of {res['model']} ({res['checkpoint']})",
         "",
-        f"Camera: {res.get('camera', 'panorama')}; K = {res['num_rotations']} rotations, "
+        f"Camera: {res.get('camera', 'panorama')}"
+        + (f", {h[0]:g}-{h[1]:g} m above the ground" if (h := res.get("camera_heights_m")) else "")
+        + f"; K = {res['num_rotations']} rotations, "
         f"temperature {res['temperature']:.3f}, frames per set: {res['max_frames'] or 'all'}. "
         "Recall in %.",
         "",

@@ -211,6 +211,33 @@ def test_evaluate_tempers_pinhole_frames_with_the_pinhole_temperature(
     assert recall(20.0) != pytest.approx(recall(0.05))
 
 
+def test_evaluate_keeps_the_frames_of_a_camera_height(dataset: Path, tmp_path: Path) -> None:
+    """``evaluate --camera-heights LO,HI``: exactly the frames whose camera is that high
+    (here one of the two training sequences), read out as without the filter; a range
+    no frame is in is a ConfigError (one line, exit 2)."""
+    from rho_track.errors import ConfigError
+    from rho_track.learn.evaluate import evaluate
+    from rho_track.model.checkpoint import save_checkpoint
+    from sequences.synth import SynthDataset
+
+    torch.manual_seed(0)
+    model = RhoModel(make_config("tiny", {**SMALL, "tile_half_size_m": 20.0})).eval()
+    ck = save_checkpoint(tmp_path / "m.safetensors", model, 1.0)
+    tr = SynthDataset(dataset).split("train")
+    h, seq = np.asarray(tr.camera_height), np.asarray(tr.sequence)
+    assert len(np.unique(h)) == 2  # two sequences, each at its own height
+    lo = float(h.min())
+    res = evaluate(ck, str(dataset), ("train",), progress=False, camera="pinhole",
+                   camera_heights=(lo - 1e-3, lo + 1e-3))  # fmt: skip
+    assert res["results"]["train"]["clean"]["frames"] == int(np.sum(seq == seq[h == lo][0]))
+    assert res["camera_heights_m"] == pytest.approx([lo - 1e-3, lo + 1e-3])
+    every = evaluate(ck, str(dataset), ("train",), progress=False, camera="pinhole",
+                     camera_heights=(0.0, 9.0))  # fmt: skip
+    assert every["results"]["train"]["clean"]["frames"] == len(h)
+    with pytest.raises(ConfigError, match="no frame with its camera"):
+        evaluate(ck, str(dataset), ("train",), progress=False, camera_heights=(0.5, 1.0))
+
+
 def test_a_resumed_run_keeps_the_model_config_it_was_started_with(
     dataset: Path, tmp_path: Path
 ) -> None:

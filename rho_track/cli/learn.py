@@ -15,7 +15,7 @@ def _train(args: argparse.Namespace) -> int:
     from rho_track.learn.train import TrainConfig, export_run, train
 
     if args.export_only:
-        print(f"wrote {export_run(args.out)}")
+        print(f"wrote {export_run(args.out, dataset=args.dataset)}")
         return 0
     cfg = TrainConfig(
         dataset=args.dataset,
@@ -174,6 +174,9 @@ def _checkpoint_info(args: argparse.Namespace) -> int:
         f"  trained on {t['dataset']} (variations {t['variations']}): epoch {t['epoch']}, "
         f"{t['steps']} steps, best val NLL {_num(t['best_val_loss'])}, {t['hardware']}"
     )
+    if t["camera_heights_m"]:
+        lo, hi = t["camera_heights_m"]
+        print(f"  training cameras {lo:g}-{hi:g} m above the ground")
     c = d["calibration"]
     if c:
         print(

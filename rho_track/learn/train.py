@@ -136,7 +136,12 @@ def errors_m_deg(
 
 
 class RhoLightning(L.LightningModule):
-    def __init__(self, model_config: dict[str, Any], lr: float = 1e-3) -> None:
+    def __init__(
+        self,
+        model_config: dict[str, Any],
+        lr: float = 1e-3,
+        camera_heights_m: list[float] | None = None,  # of the training data, for the export
+    ) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.model = RhoModel(config_from_dict(model_config))
@@ -306,7 +311,7 @@ def train(cfg: TrainConfig) -> Path:
             ) from None
     train_loader, val_loader = make_loaders(cfg, mcfg)  # checks the dataset first
     out = writable_folder(cfg.out)
-    module = RhoLightning(config_to_dict(mcfg), cfg.lr)
+    module = RhoLightning(config_to_dict(mcfg), cfg.lr, camera_heights(cfg.dataset))
     if init is not None:
         module.model.load_state_dict(init.state_dict())
         # the warm start's own validation (its own config) on the same frames: the number
@@ -394,9 +399,23 @@ def _warm_start(path: str) -> RhoModel:
     return model
 
 
-def export_run(out: str | Path, info: dict[str, Any] | None = None) -> Path:
+def camera_heights(dataset: str | os.PathLike[str]) -> list[float] | None:
+    """``[lo, hi]``: how high above the ground the cameras of a dataset's training split
+    are (m; ``localize`` warns of a log's camera outside them), None if it has no frames."""
+    from sequences.synth.dataset_reader import SynthDataset
+
+    h = np.asarray(SynthDataset(dataset).split("train").camera_height, np.float64)
+    return [round(float(h.min()), 2), round(float(h.max()), 2)] if h.size else None
+
+
+def export_run(
+    out: str | Path,
+    info: dict[str, Any] | None = None,
+    dataset: str | os.PathLike[str] | None = None,
+) -> Path:
     """Export the best checkpoint of a run folder (or its last one, if no validation has
-    run) as ``<out>/model.safetensors``; an interrupted run can be exported the same way."""
+    run) as ``<out>/model.safetensors``; an interrupted run can be exported the same way.
+    The info records the training cameras' heights (from the run, else ``dataset``'s)."""
     out = Path(out)
     ckpts = out / "checkpoints"
     best = ckpts / "best.ckpt" if (ckpts / "best.ckpt").exists() else ckpts / "last.ckpt"
@@ -409,8 +428,12 @@ def export_run(out: str | Path, info: dict[str, Any] | None = None) -> Path:
     cb: dict[str, Any] = next(
         (v for k, v in blob.get("callbacks", {}).items() if "ModelCheckpoint" in k), {}
     )
+    heights = blob["hyper_parameters"].get("camera_heights_m")
+    if heights is None and dataset is not None:
+        heights = camera_heights(dataset)
     full = {
         **(info or {}),
+        "camera_heights_m": heights,
         "exported_from": best.name,
         "checkpoint_epoch": blob.get("epoch"),
         "checkpoint_step": blob.get("global_step"),

@@ -225,6 +225,7 @@ def describe(path: str | os.PathLike[str]) -> dict[str, Any]:
             "steps": info.get("total_steps", info.get("checkpoint_step")),
             "best_val_loss": info.get("best_val_loss"),
             "hardware": info.get("hardware"),
+            "camera_heights_m": info.get("camera_heights_m"),
         },
         "calibration": {
             "frames": calib.get("frames"),

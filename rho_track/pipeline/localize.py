@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -148,6 +149,28 @@ class _Run:
     saved: dict[str, Any] | None
 
 
+HEIGHT_SLACK_M = 0.25  # a log's camera this far outside the training heights is warned of
+
+
+def height_warning(height_m: float | None, trained: tuple[float, float] | None) -> str | None:
+    """Why a checkpoint trained on cameras ``trained`` (lo, hi) m above the ground may
+    misplace a log's camera at ``height_m`` (None when it is within HEIGHT_SLACK_M of them,
+    or either is unknown): a model's depth comes in part from where the ground meets the
+    image, which moves with the camera's height (a pinhole model trained on 2.0-2.6 m views
+    puts a 1.5 m dashcam about a metre behind itself; bench/README.md, "The dashcam's
+    height")."""
+    if trained is None or height_m is None or not math.isfinite(height_m) or height_m <= 0:
+        return None
+    lo, hi = trained
+    if lo - HEIGHT_SLACK_M <= height_m <= hi + HEIGHT_SLACK_M:
+        return None
+    return (
+        f"the camera is {height_m:.2f} m above the ground, the checkpoint was trained on "
+        f"cameras {lo:.1f}-{hi:.1f} m up: its estimates may be off along the view (train "
+        "one at this height: rho-track synth-dataset --camera-heights)"
+    )
+
+
 @dataclass
 class _Model:
     """A loaded checkpoint: its matcher and the tracking settings its tiles imply."""
@@ -156,6 +179,7 @@ class _Model:
     matcher: VolumeMatcher
     temperature: float
     tracking: SequentialConfig
+    camera_heights_m: tuple[float, float] | None = None  # of its training data, if recorded
 
 
 class Localizer:
@@ -199,7 +223,9 @@ class Localizer:
                 tc = dataclasses.replace(
                     tc, tiles=dataclasses.replace(tc.tiles, per_frame_half_size_m=half)
                 )
-            self._models[path] = _Model(path, matcher, temperature, tc)
+            heights = (blob.get("info") or {}).get("camera_heights_m")
+            span = (float(heights[0]), float(heights[1])) if heights else None
+            self._models[path] = _Model(path, matcher, temperature, tc, span)
         return self._models[path]
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
@@ -293,6 +319,9 @@ class Localizer:
         reader = open_log(log, topics=topics, origin=origin)
         osm_map = self.map_for(reader.meta)
         m = self.model_for(reader.meta.camera_model)
+        unlike = height_warning(reader.meta.camera_height_m, m.camera_heights_m)
+        if unlike:
+            logger.warning("%s: %s (%s)", log, unlike, m.checkpoint.name)
         c = self.config
         tracker = spawn = None
         if c.filter != "none":

@@ -140,6 +140,14 @@ def test_training_with_pinhole_batches_logs_each_kinds_validation(
                       threads=1, seed=1, max_offset_m=8.0)  # fmt: skip
     model_path = train(cfg)
     assert model_path.exists()
+    # the export says how high the training cameras were (localize warns of others)
+    from rho_track.model.checkpoint import load_checkpoint
+    from sequences.synth import SynthDataset
+
+    h = np.asarray(SynthDataset(dataset).split("train").camera_height)
+    assert load_checkpoint(model_path)[1]["info"]["camera_heights_m"] == pytest.approx(
+        [h.min(), h.max()], abs=0.006
+    )
     rows = list(csv.DictReader(next((tmp_path / "run" / "logs").rglob("metrics.csv")).open()))
     val = [r for r in rows if r.get("val/loss")]
     last = {k: float(v) for k, v in val[-1].items() if v}

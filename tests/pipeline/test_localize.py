@@ -107,6 +107,48 @@ def test_auto_odometry_runs_visual_odometry_on_a_log_without_odom(
     np.testing.assert_allclose(odom[0], 0.0, atol=1e-9)  # the chain starts at the origin
 
 
+@pytest.mark.parametrize(
+    ("height", "trained", "warned"),
+    [(1.5, (2.0, 2.6), True), (3.2, (2.0, 2.6), True), (1.8, (2.0, 2.6), False),
+     (2.85, (2.0, 2.6), False), (1.5, None, False), (float("nan"), (2.0, 2.6), False)],
+)  # fmt: skip
+def test_a_camera_unlike_the_training_cameras_is_named(
+    height: float, trained: tuple[float, float] | None, warned: bool
+) -> None:
+    from rho_track.pipeline.localize import height_warning
+
+    said = height_warning(height, trained)
+    if not warned:
+        assert said is None  # within a quarter metre of the training heights, or unknown
+    else:
+        assert said is not None and f"{height:.2f} m above" in said and "2.0-2.6 m up" in said
+
+
+def test_localize_warns_of_a_camera_below_the_training_cameras(
+    seq_log: Path, checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A checkpoint whose training cameras were 3.0-3.5 m up, on a log 2.0-2.6 m up: the
+    warning names the log and the heights, once; the shipped checkpoint says nothing."""
+    from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
+
+    model, blob = load_checkpoint(checkpoint)
+    high = save_checkpoint(tmp_path / "high.safetensors", model, blob["temperature"],
+                           {**blob["info"], "camera_heights_m": [3.0, 3.5]},
+                           blob["temperature_pinhole"])  # fmt: skip
+    h = open_log(seq_log).meta.camera_height_m
+    assert 2.0 <= h <= 2.6
+    cfg = LocalizeConfig(filter="none", smooth="none")
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        localize(seq_log, "helsinki", tmp_path / "high.mcap", cfg, high)
+    said = [m for m in caplog.messages if "training" in m or "trained on" in m]
+    assert len(said) == 1 and "3.0-3.5 m up" in said[0] and f"{h:.2f} m above" in said[0]
+    assert str(seq_log) in said[0]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        localize(seq_log, "helsinki", tmp_path / "shipped.mcap", cfg, checkpoint)
+    assert not [m for m in caplog.messages if "trained on" in m]
+
+
 def test_no_gps_with_an_initial_position_searches_near_it(
     seq_log: Path, checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:

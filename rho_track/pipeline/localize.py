@@ -149,6 +149,19 @@ class _Run:
     saved: dict[str, Any] | None
 
 
+def _trained_heights(header: dict[str, Any]) -> tuple[float, float] | None:
+    """The checkpoint info's ``camera_heights_m`` as ``(lo, hi)``; None when absent or not
+    two finite numbers (a file's info is data, never trusted to be well formed)."""
+    v = (header.get("info") or {}).get("camera_heights_m")
+    if not isinstance(v, list | tuple) or len(v) != 2:
+        return None
+    try:
+        lo, hi = float(v[0]), float(v[1])
+    except (TypeError, ValueError):
+        return None
+    return (lo, hi) if math.isfinite(lo) and math.isfinite(hi) and lo <= hi else None
+
+
 HEIGHT_SLACK_M = 0.25  # a log's camera this far outside the training heights is warned of
 
 
@@ -223,9 +236,7 @@ class Localizer:
                 tc = dataclasses.replace(
                     tc, tiles=dataclasses.replace(tc.tiles, per_frame_half_size_m=half)
                 )
-            heights = (blob.get("info") or {}).get("camera_heights_m")
-            span = (float(heights[0]), float(heights[1])) if heights else None
-            self._models[path] = _Model(path, matcher, temperature, tc, span)
+            self._models[path] = _Model(path, matcher, temperature, tc, _trained_heights(blob))
         return self._models[path]
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:

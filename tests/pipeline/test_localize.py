@@ -124,6 +124,20 @@ def test_a_camera_unlike_the_training_cameras_is_named(
         assert said is not None and f"{height:.2f} m above" in said and "2.0-2.6 m up" in said
 
 
+@pytest.mark.parametrize(
+    ("info", "want"),
+    [({"camera_heights_m": [2.0, 2.6]}, (2.0, 2.6)), ({}, None), ({"camera_heights_m": "2"}, None),
+     ({"camera_heights_m": [2.6, 2.0]}, None), ({"camera_heights_m": ["a", 2]}, None),
+     ({"camera_heights_m": [None, 2.0]}, None), ({"camera_heights_m": [1.0, float("nan")]}, None)],
+)  # fmt: skip
+def test_the_training_heights_of_a_checkpoint_are_read_as_data(
+    info: dict, want: tuple[float, float] | None
+) -> None:
+    from rho_track.pipeline.localize import _trained_heights
+
+    assert _trained_heights({"info": info}) == want
+
+
 def test_localize_warns_of_a_camera_below_the_training_cameras(
     seq_log: Path, checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:

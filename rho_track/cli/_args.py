@@ -53,7 +53,17 @@ _XY = floats((2,), "'x,y' in metres")
 _BOX = floats((4,), "'whole' or X0,Y0,X1,Y1 in metres")
 FOV_RANGE = floats((2,), "LO,HI in degrees")
 DISTORTION = floats((4, 5), "K1,K2,P1,P2[,K3]")
-HEIGHT_RANGE = floats((1, 2), "LO,HI (or one height) in metres")
+_HEIGHTS = floats((1, 2), "LO,HI (or one height) in metres")
+
+
+def HEIGHT_RANGE(text: str) -> tuple[float, float]:
+    """An argparse type: ``LO,HI`` camera heights above the ground (one value: both), with
+    0 < LO <= HI."""
+    v = _HEIGHTS(text)
+    lo, hi = v[0], v[-1]
+    if not 0 < lo <= hi:
+        raise argparse.ArgumentTypeError(f"expected 0 < LO <= HI in metres, got {text!r}")
+    return lo, hi
 
 
 def parse_xy(text: str) -> tuple[float, float]:

@@ -48,18 +48,6 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _height_range(v: tuple[float, ...] | None) -> tuple[float, float] | None:
-    """``--camera-heights LO,HI`` (or one height) as ``(lo, hi)``; ConfigError if not LO <= HI."""
-    from rho_track.errors import ConfigError
-
-    if v is None:
-        return None
-    lo, hi = v[0], v[-1]
-    if not 0 <= lo <= hi:
-        raise ConfigError(f"--camera-heights must be 0 <= LO <= HI in m, got {lo:g},{hi:g}")
-    return lo, hi
-
-
 def _evaluate(args: argparse.Namespace) -> int:
     from rho_track.learn.evaluate import evaluate, write_report
     from rho_track.metrics import markdown_table
@@ -74,7 +62,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         args.num_rotations,
         camera=args.camera,
         hfov_deg=args.hfov,
-        camera_heights=_height_range(args.camera_heights),
+        camera_heights=args.camera_heights,
     )
     j, m = write_report(res, Path(args.out))
     for split, rows in res["results"].items():

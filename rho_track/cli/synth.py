@@ -8,6 +8,15 @@ import argparse
 from rho_track.cli._args import COUNT, DISTORTION, HEIGHT_RANGE, SEED, default
 
 
+def _camera_heights(lo: float, hi: float) -> tuple[float, float]:
+    """The rendered camera's height range, within what the renderer is made for."""
+    from rho_track.errors import ConfigError
+
+    if not 0.3 <= lo <= hi <= 5.0:
+        raise ConfigError(f"camera heights must be in [0.3, 5] m, got {lo:g}-{hi:g}")
+    return lo, hi
+
+
 def _synth(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -35,9 +44,8 @@ def _synth(args: argparse.Namespace) -> int:
             raise ConfigError(f"panorama size {w} x {h} is too small")
         cfg = dataclasses.replace(cfg, width=w, height=h)
     if args.camera_height is not None:
-        if not 0.3 <= args.camera_height <= 5.0:
-            raise ConfigError(f"--camera-height must be in [0.3, 5] m, got {args.camera_height}")
-        tr = dataclasses.replace(cfg.trajectory, camera_height_m=(args.camera_height,) * 2)
+        heights = _camera_heights(args.camera_height, args.camera_height)
+        tr = dataclasses.replace(cfg.trajectory, camera_height_m=heights)
         cfg = dataclasses.replace(cfg, trajectory=tr)
     with progress_bar(args.frames, "synth", delay=1.0) as bar:
         out = write_synth_log(
@@ -58,10 +66,9 @@ def _synth_dataset(args: argparse.Namespace) -> int:
         raise ConfigError("need --frames >= 1, --sequences >= 2 and --heldout >= 0")
     synth = SynthConfig()
     if args.camera_heights is not None:
-        lo, hi = args.camera_heights[0], args.camera_heights[-1]
-        if not 0.3 <= lo <= hi <= 5.0:
-            raise ConfigError(f"--camera-heights must be LO <= HI in [0.3, 5] m, got {lo:g},{hi:g}")
-        tr = dataclasses.replace(synth.trajectory, camera_height_m=(lo, hi))
+        tr = dataclasses.replace(
+            synth.trajectory, camera_height_m=_camera_heights(*args.camera_heights)
+        )
         synth = dataclasses.replace(synth, trajectory=tr)
     cfg = DatasetConfig(
         sequences=args.sequences,

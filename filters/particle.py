@@ -42,7 +42,11 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   prior they lowered bench_faults' Helsinki no_odom filtered PR@5m from 80.8 to 74.2 and
   76.7; only on the frames without an accepted fix, smoothed 92.5 -> 87.5). A filter
   that never had a fix (the global search's) gives them ``kidnap_prior_velocity`` (5 %):
-  with the average weight one volume's peak 9 m away captured a right lock. After either
+  with the average weight one volume's peak 9 m away captured a right lock. So does the
+  first update after ``initialize``, before any step: given the average weight there too,
+  the few samples injected on a feature-poor volume's other peak took the filter of
+  bench_faults' Helsinki feature-poor walk at its first frame (filtered PR@5m 100 -> 32.5
+  with its gate refusing 70 fixes; 100 again with the share). After either
   step, samples within ``turn_gate_m`` of the prediction headed more than
   ``turn_gate_deg`` away from it are dropped: such a turn is no kidnapping;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
@@ -185,6 +189,10 @@ class ParticleFilter:
     """Thin stateful wrapper: ``initialize`` once, then ``predict`` / ``update`` per frame.
     ``odometry``: the run's odometry noise (``filters.motion.SensorNoise.odometry``)."""
 
+    # the last motion step (set per instance); here for a state saved before it existed
+    # (``rho_track.pipeline.resume``), which then takes the first update's rule
+    _step: str | None = None
+
     def __init__(
         self,
         config: ParticleFilterConfig,
@@ -204,7 +212,9 @@ class ParticleFilter:
         self._w_slow: float | None = None
         self._w_fast: float | None = None
         self._velocity_from_hint = False
-        self._odometry_step = False  # whether the last prediction had odometry
+        # the last motion step: "odometry", "velocity" (constant velocity), or None (none
+        # since the filter started: its first update)
+        self._step: str | None = None
         self._had_fix = False  # whether any update had a GPS fix
 
     @property
@@ -247,6 +257,7 @@ class ParticleFilter:
         n = len(self.particles)
         self.velocity = initial_velocities(n, c.velocity, self.rng, speed_hint_mps)
         self._had_fix = False
+        self._step = None
         self.scale = 1.0 + c.odometry_scale_sigma * self.rng.standard_normal(n)
         self._velocity_from_hint = speed_hint_mps is not None
         self._w_slow = self._w_fast = None
@@ -297,7 +308,7 @@ class ParticleFilter:
             self.particles, self.velocity = propagate_velocity(
                 self.particles, self.velocity, dt, c.velocity, self.rng
             )
-        self._odometry_step = delta is not None
+        self._step = "odometry" if delta is not None else "velocity"
         if delta is not None:
             d = np.asarray(delta, np.float64)
             n = len(self.particles)
@@ -374,11 +385,13 @@ class ParticleFilter:
                 self.scale = self.scale.copy()
                 self.scale[idx] = self.scale[donors]
                 log_w = log_w.copy()
-                if self._odometry_step or not self._had_fix:
+                if self._step != "velocity" or not self._had_fix:
                     # together the kidnap_prior share of the prior (kidnap_prior_velocity
-                    # after a constant-velocity step), uniform over the tile: importance
-                    # weight uniform / sampling density
-                    share = c.kidnap_prior if self._odometry_step else c.kidnap_prior_velocity
+                    # after a constant-velocity step, and on the first update, before any
+                    # step), uniform over the tile: importance weight uniform / sampling
+                    # density
+                    odometry = self._step == "odometry"
+                    share = c.kidnap_prior if odometry else c.kidnap_prior_velocity
                     log_w[idx] = np.log(share / m)
                     log_w[idx[k:]] += _uniform_over_sampler(likelihood, self.particles[idx[k:]])
                     if k:

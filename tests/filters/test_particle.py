@@ -344,6 +344,27 @@ def test_injected_samples_carry_only_the_lost_share() -> None:
     assert np.all(_spurious_peak_run(odometry=False, gps_sd_m=3.0) < 1.0)
 
 
+def test_the_first_update_weighs_injected_samples_as_a_kidnapping() -> None:
+    """The first update after ``initialize`` (no motion step yet) with a fix: the injected
+    samples carry ``kidnap_prior_velocity``, as after a constant-velocity step without a
+    fix, not the average weight that constant-velocity steps of a filter with fixes give
+    them. A volume with two equal blobs 15 m apart and a fix 2 m from the camera's: the
+    posterior is the camera's blob (the fix is nearer), and so must every seed's estimate
+    be; with the average weight the few injected samples on the other blob took half of
+    the seeds there (bench_faults' Helsinki feature-poor walk: the filter started on such
+    a place, its gate refused 70 fixes, and it was 90 m off until a relocalization)."""
+    grid = simulate.tile_grid((-8.0, 0.0), 24.0)
+    blobs = [simulate.Blob((0.0, 0.0, 90.0)), simulate.Blob((-15.0, 0.0, 270.0))]
+    lik = VolumeLikelihood(simulate.blob_volume(grid, K, blobs), grid)
+    fix = (np.array([2.0, 1.0]), np.eye(2) * 49.0)
+    for seed in range(6):
+        pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(seed))
+        pf.initialize(lik, *fix)
+        est = pf.update(lik, *fix)
+        assert pf.injected > 0
+        assert np.hypot(*est.pose[:2]) < 1.0, (seed, est.pose)
+
+
 def test_injection_weights_are_neutral_on_a_flat_volume() -> None:
     """On a uniform volume the sampling density is the uniform: injected samples get the
     average prior weight, exactly as without the correction."""

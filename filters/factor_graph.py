@@ -45,6 +45,24 @@ those sequences the smoother without GPS factors was better than with them at in
 (8 frames), so treating each fix as independent counts it 8 times; ``gps_inflation`` 5
 (about 2 x sqrt(8)) keeps GPS as a weak anchor.
 
+GPS errors, ``gps_model="bias"`` (opt-in): instead of inflating independent fixes, each
+fix gets a bias state B(j) (ENU m), ``t(X(i)) + B(j) = fix`` under the white share
+``gps_white_share`` of the fix's stated variance, and the biases are a first-order
+Gauss-Markov process (``gps_bias_tau_s``; the rest of the variance is its stationary
+variance): the model ``sequences.noise.GpsNoise`` renders, so the smoother takes the
+fixes' displacements at their white noise and their absolute place at the bias's.
+With headings held it gives the closed-form Gaussian posterior (tests). Measured on the
+shipped model's dashcam benchmark (``bench_faults --camera pinhole --set
+tracking.smoother.gps_model=bias``, both regions, the same filter records, 2026-12-24):
+without odometry in Helsinki smoothed PR@5m 45.0 -> 48.3 (its filter 48.3) but in
+bavaria_small 74.2 -> 62.5, and smoothed PR@1m lower in 15 of the 18 cases (bavaria_small
+clean 72.5 -> 59.2); it costs 2-4 s per 120 frames without odometry against 0.1-0.3 s
+(Python factors). Re-smoothing the filter records of six no-odometry sequences
+(panoramas and the dashcam, two models) it lifted the dashcam's smoothed track to its
+filter's in three and left the panoramas as they were. Not the default: a sequence's
+GPS is better described than the fix covariance says only where its bias and white
+noise are known.
+
 Links without odometry: the filter's velocity increment over the frame interval
 (``motions``) under the loose ``velocity`` noise: its distance within 30 %, its turn
 hardly at all (90 deg, plus 100 % of the turn). The links are then forward-only moves,
@@ -76,12 +94,13 @@ ten cases) would allow it. Default 1.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import X
+from gtsam.symbol_shorthand import B, X
 from numpy.typing import ArrayLike, NDArray
 
 from filters.likelihood import VolumeMode
@@ -97,6 +116,7 @@ _DEG = np.pi / 180.0
 _MEASUREMENTS = ("mode", "max_mixture")
 _KERNELS = ("huber", "cauchy", "none")
 _OPTIMIZERS = ("gnc", "lm")
+_GPS_MODELS = ("bias", "inflated")
 
 
 @dataclass(frozen=True)
@@ -107,7 +127,12 @@ class SmootherConfig:
     max_mixture_iterations: int = 6  # re-selections at most
     min_sigma_m: float = 0.25  # floor on a mode's position std
     min_sigma_deg: float = 1.0  # floor on a mode's yaw std
-    gps_inflation: float = 5.0  # GPS std multiplier (correlated bias: module docstring)
+    # GPS: "inflated" (each fix independent, its std times gps_inflation) | "bias" (a
+    # Gauss-Markov bias state per fix; module docstring, GPS errors)
+    gps_model: str = "inflated"
+    gps_inflation: float = 5.0  # "inflated": GPS std multiplier (correlated bias)
+    gps_bias_tau_s: float = 30.0  # "bias": its correlation time
+    gps_white_share: float = 0.2  # "bias": the share of a fix's variance that is white
     gps_robust_k: float = 1.345  # Huber threshold of the GPS factors
     optimizer: str = "lm"  # "lm" (robust kernels) | "gnc" (GncLMOptimizer, TLS); docstring
     gnc_inlier_probability: float = 0.997  # TLS: beyond this chi-square quantile, dropped
@@ -129,12 +154,17 @@ class SmootherConfig:
     def __post_init__(self) -> None:
         check(
             self,
-            one_of={"measurement": _MEASUREMENTS, "robust": _KERNELS, "optimizer": _OPTIMIZERS},
+            one_of={"measurement": _MEASUREMENTS, "robust": _KERNELS, "optimizer": _OPTIMIZERS,
+                    "gps_model": _GPS_MODELS},
             positive=("robust_k", "min_sigma_m", "min_sigma_deg", "gps_robust_k",
-                      "anchor_sigma", "max_iterations", "covariance_scale"),
+                      "anchor_sigma", "max_iterations", "covariance_scale", "gps_bias_tau_s"),
             non_negative=("max_mixture_iterations", "relative_error_tol"),
             at_least={"gps_inflation": 1.0},
         )  # fmt: skip
+        if not 0.0 < self.gps_white_share < 1.0:
+            raise ConfigError(
+                f"SmootherConfig.gps_white_share must be in (0, 1), got {self.gps_white_share!r}"
+            )
         if not 0.0 < self.gnc_inlier_probability < 1.0:
             raise ConfigError(
                 f"SmootherConfig.gnc_inlier_probability must be in (0, 1), got "
@@ -234,6 +264,80 @@ def gps_factor(
     )
 
 
+_ErrorFn = Callable[[gtsam.CustomFactor, gtsam.Values, Any], F64]
+
+
+def _gps_bias_error(z: F64) -> _ErrorFn:
+    """The error of a fix ``z`` given X(i) and its bias B(j): ``t(X) + B - z`` (with
+    Jacobians: the translation moves with the pose's rotation of its local tangent)."""
+
+    def error(this: gtsam.CustomFactor, v: gtsam.Values, h: Any) -> F64:
+        keys = this.keys()
+        p, b = v.atPose2(keys[0]), v.atPoint2(keys[1])
+        if h is not None:
+            c, s = np.cos(p.theta()), np.sin(p.theta())
+            h[0] = np.array([[c, -s, 0.0], [s, c, 0.0]])
+            h[1] = np.eye(2)
+        return np.array([p.x(), p.y()]) + np.asarray(b, np.float64) - z
+
+    return error
+
+
+def _markov_error(phi: float) -> _ErrorFn:
+    """The error ``B(j+1) - phi * B(j)`` of a first-order Gauss-Markov bias."""
+
+    def error(this: gtsam.CustomFactor, v: gtsam.Values, h: Any) -> F64:
+        keys = this.keys()
+        b0, b1 = np.asarray(v.atPoint2(keys[0])), np.asarray(v.atPoint2(keys[1]))
+        if h is not None:
+            h[0] = -phi * np.eye(2)
+            h[1] = np.eye(2)
+        return b1 - phi * b0
+
+    return error
+
+
+def gps_bias_factors(
+    gps: Sequence[GpsFix2 | None],
+    times_s: ArrayLike,
+    config: SmootherConfig,
+    robust: bool | None = None,
+) -> tuple[list[gtsam.NonlinearFactor], list[gtsam.NonlinearFactor], int]:
+    """GPS with a correlated error (``gps_model="bias"``): per frame with a fix, a bias
+    B(j) (ENU m) and a factor ``t(X(i)) + B(j) = fix`` under the fix's white share of its
+    variance (Huber unless GNC weighs it); the biases are a first-order Gauss-Markov
+    process (correlation time ``gps_bias_tau_s``, the rest of each fix's variance as its
+    stationary variance): a zero-mean prior on the first, ``B(j+1) = phi B(j) + w``
+    between consecutive fixes. Returns (the bias chain's factors, the fix factors, the
+    number of biases)."""
+    t = np.asarray(times_s, np.float64)
+    chain: list[gtsam.NonlinearFactor] = []
+    fixes: list[gtsam.NonlinearFactor] = []
+    kern = _kernel("huber", config.gps_robust_k) if _robust(config, robust) else None
+    w = config.gps_white_share
+    j, t_prev = 0, 0.0
+    for i, fix in enumerate(gps):
+        if fix is None or not np.all(np.isfinite(np.asarray(fix[0], np.float64))):
+            continue
+        xy = np.asarray(fix[0], np.float64)
+        cov = np.asarray(fix[1], np.float64)[:2, :2]
+        white = gtsam.noiseModel.Gaussian.Covariance(np.ascontiguousarray(w * cov))
+        noise = white if kern is None else gtsam.noiseModel.Robust.Create(kern, white)
+        fixes.append(gtsam.CustomFactor(noise, [X(i), B(j)], _gps_bias_error(xy)))
+        bias_cov = np.ascontiguousarray((1.0 - w) * cov)
+        if j == 0:
+            chain.append(gtsam.PriorFactorPoint2(
+                B(0), np.zeros(2), gtsam.noiseModel.Gaussian.Covariance(bias_cov)))  # fmt: skip
+        else:
+            phi = float(np.exp(-max(t[i] - t_prev, 0.0) / config.gps_bias_tau_s))
+            step = gtsam.noiseModel.Gaussian.Covariance(
+                np.ascontiguousarray(max(1.0 - phi * phi, 1e-9) * bias_cov)
+            )
+            chain.append(gtsam.CustomFactor(step, [B(j - 1), B(j)], _markov_error(phi)))
+        j, t_prev = j + 1, float(t[i])
+    return chain, fixes, j
+
+
 _BREAK = OdometryNoise(0.0, 1e3, 1e3, 0.0, 0.0)  # a link that ties nothing
 
 
@@ -275,13 +379,16 @@ def build_graph(
     motions: Sequence[ArrayLike | None] | None = None,
     breaks: Sequence[bool] | None = None,
     noise: SensorNoise | None = None,
-) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    times_s: ArrayLike | None = None,
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, int]:
     """The factor graph and initial values of a sequence of N frames: ``initial`` poses
     ``[N x 3]``, N-1 increments, per frame a list of modes (best first, may be empty) of
     which ``selection[i]`` (default 0) is used, optional per-frame GPS fixes, and for
     links without odometry an optional motion increment (``_increments``); ``noise``: the
-    run's odometry noise (``filters.motion.SensorNoise``). Factor order:
-    the anchor, the N-1 motion links (the known inliers of GNC), then the measurements."""
+    run's odometry noise (``filters.motion.SensorNoise``); ``times_s``: the frames' times
+    (the GPS bias model needs them; without, the fixes are "inflated"). Factor order:
+    the anchor, the N-1 motion links and the GPS bias chain (the known inliers of GNC,
+    their number returned third), then the measurements."""
     init = np.asarray(initial, np.float64).reshape(-1, 3)
     n = len(init)
     if len(deltas) != n - 1 or len(modes) != n:
@@ -300,15 +407,30 @@ def build_graph(
     links = _increments(deltas, config, noise or SensorNoise(), motions, breaks)
     for i, (d, link_noise) in enumerate(links):
         graph.add(odometry_factor(i, d, link_noise))
+    fixes: list[gtsam.NonlinearFactor] = []
+    if gps is not None and config.gps_model == "bias" and times_s is not None:
+        chain, fixes, _ = gps_bias_factors(gps, times_s, config)
+        for f in chain:
+            graph.add(f)
+        j = 0
+        for i, fix in enumerate(gps):  # each bias starts as its fix's offset from the guess
+            if fix is not None and np.all(np.isfinite(np.asarray(fix[0], np.float64))):
+                values.insert(B(j), np.asarray(fix[0], np.float64) - init[i, :2])
+                j += 1
+    elif gps is not None:
+        fixes = [
+            gps_factor(i, fix, config)
+            for i, fix in enumerate(gps)
+            if fix is not None and np.all(np.isfinite(np.asarray(fix[0], np.float64)))
+        ]
+    known = graph.size()
     for i, ms in enumerate(modes):
         if ms:
             j = 0 if selection is None else selection[i]
             graph.add(mode_factor(i, ms[j], config))
-    if gps is not None:
-        for i, fix in enumerate(gps):
-            if fix is not None and np.all(np.isfinite(np.asarray(fix[0], np.float64))):
-                graph.add(gps_factor(i, fix, config))
-    return graph, values
+    for f in fixes:
+        graph.add(f)
+    return graph, values, known
 
 
 def _poses(values: gtsam.Values) -> F64:
@@ -346,7 +468,7 @@ class SmoothResult:
 
 
 def _optimize(
-    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, config: SmootherConfig
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, config: SmootherConfig, known: int
 ) -> tuple[gtsam.Values, F64 | None]:
     """The optimized values and, for GNC, the final weight of every factor."""
     params = gtsam.LevenbergMarquardtParams()
@@ -355,13 +477,13 @@ def _optimize(
     params.setAbsoluteErrorTol(0.0)
     if config.optimizer == "lm":
         return gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize(), None
-    # GNC with the truncated least squares loss: the anchor and the motion links (the
-    # first N factors, build_graph) are known inliers; a measurement whose whitened
-    # residual stays beyond the chi-square quantile gets weight 0 (a 40-frame GPS jump).
-    n = values.size()
+    # GNC with the truncated least squares loss: the anchor, the motion links and the GPS
+    # bias chain (the first ``known`` factors, build_graph) are known inliers; a
+    # measurement whose whitened residual stays beyond the chi-square quantile gets weight
+    # 0 (a 40-frame GPS jump).
     gnc = gtsam.GncLMParams(params)
     gnc.setLossType(gtsam.GncLossType.TLS)
-    gnc.setKnownInliers(list(range(n)))
+    gnc.setKnownInliers(list(range(known)))
     opt = gtsam.GncLMOptimizer(graph, values, gnc)
     opt.setInlierCostThresholdsAtProbability(config.gnc_inlier_probability)
     result = opt.optimize()
@@ -397,14 +519,15 @@ def smooth_batch(
     motions: Sequence[ArrayLike | None] | None = None,
     breaks: Sequence[bool] | None = None,
     noise: SensorNoise | None = None,
+    times_s: ArrayLike | None = None,
 ) -> SmoothResult:
     """Offline batch Levenberg-Marquardt over the whole sequence, initialized from
     ``initial`` (the filter's estimates). See ``build_graph`` for the inputs; the
     max-mixture uses every mode given per frame."""
     sel = [0] * len(modes)
-    args = (motions, breaks, noise)
-    graph, values = build_graph(initial, deltas, modes, gps, config, sel, *args)
-    result, weights = _optimize(graph, values, config)
+    args = (motions, breaks, noise, times_s)
+    graph, values, known = build_graph(initial, deltas, modes, gps, config, sel, *args)
+    result, weights = _optimize(graph, values, config, known)
     rounds = 1
     if config.measurement == "max_mixture":
         for _ in range(config.max_mixture_iterations):
@@ -412,8 +535,8 @@ def smooth_batch(
             if new == sel:
                 break
             sel = new
-            graph, _ = build_graph(initial, deltas, modes, gps, config, sel, *args)
-            result, weights = _optimize(graph, result, config)
+            graph, _, known = build_graph(initial, deltas, modes, gps, config, sel, *args)
+            result, weights = _optimize(graph, result, config, known)
             rounds += 1
     covs = None
     if covariances:

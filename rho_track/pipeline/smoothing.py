@@ -184,7 +184,7 @@ def smooth_records(
         np.stack(init), [_scaled(r.delta, odometry_scale) for r in recs[1:]],
         [r.modes for r in recs], [r.gps for r in recs], config, covariances=True,
         motions=[r.motion for r in recs[1:]], breaks=[r.break_before for r in recs[1:]],
-        noise=noise,
+        noise=noise, times_s=np.array([r.timestamp_ns for r in recs], np.float64) * 1e-9,
     )  # fmt: skip
     assert res.covariances is not None
     return [r.timestamp_ns for r in recs], res.poses, res.covariances

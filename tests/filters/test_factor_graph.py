@@ -251,3 +251,99 @@ def test_smoother_config_rejects_bad_values() -> None:
         smoother_config(robust="tukey")
     with pytest.raises(ConfigError):
         smoother_config(kernel="huber")
+
+
+def _gauss_markov(t: np.ndarray, sb: float, sw: float, tau: float, rng: np.random.Generator):
+    """GPS errors ``[N x 2]`` of a first-order Gauss-Markov bias (std ``sb``, correlation
+    time ``tau``) plus white noise ``sw``, and their covariance over the frames (per axis)."""
+    lag = np.abs(t[:, None] - t[None, :])
+    cov = sb**2 * np.exp(-lag / tau) + sw**2 * np.eye(len(t))
+    return np.linalg.cholesky(cov) @ rng.normal(0.0, 1.0, (len(t), 2)), cov
+
+
+def test_the_gps_bias_model_is_the_gaussian_posterior_of_its_model() -> None:
+    """``gps_model="bias"`` through ``smooth_records``: with headings held (a tight turn
+    on every link and at frame 0) the graph is linear in the positions, so the smoother
+    must give the closed-form Gaussian posterior of each axis: odometry differences D x =
+    u (std q), fixes z = x + e with e's Gauss-Markov-plus-white covariance S over the
+    frames, the weak anchor: x = (D'D/q^2 + S^-1 + A)^-1 (D'u/q^2 + S^-1 z + A x0), its
+    covariance the inverse. The independent-fix model ("inflated") is another estimate."""
+    from filters.motion import OdometryNoise, SensorNoise
+    from rho_track.pipeline.smoothing import FrameRecord, smooth_records
+
+    rng = np.random.default_rng(7)
+    n, sb, sw, tau, q, anchor = 40, 6.0, 2.0, 30.0, 0.05, 100.0
+    t = np.cumsum(rng.uniform(0.8, 1.6, n))  # irregular frame times, s
+    truth = simulate.trajectory(n, rng)
+    deltas = between(truth[:-1], truth[1:])
+    err, cov = _gauss_markov(t, sb, sw, tau, rng)
+    z = truth[:, :2] + err
+    var = sb**2 + sw**2
+    heading = _mode(truth[0], np.diag([1e6, 1e6, 1e-4]))  # holds the rotation only
+    init = truth + np.array([3.0, -2.0, 0.0])
+    recs = [
+        FrameRecord(int(t[i] * 1e9), deltas[i - 1] if i else None, None,
+                    [heading] if i == 0 else [], (z[i], np.eye(2) * var), init[i])
+        for i in range(n)
+    ]  # fmt: skip
+    links = SensorNoise(odometry=OdometryNoise(0.0, q, 1e-3, 0.0, 0.0))
+    conf = smoother_config(gps_model="bias", gps_bias_tau_s=tau, gps_white_share=sw**2 / var,
+                           gps_robust_k=1e6, anchor_sigma=anchor, min_sigma_deg=1e-3)  # fmt: skip
+    out = smooth_records(recs, conf, links)
+    assert out is not None
+    _, poses, covs = out
+    d = np.diff(np.eye(n), axis=0)  # [n-1 x n]
+    a = np.zeros((n, n))
+    a[0, 0] = 1.0 / anchor**2
+    info = d.T @ d / q**2 + np.linalg.inv(cov) + a
+    post = np.linalg.inv(info)
+    for axis in (0, 1):
+        u = np.diff(truth[:, axis])
+        want = post @ (d.T @ u / q**2 + np.linalg.solve(cov, z[:, axis]) + a[:, 0] * init[0, axis])
+        np.testing.assert_allclose(poses[:, axis], want, atol=1e-3)
+        np.testing.assert_allclose(covs[:, axis, axis], np.diag(post), rtol=1e-2)
+    assert np.abs(poses[:, :2] - truth[:, :2]).max() > 0.5  # the fixes' bias moved it
+    infl = smooth_records(
+        recs, smoother_config(gps_robust_k=1e6, anchor_sigma=anchor, min_sigma_deg=1e-3), links
+    )
+    assert infl is not None
+    assert np.abs(infl[1][:, :2] - poses[:, :2]).max() > 0.05
+
+
+def test_the_gps_bias_factors_jacobians_match_finite_differences() -> None:
+    """The fix factor ``t(X) + B - z`` and the Gauss-Markov step ``B1 - phi B0``: their
+    linearized Jacobians against central differences of the whitened errors."""
+    from gtsam.symbol_shorthand import B
+
+    from filters.factor_graph import gps_bias_factors
+
+    fixes = [(np.array([3.0, -1.0]), np.eye(2) * 30.0), None,
+             (np.array([5.0, 1.0]), np.eye(2) * 40.0)]  # fmt: skip
+    conf = smoother_config(gps_model="bias")
+    chain, factors, nb = gps_bias_factors(fixes, [0.0, 1.0, 2.5], conf, robust=False)
+    assert (len(chain), len(factors), nb) == (2, 2, 2)
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Pose2(1.0, 2.0, 0.7))
+    v.insert(X(2), gtsam.Pose2(4.0, -1.0, -2.1))
+    v.insert(B(0), np.array([0.5, -0.3]))
+    v.insert(B(1), np.array([-1.2, 0.8]))
+    h = 1e-6
+    for f in [*chain, *factors]:
+        a, _ = f.linearize(v).jacobian()
+        cols, numeric = 0, []
+        for key in f.keys():
+            dim = 3 if gtsam.Symbol(key).chr() == ord("x") else 2
+            for k in range(dim):
+                d = np.zeros(dim)
+                d[k] = h
+                vp, vm = gtsam.Values(v), gtsam.Values(v)
+                if dim == 3:
+                    p = v.atPose2(key)
+                    vp.update(key, p.retract(d))
+                    vm.update(key, p.retract(-d))
+                else:
+                    vp.update(key, v.atPoint2(key) + d)
+                    vm.update(key, v.atPoint2(key) - d)
+                numeric.append((f.whitenedError(vp) - f.whitenedError(vm)) / (2 * h))
+            cols += dim
+        np.testing.assert_allclose(a, np.column_stack(numeric), atol=1e-6)

@@ -34,6 +34,9 @@ BAD = {
         {"robust_k": 0.0},
         {"gnc_inlier_probability": 1.0},
         {"max_iterations": 0},
+        {"gps_model": "kalman"},
+        {"gps_bias_tau_s": 0.0},
+        {"gps_white_share": 1.0},
     ],
     LikelihoodConfig: [{"temperature": 0.0}, {"outlier_weight": 1.5}],
     GpsMotionConfig: [{"window": 1}, {"course_max_age_s": 0.0}],
@@ -48,7 +51,10 @@ GOOD = {
         {"init_gps_sigma_m": 0.0, "odometry_scale_sigma": 0.0},
     ],
     GridFilterConfig: [{"num_yaw_bins": 4, "gps_outlier_prob": 0.0}],
-    SmootherConfig: [{"optimizer": "gnc", "max_mixture_iterations": 0, "gps_inflation": 1.0}],
+    SmootherConfig: [
+        {"optimizer": "gnc", "max_mixture_iterations": 0, "gps_inflation": 1.0},
+        {"gps_model": "bias", "gps_bias_tau_s": 1.0, "gps_white_share": 0.01},
+    ],
     LikelihoodConfig: [{"outlier_weight": 0.0}],
     SensorNoise: [{"no_odometry_inflation": 1.0}],
 }

@@ -53,15 +53,16 @@ variance): the model ``sequences.noise.GpsNoise`` renders, so the smoother takes
 fixes' displacements at their white noise and their absolute place at the bias's.
 With headings held it gives the closed-form Gaussian posterior (tests). Measured on the
 shipped model's dashcam benchmark (``bench_faults --camera pinhole --set
-tracking.smoother.gps_model=bias``, both regions, the same filter records, 2026-12-24):
+tracking.smoother.gps_model=bias``, both regions, the same filter records, at 46e371d,
+before 8844302 changed the filter's draws):
 without odometry in Helsinki smoothed PR@5m 45.0 -> 48.3 (its filter 48.3) but in
 bavaria_small 74.2 -> 62.5, and smoothed PR@1m lower in 15 of the 18 cases (bavaria_small
 clean 72.5 -> 59.2); it costs 2-4 s per 120 frames without odometry against 0.1-0.3 s
 (Python factors). Re-smoothing the filter records of six no-odometry sequences
 (panoramas and the dashcam, two models) it lifted the dashcam's smoothed track to its
-filter's in three and left the panoramas as they were. Not the default: a sequence's
-GPS is better described than the fix covariance says only where its bias and white
-noise are known.
+filter's in three and left the panoramas as they were. Not the default: with these two
+parameters it loses more than it gains; it is for GPS whose bias and white noise are
+known.
 
 Links without odometry: the filter's velocity increment over the frame interval
 (``motions``) under the loose ``velocity`` noise: its distance within 30 %, its turn

@@ -60,7 +60,7 @@ def test_cli_defaults_are_the_configs_defaults(monkeypatch: pytest.MonkeyPatch) 
     assert full.parse_args(["map-info", "helsinki"]).map == "helsinki"
 
 
-_CHOICES = {"measurement": "mode", "robust": "cauchy", "optimizer": "gnc"}
+_CHOICES = {"measurement": "mode", "robust": "cauchy", "optimizer": "gnc", "gps_model": "bias"}
 
 
 def _other(name: str, value: Any) -> Any:

@@ -550,7 +550,9 @@ def test_a_camera_along_the_maps_edge_keeps_its_volumes(seed: int) -> None:
     Here a camera walks north to 1.5 m short of the edge and turns east along it, without
     odometry, GPS +-4 m: the filter's constant velocity carries its prediction off the map
     at the turn. With tiles moved onto the edge every frame has its volume and the filter
-    stays on the camera; without, the filter is worse than its own frames."""
+    stays on the camera; without, the filter is worse (85-93 % against 100 % over six
+    seeds; whether some frames lose their tile entirely, and the filter falls below its own
+    frames, depends on the draws: 5 and 4 of those six)."""
     up = np.stack([np.zeros(20), -30.0 + 1.5 * np.arange(20), np.zeros(20)], axis=1)
     east = np.stack([1.5 * np.arange(1, 41), np.full(40, -1.5), np.full(40, 90.0)], axis=1)
     truth = np.concatenate([up, east])
@@ -562,5 +564,4 @@ def test_a_camera_along_the_maps_edge_keeps_its_volumes(seed: int) -> None:
     assert _pr5(res["filtered"], truth) >= _pr5(res["per_frame"], truth) - 1
     before = _run(_frames(truth, None, gps), FakeMatcher(seed=seed), seed, osm=EdgeMap(0.0),
                   **{"tiles.edge_reach": 0.0})  # fmt: skip
-    assert before["counts"]["off_map"] >= 1  # frames without any tile, so without a volume
-    assert _pr5(before["filtered"], truth) < _pr5(before["per_frame"], truth) - 1
+    assert _pr5(before["filtered"], truth) < _pr5(res["filtered"], truth) - 1

@@ -265,6 +265,17 @@ def gps_factor(
     )
 
 
+def _valid_fixes(gps: Sequence[GpsFix2 | None]) -> list[tuple[int, F64, F64]]:
+    """(frame, xy, covariance) of the fixes with a finite position."""
+    out = []
+    for i, fix in enumerate(gps):
+        if fix is not None:
+            xy = np.asarray(fix[0], np.float64)
+            if np.all(np.isfinite(xy)):
+                out.append((i, xy, np.asarray(fix[1], np.float64)))
+    return out
+
+
 _ErrorFn = Callable[[gtsam.CustomFactor, gtsam.Values, Any], F64]
 
 
@@ -316,12 +327,10 @@ def gps_bias_factors(
     fixes: list[gtsam.NonlinearFactor] = []
     kern = _kernel("huber", config.gps_robust_k) if _robust(config, robust) else None
     w = config.gps_white_share
-    j, t_prev = 0, 0.0
-    for i, fix in enumerate(gps):
-        if fix is None or not np.all(np.isfinite(np.asarray(fix[0], np.float64))):
-            continue
-        xy = np.asarray(fix[0], np.float64)
-        cov = np.asarray(fix[1], np.float64)[:2, :2]
+    t_prev = 0.0
+    valid = _valid_fixes(gps)
+    for j, (i, xy, full_cov) in enumerate(valid):
+        cov = full_cov[:2, :2]
         white = gtsam.noiseModel.Gaussian.Covariance(np.ascontiguousarray(w * cov))
         noise = white if kern is None else gtsam.noiseModel.Robust.Create(kern, white)
         fixes.append(gtsam.CustomFactor(noise, [X(i), B(j)], _gps_bias_error(xy)))
@@ -335,8 +344,8 @@ def gps_bias_factors(
                 np.ascontiguousarray(max(1.0 - phi * phi, 1e-9) * bias_cov)
             )
             chain.append(gtsam.CustomFactor(step, [B(j - 1), B(j)], _markov_error(phi)))
-        j, t_prev = j + 1, float(t[i])
-    return chain, fixes, j
+        t_prev = float(t[i])
+    return chain, fixes, len(valid)
 
 
 _BREAK = OdometryNoise(0.0, 1e3, 1e3, 0.0, 0.0)  # a link that ties nothing
@@ -413,17 +422,10 @@ def build_graph(
         chain, fixes, _ = gps_bias_factors(gps, times_s, config)
         for f in chain:
             graph.add(f)
-        j = 0
-        for i, fix in enumerate(gps):  # each bias starts as its fix's offset from the guess
-            if fix is not None and np.all(np.isfinite(np.asarray(fix[0], np.float64))):
-                values.insert(B(j), np.asarray(fix[0], np.float64) - init[i, :2])
-                j += 1
+        for j, (i, xy, _) in enumerate(_valid_fixes(gps)):  # its fix's offset from the guess
+            values.insert(B(j), xy - init[i, :2])
     elif gps is not None:
-        fixes = [
-            gps_factor(i, fix, config)
-            for i, fix in enumerate(gps)
-            if fix is not None and np.all(np.isfinite(np.asarray(fix[0], np.float64)))
-        ]
+        fixes = [gps_factor(i, (xy, cov), config) for i, xy, cov in _valid_fixes(gps)]
     known = graph.size()
     for i, ms in enumerate(modes):
         if ms:

@@ -45,24 +45,23 @@ those sequences the smoother without GPS factors was better than with them at in
 (8 frames), so treating each fix as independent counts it 8 times; ``gps_inflation`` 5
 (about 2 x sqrt(8)) keeps GPS as a weak anchor.
 
-GPS errors, ``gps_model="bias"`` (opt-in): instead of inflating independent fixes, each
-fix gets a bias state B(j) (ENU m), ``t(X(i)) + B(j) = fix`` under the white share
-``gps_white_share`` of the fix's stated variance, and the biases are a first-order
-Gauss-Markov process (``gps_bias_tau_s``; the rest of the variance is its stationary
-variance): the model ``sequences.noise.GpsNoise`` renders, so the smoother takes the
-fixes' displacements at their white noise and their absolute place at the bias's.
-With headings held it gives the closed-form Gaussian posterior (tests). Measured on the
-shipped model's dashcam benchmark (``bench_faults --camera pinhole --set
+GPS errors, ``gps_model="bias"`` (opt-in, with the LM optimizer): instead of inflating
+independent fixes, each fix gets a bias state B(j) (ENU m), ``t(X(i)) + B(j) = fix``
+under the white share ``gps_white_share`` of the fix's stated variance, and the biases
+are a first-order Gauss-Markov process (``gps_bias_tau_s``; the rest of the variance is
+its stationary variance): the model ``sequences.noise.GpsNoise`` renders, so the
+smoother takes the fixes' displacements at their white noise and their absolute place at
+the bias's. With headings held it gives the closed-form Gaussian posterior (tests).
+Measured on the shipped model's dashcam benchmark (``bench_faults --camera pinhole --set
 tracking.smoother.gps_model=bias``, both regions, the same filter records, at 46e371d,
-before 8844302 changed the filter's draws):
-without odometry in Helsinki smoothed PR@5m 45.0 -> 48.3 (its filter 48.3) but in
-bavaria_small 74.2 -> 62.5, and smoothed PR@1m lower in 15 of the 18 cases (bavaria_small
-clean 72.5 -> 59.2); it costs 2-4 s per 120 frames without odometry against 0.1-0.3 s
-(Python factors). Re-smoothing the filter records of six no-odometry sequences
-(panoramas and the dashcam, two models) it lifted the dashcam's smoothed track to its
-filter's in three and left the panoramas as they were. Not the default: with these two
-parameters it loses more than it gains; it is for GPS whose bias and white noise are
-known.
+before 8844302 changed the filter's draws): without odometry in Helsinki smoothed PR@5m
+45.0 -> 48.3 (its filter 48.3) but in bavaria_small 74.2 -> 62.5, and smoothed PR@1m
+lower in 15 of the 18 cases (bavaria_small clean 72.5 -> 59.2); it costs 2-4 s per 120
+frames without odometry against 0.1-0.3 s (Python factors). Re-smoothing the filter
+records of six no-odometry sequences (panoramas and the dashcam, two models) it lifted
+the dashcam's smoothed track to its filter's in three and left the panoramas as they
+were. Not the default: with these two parameters it loses more than it gains; it is for
+GPS whose bias and white noise are known.
 
 Links without odometry: the filter's velocity increment over the frame interval
 (``motions``) under the loose ``velocity`` noise: its distance within 30 %, its turn
@@ -162,6 +161,11 @@ class SmootherConfig:
             non_negative=("max_mixture_iterations", "relative_error_tol"),
             at_least={"gps_inflation": 1.0},
         )  # fmt: skip
+        if self.gps_model == "bias" and self.optimizer == "gnc":  # GNC clones its factors,
+            raise ConfigError(  # which gtsam cannot do for the bias model's Python factors
+                "SmootherConfig.gps_model 'bias' needs optimizer 'lm' (GNC cannot copy its "
+                "custom factors)"
+            )
         if not 0.0 < self.gps_white_share < 1.0:
             raise ConfigError(
                 f"SmootherConfig.gps_white_share must be in (0, 1), got {self.gps_white_share!r}"

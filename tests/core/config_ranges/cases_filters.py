@@ -37,6 +37,7 @@ BAD = {
         {"gps_model": "kalman"},
         {"gps_bias_tau_s": 0.0},
         {"gps_white_share": 1.0},
+        {"gps_model": "bias", "optimizer": "gnc"},
     ],
     LikelihoodConfig: [{"temperature": 0.0}, {"outlier_weight": 1.5}],
     GpsMotionConfig: [{"window": 1}, {"course_max_age_s": 0.0}],

@@ -114,7 +114,10 @@ def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, torch.Tenso
         data = p.read_bytes()
     except OSError as e:
         raise CheckpointError(f"{p}: cannot read it ({e.strerror or e})") from None
-    if data[:4] == _ZIP or data[:1] == _PICKLE:
+    # a safetensors header (8-byte length, then JSON) may begin with the pickle opcode's
+    # byte: its length's low byte (1 in 256 files)
+    safetensors = data[8:9] == b"{"
+    if not safetensors and (data[:4] == _ZIP or data[:1] == _PICKLE):
         raise CheckpointError(
             f"{p}: an old pickle-based checkpoint (or not rho-track's); rho-track loads no "
             f"pickles: run `rho-track checkpoint convert {p} NEW.safetensors` once"

@@ -140,6 +140,24 @@ def test_checkpoint_info_prints_the_hash_and_json(capsys) -> None:
     assert d["training"]["epoch"] == 17 and d["calibration"]["frames"] == 96
 
 
+def test_a_header_length_that_starts_with_the_pickle_byte_loads(tmp_path: Path) -> None:
+    """A file whose header length's low byte is 0x80 (the pickle protocol opcode) is a
+    safetensors file like any other, not an old pickle (1 in 256 exported files was
+    refused as one)."""
+    from rho_track.model.checkpoint import encode_checkpoint
+
+    model, header = load_checkpoint()
+    for pad in range(256):
+        data = encode_checkpoint(model.state_dict(), header["config"], 0.9, {"pad": "x" * pad})
+        if data[0] == 0x80:
+            break
+    p = tmp_path / "m.safetensors"
+    p.write_bytes(data)
+    tensors, h = read_checkpoint(p)
+    assert h["weights_sha256"] == header["weights_sha256"] and h["info"]["pad"] == "x" * pad
+    assert main(["checkpoint", "info", str(p)]) == 0
+
+
 def test_a_foreign_file_is_one_line(tmp_path: Path) -> None:
     p = tmp_path / "notes.safetensors"
     p.write_bytes(io.BytesIO(b"\x10\x00\x00\x00\x00\x00\x00\x00{}").getvalue())

@@ -154,6 +154,7 @@ def test_a_header_length_that_starts_with_the_pickle_byte_loads(tmp_path: Path) 
     p = tmp_path / "m.safetensors"
     p.write_bytes(data)
     tensors, h = read_checkpoint(p)
+    assert data[0] == 0x80 and set(tensors) == set(model.state_dict())
     assert h["weights_sha256"] == header["weights_sha256"] and h["info"]["pad"] == "x" * pad
     assert main(["checkpoint", "info", str(p)]) == 0
 

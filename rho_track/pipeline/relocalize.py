@@ -19,7 +19,16 @@ The hypothesis replaces the first filter only if all three rules hold:
    with it: its mean log_ml over the test lies at least ``fit_drop_nats`` below its level
    (the median of its log_ml on its last ``fit_window`` frames whose fix passed the gate).
    A filter that explains its images as well as before is not lost; the GPS is, and a
-   look-alike street near the faulty fixes can score higher than the camera's own;
+   look-alike street near the faulty fixes can score higher than the camera's own.
+   Waived when the fixes *move* unlike the filter: a jumped or biased GPS moves as the
+   camera does, only displaced, so the displacement of the fixes since the first
+   rejected one of the streak matches the filter's own since then, and the offset
+   cancels in the difference. Where that difference fails a chi-square test
+   (``motion_chi2``, on ``after`` fixes in a row; covariance: both fixes' and both
+   predictions', which overstates it where the GPS bias cancels) the filter's motion is
+   wrong (turned around on a street that looks alike both ways, or on a wrong scale),
+   which no GPS offset explains: a filter whose images fit a wrong place as well as the
+   right one is still lost, and the images alone (rules 1 and 3) decide;
 3. **contrast**: the hypothesis explains its tiles better than a uniform guess over them,
    by at least ``min_contrast_nats`` per frame. The unnormalized scores' level differs
    between places by several nats, so a featureless tile can lead a filter that follows a
@@ -61,12 +70,19 @@ class RelocalizeConfig:
     fit_drop_nats: float = 4.0  # rule 2 (0: off)
     fit_window: int = 10  # agreeing frames the first filter's level is taken over
     min_contrast_nats: float = 1.0  # rule 3 (0: off)
+    motion_chi2: float = 13.8  # rule 2 waived when the fixes move unlike the filter (0: never)
 
     def __post_init__(self) -> None:
         check(
             self,
             at_least={"after": 1, "min_frames": 1, "fit_window": 1},
-            non_negative=("margin_nats", "reject_nats", "fit_drop_nats", "min_contrast_nats"),
+            non_negative=(
+                "margin_nats",
+                "reject_nats",
+                "fit_drop_nats",
+                "min_contrast_nats",
+                "motion_chi2",
+            ),
         )
         if self.frames < self.min_frames:
             raise ConfigError(
@@ -99,10 +115,13 @@ class Switch:
     frames: int
 
 
-def verdict(h: GpsHypothesis, c: RelocalizeConfig, scale: float, last: bool) -> str | None:
+def verdict(
+    h: GpsHypothesis, c: RelocalizeConfig, scale: float, last: bool, moved_unlike: bool = False
+) -> str | None:
     """``relocalize``, ``rejected``, ``rejected_fit``, ``rejected_flat``, or None (not yet
     decided); ``last``: the test's frames are used up. ``scale`` multiplies every
-    threshold (pinhole frames: ``VolumeMatcher.evidence_scale``)."""
+    threshold (pinhole frames: ``VolumeMatcher.evidence_scale``); ``moved_unlike``: the
+    fixes move unlike the first filter (rule 2 is waived)."""
     margin = h.log_ml - h.main_log_ml
     win, lose = scale * c.margin_nats, scale * c.reject_nats
     decided = h.frames >= c.min_frames and (margin >= win or margin <= -lose)
@@ -111,7 +130,8 @@ def verdict(h: GpsHypothesis, c: RelocalizeConfig, scale: float, last: bool) -> 
     if margin < win:
         return "rejected"
     still_fits = (
-        c.fit_drop_nats > 0
+        not moved_unlike
+        and c.fit_drop_nats > 0
         and h.main_level is not None
         and h.main_level - h.main_log_ml / h.frames < scale * c.fit_drop_nats
     )
@@ -126,16 +146,30 @@ def verdict(h: GpsHypothesis, c: RelocalizeConfig, scale: float, last: bool) -> 
 class Relocalizer:
     """The GPS hypothesis of one sequence: when to start it, its test, its verdict.
     ``gated`` counts consecutive fresh fixes the gate rejected; ``fits`` keeps the first
-    filter's log_ml on frames whose fix passed the gate (its level, rule 2)."""
+    filter's log_ml on frames whose fix passed the gate (its level, rule 2); ``anchor``
+    is the first rejected fix since the last that passed, with the prediction it was
+    gated against, and ``unlike`` counts the rejected fixes in a row since whose
+    displacement from it the filter's does not explain (rule 2's waiver)."""
 
     config: RelocalizeConfig = field(default_factory=RelocalizeConfig)
     gated: int = 0
     fits: list[float] = field(default_factory=list)
     hypothesis: GpsHypothesis | None = None
+    anchor: tuple[F64, F64, Estimate] | None = None
+    unlike: int = 0
 
-    def gate(self, passed: bool) -> None:
-        """A fresh fix passed the gate, or did not."""
+    def gate(self, passed: bool, fix: tuple[F64, F64], prediction: Estimate) -> None:
+        """A fresh fix (position, covariance) passed the gate against ``prediction``, or
+        did not."""
         self.gated = 0 if passed else self.gated + 1
+        if passed:
+            self.anchor, self.unlike = None, 0
+        elif self.anchor is None:
+            self.anchor = (np.asarray(fix[0], np.float64)[:2], np.asarray(fix[1])[:2, :2],
+                           prediction)  # fmt: skip
+        else:
+            nis = displacement_nis(self.anchor, fix, prediction)
+            self.unlike = self.unlike + 1 if nis > self.config.motion_chi2 > 0 else 0
 
     def agreed(self, log_ml: float) -> None:
         """The first filter's evidence on a frame whose fix passed the gate."""
@@ -177,7 +211,8 @@ class Relocalizer:
         h.log_ml += h.tracker.log_ml
         h.contrast += h.tracker.log_ml - lk.uniform_log_ml
         h.main_log_ml += main.log_ml if main.log_ml is not None else lk.uniform_log_ml
-        v = verdict(h, c, scale, last=h.frames >= c.frames)
+        unlike = self.unlike >= c.after
+        v = verdict(h, c, scale, last=h.frames >= c.frames, moved_unlike=unlike)
         if v is None:
             return None
         self.hypothesis = None
@@ -187,7 +222,9 @@ class Relocalizer:
             counts["gps_hypotheses_rejected_fit"] += v == "rejected_fit"
             counts["gps_hypotheses_rejected_flat"] += v == "rejected_flat"
             return None
-        self.fits = []
+        if unlike and verdict(h, c, scale, last=True) == "rejected_fit":
+            counts["relocalized_fit_waived"] += 1  # rule 2 alone would have kept it
+        self.fits, self.anchor, self.unlike = [], None, 0
         counts["relocalized"] += 1
         return Switch(h.tracker, h.start, h.poses, h.log_ml - h.main_log_ml, h.frames)
 
@@ -205,3 +242,17 @@ class Relocalizer:
         h = GpsHypothesis(new, start=max(record - self.gated + 1, 0), main_level=level)
         h.poses[record] = first.pose.copy()
         self.hypothesis = h
+
+
+def displacement_nis(
+    anchor: tuple[F64, F64, Estimate], fix: tuple[F64, F64], prediction: Estimate
+) -> float:
+    """Normalized squared difference between the fixes' displacement since ``anchor``'s
+    fix and the predictions' since its prediction: an offset common to both fixes (a GPS
+    jump, a bias) cancels. Covariance: both fixes' plus both predictions' (an upper
+    bound: their errors correlate)."""
+    a_xy, a_cov, a_pred = anchor
+    d = (np.asarray(fix[0], np.float64)[:2] - a_xy) - (prediction.pose[:2] - a_pred.pose[:2])
+    s = (np.asarray(fix[1], np.float64)[:2, :2] + a_cov + prediction.covariance[:2, :2]
+         + a_pred.covariance[:2, :2])  # fmt: skip
+    return float(d @ np.linalg.solve(s, d))

@@ -362,7 +362,7 @@ class SequentialEstimator:
         use_gps = inp.fresh_gps
         if prediction is not None and inp.fresh_gps is not None:
             passed = gps_nis(prediction, *inp.fresh_gps) <= self.config.gps_gate_chi2
-            self.relocalizer.gate(passed)
+            self.relocalizer.gate(passed, inp.fresh_gps, prediction)
             if not passed:
                 use_gps = None
                 self.counts["gps_gated"] += 1

@@ -241,6 +241,70 @@ def test_gps_jump_onto_a_look_alike_street(fit_rule: bool) -> None:
     _check_jump_100m_east(matcher, cfg, "gps_hypotheses_rejected_fit" if fit_rule else None, 90.0)
 
 
+@pytest.mark.parametrize("waiver", [True, False])
+def test_a_filter_turned_around_on_a_street_relocalizes_on_fixes_that_move_unlike_it(
+    waiver: bool,
+) -> None:
+    """A street that looks alike both ways (its reverse leading on the first three frames)
+    and a volume that is a ridge along it (20 m long): the filter starts turned around,
+    and the odometry carries it backward while the fixes go forward, so the gate rejects
+    them. Its images fit its place on the ridge nearly as well as while the GPS agreed,
+    so the fit rule alone keeps it lost (bench_faults' feature-poor dashcam walk, seed 1:
+    filtered PR@5m 2.5). The fixes' displacement since the streak began is not the
+    filter's (a GPS offset would cancel in it): rule 2 is waived, the images decide."""
+    rng = np.random.default_rng(6)
+    truth = simulate.trajectory(60, rng, step_m=3.0, turn_sd_deg=0.5)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (60, 2))
+    inc = simulate.drifting_odometry(truth, rng)
+    matcher = FakeMatcher(
+        seed=6, reverse=True, reverse_lead=dict.fromkeys(range(3), 8.0), along_sd_m=20.0
+    )
+    res = _run(_frames(truth, inc, gps), matcher, 6,
+               **{"relocalize.motion_chi2": 13.8 if waiver else 0.0})  # fmt: skip
+    err = simulate.position_errors(res["filtered"], truth)
+    c = res["counts"]
+    assert np.abs(yaw_difference(res["filtered"][5, 2], truth[5, 2])) > 150  # turned around
+    assert err[15] > 30.0, err
+    if waiver:
+        assert c["relocalized"] == 1 and c["relocalized_fit_waived"] == 1, c
+        assert np.all(err[30:] < 5.0), err
+    else:
+        assert c.get("relocalized", 0) == 0 and c["gps_hypotheses_rejected_fit"] >= 5, c
+        assert np.all(err[30:] > 50.0), err
+
+
+def test_the_fit_rule_waiver_cancels_a_gps_offset() -> None:
+    """``Relocalizer.gate``: fixes jumped 100 m east of predictions that follow the camera
+    move as the predictions do (the offset cancels: no waiver, however large the jump);
+    fixes moving against the predictions count toward it from the second rejected fix
+    on; a fix that passes the gate ends the streak. ``displacement_nis`` by hand."""
+    from filters import Estimate
+    from rho_track.pipeline.relocalize import Relocalizer, displacement_nis
+
+    fix_cov = np.diag([16.0, 16.0])
+    pred = [Estimate(np.array([0.0, 3.0 * k, 0.0]), np.diag([4.0, 4.0, 25.0])) for k in range(6)]
+    anchor = (np.array([100.0, 0.0]), fix_cov, pred[0])
+    assert displacement_nis(anchor, (np.array([100.0, 15.0]), fix_cov), pred[5]) == 0.0
+    # the fixes went 15 m north, the prediction 15 m south: 30 m over (16 + 16 + 4 + 4) m^2
+    back = Estimate(np.array([0.0, -15.0, 180.0]), np.diag([4.0, 4.0, 25.0]))
+    nis = displacement_nis(anchor, (np.array([100.0, 15.0]), fix_cov), back)
+    assert nis == pytest.approx(30.0**2 / 40.0)
+
+    r = Relocalizer()
+    for k in range(6):  # a 100 m jump: every fix rejected, none moving unlike the filter
+        r.gate(False, (np.array([100.0, 3.0 * k + 0.5 * (-1) ** k]), fix_cov), pred[k])
+    assert r.gated == 6 and r.unlike == 0
+    r.gate(True, (np.array([0.0, 18.0]), fix_cov), pred[5])
+    assert r.gated == 0 and r.anchor is None
+    turned = [Estimate(np.array([0.0, -3.0 * k, 180.0]), np.diag([4.0, 4.0, 25.0]))
+              for k in range(6)]  # fmt: skip
+    for k in range(6):  # the fixes go north, the turned-around filter south
+        r.gate(False, (np.array([0.0, 3.0 * k]), fix_cov), turned[k])
+    # 6k m over sqrt(40) m: 13.8 is passed from k = 4 (24^2 / 40 = 14.4) on
+    assert r.unlike == 2
+    assert displacement_nis(r.anchor, (np.array([0.0, 9.0]), fix_cov), turned[3]) < 13.8
+
+
 def _check_jump_100m_east(
     matcher: FakeMatcher, cfg: dict[str, Any], rejected_by: str | None, followed_m: float
 ) -> None:

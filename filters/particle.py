@@ -460,6 +460,22 @@ class ParticleFilter:
         step = max(1, len(idx) // n)
         return np.asarray(self.particles[idx[::step][:n]])
 
+    def odometry_scale_belief(self) -> tuple[float, float]:
+        """The weighted mean and std of the particles' odometry scale factors ((1, 0)
+        before the filter starts)."""
+        if len(self.scale) == 0:
+            return 1.0, 0.0
+        w = np.exp(self.log_weights)
+        w = w / w.sum()
+        m = float(w @ self.scale)
+        return m, float(np.sqrt(max(float(w @ (self.scale - m) ** 2), 0.0)))
+
+    def adopt_odometry_scale(self, mean: float, sd: float) -> None:
+        """Redraw the particles' odometry scale factors from N(``mean``, ``sd``): the
+        scale is the sensor's, so a filter started anew on another place (the GPS
+        hypothesis) takes what the filter before it learned instead of the prior."""
+        self.scale = mean + sd * self.rng.standard_normal(len(self.particles))
+
     def mean_odometry_scale(self) -> float:
         """The weighted mean of the particles' odometry scale factors (1 before any
         odometry has been seen)."""

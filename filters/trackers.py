@@ -159,6 +159,12 @@ class GridTracker:
         """The grid filter takes odometry at face value."""
         return 1.0
 
+    def odometry_scale_belief(self) -> tuple[float, float]:
+        return 1.0, 0.0
+
+    def adopt_odometry_scale(self, mean: float, sd: float) -> None:
+        """Nothing to adopt: the grid filter has no scale state."""
+
     def predict(
         self,
         delta: ArrayLike | None,

@@ -34,6 +34,14 @@ The hypothesis replaces the first filter only if all three rules hold:
    between places by several nats, so a featureless tile can lead a filter that follows a
    real but weak peak without having found anything.
 
+The hypothesis starts with the first filter's odometry scale where that filter had
+learned one (its particles' weighted mean and spread on its last frame whose fix passed
+the gate, if the spread is at most ``inherit_scale_max_sd``, half the particle filter's
+prior; widened to ``inherit_scale_min_sd``): the scale is the odometry's, not the
+place's, and a filter started on the prior runs ahead of or behind the camera on a
+street whose images say little about the position along it (a spread as wide as the
+prior is what the particles' selection left, not a measurement).
+
 A first filter whose tile is off the map has no image evidence; it is credited a uniform
 guess over the hypothesis's tile, so a filter that drove off the map loses. On pinhole
 frames every threshold is multiplied by ``VolumeMatcher.evidence_scale`` (the panorama
@@ -71,6 +79,9 @@ class RelocalizeConfig:
     fit_window: int = 10  # agreeing frames the first filter's level is taken over
     min_contrast_nats: float = 1.0  # rule 3 (0: off)
     motion_chi2: float = 13.8  # rule 2 waived when the fixes move unlike the filter (0: never)
+    inherit_scale: bool = True  # the hypothesis takes the first filter's odometry scale ...
+    inherit_scale_max_sd: float = 0.025  # ... when its belief was this narrow (prior: 0.05) ...
+    inherit_scale_min_sd: float = 0.01  # ... on its last agreeing frame, widened to this
 
     def __post_init__(self) -> None:
         check(
@@ -82,6 +93,8 @@ class RelocalizeConfig:
                 "fit_drop_nats",
                 "min_contrast_nats",
                 "motion_chi2",
+                "inherit_scale_max_sd",
+                "inherit_scale_min_sd",
             ),
         )
         if self.frames < self.min_frames:
@@ -149,7 +162,8 @@ class Relocalizer:
     filter's log_ml on frames whose fix passed the gate (its level, rule 2); ``anchor``
     is the first rejected fix since the last that passed, with the prediction it was
     gated against, and ``unlike`` counts the rejected fixes in a row since whose
-    displacement from it the filter's does not explain (rule 2's waiver)."""
+    displacement from it the filter's does not explain (rule 2's waiver); ``scale`` is
+    the first filter's odometry scale belief (mean, sd) on its last agreeing frame."""
 
     config: RelocalizeConfig = field(default_factory=RelocalizeConfig)
     gated: int = 0
@@ -157,6 +171,7 @@ class Relocalizer:
     hypothesis: GpsHypothesis | None = None
     anchor: tuple[F64, F64, Estimate] | None = None
     unlike: int = 0
+    scale: tuple[float, float] | None = None
 
     def gate(self, passed: bool, fix: tuple[F64, F64], prediction: Estimate) -> None:
         """A fresh fix (position, covariance) passed the gate against ``prediction``, or
@@ -171,9 +186,12 @@ class Relocalizer:
             nis = displacement_nis(self.anchor, fix, prediction)
             self.unlike = self.unlike + 1 if nis > self.config.motion_chi2 > 0 else 0
 
-    def agreed(self, log_ml: float) -> None:
-        """The first filter's evidence on a frame whose fix passed the gate."""
+    def agreed(self, log_ml: float, scale: tuple[float, float] | None = None) -> None:
+        """The first filter's evidence on a frame whose fix passed the gate, and its
+        odometry scale belief (``ParticleFilter.odometry_scale_belief``) there."""
         self.fits = [*self.fits, log_ml][-self.config.fit_window :]
+        if scale is not None:
+            self.scale = scale
 
     def step(
         self,
@@ -237,6 +255,10 @@ class Relocalizer:
         speed: tuple[float, float] | None,
     ) -> None:
         new.initialize(gps_lik, fix[0], fix[1], speed[0] if speed is not None else None)
+        c = self.config
+        if c.inherit_scale and self.scale is not None and self.scale[1] <= c.inherit_scale_max_sd:
+            mean, sd = self.scale  # the odometry's scale is the sensor's, not the place's
+            new.adopt_odometry_scale(mean, max(sd, c.inherit_scale_min_sd))
         first = new.update(gps_lik, fix[0], fix[1])
         level = float(np.median(self.fits)) if self.fits else None
         h = GpsHypothesis(new, start=max(record - self.gated + 1, 0), main_level=level)

@@ -432,7 +432,7 @@ class SequentialEstimator:
                 )
                 out.filtered = tr.update(v.lik, g_xy, g_cov, other)
                 if g_xy is not None and tr.log_ml is not None:  # the GPS agreed with it
-                    self.relocalizer.agreed(tr.log_ml)
+                    self.relocalizer.agreed(tr.log_ml, tr.odometry_scale_belief())
                 if self.watch is not None and self.spawn and self._lost(enc, v, prediction, out):
                     self.tracker, self.watch = self.spawn(), None  # search again
                     self.lost_xy = out.filtered.pose[:2].copy()

@@ -496,3 +496,38 @@ def test_odometry_holds_the_heading_where_volumes_prefer_the_opposite(
     (at 10x and 20x the opposite heading wins without that)."""
     assert np.all(_street_run(seed, flip) < 10.0)
     assert np.max(_street_run(seed, flip, **old, turn_gate_m=0.0)) > 170.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_filter_learns_its_odometrys_scale_and_a_new_one_adopts_it(seed: int) -> None:
+    """Odometry 8 % long: after 60 frames with GPS the particles' scale belief is within
+    1 % of 1 / 1.08 and narrower than the relocalizer's ``inherit_scale_max_sd``; a
+    filter that adopts it draws its particles' scales from N(mean, sd)."""
+    from rho_track.pipeline.relocalize import RelocalizeConfig
+
+    rng = np.random.default_rng(seed)
+    truth = simulate.trajectory(60, rng, step_m=3.0)
+    deltas = simulate.drifting_odometry(truth, rng, scale_bias=0.08)
+    gps = truth[:, :2] + rng.normal(0, GPS_SD, (60, 2))
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000), np.random.default_rng(seed + 1))
+    assert pf.odometry_scale_belief() == (1.0, 0.0)  # not started
+    for i in range(60):
+        if i == 0:
+            grid = simulate.tile_grid(gps[0], 32.0)
+        else:
+            grid = simulate.tile_grid(*suggest_tile(pf.predict(deltas[i - 1])))
+        lik = VolumeLikelihood(simulate.frame_volume(grid, K, truth[i], rng), grid)
+        if i == 0:
+            pf.initialize(lik, gps[0], GPS_COV)
+        pf.update(lik, gps[i], GPS_COV)
+    mean, sd = pf.odometry_scale_belief()
+    w = np.exp(pf.log_weights) / np.exp(pf.log_weights).sum()
+    assert mean == pytest.approx(float(w @ pf.scale))
+    assert sd == pytest.approx(float(np.sqrt(w @ (pf.scale - mean) ** 2)))
+    assert abs(mean - 1 / 1.08) < 0.01 and sd < RelocalizeConfig().inherit_scale_max_sd
+    new = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(9))
+    new.initialize(None, gps[-1], GPS_COV)
+    assert np.std(new.scale) == pytest.approx(0.05, rel=0.1)  # the prior
+    new.adopt_odometry_scale(mean, 0.02)
+    assert np.mean(new.scale) == pytest.approx(mean, abs=3 * 0.02 / np.sqrt(4000))
+    assert np.std(new.scale) == pytest.approx(0.02, rel=0.1)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from filters import ParticleFilterConfig, simulate
+from filters import ParticleFilterConfig, VolumeLikelihood, simulate
 from filters.gps_motion import GpsMotionConfig
 from filters.particle import ParticleFilter
 from filters.trackers import GridTracker, make_tracker
@@ -303,6 +303,42 @@ def test_the_fit_rule_waiver_cancels_a_gps_offset() -> None:
     # 6k m over sqrt(40) m: 13.8 is passed from k = 4 (24^2 / 40 = 14.4) on
     assert r.unlike == 2
     assert displacement_nis(r.anchor, (np.array([0.0, 9.0]), fix_cov), turned[3]) < 13.8
+
+
+@pytest.mark.parametrize(
+    ("belief", "inherit", "adopted"),
+    [
+        ((0.93, 0.004), True, (0.93, 0.01)),  # learned: taken, widened to the floor
+        ((0.93, 0.02), True, (0.93, 0.02)),
+        ((0.96, 0.049), True, None),  # as wide as the prior: nothing was learned
+        ((0.93, 0.004), False, None),  # inherit_scale off
+    ],
+)
+def test_the_gps_hypothesis_adopts_a_learned_odometry_scale(
+    belief: tuple[float, float], inherit: bool, adopted: tuple[float, float] | None
+) -> None:
+    """The hypothesis starts with the odometry scale belief the first filter had on its
+    last agreeing frame, if that belief is narrower than ``inherit_scale_max_sd``."""
+    from collections import Counter
+
+    from rho_track.pipeline.relocalize import RelocalizeConfig, Relocalizer
+
+    grid = simulate.tile_grid((0.0, 0.0), 32.0)
+    lik = VolumeLikelihood(
+        simulate.frame_volume(grid, K, np.zeros(3), np.random.default_rng(0)), grid
+    )
+    r = Relocalizer(RelocalizeConfig(inherit_scale=inherit))
+    r.agreed(-10.0, belief)
+    r.agreed(-10.0)  # a frame without a belief (the grid filter's) keeps the last one
+    r.gated = 3
+    new = _tracker(np.random.default_rng(1))
+    fix = (np.zeros(2), np.diag([16.0, 16.0]))
+    r.step(_tracker(np.random.default_rng(2)), lambda: new, 10, True, fix, lik,
+           (None, 1.0, None), lambda e: None, 1.0, Counter())  # fmt: skip
+    assert r.hypothesis is not None and r.hypothesis.tracker is new
+    mean, sd = float(np.mean(new.scale)), float(np.std(new.scale))
+    want = adopted or (1.0, 0.05)  # adopted, or the particle filter's prior
+    assert mean == pytest.approx(want[0], abs=0.005) and sd == pytest.approx(want[1], rel=0.15)
 
 
 def _check_jump_100m_east(

@@ -36,7 +36,14 @@ BAD = {
         {"per_frame_half_size_m": 0.0},
     ],
     ModesConfig: [{"top": 0}, {"temperature": 0.0}, {"gps_tile": -1}, {"min_mass": 1.5}],
-    RelocalizeConfig: [{"after": 0}, {"frames": 1}, {"margin_nats": -1.0}, {"motion_chi2": -1.0}],
+    RelocalizeConfig: [
+        {"after": 0},
+        {"frames": 1},
+        {"margin_nats": -1.0},
+        {"motion_chi2": -1.0},
+        {"inherit_scale_max_sd": -0.1},
+        {"inherit_scale_min_sd": -0.1},
+    ],
     SearchConfig: [
         {"pool": 0},
         {"lock_mass": 1.5},

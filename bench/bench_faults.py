@@ -20,10 +20,12 @@ default ``localize`` settings:
     night, motion_blur   the image variations (sequences.variations), sensors as clean
 
 Per case and track: PR@1m, PR@5m, OR@5deg, time to localize (frames), PR@5m from the fault
-on (``after``), for the filtered and smoothed tracks the consistency of their covariance
-(the share of errors inside the 95 % ellipse, ``inside95``, and the mean NEES: 95 % and 2
-when honest), and for the GPS faults the largest displacement of the filtered track
-toward the faulty GPS (``toward_gps_m``); for the kidnapping the frames until the filtered
+on (``after``), the median signed error along the camera's heading over the frames within
+5 m (``ahead_m``: > 0 ahead of the camera, < 0 behind: a model's or a filter's bias), for
+the filtered and smoothed tracks the consistency of their covariance (the share of errors
+inside the 95 % ellipse, ``inside95``, and the mean NEES: 95 % and 2 when honest), and
+for the GPS faults the largest displacement of the filtered track toward the faulty GPS
+(``toward_gps_m``); for the kidnapping the frames until the filtered
 error is back below 5 m; for clean, the lag check (median filtered / smoothed error against
 the same, previous and next frame's truth).
 
@@ -219,12 +221,15 @@ def evaluate_case(result: Path, case: str, jump: np.ndarray) -> dict[str, Any]:
     row: dict[str, Any] = {}
     for k, est in tracks.items():
         s = summarize(est, gt)
-        err = pose_errors(est, gt)["position_m"]
+        pe = pose_errors(est, gt)
+        err = pe["position_m"]
         after = summarize(est[start:], gt[start:])
+        near = pe["ahead_m"][err < 5.0]
         row[k] = {
             "PR@1m": s["PR@1m"], "PR@5m": s["PR@5m"],
             "OR@5deg": s["OR@5deg"] if k != "gps" else None,
             "ttl": time_to_localize(err), "PR@5m_after": after["PR@5m"],
+            "ahead_m": float(np.median(near)) if near.size else None,
         }  # fmt: skip
         cov = r.covariance.get(k) if k in ("filtered", "smoothed") else None
         cons = consistency(nees(est, gt, cov)) if cov is not None else None

@@ -3,7 +3,8 @@
 Position error: Euclidean distance (m). Heading error: circular |delta| in [0, 180] deg.
 PR@X m / OR@X deg: 100 x fraction of frames with error strictly below X. Lateral and
 longitudinal errors: the position error rotated into the ground-truth camera frame
-(longitudinal along the heading, lateral across it).
+(longitudinal along the heading, lateral across it); ``ahead_m`` is the longitudinal error
+signed (positive: the estimate is ahead of the camera).
 """
 
 from __future__ import annotations
@@ -28,13 +29,14 @@ def pose_errors(est: ArrayLike, gt: ArrayLike) -> dict[str, np.ndarray]:
     g = np.asarray(gt, np.float64).reshape(-1, 3)
     d = e[:, :2] - g[:, :2]
     fwd = yaw_to_direction(g[:, 2])
-    lon = np.abs(np.sum(d * fwd, axis=1))
+    ahead = np.sum(d * fwd, axis=1)
     lat = np.abs(d[:, 0] * fwd[:, 1] - d[:, 1] * fwd[:, 0])
     return {
         "position_m": np.hypot(d[:, 0], d[:, 1]),
         "yaw_deg": yaw_error(e[:, 2], g[:, 2]),
         "lateral_m": lat,
-        "longitudinal_m": lon,
+        "longitudinal_m": np.abs(ahead),
+        "ahead_m": ahead,  # signed longitudinal: > 0 ahead of the camera, < 0 behind
     }
 
 

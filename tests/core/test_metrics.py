@@ -40,6 +40,10 @@ def test_summary_of_hand_made_predictions() -> None:
     np.testing.assert_allclose(
         e["lateral_m"], [0.0, 0.0, 0.5 * np.sin(np.radians(1)), 6.0], atol=1e-12
     )
+    # signed: the last estimate is 8 m north of a camera heading south, so behind it
+    np.testing.assert_allclose(
+        e["ahead_m"], [2.0, 4.0, 0.5 * np.cos(np.radians(1)), -8.0], atol=1e-12
+    )
     s = summarize(est, gt)
     assert s["frames"] == 4
     assert (s["PR@1m"], s["PR@3m"], s["PR@5m"]) == (25.0, 50.0, 75.0)

@@ -318,14 +318,14 @@ def gps_bias_factors(
     times_s: ArrayLike,
     config: SmootherConfig,
     robust: bool | None = None,
-) -> tuple[list[gtsam.NonlinearFactor], list[gtsam.NonlinearFactor], int]:
+) -> tuple[list[gtsam.NonlinearFactor], list[gtsam.NonlinearFactor], list[tuple[int, F64, F64]]]:
     """GPS with a correlated error (``gps_model="bias"``): per frame with a fix, a bias
     B(j) (ENU m) and a factor ``t(X(i)) + B(j) = fix`` under the fix's white share of its
     variance (Huber unless GNC weighs it); the biases are a first-order Gauss-Markov
     process (correlation time ``gps_bias_tau_s``, the rest of each fix's variance as its
     stationary variance): a zero-mean prior on the first, ``B(j+1) = phi B(j) + w``
     between consecutive fixes. Returns (the bias chain's factors, the fix factors, the
-    number of biases)."""
+    fixes with a finite position, ``_valid_fixes``: bias j is the j-th of them)."""
     t = np.asarray(times_s, np.float64)
     chain: list[gtsam.NonlinearFactor] = []
     fixes: list[gtsam.NonlinearFactor] = []
@@ -349,7 +349,7 @@ def gps_bias_factors(
             )
             chain.append(gtsam.CustomFactor(step, [B(j - 1), B(j)], _markov_error(phi)))
         t_prev = float(t[i])
-    return chain, fixes, len(valid)
+    return chain, fixes, valid
 
 
 _BREAK = OdometryNoise(0.0, 1e3, 1e3, 0.0, 0.0)  # a link that ties nothing
@@ -423,10 +423,10 @@ def build_graph(
         graph.add(odometry_factor(i, d, link_noise))
     fixes: list[gtsam.NonlinearFactor] = []
     if gps is not None and config.gps_model == "bias" and times_s is not None:
-        chain, fixes, _ = gps_bias_factors(gps, times_s, config)
+        chain, fixes, valid = gps_bias_factors(gps, times_s, config)
         for f in chain:
             graph.add(f)
-        for j, (i, xy, _) in enumerate(_valid_fixes(gps)):  # its fix's offset from the guess
+        for j, (i, xy, _) in enumerate(valid):  # its fix's offset from the guess
             values.insert(B(j), xy - init[i, :2])
     elif gps is not None:
         fixes = [gps_factor(i, (xy, cov), config) for i, xy, cov in _valid_fixes(gps)]

@@ -465,10 +465,9 @@ class ParticleFilter:
         before the filter starts)."""
         if len(self.scale) == 0:
             return 1.0, 0.0
+        m = self.mean_odometry_scale()
         w = np.exp(self.log_weights)
-        w = w / w.sum()
-        m = float(w @ self.scale)
-        return m, float(np.sqrt(max(float(w @ (self.scale - m) ** 2), 0.0)))
+        return m, float(np.sqrt(w @ (self.scale - m) ** 2 / w.sum()))
 
     def adopt_odometry_scale(self, mean: float, sd: float) -> None:
         """Redraw the particles' odometry scale factors from N(``mean``, ``sd``): the

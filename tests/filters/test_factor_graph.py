@@ -320,8 +320,8 @@ def test_the_gps_bias_factors_jacobians_match_finite_differences() -> None:
     fixes = [(np.array([3.0, -1.0]), np.eye(2) * 30.0), None,
              (np.array([5.0, 1.0]), np.eye(2) * 40.0)]  # fmt: skip
     conf = smoother_config(gps_model="bias")
-    chain, factors, nb = gps_bias_factors(fixes, [0.0, 1.0, 2.5], conf, robust=False)
-    assert (len(chain), len(factors), nb) == (2, 2, 2)
+    chain, factors, valid = gps_bias_factors(fixes, [0.0, 1.0, 2.5], conf, robust=False)
+    assert (len(chain), len(factors), len(valid)) == (2, 2, 2)
     v = gtsam.Values()
     v.insert(X(0), gtsam.Pose2(1.0, 2.0, 0.7))
     v.insert(X(2), gtsam.Pose2(4.0, -1.0, -2.1))

@@ -133,7 +133,18 @@ class VelocityNoise:
     per second or one frame every few seconds (Mapillary). ``n_f``, ``n_l``, ``n_y`` keep the
     sampled paths from collapsing. Measured on a 16-frame held-out walk (1 m/s, one frame
     per 3.8 s): an absolute random walk of 1.5 m/s^2 dt lost the speed every frame (a
-    quarter of the particles piled at 0 m/s, the track fell 10-15 m behind)."""
+    quarter of the particles piled at 0 m/s, the track fell 10-15 m behind).
+
+    Turning around: walkers turn back and cars make U-turns, 180 deg within one frame
+    interval, which the turn rate reaches only in its tail. With probability
+    ``1 - exp(-turn_around_rate_hz dt)`` per step a hypothesis turns around instead:
+    heading + 180 deg (+ ``n_y``), forward ``u v dt`` with ``u ~ U(-1, 1)`` (it went on
+    for a part of the interval and came back for the rest), turn rate reset to its
+    stationary noise. Without it the panoramic filter of bench_faults' Helsinki walk
+    without odometry lost the two frames after its U-turn (12 m off): the turn gate keeps
+    injected samples from turning a track, so only the motion model can (bench/README.md,
+    "Without odometry a hypothesis may turn around"). None turns around on a step whose
+    turn is measured (visual odometry without a scale: ``turn_around=False``)."""
 
     sigma_speed_rel: float = 0.1  # log-speed random walk, per sqrt(s)
     sigma_speed_abs_mps: float = 0.2  # absolute speed random walk, m/s per sqrt(s)
@@ -145,6 +156,7 @@ class VelocityNoise:
     sigma_forward_rel: float = 0.1
     sigma_left_m: float = 0.3
     sigma_yaw_deg: float = 2.0
+    turn_around_rate_hz: float = 0.005  # turns back per second (0: never)
 
     def __post_init__(self) -> None:
         check(
@@ -152,7 +164,7 @@ class VelocityNoise:
             positive=("max_speed_mps", "init_max_speed_mps", "turn_tau_s"),
             non_negative=("sigma_speed_rel", "sigma_speed_abs_mps", "sigma_turn_dps",
                           "sigma_forward_m", "sigma_forward_rel", "sigma_left_m",
-                          "sigma_yaw_deg"),
+                          "sigma_yaw_deg", "turn_around_rate_hz"),
         )  # fmt: skip
 
 
@@ -162,9 +174,11 @@ def propagate_velocity(
     dt_s: float,
     noise: VelocityNoise,
     rng: np.random.Generator,
+    turn_around: bool = True,
 ) -> tuple[F64, F64]:
     """Poses ``[N x 3]`` and velocities ``[N x 2] (speed_mps, turn_dps)`` after ``dt_s``
-    (``VelocityNoise``); returns new arrays."""
+    (``VelocityNoise``); returns new arrays. ``turn_around=False``: no hypothesis turns
+    around (the step's turn is measured: visual odometry without a scale)."""
     p = np.asarray(poses, np.float64)
     vel = np.asarray(velocity, np.float64)
     n = len(p)
@@ -184,6 +198,13 @@ def propagate_velocity(
     out_v[:, 0] = np.minimum(np.abs(speed), noise.max_speed_mps)
     a = np.exp(-dt / noise.turn_tau_s)
     out_v[:, 1] = vel[:, 1] * a + noise.sigma_turn_dps * np.sqrt(1.0 - a * a) * z[4]
+    if turn_around and noise.turn_around_rate_hz > 0 and n:
+        back = rng.random(n) < -np.expm1(-noise.turn_around_rate_hz * dt)
+        if back.any():
+            m = int(back.sum())
+            inc[back, 0] = rng.uniform(-1.0, 1.0, m) * step[back]
+            inc[back, 2] = 180.0 + noise.sigma_yaw_deg * z[2, back]
+            out_v[back, 1] = noise.sigma_turn_dps * np.sqrt(1.0 - a * a) * z[4, back]
     return compose(p, inc), out_v
 
 

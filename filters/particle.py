@@ -306,7 +306,7 @@ class ParticleFilter:
                 self.velocity = self.velocity.copy()
                 self.velocity[:, 1] = float(np.asarray(unscaled, np.float64)[2]) / dt
             self.particles, self.velocity = propagate_velocity(
-                self.particles, self.velocity, dt, c.velocity, self.rng
+                self.particles, self.velocity, dt, c.velocity, self.rng, unscaled is None
             )
         self._step = "odometry" if delta is not None else "velocity"
         if delta is not None:

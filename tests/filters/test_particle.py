@@ -211,8 +211,12 @@ def test_a_wide_mode_window_keeps_a_tight_neighbour_out() -> None:
 def test_the_published_spread_grows_while_predicting_without_volumes() -> None:
     """Prediction alone (no volume, no odometry) for 30 frames from a 0.3 m cloud: the
     filter's estimate covariance follows its particles' spread to ~20 m (the 5 m window
-    alone held it below 2.5 m)."""
-    pf = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(7))
+    alone held it below 2.5 m). No turn-arounds here: particles that turned back leave the
+    mode's heading sector, so the cover of all particles would no longer be its spread."""
+    from filters.motion import VelocityNoise
+
+    config = ParticleFilterConfig(num_particles=4000, velocity=VelocityNoise(turn_around_rate_hz=0))
+    pf = ParticleFilter(config, np.random.default_rng(7))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([1.0, 1.0]))
     pf.particles[:, :2] = np.random.default_rng(1).normal(0.0, 0.3, (4000, 2))
     pf.particles[:, 2] = 90.0
@@ -267,8 +271,12 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
     """Without odometry and before any GPS speed, one step spreads the particles along
     their heading over 0-15 m/s x 3.8 s: the prediction must be their cover (mean and
     covariance of all of them), so that the tile holds the camera and the gate passes a
-    fix near it; a compact prediction stays the dominant mode."""
-    pf = ParticleFilter(ParticleFilterConfig(num_particles=4000), np.random.default_rng(3))
+    fix near it; a compact prediction stays the dominant mode. No turn-arounds (the
+    share that turns back heads west, outside the mode's heading sector)."""
+    from filters.motion import VelocityNoise
+
+    config = ParticleFilterConfig(num_particles=4000, velocity=VelocityNoise(turn_around_rate_hz=0))
+    pf = ParticleFilter(config, np.random.default_rng(3))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
     pf.particles[:, :2] = 0.0
     pf.particles[:, 2] = 90.0  # all heading east, unknown speed

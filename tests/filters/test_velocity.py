@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from filters import Estimate, LikelihoodConfig, VolumeLikelihood, simulate
 from filters.estimates import gps_nis
 from filters.motion import VelocityNoise, initial_velocities, propagate_velocity
-from rho_track.geo import compose
+from rho_track.geo import between, compose, yaw_difference
 
 QUIET = VelocityNoise(
     sigma_speed_rel=0.0, sigma_speed_abs_mps=0.0, sigma_turn_dps=0.0, sigma_forward_m=0.0,
-    sigma_forward_rel=0.0, sigma_left_m=0.0, sigma_yaw_deg=0.0,
+    sigma_forward_rel=0.0, sigma_left_m=0.0, sigma_yaw_deg=0.0, turn_around_rate_hz=0.0,
 )  # fmt: skip
 
 
@@ -158,3 +160,80 @@ def test_the_grid_tracker_weighs_its_start_by_a_heading_prior() -> None:
     k = b.shape[0]
     want = np.exp(heading_log_prior(np.arange(k) * 360.0 / k, prior))
     np.testing.assert_allclose(b.sum(axis=(1, 2)), want / want.sum(), rtol=1e-6)
+
+
+def test_a_share_of_one_minus_exp_minus_rate_dt_turns_around_in_place() -> None:
+    """With only the turn-around noise on: over dt = 4 s at 0.05 turns per second,
+    1 - exp(-0.2) = 18.1 % of the hypotheses turn around (binomial, 20000 of them: within
+    4 sd); those head exactly 180 deg back with their forward step uniform over
+    [-v dt, v dt] (mean 0, sd v dt / sqrt(3)) and no sideways step; the others move
+    v dt straight on; speeds are kept."""
+    n, v, dt, rate = 20000, 1.5, 4.0, 0.05
+    noise = dataclasses.replace(QUIET, turn_around_rate_hz=rate)
+    poses = np.column_stack([np.zeros(n), np.zeros(n), np.full(n, 30.0)])
+    vel = np.column_stack([np.full(n, v), np.zeros(n)])
+    out, v2 = propagate_velocity(poses, vel, dt, noise, np.random.default_rng(4))
+    back = np.abs(yaw_difference(out[:, 2], 210.0)) < 1e-9
+    on = np.abs(yaw_difference(out[:, 2], 30.0)) < 1e-9
+    assert np.all(back | on)
+    p = 1.0 - np.exp(-rate * dt)
+    assert abs(back.mean() - p) < 4.0 * np.sqrt(p * (1 - p) / n)
+    inc = between(poses, out)  # in the start pose's frame
+    np.testing.assert_allclose(inc[on, :2], np.broadcast_to([v * dt, 0.0], (int(on.sum()), 2)),
+                               atol=1e-9)  # fmt: skip
+    f = inc[back, 0]
+    assert np.all(np.abs(f) <= v * dt + 1e-9) and np.allclose(inc[back, 1], 0.0, atol=1e-9)
+    assert abs(f.mean()) < 0.1 and abs(f.std() - v * dt / np.sqrt(3.0)) < 0.1
+    np.testing.assert_allclose(v2[:, 0], v)
+    # a measured turn (visual odometry without a scale): nobody turns around
+    out, _ = propagate_velocity(poses, vel, dt, noise, np.random.default_rng(4), False)
+    np.testing.assert_allclose(out[:, 2], 30.0)
+
+
+def _walk_with_a_u_turn(seed: int, rate_hz: float) -> np.ndarray:
+    """A walker at 1 m/s photographed every 4 s (Mapillary) walks 10 frames east, turns
+    around and walks back; per-frame volumes are sharp blobs at the truth (1 m, 5 deg) on
+    a uniform background, the first frame has a GPS fix. The particle filter without odometry;
+    returns the position errors per frame."""
+    from filters import ParticleFilter, ParticleFilterConfig, suggest_tile
+
+    truth = [np.array([0.0, 0.0, 90.0])]
+    for k in range(1, 20):
+        turn = 180.0 if k == 10 else 0.0
+        step = 1.0 if k == 10 else 4.0  # 2.5 m on, 1.5 m back
+        truth.append(compose(truth[-1], np.array([step, 0.0, turn])))
+    t = np.stack(truth)
+    rng = np.random.default_rng(seed)
+    noise = dataclasses.replace(VelocityNoise(), turn_around_rate_hz=rate_hz)
+    pf = ParticleFilter(ParticleFilterConfig(num_particles=2000, velocity=noise),
+                        np.random.default_rng(seed + 100))  # fmt: skip
+    err = []
+    for k in range(len(t)):
+        if k == 0:
+            grid = simulate.tile_grid(t[0, :2], 32.0)
+        else:
+            centre, half = suggest_tile(pf.predict(None, 4.0))
+            grid = simulate.tile_grid(centre, half)
+        vol = simulate.frame_volume(grid, 64, t[k], rng, num_distractors=0)
+        lik = VolumeLikelihood(vol, grid)
+        if k == 0:
+            pf.initialize(lik, t[0, :2], np.eye(2) * 9.0, speed_hint_mps=1.0)
+            est = pf.update(lik, t[0, :2], np.eye(2) * 9.0)
+        else:
+            est = pf.update(lik)
+        err.append(float(np.hypot(*(est.pose[:2] - t[k, :2]))))
+    return np.array(err)
+
+
+def test_the_filter_follows_a_walker_who_turns_around() -> None:
+    """With the turn-around component the filter stays within 1.5 m on every frame,
+    through the U-turn, in each of four seeds; without it the turn is beyond what one
+    step's turn rate reaches (bar its tail) and the turn gate keeps the volume's samples
+    from turning the track: on the frame after the turn it is 2.6 m off on average over
+    the same seeds (0.9-4.7 m; asserted above 1.5 m)."""
+    at_turn = []
+    for seed in range(4):
+        with_turns = _walk_with_a_u_turn(seed, 0.005)
+        assert np.all(with_turns < 1.5), (seed, with_turns)
+        at_turn.append(_walk_with_a_u_turn(seed, 0.0)[10])
+    assert np.mean(at_turn) > 1.5, at_turn

@@ -1,8 +1,10 @@
-"""A rendered dashcam sequence on a map the model never saw, localized with the shipped
-model and its pinhole temperature: the filter is never worse than its inputs (the
-per-frame estimates and the GPS fixes), and the pinhole temperature is what makes it so
-on this sequence (PR@5m per_frame 25.0, GPS 41.7, filtered 91.7; with the panoramas'
-temperature on its pinhole frames, filtered 62.5)."""
+"""A rendered dashcam sequence on a map the models never saw. The checkpoint ``localize``
+picks for a pinhole log (the pinhole-trained one) and the panoramic model with its pinhole
+temperature: each filter is never worse than its inputs (the per-frame estimates and the
+GPS fixes); the pinhole temperature is what makes it so for the panoramic model (PR@5m
+per_frame 25.0, GPS 41.7, filtered 91.7; with the panoramas' temperature on its pinhole
+frames, filtered 62.5); the pinhole model's frames are far better (per_frame 79.2,
+filtered and smoothed 100)."""
 
 from __future__ import annotations
 
@@ -42,6 +44,11 @@ def test_a_dashcam_sequence_is_filtered_no_worse_than_its_inputs(
     r = _recall(dashcam_log, tmp_path / "pin", shipped_checkpoint())
     assert r["filtered"] >= max(r["per_frame"], r["gps"]) - 1, r
     assert r["smoothed"] >= r["filtered"] - 1, r
+    # the checkpoint localize picks for a pinhole log: trained on pinhole views
+    r_pin = _recall(dashcam_log, tmp_path / "own", None)
+    assert r_pin["filtered"] >= max(r_pin["per_frame"], r_pin["gps"]) - 1, r_pin
+    assert r_pin["smoothed"] >= r_pin["filtered"] - 1, r_pin
+    assert r_pin["per_frame"] >= r["per_frame"] + 25.0, (r_pin, r)
     # the same model with the panoramas' temperature on pinhole frames trusts them too much
     model, h = load_checkpoint()
     flat = save_checkpoint(tmp_path / "t.safetensors", model, h["temperature"], h["info"],
@@ -56,8 +63,9 @@ def test_without_odometry_the_smoothed_dashcam_is_no_worse_than_its_inputs(
 ) -> None:
     """The same dashcam with its odometry removed: the smoother's links are the filter's
     velocity, whose turn rate it hardly trusts (filters.factor_graph, Links without
-    odometry); smoothed PR@5m 45.8 against per_frame 25.0 and GPS 41.7 (with the earlier
-    3 deg link on the turn: 12.5)."""
+    odometry). With the pinhole checkpoint smoothed PR@5m 100 against per_frame 75.0 and
+    GPS 41.7; the panoramic model's: 54.2 against 25.0 and 41.7 (with the earlier 3 deg
+    link on the turn: 12.5)."""
     log = rewrite(dashcam_log, tmp_path / "n.mcap", lambda f: dataclasses.replace(f, odom=None))
     r = _recall(log, tmp_path / "noodom", None)
     assert r["smoothed"] >= max(r["per_frame"], r["gps"]) - 1, r

@@ -197,14 +197,14 @@ def propagate_velocity(
     )
     out_v[:, 0] = np.minimum(np.abs(speed), noise.max_speed_mps)
     a = np.exp(-dt / noise.turn_tau_s)
-    out_v[:, 1] = vel[:, 1] * a + noise.sigma_turn_dps * np.sqrt(1.0 - a * a) * z[4]
+    turn_noise = noise.sigma_turn_dps * np.sqrt(1.0 - a * a) * z[4]
+    out_v[:, 1] = vel[:, 1] * a + turn_noise
     if turn_around and noise.turn_around_rate_hz > 0 and n:
         back = rng.random(n) < -np.expm1(-noise.turn_around_rate_hz * dt)
         if back.any():
-            m = int(back.sum())
-            inc[back, 0] = rng.uniform(-1.0, 1.0, m) * step[back]
+            inc[back, 0] = rng.uniform(-1.0, 1.0, int(back.sum())) * step[back]
             inc[back, 2] = 180.0 + noise.sigma_yaw_deg * z[2, back]
-            out_v[back, 1] = noise.sigma_turn_dps * np.sqrt(1.0 - a * a) * z[4, back]
+            out_v[back, 1] = turn_noise[back]
     return compose(p, inc), out_v
 
 

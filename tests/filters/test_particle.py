@@ -12,12 +12,17 @@ from filters import (
     suggest_tile,
 )
 from filters.estimates import dominant_mode, gps_nis, posterior_mean
+from filters.motion import VelocityNoise
 from rho_track.errors import ConfigError
 from rho_track.geo import yaw_difference
 
 K = 64
 GPS_SD = 5.0
 GPS_COV = np.diag([GPS_SD**2, GPS_SD**2])
+# without odometry no particle turns back (tests that compare a mode with all particles)
+NO_TURN_AROUND = ParticleFilterConfig(
+    num_particles=4000, velocity=VelocityNoise(turn_around_rate_hz=0)
+)
 
 
 def run_filter(
@@ -213,10 +218,7 @@ def test_the_published_spread_grows_while_predicting_without_volumes() -> None:
     filter's estimate covariance follows its particles' spread to ~20 m (the 5 m window
     alone held it below 2.5 m). No turn-arounds here: particles that turned back leave the
     mode's heading sector, so the cover of all particles would no longer be its spread."""
-    from filters.motion import VelocityNoise
-
-    config = ParticleFilterConfig(num_particles=4000, velocity=VelocityNoise(turn_around_rate_hz=0))
-    pf = ParticleFilter(config, np.random.default_rng(7))
+    pf = ParticleFilter(NO_TURN_AROUND, np.random.default_rng(7))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([1.0, 1.0]))
     pf.particles[:, :2] = np.random.default_rng(1).normal(0.0, 0.3, (4000, 2))
     pf.particles[:, 2] = 90.0
@@ -273,10 +275,7 @@ def test_a_diffuse_prediction_covers_its_particles() -> None:
     covariance of all of them), so that the tile holds the camera and the gate passes a
     fix near it; a compact prediction stays the dominant mode. No turn-arounds (the
     share that turns back heads west, outside the mode's heading sector)."""
-    from filters.motion import VelocityNoise
-
-    config = ParticleFilterConfig(num_particles=4000, velocity=VelocityNoise(turn_around_rate_hz=0))
-    pf = ParticleFilter(config, np.random.default_rng(3))
+    pf = ParticleFilter(NO_TURN_AROUND, np.random.default_rng(3))
     pf.initialize(gps_xy=[0.0, 0.0], gps_cov=np.diag([0.01, 0.01]))
     pf.particles[:, :2] = 0.0
     pf.particles[:, 2] = 90.0  # all heading east, unknown speed

@@ -204,7 +204,7 @@ def _walk_with_a_u_turn(seed: int, rate_hz: float) -> np.ndarray:
         truth.append(compose(truth[-1], np.array([step, 0.0, turn])))
     t = np.stack(truth)
     rng = np.random.default_rng(seed)
-    noise = dataclasses.replace(VelocityNoise(), turn_around_rate_hz=rate_hz)
+    noise = VelocityNoise(turn_around_rate_hz=rate_hz)
     pf = ParticleFilter(ParticleFilterConfig(num_particles=2000, velocity=noise),
                         np.random.default_rng(seed + 100))  # fmt: skip
     err = []

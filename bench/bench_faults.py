@@ -42,6 +42,7 @@ within 30 m (wide roads, parks, the harbour and railway areas, outskirts).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import platform
@@ -55,6 +56,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from bench.bench_smoother import recording_smoother
 from rho_track.config import override
 from rho_track.errors import ConfigError, RhoTrackError
 from rho_track.geo import between, compose
@@ -273,10 +275,14 @@ def run_region(
     camera: str = "panorama",
     route: str = "any",
     height_m: float | None = None,
+    keep: Path | None = None,
 ) -> dict[str, Any]:
     """Every case on one region; ``save`` gets the results after each case.
     ``checkpoint``: a model other than the shipped one (a candidate before shipping);
-    ``route``: ``any`` or ``feature_poor``; ``height_m``: the camera's height (``_scene``)."""
+    ``route``: ``any`` or ``feature_poor``; ``height_m``: the camera's height (``_scene``);
+    ``keep``: a folder that keeps each case's log, result and smoother inputs
+    (``<case>.mcap``, ``<case>.rho.mcap``, ``<case>.smoother.npz``: bench.bench_smoother)
+    instead of a temporary one."""
     scene = _scene(region, camera, route, height_m)
     plans = [plan_sequence(scene, sequence, 2 * n)]
     for i in range(1, 8):  # the kidnap's targets: the plans this scene admits
@@ -300,7 +306,11 @@ def run_region(
         "checkpoint": str(checkpoint) if checkpoint is not None else "shipped",
         "camera_height_m": float(plan.trajectory.camera_height_m), "cases": {},
     }  # fmt: skip
-    with tempfile.TemporaryDirectory() as tmp:
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+    with (
+        contextlib.nullcontext(str(keep)) if keep is not None else tempfile.TemporaryDirectory()
+    ) as tmp:
         for case in cases:
             t0 = time.perf_counter()
             log = Path(tmp) / f"{case}.mcap"
@@ -314,7 +324,8 @@ def run_region(
                 progress(f"{region} {case}: skipped ({e})")
                 continue
             res = Path(tmp) / f"{case}.rho.mcap"
-            loc.run(log, res)
+            with recording_smoother(Path(tmp) / f"{case}.smoother.npz" if keep else None):
+                loc.run(log, res)
             out["cases"][case] = evaluate_case(res, case, jump)
             progress(f"{region} {case}: {time.perf_counter() - t0:.0f} s")
             save(out)
@@ -379,6 +390,9 @@ def main(argv: list[str] | None = None) -> int:
                     f"{DASHCAM_HEIGHT_M:g} m, a dashcam's; panoramas: the synth's "
                     "range)")  # fmt: skip
     ap.add_argument("--table", nargs="+", type=Path, help="print the table of result files")
+    ap.add_argument("--keep", type=Path, metavar="DIR",
+                    help="keep each case's log, result and smoother inputs in DIR "
+                    "(python -m bench.bench_smoother re-smooths them)")  # fmt: skip
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="LocalizeConfig override, as localize --set")  # fmt: skip
     a = ap.parse_args(argv)
@@ -423,6 +437,7 @@ def main(argv: list[str] | None = None) -> int:
             a.camera,
             a.route,
             a.camera_height,
+            a.keep,
         )
     except RhoTrackError as e:
         print(f"bench_faults: {e}", file=sys.stderr)

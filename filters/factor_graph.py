@@ -116,15 +116,20 @@ _DEG = np.pi / 180.0
 _MEASUREMENTS = ("mode", "max_mixture")
 _KERNELS = ("huber", "cauchy", "none")
 _OPTIMIZERS = ("gnc", "lm")
+_MIXTURE_STARTS = ("both", "initial", "top")
 _GPS_MODELS = ("bias", "inflated")
 
 
 @dataclass(frozen=True)
 class SmootherConfig:
     measurement: str = "max_mixture"  # "mode" | "max_mixture" (module docstring)
-    robust: str = "huber"  # measurement kernel: "huber" | "cauchy" | "none"
-    robust_k: float = 1.345  # kernel threshold, in standard deviations
+    robust: str = "cauchy"  # measurement kernel: "cauchy" | "huber" | "none" (docstring)
+    robust_k: float = 1.0  # kernel threshold, in standard deviations
     max_mixture_iterations: int = 6  # re-selections at most
+    # the first selection: "initial" (each frame's mode most likely at the initial guess,
+    # the filter's estimate) | "top" (every frame's best mode) | "both" (solve from each,
+    # keep the lower mixture_cost); module docstring
+    mixture_start: str = "both"
     min_sigma_m: float = 0.25  # floor on a mode's position std
     min_sigma_deg: float = 1.0  # floor on a mode's yaw std
     # GPS: "inflated" (each fix independent, its std times gps_inflation) | "bias" (a
@@ -155,7 +160,7 @@ class SmootherConfig:
         check(
             self,
             one_of={"measurement": _MEASUREMENTS, "robust": _KERNELS, "optimizer": _OPTIMIZERS,
-                    "gps_model": _GPS_MODELS},
+                    "gps_model": _GPS_MODELS, "mixture_start": _MIXTURE_STARTS},
             positive=("robust_k", "min_sigma_m", "min_sigma_deg", "gps_robust_k",
                       "anchor_sigma", "max_iterations", "covariance_scale", "gps_bias_tau_s"),
             non_negative=("max_mixture_iterations", "relative_error_tol"),
@@ -516,6 +521,53 @@ def marginal_covariances(
     )
 
 
+def mixture_cost(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    modes: Sequence[Sequence[VolumeMode]],
+    selection: Sequence[int],
+    config: SmootherConfig,
+) -> float:
+    """The max-mixture's negative log-likelihood at ``values`` with ``selection`` (up to a
+    constant): the graph's error (motion links, GPS, the selected modes under their
+    kernel) plus each selected component's ``-log weight + log det(cov) / 2``, the terms
+    by which the components of one frame differ beyond their residuals."""
+    cost = float(graph.error(values))
+    for ms, j in zip(modes, selection, strict=True):
+        if ms:
+            m = ms[j]
+            logdet = float(np.linalg.slogdet(_floored(m.covariance, config))[1])
+            cost += -m.log_weight + 0.5 * logdet
+    return cost
+
+
+def _solve_mixture(
+    initial: F64,
+    deltas: Sequence[ArrayLike | None],
+    modes: Sequence[Sequence[VolumeMode]],
+    gps: Sequence[GpsFix2 | None] | None,
+    config: SmootherConfig,
+    sel: list[int],
+    args: tuple[Any, ...],
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, F64 | None, list[int], int]:
+    """LM from ``initial`` with the first selection ``sel``; for "max_mixture" re-select
+    and re-solve until the selection is stable. (graph, values, GNC weights, selection,
+    solves)."""
+    graph, values, known = build_graph(initial, deltas, modes, gps, config, sel, *args)
+    result, weights = _optimize(graph, values, config, known)
+    rounds = 1
+    if config.measurement == "max_mixture":
+        for _ in range(config.max_mixture_iterations):
+            new = select_modes(_poses(result), modes, config)
+            if new == sel:
+                break
+            sel = new
+            graph, _, known = build_graph(initial, deltas, modes, gps, config, sel, *args)
+            result, weights = _optimize(graph, result, config, known)
+            rounds += 1
+    return graph, result, weights, sel, rounds
+
+
 def smooth_batch(
     initial: ArrayLike,
     deltas: Sequence[ArrayLike | None],
@@ -530,21 +582,27 @@ def smooth_batch(
 ) -> SmoothResult:
     """Offline batch Levenberg-Marquardt over the whole sequence, initialized from
     ``initial`` (the filter's estimates). See ``build_graph`` for the inputs; the
-    max-mixture uses every mode given per frame."""
-    sel = [0] * len(modes)
+    max-mixture uses every mode given per frame, its first selection as
+    ``config.mixture_start`` says ("both": the solution of lower ``mixture_cost``)."""
+    init = np.asarray(initial, np.float64).reshape(-1, 3)
     args = (motions, breaks, noise, times_s)
-    graph, values, known = build_graph(initial, deltas, modes, gps, config, sel, *args)
-    result, weights = _optimize(graph, values, config, known)
-    rounds = 1
-    if config.measurement == "max_mixture":
-        for _ in range(config.max_mixture_iterations):
-            new = select_modes(_poses(result), modes, config)
-            if new == sel:
-                break
-            sel = new
-            graph, _, known = build_graph(initial, deltas, modes, gps, config, sel, *args)
-            result, weights = _optimize(graph, result, config, known)
-            rounds += 1
+    starts: list[list[int]] = [[0] * len(modes)]
+    if config.measurement == "max_mixture" and config.mixture_start != "top":
+        at_init = select_modes(init, modes, config)
+        if config.mixture_start == "initial":
+            starts = [at_init]
+        elif at_init != starts[0]:  # "both"; the same start twice is one solve
+            starts.append(at_init)
+    best: tuple[float, Any] | None = None
+    rounds = 0
+    for sel in starts:
+        sol = _solve_mixture(init, deltas, modes, gps, config, sel, args)
+        rounds += sol[4]
+        cost = mixture_cost(sol[0], sol[1], modes, sol[3], config) if len(starts) > 1 else 0.0
+        if best is None or cost < best[0]:
+            best = (cost, sol)
+    assert best is not None
+    graph, result, weights, sel, _ = best[1]
     covs = None
     if covariances:
         covs = config.covariance_scale * marginal_covariances(graph, result, weights)

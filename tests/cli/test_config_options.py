@@ -60,7 +60,8 @@ def test_cli_defaults_are_the_configs_defaults(monkeypatch: pytest.MonkeyPatch) 
     assert full.parse_args(["map-info", "helsinki"]).map == "helsinki"
 
 
-_CHOICES = {"measurement": "mode", "robust": "cauchy", "optimizer": "gnc", "gps_model": "bias"}
+_CHOICES = {"measurement": "mode", "robust": "huber", "optimizer": "gnc", "gps_model": "bias",
+            "mixture_start": "top"}  # fmt: skip
 
 
 def _other(name: str, value: Any) -> Any:

@@ -15,7 +15,13 @@ from filters import (
     smoother_config,
     suggest_tile,
 )
-from filters.factor_graph import local_cov_to_world, pose_to_gtsam, world_cov_to_local
+from filters.factor_graph import (
+    build_graph,
+    local_cov_to_world,
+    mixture_cost,
+    pose_to_gtsam,
+    world_cov_to_local,
+)
 from rho_track.errors import ConfigError
 from rho_track.geo import between
 
@@ -126,6 +132,41 @@ def test_max_mixture_beats_the_single_mode_on_multimodal_volumes() -> None:
     assert ate["max_mixture"] < ate["mode"]
 
 
+def test_max_mixture_starts_from_the_initial_guess_the_top_modes_or_the_better_of_both() -> None:
+    """Per frame two modes: the right one, and a heavier wrong one 12 m to the side that is
+    just as consistent with the odometry (a parallel street). Started from the filter's
+    right track ("initial") the first selection takes the modes likely there and stays;
+    started from every frame's top mode ("top") the first solve lands on the wrong street,
+    where the re-selection keeps the wrong modes: a local optimum of the mixture. "both"
+    solves from each and keeps the lower mixture cost: the wrong street when its modes are
+    the more probable (heavier, as sharp), the right one when its sharper modes outweigh
+    the other's weight (4x the variance)."""
+    rng = np.random.default_rng(5)
+    truth, deltas = _straight(30, rng)
+    side = np.array([0.0, 12.0, 0.0])
+    initial = truth + np.column_stack([rng.normal(0, 0.5, (30, 2)), rng.normal(0, 2.0, 30)])
+    for wrong_var, both_right in ((1.0, False), (4.0, True)):
+        modes = [[_mode(t + side, MEAS_COV * wrong_var, np.log(0.55)),
+                  _mode(t, log_weight=np.log(0.45))] for t in truth]  # fmt: skip
+        err, cost = {}, {}
+        for start in ("initial", "top", "both"):
+            conf = smoother_config(mixture_start=start)
+            res = smooth_batch(initial, list(deltas), modes, config=conf)
+            err[start] = simulate.position_errors(res.poses, truth)
+            graph, values, _ = build_graph(res.poses, list(deltas), modes, None, conf,
+                                           res.selection)  # fmt: skip
+            cost[start] = mixture_cost(graph, values, modes, res.selection, conf)
+            if start != "both":
+                assert res.selection == [1 if start == "initial" else 0] * 30, start
+        assert np.max(err["initial"]) < 0.3
+        assert np.min(err["top"]) > 11.0
+        assert (cost["initial"] < cost["top"]) == both_right
+        assert np.allclose(err["both"], err["initial" if both_right else "top"])
+        assert cost["both"] == pytest.approx(min(cost["initial"], cost["top"]))
+    with pytest.raises(ConfigError, match="mixture_start"):
+        smoother_config(mixture_start="first")
+
+
 def test_batch_covariances_are_better_than_one_measurement() -> None:
     rng = np.random.default_rng(3)
     truth, deltas, modes = _multimodal(80, rng, wrong_fraction=0.0)
@@ -198,8 +239,8 @@ def test_covariance_rotation_into_the_gtsam_frame() -> None:
 
 def test_filter_then_smoother_on_volumes() -> None:
     """The pipeline on synthetic volumes: filter, top-K modes per frame, batch smoothing
-    initialized from the filter; smoothing does not make it worse, and is better on
-    average."""
+    initialized from the filter; with the Huber kernel smoothing is better on average,
+    with the default Cauchy within 0.1 m of the filter; neither is ever 1 m off."""
     rng = np.random.default_rng(5)
     n = 40
     truth = simulate.trajectory(n, rng)
@@ -219,11 +260,20 @@ def test_filter_then_smoother_on_volumes() -> None:
         filtered.append(pf.update(lik, gps[i], gcov).pose)
         modes.append(lik.modes(3))
     filtered_arr = np.stack(filtered)
-    res = smooth_batch(filtered_arr, list(deltas), modes, gps=[(g, gcov) for g in gps])
     e_f = simulate.position_errors(filtered_arr, truth)[5:]
+    fixes = [(g, gcov) for g in gps]
+    huber = smooth_batch(filtered_arr, list(deltas), modes, fixes, smoother_config(robust="huber",
+                         robust_k=1.345))  # fmt: skip
+    e_h = simulate.position_errors(huber.poses, truth)[5:]
+    assert np.mean(e_h) < np.mean(e_f)
+    assert np.max(e_h) < 1.0
+    # the default Cauchy (k = 1) down-weights a mode 1 sd off by half: on these volumes,
+    # whose top mode is always right, it averages less (bench/README.md, "The smoother
+    # lets go of wrong modes")
+    res = smooth_batch(filtered_arr, list(deltas), modes, fixes)
     e_s = simulate.position_errors(res.poses, truth)[5:]
-    assert np.mean(e_s) < np.mean(e_f)
     assert np.max(e_s) < 1.0
+    assert np.mean(e_s) < np.mean(e_f) + 0.1
 
 
 def test_without_odometry_the_heading_comes_from_the_modes_not_the_filters_turns() -> None:

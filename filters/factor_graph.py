@@ -26,9 +26,34 @@ mode > 3 m off in 22 % of frames, particle-filter initialization at ATE 0.56 m):
 mode + Huber 0.28 m, mode + Cauchy 0.32 m, max-mixture + Huber 0.24 m, max-mixture +
 Cauchy 0.29 m; on 2-mode lists with the top mode wrong in 25 % of frames, mode 0.18 m vs
 max-mixture 0.12 m. Max-mixture costs 2-4 LM solves instead of one (0.3-0.4 s vs 0.1 s
-per 1,000 frames). Default: max-mixture with Huber, the most accurate in both; "mode" is
-the cheaper fallback. (gtsam's hybrid factors would make the selection discrete
-inference; the alternation above keeps to built-in Gaussian factors.)
+per 1,000 frames). Default: max-mixture; "mode" is the cheaper fallback. (gtsam's hybrid
+factors would make the selection discrete inference; the alternation above keeps to
+built-in Gaussian factors.)
+
+Kernel and first selection (``robust``, ``robust_k``, ``mixture_start``). The synthetic
+volumes above have a right mode in every frame; a real one, above all a pinhole's, often
+has none near the camera, and Huber's pull on a mode 5 sd away never fades. Default:
+Cauchy with k = 1 (a mode 1 sd off weighs half, 3 sd a tenth). The max-mixture is a
+non-convex problem solved locally: started from every frame's top mode ("top") its
+first solve can land on a consistent run of wrong modes and stay there; started from the
+modes most likely at the filter's estimates it stays where the filter was, wrong or right.
+``mixture_start="both"`` (default) solves from each and keeps the one of lower
+``mixture_cost`` (the negative log-likelihood of the mixture: the graph's error plus each
+selected mode's ``-log w + log det / 2``); one LM round trip more, 0.7 s per 1,000 frames.
+Measured on 82 recorded runs (bench_faults' 120-frame sequences in Helsinki and
+bavaria_small, both cameras, the feature-poor walk, sequences 100, 103 and 104; the
+smoother re-run on each run's records with ``python -m bench.bench_smoother``;
+bench/README.md, "The smoother lets go of wrong modes"), Huber 1.345 with the top start
+-> the defaults: the smoothed track more than a point below its filter in 5 of the 82
+runs -> 1 (bavaria_small's dashcam without odometry 57.5 against 80.8 -> 95.8; left: the
+Helsinki dashcam's kidnapping, 86.7 against 88.3); on the 46 dashcam runs smoothed PR@5m
+94.6 -> 97.0, PR@1m 55.7 -> 63.6, errors inside the 95 % ellipse 85.1 -> 95.0 %; on the
+36 panoramic ones 98.0 -> 98.1, 92.8 -> 92.3 (PR@1m 5-9 points lower without odometry on
+four of five), 95.5 -> 97.4 %.
+Huber with either start, Cauchy with k = 0.5, 0.7, 1.345 or 2 each leave more runs below
+their filter or a lower dashcam PR@5m. The cost: where the top mode is right the kernel
+averages less; on the synthetic sequences of ``bench_filters --quick`` ATE 0.12 -> 0.16 m
+(1,000 frames) and 0.37 -> 0.49 m (300 frames without odometry).
 
 Outliers, ``optimizer``: "lm" keeps the kernels above; "gnc" runs GTSAM 4.3's
 ``GncLMOptimizer`` with the truncated-least-squares loss on plain Gaussian measurement
@@ -39,7 +64,7 @@ time. On the shipped model's volumes (120-frame held-out sequences of Helsinki a
 bavaria_small, smoothing the same filter records, PR@1m) they are even: Helsinki 33.3 LM
 vs 38.3 GNC, bavaria 70.8 vs 69.2, and LM is ahead on the 16-frame test sequence; in
 ``localize`` the GPS gate (``rho_track.pipeline.sequential``) keeps faulty fixes out
-before the smoother sees them, so LM + Huber, one solve cheaper, stays the default. On
+before the smoother sees them, so LM with a kernel, one solve cheaper, stays the default. On
 those sequences the smoother without GPS factors was better than with them at inflation 2
 (PR@1m 81.7 vs 70.8, 36.7 vs 33.3): the synthetic GPS bias is correlated over ~30 s
 (8 frames), so treating each fix as independent counts it 8 times; ``gps_inflation`` 5

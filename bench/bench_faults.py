@@ -36,7 +36,9 @@ the same, previous and next frame's truth).
 ``--camera pinhole``: the same trajectories seen by a dashcam instead (640 x 480, 90 deg,
 1.5 m above the ground, ``sequences.synth.render.PinholeCamera``), rendered directly.
 ``--route feature_poor``: trajectories only where buildings cover at most 3 % of the map
-within 30 m (wide roads, parks, the harbour and railway areas, outskirts).
+within 30 m (wide roads, parks, the harbour and railway areas, outskirts). ``--keep DIR``:
+each case's log, result and the smoother's inputs stay in DIR (``bench.bench_smoother``
+smooths them again with other settings).
 """
 
 from __future__ import annotations

@@ -153,7 +153,8 @@ class SmootherConfig:
     max_mixture_iterations: int = 6  # re-selections at most
     # the first selection: "initial" (each frame's mode most likely at the initial guess,
     # the filter's estimate) | "top" (every frame's best mode) | "both" (solve from each,
-    # keep the lower mixture_cost); module docstring
+    # keep the lower mixture_cost; with optimizer "gnc" that cost is the plain graph's,
+    # not GNC's truncated one); module docstring
     mixture_start: str = "both"
     min_sigma_m: float = 0.25  # floor on a mode's position std
     min_sigma_deg: float = 1.0  # floor on a mode's yaw std

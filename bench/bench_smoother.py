@@ -42,6 +42,7 @@ from rho_track.pipeline.trajectory_metrics import consistency, nees
 from rho_track.statefile import dumps, loads
 from sequences import open_log
 
+# SmootherConfig: files written before the recorder left out the run's config still load
 TYPES = (FrameRecord, VolumeMode, SmootherConfig, OdometryNoise, SensorNoise)
 SUFFIX = ".smoother.npz"
 
@@ -56,9 +57,8 @@ def recording_smoother(path: Path | None) -> Iterator[None]:
     orig = SequentialEstimator.smooth
 
     def smooth(self: SequentialEstimator) -> Any:
-        scale = self.tracker.odometry_scale() if self.tracker is not None else 1.0
-        state = {"records": list(self.records), "smoother": self.config.smoother,
-                 "noise": self.config.noise, "odometry_scale": float(scale)}  # fmt: skip
+        state = {"records": list(self.records), "noise": self.config.noise,
+                 "odometry_scale": float(self.odometry_scale())}  # fmt: skip
         atomic_write_bytes(path, dumps(state, TYPES))
         return orig(self)
 

@@ -475,6 +475,13 @@ def _poses(values: gtsam.Values) -> F64:
     return from_gtsam_xyt(gtsam.utilities.extractPose2(values))
 
 
+def _log_prior(mode: VolumeMode, cov: F64) -> float:
+    """A mixture component's log weight and Gaussian normalizer: ``log w - log det / 2``
+    (``cov`` its floored covariance), what separates the components of one frame beyond
+    their residuals."""
+    return float(mode.log_weight - 0.5 * np.log(np.linalg.det(cov)))
+
+
 def select_modes(
     poses: ArrayLike, modes: Sequence[Sequence[VolumeMode]], config: SmootherConfig
 ) -> list[int]:
@@ -491,7 +498,7 @@ def select_modes(
             cov = _floored(m.covariance, config)
             d = np.array([*(p[i, :2] - m.pose[:2]), float(yaw_difference(p[i, 2], m.pose[2]))])
             m2 = float(d @ np.linalg.solve(cov, d))
-            scores.append(m.log_weight - 0.5 * np.log(np.linalg.det(cov)) - 0.5 * m2)
+            scores.append(_log_prior(m, cov) - 0.5 * m2)
         out.append(int(np.argmax(scores)))
     return out
 
@@ -561,9 +568,7 @@ def mixture_cost(
     cost = float(graph.error(values))
     for ms, j in zip(modes, selection, strict=True):
         if ms:
-            m = ms[j]
-            logdet = float(np.linalg.slogdet(_floored(m.covariance, config))[1])
-            cost += -m.log_weight + 0.5 * logdet
+            cost -= _log_prior(ms[j], _floored(ms[j].covariance, config))
     return cost
 
 

@@ -524,14 +524,17 @@ class SequentialEstimator:
 
     # ------------------------------------------------------------ smoothing
 
+    def odometry_scale(self) -> float:
+        """The odometry scale the smoother's links take: the filter's final estimate."""
+        return self.tracker.odometry_scale() if self.tracker is not None else 1.0
+
     def smooth(self) -> tuple[list[int], F64, F64] | None:
         """Batch smoothing (``smoothing.smooth_records``): (timestamps_ns, poses
         ``[N x 3]``, their marginal covariances ``[N x 3 x 3]`` (x_m, y_m, yaw_deg)) from
         the first frame with an estimate on, or None (nothing to smooth)."""
         t0 = time.perf_counter()
-        scale = self.tracker.odometry_scale() if self.tracker is not None else 1.0
-        c = self.config
-        out = smooth_records(self.records, c.smoother, c.noise, scale)
+        out = smooth_records(self.records, self.config.smoother, self.config.noise,
+                             self.odometry_scale())  # fmt: skip
         if out is not None:
             self.timings["smooth_s"] += time.perf_counter() - t0
             self.counts["smoothed"] = len(out[0])

@@ -146,6 +146,15 @@ class VolumeLikelihood:
         normalization removed; ``log_evidence`` of the constructor)."""
         return self.log_likelihood(poses) + self.offset
 
+    def contains(self, poses: ArrayLike) -> NDArray[np.bool_]:
+        """``[N]`` whether each pose lies on the tile (within its half-pixel border), where
+        ``log_likelihood`` reads the volume; elsewhere only the floor remains."""
+        p = np.asarray(poses, np.float64).reshape(-1, 3)
+        _, h_n, w_n = self._vol.shape
+        uv = self.grid.world_to_pixel(p[:, :2])
+        u, v = uv[:, 0], uv[:, 1]
+        return np.asarray((u >= -0.5) & (u <= w_n - 0.5) & (v >= -0.5) & (v <= h_n - 0.5))
+
     def log_likelihood(self, poses: ArrayLike) -> F64:
         """``[N]`` log-likelihood at world poses ``[N x 3] (x_m, y_m, yaw_deg)``."""
         p = np.asarray(poses, np.float64).reshape(-1, 3)
@@ -175,6 +184,18 @@ class VolumeLikelihood:
             val += wk * (top + fv * (bot - top))
         ll = np.logaddexp(self._log_inlier + val, self.floor)
         return np.where(inside, ll, self.floor)
+
+    def log_likelihood_beside(self, other: VolumeLikelihood, poses: ArrayLike) -> F64:
+        """``log_likelihood`` where a pose is on this tile; elsewhere, where it is on
+        ``other`` (a volume of the same frame on another tile: the GPS fix's), ``other``'s
+        score on this volume's scale (``log_score`` is comparable between the tiles of one
+        frame), never below this floor; elsewhere the floor."""
+        p = np.asarray(poses, np.float64).reshape(-1, 3)
+        ll = self.log_likelihood(p)
+        off = ~self.contains(p) & other.contains(p)
+        if off.any():
+            ll[off] = np.maximum(other.log_score(p[off]) - self.offset, self.floor)
+        return ll
 
     def _cell_index(self, poses: F64) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
         k_n, h_n, w_n = self._vol.shape

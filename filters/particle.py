@@ -48,7 +48,15 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   bench_faults' Helsinki feature-poor walk at its first frame (filtered PR@5m 100 -> 32.5
   with its gate refusing 70 fixes; 100 again with the share). After either
   step, samples within ``turn_gate_m`` of the prediction headed more than
-  ``turn_gate_deg`` away from it are dropped: such a turn is no kidnapping;
+  ``turn_gate_deg`` away from it are dropped: such a turn is no kidnapping. Particles off
+  the filter's tile but on the GPS tile (``update``'s ``proposal``, which provides half of
+  the samples) are weighed by that tile's volume, on the filter's scale
+  (``VolumeLikelihood.log_likelihood_beside``; ``weigh_on_gps_tile``): weighed by the
+  floor, the samples of a filter locked on a crossing street 25 m from the camera were
+  worth nothing, and it stayed there for 23 frames while the per-frame poses were right
+  (bench_faults' feature-poor dashcam walk). Such a sample lies where the prediction
+  has next to no mass (its tile spans three of its sd), so it carries the kidnapping
+  share after a constant-velocity step with fixes too, not the average weight;
 - evidence: ``log_ml`` is the log marginal likelihood of the last update on the volume's
   unnormalized score (``VolumeLikelihood.log_score``), comparable between filters whose
   tiles differ (``rho_track.pipeline.relocalize``);
@@ -112,6 +120,9 @@ class ParticleFilterConfig:
     velocity: VelocityNoise = field(default_factory=VelocityNoise)  # without odometry
     odometry_scale_sigma: float = 0.05  # prior std of each particle's odometry scale factor
     odometry_scale_walk: float = 0.002  # its random walk per increment
+    # particles off the filter's tile but on the GPS tile (``update``'s ``proposal``) are
+    # weighed by that tile's volume (False: the floor, as if the frame said nothing there)
+    weigh_on_gps_tile: bool = True
 
     def __post_init__(self) -> None:
         check(
@@ -350,6 +361,13 @@ class ParticleFilter:
         turn = yaw_error(poses[:, 2], before.pose[2])
         return near & (turn > c.turn_gate_deg)
 
+    def _log_likelihood(
+        self, likelihood: VolumeLikelihood, other: VolumeLikelihood | None, poses: F64
+    ) -> F64:
+        if other is None or not self.config.weigh_on_gps_tile:
+            return likelihood.log_likelihood(poses)
+        return likelihood.log_likelihood_beside(other, poses)
+
     def update(
         self,
         likelihood: VolumeLikelihood | None = None,
@@ -368,7 +386,7 @@ class ParticleFilter:
         self.log_ml = None
         self._had_fix |= gps_xy is not None
         if likelihood is not None:
-            ll = likelihood.log_likelihood(self.particles)
+            ll = self._log_likelihood(likelihood, proposal, self.particles)
             m = round(self._inject_rate(likelihood, ll) * n)
             if m:
                 before = posterior_mean(self.particles, log_w)
@@ -399,10 +417,17 @@ class ParticleFilter:
                         log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
                 else:  # a constant-velocity step of a filter with fixes: they weigh them
                     log_w[idx] = -np.log(n)
+                    if k and c.weigh_on_gps_tile:
+                        # ... where the prediction has mass (its tile); a GPS-tile sample
+                        # off it is a kidnapping, as after an odometry step
+                        g = idx[:k][~likelihood.contains(self.particles[idx[:k]])]
+                        assert proposal is not None
+                        log_w[g] = np.log(c.kidnap_prior_velocity / m)
+                        log_w[g] += _uniform_over_sampler(proposal, self.particles[g])
                 # a turn that neither the odometry nor the velocity model predicts
                 log_w[idx[self._unseen_turns(self.particles[idx], before)]] = -np.inf
                 ll = ll.copy()
-                ll[idx] = likelihood.log_likelihood(self.particles[idx])
+                ll[idx] = self._log_likelihood(likelihood, proposal, self.particles[idx])
                 self.injected = m
             log_w = log_w + ll
         if gps_xy is not None and gps_cov is not None:

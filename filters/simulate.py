@@ -57,6 +57,29 @@ def blob_volume(
     return np.log(p / p.sum()).astype(np.float32)
 
 
+def score_volume(
+    grid: RasterGrid, num_yaw: int, blobs: list[Blob], background: float = 1e-3
+) -> tuple[NDArray[np.float32], float]:
+    """One frame's score field on any tile: ``log(sum_i w_i g_i + background)`` with
+    unnormalized Gaussians ``g_i`` (peak 1), as ``(volume, log_evidence)``: the volume is
+    normalized over the tile's cells and ``log_evidence`` is its log-normalizer, so the
+    scores of two tiles of one frame agree where they overlap (the contract of
+    ``VolumeLikelihood.log_score``; ``blob_volume`` normalizes each blob on its tile)."""
+    xs = grid.x0 + np.arange(grid.width) * grid.resolution
+    ys = grid.y0 - np.arange(grid.height) * grid.resolution
+    yaws = np.arange(num_yaw) * 360.0 / num_yaw
+    p = np.full((num_yaw, grid.height, grid.width), background)
+    for b in blobs:
+        gx = np.exp(-0.5 * ((xs - b.pose[0]) / b.sigma_m) ** 2)
+        gy = np.exp(-0.5 * ((ys - b.pose[1]) / b.sigma_m) ** 2)
+        gk = np.exp(-0.5 * (yaw_difference(yaws, b.pose[2]) / b.sigma_deg) ** 2)
+        p += b.weight * gk[:, None, None] * gy[None, :, None] * gx[None, None, :]
+    score = np.log(p)
+    m = float(score.max())
+    lse = m + float(np.log(np.exp(score - m).sum()))
+    return (score - lse).astype(np.float32), lse
+
+
 def frame_volume(
     grid: RasterGrid,
     num_yaw: int,

@@ -155,3 +155,40 @@ def test_modes_near_an_estimate_find_the_weak_local_peak() -> None:
     for other in lik.modes(1, near=((-4.0, -4.0, 30.0), 4.0, 30.0)):  # the yaw is kept to
         assert abs((other.pose[2] - 30.0 + 180) % 360 - 180) <= 30.0 + 1.0
     assert lik.modes(1, near=((200.0, 0.0, 0.0), 4.0, 30.0)) == []
+
+
+def _scored(grid, blobs) -> VolumeLikelihood:
+    vol, log_ev = simulate.score_volume(grid, 32, blobs)
+    return VolumeLikelihood(vol, grid, LikelihoodConfig(temperature=3.0), log_ev)
+
+
+def test_off_its_tile_a_volume_reads_the_other_tiles_score_on_its_own_scale() -> None:
+    """``log_likelihood_beside``: on its own tile a volume's log-likelihood; off it, on the
+    other tile of the same frame, the other's score shifted by this volume's offset (so
+    ``+ offset`` is the frame's score there, as on the other tile); on neither, the floor.
+    The score field is shared (``simulate.score_volume``), so the other tile's reading
+    must equal what this volume would read at the same pose had its tile reached there:
+    checked against a third, large tile of the same frame."""
+    blobs = [
+        simulate.Blob((0.0, 0.0, 90.0), 1.5, 8.0),
+        simulate.Blob((30.0, 4.0, 0.0), 1.5, 8.0, 0.5),
+    ]
+    small = _scored(simulate.tile_grid((0.0, 0.0), 12.0), blobs)
+    gps = _scored(simulate.tile_grid((28.0, 0.0), 20.0), blobs)
+    large = _scored(simulate.tile_grid((10.0, 0.0), 48.0), blobs)
+    on_small = np.array([[0.0, 0.0, 90.0], [5.0, -3.0, 45.0]])
+    on_gps = np.array([[30.0, 4.0, 0.0], [40.0, -10.0, 180.0], [26.0, 2.0, 5.0]])
+    on_neither = np.array([[0.0, 60.0, 0.0], [-40.0, 0.0, 90.0]])
+    assert small.contains(on_small).all() and not small.contains(on_gps).any()
+    assert gps.contains(on_gps).all() and not gps.contains(on_neither).any()
+
+    np.testing.assert_allclose(
+        small.log_likelihood_beside(gps, on_small), small.log_likelihood(on_small)
+    )
+    beside = small.log_likelihood_beside(gps, on_gps)
+    np.testing.assert_allclose(beside + small.offset, gps.log_score(on_gps), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        beside + small.offset, large.log_score(on_gps), rtol=0, atol=0.05
+    )  # the frame's score, whichever tile reads it (up to the floor mixture)
+    assert beside[0] > small.floor + 5.0  # the second blob: far above "nothing here"
+    np.testing.assert_allclose(small.log_likelihood_beside(gps, on_neither), small.floor)

@@ -5,6 +5,7 @@ import pytest
 
 from filters import (
     Estimate,
+    LikelihoodConfig,
     ParticleFilter,
     ParticleFilterConfig,
     VolumeLikelihood,
@@ -538,3 +539,56 @@ def test_the_filter_learns_its_odometrys_scale_and_a_new_one_adopts_it(seed: int
     new.adopt_odometry_scale(mean, 0.02)
     assert np.mean(new.scale) == pytest.approx(mean, abs=3 * 0.02 / np.sqrt(4000))
     assert np.std(new.scale) == pytest.approx(0.02, rel=0.1)
+
+
+def _parallel_street_run(seed: int, **overrides: object) -> np.ndarray:
+    """A camera driving north at 2 m per frame (odometry exact), a filter locked on the
+    parallel street 30 m west (all its particles there, heading right). Each frame's score
+    field (``simulate.score_volume``, shared by the tiles) has the camera's peak and a
+    weaker one (0.3 of it) on the filter's street; the filter's tile is its own
+    (``suggest_tile``, 16 m half-size: the camera's street is off it), the GPS fix's tile
+    (32 m, on the camera) is given as ``proposal``; no fix reaches the filter (its gate
+    would refuse a fix 30 m off). Returns the estimates' errors (m)."""
+    pf = ParticleFilter(
+        ParticleFilterConfig(**{"num_particles": 2000, **overrides}), np.random.default_rng(seed)
+    )
+    truth = np.array([[0.0, 2.0 * i, 0.0] for i in range(16)])
+    wrong = truth + np.array([-30.0, 0.0, 0.0])
+    rng = np.random.default_rng(seed + 10)
+    err = []
+    for i, t in enumerate(truth):
+        w = 0.3 if i < 3 else 0.03  # the streets' look-alike part ends after three frames
+        blobs = [simulate.Blob(tuple(t), 1.5, 6.0), simulate.Blob(tuple(wrong[i]), 1.5, 6.0, w)]
+        if i == 0:
+            grid = simulate.tile_grid(wrong[0, :2], 16.0)
+            vol, ev = simulate.score_volume(grid, K, [blobs[1]], background=1e-9)
+            pf.initialize(VolumeLikelihood(vol, grid, log_evidence=ev), wrong[0, :2], np.eye(2))
+        else:
+            grid = simulate.tile_grid(*suggest_tile(pf.predict(np.array([2.0, 0.0, 0.0]))))
+        cfg = LikelihoodConfig(temperature=3.0)
+        lik = _scored(grid, blobs, cfg)
+        g_grid = simulate.tile_grid(t[:2] + rng.normal(0, 3.0, 2), 32.0)
+        g_lik = _scored(g_grid, blobs, cfg)
+        err.append(float(np.hypot(*(pf.update(lik, None, None, g_lik).pose[:2] - t[:2]))))
+    return np.array(err)
+
+
+def _scored(grid, blobs, config: LikelihoodConfig) -> VolumeLikelihood:
+    vol, ev = simulate.score_volume(grid, K, blobs, background=1e-9)
+    return VolumeLikelihood(vol, grid, config, ev)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_filter_on_the_wrong_street_moves_to_the_gps_tiles_evidence(seed: int) -> None:
+    """Recovery samples drawn from the GPS tile are weighed by that tile's volume where
+    the filter's own tile does not reach (``weigh_on_gps_tile``): the camera's street,
+    30 m from where the filter is locked, wins within a few frames (its peak is 1.2 nats
+    per frame, tempered, above the filter's street, against the ``kidnap_prior`` share of
+    the samples). Weighed by the floor of the filter's tile, as before, the samples on the
+    camera's street are worth nothing and the filter stays 30 m off (bench_faults'
+    feature-poor dashcam walk: locked on a crossing street for 23 frames while the
+    per-frame poses were right, filtered PR@5m 79.2; 97.5 with it)."""
+    err = _parallel_street_run(seed)
+    assert err[-6:].max() < 4.0, err.round(1)  # on the camera's street, not 30 m off
+    stuck = _parallel_street_run(seed, weigh_on_gps_tile=False)
+    assert stuck.min() > 25.0, stuck.round(1)

@@ -51,7 +51,10 @@ returned prediction (``suggest_tile``) -> ``update(VolumeLikelihood, gps)``.
   ``turn_gate_deg`` away from it are dropped: such a turn is no kidnapping. Particles off
   the filter's tile but on the GPS tile (``update``'s ``proposal``, which provides half of
   the samples) are weighed by that tile's volume, on the filter's scale
-  (``VolumeLikelihood.log_likelihood_beside``; ``weigh_on_gps_tile``): weighed by the
+  (``VolumeLikelihood.log_likelihood_beside``; ``weigh_on_gps_tile``) on frames whose
+  fix passed the gate (the prediction explains it, so the camera may be anywhere the
+  fix's tile reaches; a gated fix's tile is the relocalization's to test, by its rules
+  against a jump onto a look-alike street: ``rho_track.pipeline.relocalize``). Weighed by the
   floor, the samples of a filter locked on a crossing street 25 m from the camera were
   worth nothing, and it stayed there for 23 frames while the per-frame poses were right
   (bench_faults' feature-poor dashcam walk). Such a sample lies where the prediction
@@ -121,7 +124,8 @@ class ParticleFilterConfig:
     odometry_scale_sigma: float = 0.05  # prior std of each particle's odometry scale factor
     odometry_scale_walk: float = 0.002  # its random walk per increment
     # particles off the filter's tile but on the GPS tile (``update``'s ``proposal``) are
-    # weighed by that tile's volume (False: the floor, as if the frame said nothing there)
+    # weighed by that tile's volume when the frame's fix passed the gate (False: the
+    # floor, as if the frame said nothing there)
     weigh_on_gps_tile: bool = True
 
     def __post_init__(self) -> None:
@@ -361,10 +365,11 @@ class ParticleFilter:
         turn = yaw_error(poses[:, 2], before.pose[2])
         return near & (turn > c.turn_gate_deg)
 
+    @staticmethod
     def _log_likelihood(
-        self, likelihood: VolumeLikelihood, other: VolumeLikelihood | None, poses: F64
+        likelihood: VolumeLikelihood, other: VolumeLikelihood | None, poses: F64
     ) -> F64:
-        if other is None or not self.config.weigh_on_gps_tile:
+        if other is None:
             return likelihood.log_likelihood(poses)
         return likelihood.log_likelihood_beside(other, poses)
 
@@ -385,8 +390,11 @@ class ParticleFilter:
         self.injected = 0
         self.log_ml = None
         self._had_fix |= gps_xy is not None
+        # off the filter's tile the GPS tile weighs particles only with a fix that passed
+        # the gate: a gated fix's tile is the relocalization's to test, by its rules
+        beside = proposal if gps_xy is not None and c.weigh_on_gps_tile else None
         if likelihood is not None:
-            ll = self._log_likelihood(likelihood, proposal, self.particles)
+            ll = self._log_likelihood(likelihood, beside, self.particles)
             m = round(self._inject_rate(likelihood, ll) * n)
             if m:
                 before = posterior_mean(self.particles, log_w)
@@ -417,17 +425,16 @@ class ParticleFilter:
                         log_w[idx[:k]] += _uniform_over_sampler(proposal, self.particles[idx[:k]])
                 else:  # a constant-velocity step of a filter with fixes: they weigh them
                     log_w[idx] = -np.log(n)
-                    if k and c.weigh_on_gps_tile:
+                    if k and beside is not None:
                         # ... where the prediction has mass (its tile); a GPS-tile sample
                         # off it is a kidnapping, as after an odometry step
                         g = idx[:k][~likelihood.contains(self.particles[idx[:k]])]
-                        assert proposal is not None
                         log_w[g] = np.log(c.kidnap_prior_velocity / m)
-                        log_w[g] += _uniform_over_sampler(proposal, self.particles[g])
+                        log_w[g] += _uniform_over_sampler(beside, self.particles[g])
                 # a turn that neither the odometry nor the velocity model predicts
                 log_w[idx[self._unseen_turns(self.particles[idx], before)]] = -np.inf
                 ll = ll.copy()
-                ll[idx] = self._log_likelihood(likelihood, proposal, self.particles[idx])
+                ll[idx] = self._log_likelihood(likelihood, beside, self.particles[idx])
                 self.injected = m
             log_w = log_w + ll
         if gps_xy is not None and gps_cov is not None:

@@ -547,8 +547,8 @@ def _parallel_street_run(seed: int, **overrides: object) -> np.ndarray:
     field (``simulate.score_volume``, shared by the tiles) has the camera's peak and a
     weaker one (0.3 of it) on the filter's street; the filter's tile is its own
     (``suggest_tile``, 16 m half-size: the camera's street is off it), the GPS fix's tile
-    (32 m, on the camera) is given as ``proposal``; no fix reaches the filter (its gate
-    would refuse a fix 30 m off). Returns the estimates' errors (m)."""
+    (32 m, on the fix) is given as ``proposal``. The fixes (3 m noise, 15 m stated: a
+    phone's) pass the gate of a filter 30 m off. Returns the estimates' errors (m)."""
     pf = ParticleFilter(
         ParticleFilterConfig(**{"num_particles": 2000, **overrides}), np.random.default_rng(seed)
     )
@@ -567,9 +567,10 @@ def _parallel_street_run(seed: int, **overrides: object) -> np.ndarray:
             grid = simulate.tile_grid(*suggest_tile(pf.predict(np.array([2.0, 0.0, 0.0]))))
         cfg = LikelihoodConfig(temperature=3.0)
         lik = _scored(grid, blobs, cfg)
-        g_grid = simulate.tile_grid(t[:2] + rng.normal(0, 3.0, 2), 32.0)
-        g_lik = _scored(g_grid, blobs, cfg)
-        err.append(float(np.hypot(*(pf.update(lik, None, None, g_lik).pose[:2] - t[:2]))))
+        fix = t[:2] + rng.normal(0, 3.0, 2)
+        g_lik = _scored(simulate.tile_grid(fix, 32.0), blobs, cfg)
+        est = pf.update(lik, fix, np.eye(2) * 15.0**2, g_lik)
+        err.append(float(np.hypot(*(est.pose[:2] - t[:2]))))
     return np.array(err)
 
 
@@ -580,8 +581,9 @@ def _scored(grid, blobs, config: LikelihoodConfig) -> VolumeLikelihood:
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_filter_on_the_wrong_street_moves_to_the_gps_tiles_evidence(seed: int) -> None:
-    """Recovery samples drawn from the GPS tile are weighed by that tile's volume where
-    the filter's own tile does not reach (``weigh_on_gps_tile``): the camera's street,
+    """Recovery samples drawn from the GPS tile of a fix that passed the gate are weighed
+    by that tile's volume where the filter's own tile does not reach
+    (``weigh_on_gps_tile``): the camera's street,
     30 m from where the filter is locked, wins within a few frames (its peak is 1.2 nats
     per frame, tempered, above the filter's street, against the ``kidnap_prior`` share of
     the samples). Weighed by the floor of the filter's tile, as before, the samples on the

@@ -382,8 +382,9 @@ class ParticleFilter:
     ) -> Estimate:
         """Weight by the volume (after injecting volume samples) and the optional weak
         GPS fix; resample when the ESS is low. ``proposal``, another volume of the same
-        frame (the GPS tile's), provides half of the injected samples; they are weighed
-        by ``likelihood`` like all others. Returns the estimate."""
+        frame (the GPS tile's), provides half of the injected samples; with a fix (one
+        that passed the caller's gate) it also weighs the particles off ``likelihood``'s
+        tile but on its own (``weigh_on_gps_tile``). Returns the estimate."""
         c = self.config
         n = len(self.particles)
         log_w = self.log_weights

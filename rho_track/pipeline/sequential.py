@@ -20,8 +20,9 @@ Per frame (``SequentialEstimator.step``):
    (``likelihood_temperature``: consecutive frames err together; 3 was the best of 1 / 3 /
    5 on three held-out rendered sequences, filtered PR@5m 96.7 / 100 / 98.8), a fix that
    passed the gate by a weak robust GPS term; the GPS tile's volume, when it is another
-   tile, provides half of the filter's recovery samples (``inject_from_gps_tile``) and
-   weighs the particles that lie on it but off the filter's tile.
+   tile, provides half of the filter's recovery samples (``inject_from_gps_tile``) and,
+   when the fix passed the gate, weighs the particles that lie on it but off the
+   filter's tile.
 5. **Relocalization** (``rho_track.pipeline.relocalize``): after ``relocalize.after``
    rejected fixes in a row a second filter on the GPS tile is tested against the first
    on the images; it replaces the first only if the images say the first is lost.

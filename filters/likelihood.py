@@ -146,22 +146,24 @@ class VolumeLikelihood:
         normalization removed; ``log_evidence`` of the constructor)."""
         return self.log_likelihood(poses) + self.offset
 
-    def contains(self, poses: ArrayLike) -> NDArray[np.bool_]:
-        """``[N]`` whether each pose lies on the tile (within its half-pixel border), where
-        ``log_likelihood`` reads the volume; elsewhere only the floor remains."""
-        p = np.asarray(poses, np.float64).reshape(-1, 3)
+    def _pixels(self, p: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
+        """Tile pixel coordinates ``u, v`` of poses ``[N x 3]`` and whether each lies on
+        the tile (within its half-pixel border)."""
         _, h_n, w_n = self._vol.shape
         uv = self.grid.world_to_pixel(p[:, :2])
         u, v = uv[:, 0], uv[:, 1]
-        return np.asarray((u >= -0.5) & (u <= w_n - 0.5) & (v >= -0.5) & (v <= h_n - 0.5))
+        return u, v, (u >= -0.5) & (u <= w_n - 0.5) & (v >= -0.5) & (v <= h_n - 0.5)
+
+    def contains(self, poses: ArrayLike) -> NDArray[np.bool_]:
+        """``[N]`` whether each pose lies on the tile, where ``log_likelihood`` reads the
+        volume; elsewhere only the floor remains."""
+        return self._pixels(np.asarray(poses, np.float64).reshape(-1, 3))[2]
 
     def log_likelihood(self, poses: ArrayLike) -> F64:
         """``[N]`` log-likelihood at world poses ``[N x 3] (x_m, y_m, yaw_deg)``."""
         p = np.asarray(poses, np.float64).reshape(-1, 3)
         k_n, h_n, w_n = self._vol.shape
-        uv = self.grid.world_to_pixel(p[:, :2])
-        u, v = uv[:, 0], uv[:, 1]
-        inside = (u >= -0.5) & (u <= w_n - 0.5) & (v >= -0.5) & (v <= h_n - 0.5)
+        u, v, inside = self._pixels(p)
         u = np.clip(u, 0.0, w_n - 1.0)
         v = np.clip(v, 0.0, h_n - 1.0)
         u0 = np.minimum(u.astype(np.intp), w_n - 2)

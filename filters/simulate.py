@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from filters.likelihood import logsumexp
 from rho_track.geo import between, compose, yaw_difference
 from rho_track.osm.raster import RasterGrid
 
@@ -36,10 +37,9 @@ class Blob:
     weight: float = 1.0
 
 
-def blob_volume(
-    grid: RasterGrid, num_yaw: int, blobs: list[Blob], background: float = 0.02
-) -> NDArray[np.float32]:
-    """log of ``(1 - background) * sum_i w_i blob_i + background * uniform``, ``[K, H, W]``."""
+def _blobs(grid: RasterGrid, num_yaw: int, blobs: list[Blob], per_tile: bool) -> F64:
+    """``sum_i w_i g_i`` on the tile's cells ``[K, H, W]``: Gaussians of peak 1, or
+    (``per_tile``) each normalized to sum 1 on the tile and its weight a share of all."""
     xs = grid.x0 + np.arange(grid.width) * grid.resolution
     ys = grid.y0 - np.arange(grid.height) * grid.resolution
     yaws = np.arange(num_yaw) * 360.0 / num_yaw
@@ -50,9 +50,18 @@ def blob_volume(
         gy = np.exp(-0.5 * ((ys - b.pose[1]) / b.sigma_m) ** 2)
         gk = np.exp(-0.5 * (yaw_difference(yaws, b.pose[2]) / b.sigma_deg) ** 2)
         blob = gk[:, None, None] * gy[None, :, None] * gx[None, None, :]
-        s = blob.sum()
-        if s > 0:
+        if not per_tile:
+            p += b.weight * blob
+        elif (s := blob.sum()) > 0:
             p += (b.weight / total_w) * blob / s
+    return p
+
+
+def blob_volume(
+    grid: RasterGrid, num_yaw: int, blobs: list[Blob], background: float = 0.02
+) -> NDArray[np.float32]:
+    """log of ``(1 - background) * sum_i w_i blob_i + background * uniform``, ``[K, H, W]``."""
+    p = _blobs(grid, num_yaw, blobs, per_tile=True)
     p = (1.0 - background) * p + background / p.size
     return np.log(p / p.sum()).astype(np.float32)
 
@@ -65,18 +74,8 @@ def score_volume(
     normalized over the tile's cells and ``log_evidence`` is its log-normalizer, so the
     scores of two tiles of one frame agree where they overlap (the contract of
     ``VolumeLikelihood.log_score``; ``blob_volume`` normalizes each blob on its tile)."""
-    xs = grid.x0 + np.arange(grid.width) * grid.resolution
-    ys = grid.y0 - np.arange(grid.height) * grid.resolution
-    yaws = np.arange(num_yaw) * 360.0 / num_yaw
-    p = np.full((num_yaw, grid.height, grid.width), background)
-    for b in blobs:
-        gx = np.exp(-0.5 * ((xs - b.pose[0]) / b.sigma_m) ** 2)
-        gy = np.exp(-0.5 * ((ys - b.pose[1]) / b.sigma_m) ** 2)
-        gk = np.exp(-0.5 * (yaw_difference(yaws, b.pose[2]) / b.sigma_deg) ** 2)
-        p += b.weight * gk[:, None, None] * gy[None, :, None] * gx[None, None, :]
-    score = np.log(p)
-    m = float(score.max())
-    lse = m + float(np.log(np.exp(score - m).sum()))
+    score = np.log(_blobs(grid, num_yaw, blobs, per_tile=False) + background)
+    lse = logsumexp(score)
     return (score - lse).astype(np.float32), lse
 
 

@@ -98,7 +98,7 @@ def resmooth(case: Path, variants: dict[str, list[str]]) -> dict[str, Any]:
         est = np.full_like(truth, np.nan)
         cov = np.full((len(truth), 2, 2), np.nan)
         if out is not None:
-            for t, p, c in zip(*out, strict=True):
+            for t, p, c in zip(out.timestamps_ns, out.poses, out.covariances, strict=True):
                 est[index[int(t)]] = p
                 cov[index[int(t)]] = c[:2, :2]
         row[name] = _row(est, truth, cov)

@@ -1,9 +1,12 @@
 """GTSAM smoother over a sequence: odometry BetweenFactors + robust volume-mode priors.
 
-Pose ``i`` is the variable ``X(i)`` (gtsam.symbol_shorthand). Only built-in factors:
+Pose ``i`` is the variable ``X(i)`` (gtsam.symbol_shorthand). Built-in factors but for the
+odometry's scale and the opt-in GPS bias model:
 
 - ``BetweenFactorPose2(X(i), X(i+1))`` from the odometry increment, covariance from
-  ``filters.motion.increment_covariance`` (the particle filter's noise model);
+  ``filters.motion.increment_covariance`` (the particle filter's noise model); with the
+  odometry's scale factor as a state S(0) (the default, below) the same error with the
+  increment's translation times S(0), a ``gtsam.CustomFactor``;
 - one measurement per frame from its volume's modes (``VolumeLikelihood.modes``):
   a ``PriorFactorPose2`` at the mode, its covariance rotated into the factor's frame,
   under a robust kernel (``gtsam.noiseModel.Robust``, Huber or Cauchy);
@@ -106,6 +109,29 @@ drives 42.5 -> 55.0, 21.7 -> 68.3, 23.3 -> 42.5 (feature-poor), 33.3 -> 62.5, 36
 ``gtsam.ConstantVelocityFactor`` needs NavState (3D pose and velocity, an IMU-style state) for what
 a planar BetweenFactorPose2 built from the filter's speed and turn rate already carries.
 
+Odometry scale (``odometry_scale``): VO and wheel odometry err by a scale factor that
+lasts the sequence (``sequences.noise``: 1-3 %); the filter's particles carry one, and its
+final estimate was the smoother's fixed factor. The filter's estimate wanders (a random
+walk per increment and resampling; on the feature-poor dashcam walk 0.966-0.970 at
+frames 25-55, 0.954 at the end, where the log's odometry reads 2.7 % long), and re-smoothing
+that run's records with the factor held at 0.954 / 0.963 / 0.973 / 0.982 gives smoothed
+PR@1m 44.2 / 57.5 / 70.0 / 74.2: along a road with few features the modes hold the track
+loosely (their std 2-4 m) and the odometry's error builds up. "estimate" makes the factor
+a state S(0), started at the filter's estimate, under the prior the filter's particles
+start from, N(1, ``odometry_scale_sigma`` = 0.05); "filter" holds it (and so does GNC,
+which cannot copy the Python factor). Measured by re-smoothing the 82 recorded runs of
+bench_faults (``python -m bench.bench_smoother``, bench/README.md, "The smoother's own
+odometry scale"), "filter" -> "estimate": dashcam (46 runs) smoothed PR@5m 98.0 -> 98.2,
+PR@1m 64.4 -> 65.2, inside the 95 % ellipse 95.3 -> 96.6 %; panoramas (36) 99.2 -> 99.2,
+93.4 -> 93.5, 98.5 -> 98.7 %; smoothed more than a point below its filter in 2 runs -> 1
+(the Helsinki dashcam's kidnapping, 87.5 -> 99.2; left: the Helsinki dashcam drive without
+odometry, which has no odometry to scale). The modes carry little of the scale: the
+estimate moves from the filter's by 0-2 % (feature-poor walk 0.954 -> 0.959, PR@1m 44.2
+-> 48.3), and PR@1m falls where it moves the wrong way (dashcam drive 103 clean 70.8 ->
+60.8). A prior of 0.02 would give 69.2 on the dashcam's 46, but only because the
+benchmark's errors are 1-3 %: with a 10 % error (``odom_scale``) bavaria_small's PR@1m
+falls 95.0 -> 71.7. It costs 0.17 s more per 120 frames (0.28 s against 0.11 s).
+
 Covariance: GTSAM's marginals at the solution, times ``covariance_scale`` (a calibration
 factor; scaling every noise model alike would scale the marginals and keep the solution,
 so the factor moves no pose). Measured with ``python -m bench.bench_consistency --scales
@@ -125,7 +151,7 @@ from typing import Any
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, X
+from gtsam.symbol_shorthand import B, S, X
 from numpy.typing import ArrayLike, NDArray
 
 from filters.likelihood import VolumeMode
@@ -143,6 +169,7 @@ _KERNELS = ("huber", "cauchy", "none")
 _OPTIMIZERS = ("gnc", "lm")
 _MIXTURE_STARTS = ("both", "initial", "top")
 _GPS_MODELS = ("bias", "inflated")
+_SCALES = ("estimate", "filter")
 
 
 @dataclass(frozen=True)
@@ -176,6 +203,11 @@ class SmootherConfig:
         )
     )  # fmt: skip
     anchor_sigma: float = 1e4  # the weak frame-0 anchor (m and rad)
+    # the odometry's scale factor: "estimate" (one state S(0) of the graph, started at the
+    # filter's estimate, under the prior N(1, odometry_scale_sigma^2) the filter's particles
+    # start from) | "filter" (held at the filter's estimate); module docstring, Odometry scale
+    odometry_scale: str = "estimate"
+    odometry_scale_sigma: float = 0.05
     # the marginal covariances times this factor (module docstring, Covariance); the
     # estimate does not depend on it
     covariance_scale: float = 1.0
@@ -186,9 +218,11 @@ class SmootherConfig:
         check(
             self,
             one_of={"measurement": _MEASUREMENTS, "robust": _KERNELS, "optimizer": _OPTIMIZERS,
-                    "gps_model": _GPS_MODELS, "mixture_start": _MIXTURE_STARTS},
+                    "gps_model": _GPS_MODELS, "mixture_start": _MIXTURE_STARTS,
+                    "odometry_scale": _SCALES},
             positive=("robust_k", "min_sigma_m", "min_sigma_deg", "gps_robust_k",
-                      "anchor_sigma", "max_iterations", "covariance_scale", "gps_bias_tau_s"),
+                      "anchor_sigma", "max_iterations", "covariance_scale", "gps_bias_tau_s",
+                      "odometry_scale_sigma"),
             non_negative=("max_mixture_iterations", "relative_error_tol"),
             at_least={"gps_inflation": 1.0},
         )  # fmt: skip
@@ -272,6 +306,56 @@ def odometry_factor(i: int, delta: ArrayLike, noise: OdometryNoise) -> gtsam.Bet
     j = np.diag([1.0, 1.0, -_DEG])
     cov = j @ increment_covariance(delta, noise) @ j.T
     return gtsam.BetweenFactorPose2(X(i), X(i + 1), increment_to_gtsam(delta), _noise(cov, None))
+
+
+def _scaled_between_error(delta: F64) -> _ErrorFn:
+    """The error of an odometry increment ``delta`` whose length is off by the scale state
+    S(0): BetweenFactorPose2's ``Logmap(z(s)^-1 X(i)^-1 X(i+1))`` with ``z(s)`` the
+    increment's translation times ``s`` (Jacobians by the chain rule through gtsam's own
+    ``between`` and ``Logmap`` derivatives)."""
+    f, lft, dyaw = (float(v) for v in delta)
+    rot = -dyaw * _DEG
+
+    def error(this: gtsam.CustomFactor, v: gtsam.Values, h: Any) -> F64:
+        keys = this.keys()
+        p0, p1, s = v.atPose2(keys[0]), v.atPose2(keys[1]), float(v.atVector(keys[2])[0])
+        z = gtsam.Pose2(s * f, s * lft, rot)
+        hb0, hb1 = np.zeros((3, 3), order="F"), np.zeros((3, 3), order="F")
+        hz, hc, hl = (np.zeros((3, 3), order="F") for _ in range(3))
+        b = p0.between(p1, hb0, hb1)
+        c = z.between(b, hz, hc)
+        e = np.asarray(gtsam.Pose2.Logmap(c, hl), np.float64)
+        if h is not None:
+            lc = hl @ hc
+            h[0] = lc @ hb0
+            h[1] = lc @ hb1
+            # d z / d s in z's tangent: the increment's translation rotated into z's frame
+            cz, sz = np.cos(rot), np.sin(rot)
+            dz = np.array([[cz * f + sz * lft], [-sz * f + cz * lft], [0.0]])
+            h[2] = hl @ hz @ dz
+        return e
+
+    return error
+
+
+def scaled_odometry_factor(
+    i: int, delta: ArrayLike, noise: OdometryNoise, scale: float
+) -> gtsam.CustomFactor:
+    """The link X(i) -> X(i+1) of one odometry increment whose length is scaled by the
+    state S(0); its noise is the increment's at ``scale`` (the state's initial value)."""
+    d = np.asarray(delta, np.float64)
+    j = np.diag([1.0, 1.0, -_DEG])
+    cov = j @ increment_covariance(_scale_translation(d, scale), noise) @ j.T
+    return gtsam.CustomFactor(_noise(cov, None), [X(i), X(i + 1), S(0)],
+                              _scaled_between_error(d))  # fmt: skip
+
+
+def _scale_translation(delta: F64, scale: float) -> F64:
+    if scale == 1.0:
+        return delta
+    out = np.array(delta, np.float64)
+    out[:2] *= scale
+    return out
 
 
 def _robust(config: SmootherConfig, robust: bool | None) -> bool:
@@ -392,26 +476,34 @@ def _increments(
     noise: SensorNoise,
     motions: Sequence[ArrayLike | None] | None = None,
     breaks: Sequence[bool] | None = None,
-) -> list[tuple[F64, OdometryNoise]]:
-    """Each link's increment and noise: the odometry; without it the filter's velocity
-    increment (``motions``) under the loose ``velocity`` noise; without either the last
-    increment under inflated noise; a ``breaks`` link (the filter was relocalized there:
-    the camera's past and present do not join) ties nothing (1 km std)."""
+    scale: float = 1.0,
+) -> list[tuple[F64, OdometryNoise, bool]]:
+    """Each link's increment, noise and whether it is odometry: the odometry (its
+    translation times ``scale``); without it the filter's velocity increment
+    (``motions``) under the loose ``velocity`` noise; without either the last increment
+    under inflated noise; a ``breaks`` link (the filter was relocalized there: the
+    camera's past and present do not join) ties nothing (1 km std)."""
     out = []
     last = np.zeros(3)
     for i, d in enumerate(deltas):
         m = motions[i] if motions is not None else None
         if breaks is not None and breaks[i]:
-            out.append((np.zeros(3), _BREAK))
+            out.append((np.zeros(3), _BREAK, False))
         elif d is not None:
-            last = np.asarray(d, np.float64)
-            out.append((last, noise.odometry))
+            last = _scale_translation(np.asarray(d, np.float64), scale)
+            out.append((last, noise.odometry, True))
         elif m is not None:
             last = np.asarray(m, np.float64)
-            out.append((last, config.velocity))
+            out.append((last, config.velocity, False))
         else:
-            out.append((last, scaled_noise(noise.odometry, noise.no_odometry_inflation)))
+            out.append((last, scaled_noise(noise.odometry, noise.no_odometry_inflation), False))
     return out
+
+
+def estimates_scale(config: SmootherConfig) -> bool:
+    """Whether the graph carries the odometry scale state S(0): ``odometry_scale`` says
+    "estimate" and the optimizer is LM (GNC cannot copy the Python factors it needs)."""
+    return config.odometry_scale == "estimate" and config.optimizer == "lm"
 
 
 def build_graph(
@@ -425,15 +517,19 @@ def build_graph(
     breaks: Sequence[bool] | None = None,
     noise: SensorNoise | None = None,
     times_s: ArrayLike | None = None,
+    odometry_scale: float = 1.0,
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, int]:
     """The factor graph and initial values of a sequence of N frames: ``initial`` poses
     ``[N x 3]``, N-1 increments, per frame a list of modes (best first, may be empty) of
     which ``selection[i]`` (default 0) is used, optional per-frame GPS fixes, and for
     links without odometry an optional motion increment (``_increments``); ``noise``: the
     run's odometry noise (``filters.motion.SensorNoise``); ``times_s``: the frames' times
-    (the GPS bias model needs them; without, the fixes are "inflated"). Factor order:
-    the anchor, the N-1 motion links and the GPS bias chain (the known inliers of GNC,
-    their number returned third), then the measurements."""
+    (the GPS bias model needs them; without, the fixes are "inflated");
+    ``odometry_scale``: the filter's estimate of the odometry's scale factor, the initial
+    value of the state S(0) (``estimates_scale``, with its prior; only when some link is
+    odometry) or the fixed factor of every odometry increment. Factor order: the anchor,
+    the N-1 motion links, the scale prior and the GPS bias chain (the known inliers of
+    GNC, their number returned third), then the measurements."""
     init = np.asarray(initial, np.float64).reshape(-1, 3)
     n = len(init)
     if len(deltas) != n - 1 or len(modes) != n:
@@ -449,9 +545,20 @@ def build_graph(
             X(0), gtsam.Pose2(*xyt[0]), gtsam.noiseModel.Diagonal.Sigmas(np.array([s, s, s]))
         )
     )
-    links = _increments(deltas, config, noise or SensorNoise(), motions, breaks)
-    for i, (d, link_noise) in enumerate(links):
-        graph.add(odometry_factor(i, d, link_noise))
+    scale_state = estimates_scale(config) and any(d is not None for d in deltas)
+    links = _increments(deltas, config, noise or SensorNoise(), motions, breaks, odometry_scale)
+    for i, (d, link_noise, odometric) in enumerate(links):
+        if scale_state and odometric:
+            raw = np.asarray(deltas[i], np.float64)
+            graph.add(scaled_odometry_factor(i, raw, link_noise, odometry_scale))
+        else:
+            graph.add(odometry_factor(i, d, link_noise))
+    if scale_state:
+        values.insert(S(0), np.array([odometry_scale]))
+        graph.add(gtsam.PriorFactorVector(
+            S(0), np.array([1.0]),
+            gtsam.noiseModel.Isotropic.Sigma(1, config.odometry_scale_sigma),
+        ))  # fmt: skip
     fixes: list[gtsam.NonlinearFactor] = []
     if gps is not None and config.gps_model == "bias" and times_s is not None:
         chain, fixes, valid = gps_bias_factors(gps, times_s, config)
@@ -510,6 +617,7 @@ class SmoothResult:
     selection: list[int]  # the mode used per frame
     error: float  # final graph error
     rounds: int  # LM solves (1 for "mode")
+    odometry_scale: float = 1.0  # the odometry's scale factor: estimated (S(0)) or as given
 
 
 def _optimize(
@@ -610,13 +718,15 @@ def smooth_batch(
     breaks: Sequence[bool] | None = None,
     noise: SensorNoise | None = None,
     times_s: ArrayLike | None = None,
+    odometry_scale: float = 1.0,
 ) -> SmoothResult:
     """Offline batch Levenberg-Marquardt over the whole sequence, initialized from
-    ``initial`` (the filter's estimates). See ``build_graph`` for the inputs; the
+    ``initial`` (the filter's estimates; ``odometry_scale`` its odometry scale factor).
+    See ``build_graph`` for the inputs; the
     max-mixture uses every mode given per frame, its first selection as
     ``config.mixture_start`` says ("both": the solution of lower ``mixture_cost``)."""
     init = np.asarray(initial, np.float64).reshape(-1, 3)
-    args = (motions, breaks, noise, times_s)
+    args = (motions, breaks, noise, times_s, odometry_scale)
     starts: list[list[int]] = [[0] * len(modes)]
     if config.measurement == "max_mixture" and config.mixture_start != "top":
         at_init = select_modes(init, modes, config)
@@ -637,4 +747,5 @@ def smooth_batch(
     covs = None
     if covariances:
         covs = config.covariance_scale * marginal_covariances(graph, result, weights)
-    return SmoothResult(_poses(result), covs, sel, float(graph.error(result)), rounds)
+    scale = float(result.atVector(S(0))[0]) if result.exists(S(0)) else odometry_scale
+    return SmoothResult(_poses(result), covs, sel, float(graph.error(result)), rounds, scale)

@@ -420,11 +420,10 @@ class Localizer:
                 f"{run.log}: no frame could be localized on {run.osm_map.path} "
                 f"({seq.counts['frames']} frames, {seq.counts['off_map']} off the map)"
             )
-        if seq.smooth_records:
-            sm = seq.smooth()
-            if sm is not None:
-                for ts, pose, cov in zip(*sm, strict=True):
-                    FrameOutputs(tracks=[("smoothed", pose, cov)]).write(w, ts)
+        sm = seq.smooth() if seq.smooth_records else None
+        if sm is not None:
+            for ts, pose, cov in zip(sm.timestamps_ns, sm.poses, sm.covariances, strict=True):
+                FrameOutputs(tracks=[("smoothed", pose, cov)]).write(w, ts)
         w.write_map(run.osm_map)
         wall = time.perf_counter() - t_start
         counts = {k: int(v) for k, v in sorted(seq.counts.items())}
@@ -439,8 +438,11 @@ class Localizer:
             summary["visual_odometry"] = dict(sorted(run.vo.stats.items()))
             summary["visual_odometry_scale"] = dict(sorted(run.vo.scale_stats.items()))
         if seq.tracker is not None and counts.get("no_odometry", 0) < counts.get("frames", 0):
-            # the filter's estimate of the odometry's scale factor (the smoother's)
-            summary["estimates"] = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
+            # the odometry's scale factor: the filter's estimate and the smoother's
+            est = {"odometry_scale": round(seq.tracker.odometry_scale(), 4)}
+            if sm is not None:
+                est["smoothed_odometry_scale"] = round(sm.odometry_scale, 4)
+            summary["estimates"] = est
         w.write_summary(last_t, summary)
         return counts, timings
 

@@ -69,6 +69,7 @@ from rho_track.pipeline.sensors import FrameSensors, SensorReader
 from rho_track.pipeline.smoothing import (
     FrameRecord,
     ModesConfig,
+    Smoothed,
     frame_modes,
     restart,
     smooth_records,
@@ -527,17 +528,17 @@ class SequentialEstimator:
     # ------------------------------------------------------------ smoothing
 
     def odometry_scale(self) -> float:
-        """The odometry scale the smoother's links take: the filter's final estimate."""
+        """The filter's final estimate of the odometry's scale factor (the smoother starts
+        its own from it, ``SmootherConfig.odometry_scale``)."""
         return self.tracker.odometry_scale() if self.tracker is not None else 1.0
 
-    def smooth(self) -> tuple[list[int], F64, F64] | None:
-        """Batch smoothing (``smoothing.smooth_records``): (timestamps_ns, poses
-        ``[N x 3]``, their marginal covariances ``[N x 3 x 3]`` (x_m, y_m, yaw_deg)) from
-        the first frame with an estimate on, or None (nothing to smooth)."""
+    def smooth(self) -> Smoothed | None:
+        """Batch smoothing (``smoothing.smooth_records``) from the first frame with an
+        estimate on, or None (nothing to smooth)."""
         t0 = time.perf_counter()
         out = smooth_records(self.records, self.config.smoother, self.config.noise,
                              self.odometry_scale())  # fmt: skip
         if out is not None:
             self.timings["smooth_s"] += time.perf_counter() - t0
-            self.counts["smoothed"] = len(out[0])
+            self.counts["smoothed"] = len(out.timestamps_ns)
         return out

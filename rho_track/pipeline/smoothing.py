@@ -29,10 +29,10 @@ log-evidence):
 
 ``smooth_records`` runs ``filters.smooth_batch`` over the records from the first one with
 an estimate on: initialized from the filter (a relocalized stretch from the new filter's
-estimates, dead reckoning where there is none), odometry at the final filter's estimate of
-its scale factor (VO errs by a scale that lasts the whole sequence; the filter's
-particles carry it, the smoother's BetweenFactors do not), no motion link across a
-relocalization (``break_before``).
+estimates, dead reckoning where there is none), the odometry's scale factor a state of
+the graph started at the final filter's estimate (VO errs by a scale that lasts the whole
+sequence; ``SmootherConfig.odometry_scale``), no motion link across a relocalization
+(``break_before``).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -154,15 +154,24 @@ def restart(records: list[FrameRecord], start: int, poses: dict[int, F64]) -> No
         records[start].break_before = True
 
 
+class Smoothed(NamedTuple):
+    """The smoothed track of ``smooth_records``."""
+
+    timestamps_ns: list[int]
+    poses: F64  # [N x 3] (x_m, y_m, yaw_deg)
+    covariances: F64  # [N x 3 x 3] marginal covariances, world (x_m, y_m, yaw_deg)
+    odometry_scale: float  # the odometry's scale factor the links took (estimated or given)
+
+
 def smooth_records(
     records: Sequence[FrameRecord],
     config: SmootherConfig,
     noise: SensorNoise,
     odometry_scale: float = 1.0,
-) -> tuple[list[int], F64, F64] | None:
-    """Batch smoothing of ``records`` (module docstring): (timestamps_ns, poses
-    ``[N x 3]``, their marginal covariances ``[N x 3 x 3]`` (x_m, y_m, yaw_deg)) from the
-    first record with an estimate on, or None (nothing to smooth)."""
+) -> Smoothed | None:
+    """Batch smoothing of ``records`` (module docstring) from the first record with an
+    estimate on, or None (nothing to smooth); ``odometry_scale``: the filter's estimate of
+    the odometry's scale factor (the smoother's start, ``SmootherConfig.odometry_scale``)."""
     first = next((i for i, r in enumerate(records) if r.initial is not None), None)
     if first is None:
         return None
@@ -181,18 +190,12 @@ def smooth_records(
         init.append(p)
         prev = p
     res = smooth_batch(
-        np.stack(init), [_scaled(r.delta, odometry_scale) for r in recs[1:]],
+        np.stack(init), [r.delta for r in recs[1:]],
         [r.modes for r in recs], [r.gps for r in recs], config, covariances=True,
         motions=[r.motion for r in recs[1:]], breaks=[r.break_before for r in recs[1:]],
         noise=noise, times_s=np.array([r.timestamp_ns for r in recs], np.float64) * 1e-9,
+        odometry_scale=odometry_scale,
     )  # fmt: skip
     assert res.covariances is not None
-    return [r.timestamp_ns for r in recs], res.poses, res.covariances
-
-
-def _scaled(delta: F64 | None, scale: float) -> F64 | None:
-    if delta is None or scale == 1.0:
-        return delta
-    out = np.array(delta, np.float64)
-    out[:2] *= scale
-    return out
+    return Smoothed([r.timestamp_ns for r in recs], res.poses, res.covariances,
+                    res.odometry_scale)  # fmt: skip

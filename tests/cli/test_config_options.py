@@ -61,7 +61,7 @@ def test_cli_defaults_are_the_configs_defaults(monkeypatch: pytest.MonkeyPatch) 
 
 
 _CHOICES = {"measurement": "mode", "robust": "huber", "optimizer": "gnc", "gps_model": "bias",
-            "mixture_start": "top"}  # fmt: skip
+            "mixture_start": "top", "odometry_scale": "filter"}  # fmt: skip
 
 
 def _other(name: str, value: Any) -> Any:

@@ -317,7 +317,8 @@ def test_the_gps_bias_model_is_the_gaussian_posterior_of_its_model() -> None:
     must give the closed-form Gaussian posterior of each axis: odometry differences D x =
     u (std q), fixes z = x + e with e's Gauss-Markov-plus-white covariance S over the
     frames, the weak anchor: x = (D'D/q^2 + S^-1 + A)^-1 (D'u/q^2 + S^-1 z + A x0), its
-    covariance the inverse. The independent-fix model ("inflated") is another estimate."""
+    covariance the inverse (the odometry's scale held: a scale state makes it nonlinear).
+    The independent-fix model ("inflated") is another estimate."""
     from filters.motion import OdometryNoise, SensorNoise
     from rho_track.pipeline.smoothing import FrameRecord, smooth_records
 
@@ -338,10 +339,11 @@ def test_the_gps_bias_model_is_the_gaussian_posterior_of_its_model() -> None:
     ]  # fmt: skip
     links = SensorNoise(odometry=OdometryNoise(0.0, q, 1e-3, 0.0, 0.0))
     conf = smoother_config(gps_model="bias", gps_bias_tau_s=tau, gps_white_share=sw**2 / var,
-                           gps_robust_k=1e6, anchor_sigma=anchor, min_sigma_deg=1e-3)  # fmt: skip
+                           gps_robust_k=1e6, anchor_sigma=anchor, min_sigma_deg=1e-3,
+                           odometry_scale="filter")  # fmt: skip
     out = smooth_records(recs, conf, links)
     assert out is not None
-    _, poses, covs = out
+    poses, covs = out.poses, out.covariances
     d = np.diff(np.eye(n), axis=0)  # [n-1 x n]
     a = np.zeros((n, n))
     a[0, 0] = 1.0 / anchor**2
@@ -357,7 +359,7 @@ def test_the_gps_bias_model_is_the_gaussian_posterior_of_its_model() -> None:
         recs, smoother_config(gps_robust_k=1e6, anchor_sigma=anchor, min_sigma_deg=1e-3), links
     )
     assert infl is not None
-    assert np.abs(infl[1][:, :2] - poses[:, :2]).max() > 0.05
+    assert np.abs(infl.poses[:, :2] - poses[:, :2]).max() > 0.05
 
 
 def test_the_gps_bias_factors_jacobians_match_finite_differences() -> None:
@@ -397,3 +399,75 @@ def test_the_gps_bias_factors_jacobians_match_finite_differences() -> None:
                 numeric.append((f.whitenedError(vp) - f.whitenedError(vm)) / (2 * h))
             cols += dim
         np.testing.assert_allclose(a, np.column_stack(numeric), atol=1e-6)
+
+
+def test_the_scaled_odometry_factors_jacobians_match_finite_differences() -> None:
+    """``Logmap(z(s)^-1 X0^-1 X1)`` with the increment's translation times the scale state
+    S(0): its linearized Jacobians (both poses and the scale) against central
+    differences of the whitened error, on a turning increment."""
+    from gtsam.symbol_shorthand import S
+
+    from filters.factor_graph import scaled_odometry_factor
+    from filters.motion import OdometryNoise
+
+    f = scaled_odometry_factor(0, np.array([4.0, 0.7, 12.0]), OdometryNoise(), 1.03)
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Pose2(1.0, 2.0, 0.4))
+    v.insert(X(1), gtsam.Pose2(4.0, 5.0, 0.1))
+    v.insert(S(0), np.array([1.03]))
+    a, _ = f.linearize(v).jacobian()
+    h, numeric = 1e-6, []
+    for key, dim in ((X(0), 3), (X(1), 3), (S(0), 1)):
+        for k in range(dim):
+            d = np.zeros(dim)
+            d[k] = h
+            vp, vm = gtsam.Values(v), gtsam.Values(v)
+            if dim == 3:
+                vp.update(key, v.atPose2(key).retract(d))
+                vm.update(key, v.atPose2(key).retract(-d))
+            else:
+                vp.update(key, v.atVector(key) + d)
+                vm.update(key, v.atVector(key) - d)
+            numeric.append((f.whitenedError(vp) - f.whitenedError(vm)) / (2 * h))
+    np.testing.assert_allclose(a, np.column_stack(numeric), atol=1e-6)
+    # at the scale and poses of the increment itself the error is zero
+    w = gtsam.Values()
+    w.insert(X(0), gtsam.Pose2(0.0, 0.0, 0.0))
+    w.insert(X(1), gtsam.Pose2(4.0 * 1.03, 0.7 * 1.03, -np.deg2rad(12.0)))
+    w.insert(S(0), np.array([1.03]))
+    assert f.error(w) == pytest.approx(0.0, abs=1e-18)
+
+
+def test_the_smoother_estimates_the_odometrys_scale_from_the_modes() -> None:
+    """Odometry 6 % long on a 60-frame loop, modes with 1.5 m noise: the scale state finds
+    the factor the truth implies (1 / 1.06) within 0.01 from the wrong 1.0 (the prior's
+    mean), and the track is closer to the truth than with the scale held at 1.0; held
+    (``odometry_scale="filter"``, or GNC), the result reports the factor it was given."""
+    rng = np.random.default_rng(11)
+    truth = simulate.trajectory(60, rng)
+    deltas = simulate.drifting_odometry(truth, rng, scale_bias=0.06, yaw_bias_deg=0.0,
+                                        sd_m=0.02, sd_deg=0.2)  # fmt: skip
+    meas = truth + np.column_stack([rng.normal(0, 1.5, (60, 2)), rng.normal(0, 3.0, 60)])
+    cov = np.diag([1.5**2, 1.5**2, 3.0**2])
+    modes = [[_mode(m, cov)] for m in meas]
+    initial = simulate.dead_reckoning(meas[0], deltas)
+    est = smooth_batch(initial, list(deltas), modes)
+    held = smooth_batch(initial, list(deltas), modes,
+                        config=smoother_config(odometry_scale="filter"))  # fmt: skip
+    assert est.odometry_scale == pytest.approx(1 / 1.06, abs=0.01)
+    assert held.odometry_scale == 1.0
+    e_est = simulate.position_errors(est.poses, truth)
+    e_held = simulate.position_errors(held.poses, truth)
+    assert np.sqrt(np.mean(e_est**2)) < 0.6 * np.sqrt(np.mean(e_held**2))
+    # given the right factor, holding it is as good as estimating it
+    right = smooth_batch(initial, list(deltas), modes, odometry_scale=1 / 1.06,
+                         config=smoother_config(odometry_scale="filter"))  # fmt: skip
+    assert np.sqrt(np.mean(simulate.position_errors(right.poses, truth) ** 2)) == pytest.approx(
+        np.sqrt(np.mean(e_est**2)), abs=0.1
+    )
+    gnc = smooth_batch(initial, list(deltas), modes, odometry_scale=0.97,
+                       config=smoother_config(optimizer="gnc", robust="none"))  # fmt: skip
+    assert gnc.odometry_scale == 0.97
+    # no odometry link: no scale state, the factor as given
+    none = smooth_batch(initial, [None] * 59, modes, odometry_scale=0.97)
+    assert none.odometry_scale == 0.97

@@ -187,8 +187,9 @@ def _run(
     out["odometry_scale"] = seq.tracker.odometry_scale() if seq.tracker is not None else None
     if smooth:
         sm = seq.smooth()
-        assert sm is not None and len(sm[1]) == len(frames)
-        out["smoothed"] = sm[1]
+        assert sm is not None and len(sm.poses) == len(frames)
+        out["smoothed"] = sm.poses
+        out["smoothed_odometry_scale"] = sm.odometry_scale
     return out
 
 
@@ -468,15 +469,18 @@ def test_no_along_track_lag_with_the_border_band_and_odometry_scale_error() -> N
         frames, matcher, 5, pf=scale_free,
         **{"tiles.jitter_m": 0.0, "tiles.margin_m": 0.0, "tiles.min_half_size_m": 16.0},
     )  # fmt: skip
-    new = _run(frames, matcher, 5)
+    new = _run(frames, matcher, 5, smooth=True)
     lag_old, lag_new = (
         _lag(old["filtered"][20:], truth[20:]),
         _lag(new["filtered"][20:], truth[20:]),
     )
     assert lag_old["prev"] < lag_old["same"], lag_old  # the old behaviour lags
     assert lag_new["same"] < min(lag_new["prev"], lag_new["next"]), lag_new
-    # the filter learned the odometry's scale error (the smoother applies it)
+    # the filter learned the odometry's scale error, and the smoother's own estimate
+    # (started from the filter's) is as close
     assert new["odometry_scale"] == pytest.approx(1 / 0.92, abs=0.03)
+    assert new["smoothed_odometry_scale"] == pytest.approx(1 / 0.92, abs=0.03)
+    assert simulate.position_errors(new["smoothed"], truth).mean() < 1.0
 
 
 def test_tile_jitter_keeps_tiles_around_the_prediction() -> None:

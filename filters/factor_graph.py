@@ -124,11 +124,11 @@ bench_faults (``python -m bench.bench_smoother``, bench/README.md, "The smoother
 odometry scale"), "filter" -> "estimate": dashcam (46 runs) smoothed PR@5m 98.0 -> 98.2,
 PR@1m 64.4 -> 65.2, inside the 95 % ellipse 95.3 -> 96.6 %; panoramas (36) 99.2 -> 99.2,
 93.4 -> 93.5, 98.5 -> 98.7 %; smoothed more than a point below its filter in 2 runs -> 1
-(the Helsinki dashcam's kidnapping, 87.5 -> 99.2; left: the Helsinki dashcam drive without
-odometry, which has no odometry to scale). The modes carry little of the scale: the
+(the Helsinki dashcam's kidnapping, 87.5 -> 99.2; left: the dashcam on Helsinki walk 104
+without odometry, which has no odometry to scale). The modes carry little of the scale: the
 estimate moves from the filter's by 0-2 % (feature-poor walk 0.954 -> 0.959, PR@1m 44.2
--> 48.3), and PR@1m falls where it moves the wrong way (dashcam drive 103 clean 70.8 ->
-60.8). A prior of 0.02 would give 69.2 on the dashcam's 46, but only because the
+-> 48.3), and PR@1m falls where it moves the wrong way (the dashcam on Helsinki walk
+103, clean, 70.8 -> 60.8). A prior of 0.02 would give 69.2 on the dashcam's 46, but only because the
 benchmark's errors are 1-3 %: with a 10 % error (``odom_scale``) bavaria_small's PR@1m
 falls 95.0 -> 71.7. It costs 0.17 s more per 120 frames (0.28 s against 0.11 s).
 

@@ -21,7 +21,8 @@ ellipse and the mean NEES). Logs without ground truth (the normal case for real 
 described per log instead (``without_ground_truth``): the frames each track estimated,
 the distribution of its offsets to the GPS fixes and of its own 1-sigma; ``notes`` carry
 what the logs' metadata says a reader must know (origin at the first fix, refused ground
-truth, odometry simulated from the ground truth).
+truth, odometry simulated from the ground truth); ``odometry_scale`` the factor by which
+the filter and the smoother found each log's odometry to err.
 
 Writes into DIR: ``report.json``, ``report.md`` and ``report.html`` (the same tables and
 the pictures, self-contained: inline style, pictures embedded, links only to the files
@@ -55,7 +56,8 @@ def build_report(results: Sequence[ResultLog], align: bool = False) -> dict[str,
     """report.json's content (docs/ARCHITECTURE.md): the recall, evo's APE / RPE and the
     covariance consistency of the logs with ground truth (aggregated frame by frame, and
     ``per_sequence``), ``without_ground_truth`` for the others, ``notes`` (what a reader
-    must know, per log), ``counts``, ``timings_s``."""
+    must know, per log), ``odometry_scale`` (per log with odometry the filter's and the
+    smoother's estimate of its scale factor), ``counts``, ``timings_s``."""
     with_gt = [r for r in results if r.has_truth]
     no_gt = [r for r in results if not r.has_truth]
     rep: dict[str, Any] = {"sequences": [r.name for r in with_gt], "frames": 0}
@@ -70,6 +72,9 @@ def build_report(results: Sequence[ResultLog], align: bool = False) -> dict[str,
     if any(v is not None for v in locks.values()):
         rep["global_search"] = {k: v for k, v in locks.items() if v is not None}
     rep["notes"] = {r.name: r.notes for r in results if r.notes}
+    scales = {r.name: r.summary["estimates"] for r in results if r.summary.get("estimates")}
+    if scales:
+        rep["odometry_scale"] = scales
     rep["counts"] = {r.name: r.summary.get("counts", {}) for r in results}
     rep["timings_s"] = {r.name: r.summary.get("timings_s", {}) for r in results}
     return rep

@@ -172,6 +172,17 @@ def evo_table(evo: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def odometry_scale_table(scales: dict[str, dict[str, float]]) -> str:
+    """The Markdown table of each log's odometry scale factor: the filter's final estimate
+    and the smoother's (the result summary's ``estimates``)."""
+    lines = ["| log | filter | smoother |", "|---|---|---|"]
+    for name, e in scales.items():
+        cells = [f"{e[k]:.4f}" if k in e else "-"
+                 for k in ("odometry_scale", "smoothed_odometry_scale")]  # fmt: skip
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def consistency_table(cons: dict[str, Any]) -> str:
     """The Markdown table of the covariance consistency (NEES) per track."""
     lines = [

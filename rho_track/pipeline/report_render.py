@@ -22,6 +22,7 @@ from rho_track.pipeline.report_metrics import (
     evo_table,
     lock_table,
     no_truth_table,
+    odometry_scale_table,
     recall_table,
 )
 
@@ -86,6 +87,12 @@ def report_blocks(rep: dict[str, Any], pngs: list[str]) -> list[Block]:
         for name, e in no_gt.items():
             b += [("h3", name), ("p", f"{e['frames']} frames, {e['frames_with_gps']} with a "
                                       "GPS fix."), ("table", no_truth_table(e))]  # fmt: skip
+    if rep.get("odometry_scale"):
+        b += [("h2", "Odometry scale"),
+              ("p", "The factor each log's odometry distances were multiplied by: the "
+                    "particle filter's final estimate and the smoother's own (1.02: the "
+                    "odometry reads 2 % short)."),
+              ("table", odometry_scale_table(rep["odometry_scale"]))]  # fmt: skip
     if rep.get("notes"):
         items = [f"{name}: {n}" for name, notes in rep["notes"].items() for n in notes]
         b += [("h2", "Notes"), ("ul", items)]

@@ -180,3 +180,19 @@ def test_time_to_localize_of_a_batch_with_a_log_that_never_localizes(
     assert both["time_to_localize_frames"]["filtered"] == one["time_to_localize_frames"]["filtered"]
     assert both["never_localized"]["filtered"] == ["lost"]
     assert both["never_localized"]["smoothed"] == []
+
+
+def test_the_report_gives_each_logs_odometry_scale(
+    localized: LocalizeResult, tmp_path: Path
+) -> None:
+    """The filter's and the smoother's estimates of the odometry's scale factor, as the
+    result's summary has them, in report.json and as a table in report.md."""
+    est = read_result(localized.path).summary["estimates"]
+    assert set(est) == {"odometry_scale", "smoothed_odometry_scale"}
+    assert all(0.8 < v < 1.2 for v in est.values())
+    rep = report([localized.path], tmp_path, plots=False)
+    (name,) = rep["sequences"]
+    assert rep["odometry_scale"] == {name: est}
+    md = (tmp_path / "report.md").read_text()
+    row = f"| {name} | {est['odometry_scale']:.4f} | {est['smoothed_odometry_scale']:.4f} |"
+    assert "## Odometry scale" in md and row in md

@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from rho_track._logger import logger
 from rho_track._progress import progress_bar
 from rho_track.errors import ConfigError
 from rho_track.learn.evaluate import predict
@@ -122,6 +123,13 @@ def calibrate(
     if target is None:
         raise ConfigError("calibrating the shipped checkpoint needs an explicit --out path")
     if camera == "pinhole":
+        if "calibration" not in info:
+            logger.warning(
+                "%s: its panoramas' temperature is not calibrated (%.3g); pinhole logs "
+                "scale their relocalization thresholds by it over the pinhole one: "
+                "calibrate it first (--camera panorama, --variations all)",
+                checkpoint or shipped, blob["temperature"],
+            )  # fmt: skip
         report["hfovs"] = list(hfovs)
         info["calibration_pinhole"] = report
         save_checkpoint(target, model, blob["temperature"], info, temperature_pinhole=t)

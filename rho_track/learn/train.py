@@ -415,7 +415,8 @@ def export_run(
 ) -> Path:
     """Export the best checkpoint of a run folder (or its last one, if no validation has
     run) as ``<out>/model.safetensors``; an interrupted run can be exported the same way.
-    The info records the training cameras' heights (from the run, else ``dataset``'s)."""
+    The info records the training cameras' heights (from the run, else ``dataset``'s) and,
+    without a ``train_config`` in ``info``, ``dataset`` as the training data."""
     out = Path(out)
     ckpts = out / "checkpoints"
     best = ckpts / "best.ckpt" if (ckpts / "best.ckpt").exists() else ckpts / "last.ckpt"
@@ -431,8 +432,12 @@ def export_run(
     heights = blob["hyper_parameters"].get("camera_heights_m")
     if heights is None and dataset is not None:
         heights = camera_heights(dataset)
+    info = dict(info or {})
+    if "train_config" not in info and dataset is not None:
+        # an export of a run folder alone (``--export-only``): the dataset it names
+        info["train_config"] = {"dataset": str(dataset), "variations": None}
     full = {
-        **(info or {}),
+        **info,
         "camera_heights_m": heights,
         "exported_from": best.name,
         "checkpoint_epoch": blob.get("epoch"),

@@ -5,6 +5,7 @@ pinhole branch alone."""
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -158,11 +159,12 @@ def test_training_with_pinhole_batches_logs_each_kinds_validation(
 
 
 def test_calibrating_each_camera_keeps_the_other_cameras_temperature(
-    dataset: Path, tmp_path: Path
+    dataset: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     """``calibrate`` end to end on rendered frames: each camera's fit is the minimum of
     its own NLL over the temperature, written into the checkpoint beside the other
-    camera's, which stays as it was (a checkpoint serves panoramas and pinhole logs)."""
+    camera's, which stays as it was (a checkpoint serves panoramas and pinhole logs); the
+    pinhole fit of a checkpoint whose panoramas are uncalibrated warns."""
     from rho_track.learn.calibrate import _nll, calibrate
     from rho_track.learn.evaluate import predict
     from rho_track.model.checkpoint import load_checkpoint, save_checkpoint
@@ -170,10 +172,17 @@ def test_calibrating_each_camera_keeps_the_other_cameras_temperature(
     torch.manual_seed(0)  # tiles wide enough for the evaluation's 16 m offsets
     model = RhoModel(make_config("tiny", {**SMALL, "tile_half_size_m": 20.0})).eval()
     ck = save_checkpoint(tmp_path / "m.safetensors", model, 1.0)
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        calibrate(ck, str(dataset), tmp_path / "pin.safetensors", max_frames=3, camera="pinhole")
+    # the relocalizer's thresholds on pinhole frames scale by the panoramas' temperature
+    assert "panoramas' temperature is not calibrated" in caplog.text
+    caplog.clear()
     pano = calibrate(ck, str(dataset), tmp_path / "pano.safetensors", max_frames=3)
     t_pano = pano["after"]["temperature"]
-    pin = calibrate(tmp_path / "pano.safetensors", str(dataset), tmp_path / "both.safetensors",
-                    max_frames=6, camera="pinhole")  # fmt: skip
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        pin = calibrate(tmp_path / "pano.safetensors", str(dataset),
+                        tmp_path / "both.safetensors", max_frames=6, camera="pinhole")  # fmt: skip
+    assert "not calibrated" not in caplog.text
     t_pin = pin["after"]["temperature"]
     _, blob = load_checkpoint(tmp_path / "both.safetensors")
     assert blob["temperature"] == pytest.approx(t_pano)

@@ -262,3 +262,26 @@ def test_last_checkpoint_is_written_after_every_epoch_not_only_the_best(tmp_path
         best = torch.load(tmp_path / "best.ckpt", weights_only=False, map_location="cpu")
         assert best["epoch"] == 0 and last["epoch"] == 2, on_epoch_end
         assert last["global_step"] == 6  # all three epochs' steps, ready to resume after them
+
+
+def test_export_of_a_run_folder_names_its_dataset_and_keeps_its_weights(tmp_path) -> None:
+    """``train --export-only``: the best checkpoint's weights, epoch and step go into
+    model.safetensors, and the info names the dataset it was given (``checkpoint info``'s
+    "trained on"), as the export at the end of a training run does."""
+    from rho_track.learn.train import export_run
+    from rho_track.model.checkpoint import describe
+
+    torch.manual_seed(3)
+    module = RhoLightning(config_to_dict(make_config("tiny", SMALL)), 1e-4, [1.2, 2.6])
+    (tmp_path / "checkpoints").mkdir()
+    blob = {"hyper_parameters": dict(module.hparams), "state_dict": module.state_dict(),
+            "epoch": 4, "global_step": 40, "callbacks": {}}  # fmt: skip
+    torch.save(blob, tmp_path / "checkpoints" / "best.ckpt")
+    path = export_run(tmp_path, dataset="/data/helsinki_synth_v4")
+    d = describe(path)
+    assert d["training"]["dataset"] == "/data/helsinki_synth_v4"
+    assert (d["training"]["epoch"], d["training"]["steps"]) == (4, 40)
+    assert d["training"]["camera_heights_m"] == [1.2, 2.6]
+    model, _ = load_checkpoint(path)
+    for k, v in module.model.state_dict().items():
+        torch.testing.assert_close(model.state_dict()[k], v)

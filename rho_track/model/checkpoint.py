@@ -40,7 +40,7 @@ FORMAT = "rho-track-checkpoint/2"
 OLD_FORMAT = "rho-track-checkpoint/1"
 # the bundled checkpoint per camera model: a log gets its camera's (localize, evaluate,
 # calibrate, train --init shipped-pinhole): panoramas the panoramic model (tiny_v3 epoch
-# 17), pinhole logs the model trained on pinhole views alone (tiny_v8 epoch 29, 32 m BEV;
+# 17), pinhole logs the model trained on pinhole views alone (tiny_v9 epoch 25, 32 m BEV;
 # docs/MODEL_CARD.md)
 SHIPPED = {"equirectangular": "rho_tiny.safetensors", "pinhole": "rho_tiny_pinhole.safetensors"}
 _ZIP = b"PK\x03\x04"  # torch.save's zip container (format 1)

@@ -184,6 +184,24 @@ def height_warning(height_m: float | None, trained: tuple[float, float] | None) 
     )
 
 
+def calibration_warning(info: dict[str, Any]) -> str | None:
+    """Why a checkpoint's volumes may be weighed wrongly on a pinhole log (None when its
+    info records both calibrations): the filter weighs a frame by its tempered volume, and
+    on pinhole frames the relocalization's thresholds scale by the panoramas' temperature
+    over the pinhole one (``VolumeMatcher.evidence_scale``; with the panoramas' left at 1.0
+    the benchmark's kidnappings relocalized 10-20 frames late; bench/README.md, "The
+    pinhole checkpoint: tiny_v9 epoch 25")."""
+    need = {"calibration": "panoramas", "calibration_pinhole": "pinhole frames"}
+    missing = [what for key, what in need.items() if not info.get(key)]
+    if not missing:
+        return None
+    return (
+        f"the checkpoint's temperature for {' and '.join(missing)} is not calibrated: the "
+        "filter and the relocalization weigh its volumes as if it were (rho-track "
+        "calibrate --variations all, then --camera pinhole)"
+    )
+
+
 @dataclass
 class _Model:
     """A loaded checkpoint: its matcher and the tracking settings its tiles imply."""
@@ -193,6 +211,7 @@ class _Model:
     temperature: float
     tracking: SequentialConfig
     camera_heights_m: tuple[float, float] | None = None  # of its training data, if recorded
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)  # the checkpoint's
 
 
 class Localizer:
@@ -236,7 +255,9 @@ class Localizer:
                 tc = dataclasses.replace(
                     tc, tiles=dataclasses.replace(tc.tiles, per_frame_half_size_m=half)
                 )
-            self._models[path] = _Model(path, matcher, temperature, tc, _trained_heights(blob))
+            info = blob.get("info")
+            self._models[path] = _Model(path, matcher, temperature, tc, _trained_heights(blob),
+                                        info if isinstance(info, dict) else {})  # fmt: skip
         return self._models[path]
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
@@ -333,6 +354,10 @@ class Localizer:
         unlike = height_warning(reader.meta.camera_height_m, m.camera_heights_m)
         if unlike:
             logger.warning("%s: %s (%s)", log, unlike, m.checkpoint.name)
+        pinhole = reader.meta.camera_model == "pinhole"
+        uncalibrated = calibration_warning(m.info) if pinhole else None
+        if uncalibrated:
+            logger.warning("%s: %s (%s)", log, uncalibrated, m.checkpoint.name)
         c = self.config
         tracker = spawn = None
         if c.filter != "none":

@@ -9,6 +9,7 @@ filtered and smoothed 100)."""
 from __future__ import annotations
 
 import dataclasses
+import logging
 from pathlib import Path
 
 import pytest
@@ -69,3 +70,32 @@ def test_without_odometry_the_smoothed_dashcam_is_no_worse_than_its_inputs(
     log = rewrite(dashcam_log, tmp_path / "n.mcap", lambda f: dataclasses.replace(f, odom=None))
     r = _recall(log, tmp_path / "noodom", None)
     assert r["smoothed"] >= max(r["per_frame"], r["gps"]) - 1, r
+
+
+def test_a_pinhole_log_warns_of_a_checkpoint_with_an_uncalibrated_temperature(
+    dashcam_log: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """On pinhole frames the relocalization's thresholds scale by the panoramas'
+    temperature over the pinhole one: a checkpoint whose info lacks either calibration is
+    named once, with what is missing; the shipped pinhole checkpoint (both calibrated)
+    says nothing."""
+    from rho_track.pipeline.localize import calibration_warning
+
+    model, h = load_checkpoint(shipped_checkpoint("pinhole"))
+    info = {k: v for k, v in h["info"].items() if k != "calibration"}
+    assert calibration_warning(h["info"]) is None
+    said = calibration_warning(info)
+    assert said is not None and "panoramas is not" in said and "pinhole frames" not in said
+    none = calibration_warning({})
+    assert none is not None and "panoramas and pinhole frames" in none
+    half = save_checkpoint(tmp_path / "half.safetensors", model, h["temperature"], info,
+                           temperature_pinhole=h["temperature_pinhole"])  # fmt: skip
+    cfg = LocalizeConfig(filter="none", smooth="none")
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        localize(dashcam_log, "south_tyrol_small", tmp_path / "half.mcap", cfg, half)
+    named = [m for m in caplog.messages if "not calibrated" in m]
+    assert len(named) == 1 and str(dashcam_log) in named[0] and "half.safetensors" in named[0]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="rho_track"):
+        localize(dashcam_log, "south_tyrol_small", tmp_path / "own.mcap", cfg, None)
+    assert not [m for m in caplog.messages if "not calibrated" in m]

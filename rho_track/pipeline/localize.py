@@ -211,7 +211,7 @@ class _Model:
     temperature: float
     tracking: SequentialConfig
     camera_heights_m: tuple[float, float] | None = None  # of its training data, if recorded
-    info: dict[str, Any] = dataclasses.field(default_factory=dict)  # the checkpoint's
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)  # its calibrations, ...
 
 
 class Localizer:

@@ -23,7 +23,13 @@ from rho_track._logger import logger
 from rho_track._progress import progress_bar
 from rho_track.errors import ConfigError
 from rho_track.learn.evaluate import predict
-from rho_track.model.checkpoint import load_checkpoint, save_checkpoint, shipped_checkpoint
+from rho_track.model.checkpoint import (
+    CALIBRATION_KEYS,
+    load_checkpoint,
+    save_checkpoint,
+    shipped_checkpoint,
+    uncalibrated,
+)
 from rho_track.model.pof import log_softmax_volume
 from rho_track.model.rho import sample_volume
 
@@ -122,8 +128,9 @@ def calibrate(
     target = Path(out) if out is not None else Path(checkpoint) if checkpoint else None
     if target is None:
         raise ConfigError("calibrating the shipped checkpoint needs an explicit --out path")
+    info[CALIBRATION_KEYS[camera]] = report
     if camera == "pinhole":
-        if "calibration" not in info:
+        if "panorama" in uncalibrated(info):
             logger.warning(
                 "%s: its panoramas' temperature is not calibrated (%.3g); pinhole logs "
                 "scale their relocalization thresholds by it over the pinhole one: "
@@ -131,10 +138,8 @@ def calibrate(
                 checkpoint or shipped, blob["temperature"],
             )  # fmt: skip
         report["hfovs"] = list(hfovs)
-        info["calibration_pinhole"] = report
         save_checkpoint(target, model, blob["temperature"], info, temperature_pinhole=t)
     else:
-        info["calibration"] = report
         save_checkpoint(target, model, t, info, blob.get("temperature_pinhole"))
     report["checkpoint"] = str(target)
     return report

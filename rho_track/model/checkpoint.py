@@ -43,6 +43,8 @@ OLD_FORMAT = "rho-track-checkpoint/1"
 # 17), pinhole logs the model trained on pinhole views alone (tiny_v9 epoch 25, 32 m BEV;
 # docs/MODEL_CARD.md)
 SHIPPED = {"equirectangular": "rho_tiny.safetensors", "pinhole": "rho_tiny_pinhole.safetensors"}
+# the info entry ``calibrate`` writes per camera (its ``--camera``)
+CALIBRATION_KEYS = {"panorama": "calibration", "pinhole": "calibration_pinhole"}
 _ZIP = b"PK\x03\x04"  # torch.save's zip container (format 1)
 _PICKLE = b"\x80"  # a bare pickle's protocol opcode (torch.save with the legacy format)
 
@@ -201,6 +203,12 @@ def convert_checkpoint(old: str | os.PathLike[str], new: str | os.PathLike[str])
 _DESCRIBED = ("name", "architecture", "fusion", "encoder", "num_views", "pinhole_hfov_deg",
               "view_width", "view_height", "depth_max_m", "tile_half_size_m",
               "num_rotations_eval", "image_norm")  # fmt: skip
+
+
+def uncalibrated(info: dict[str, Any]) -> list[str]:
+    """The cameras of ``CALIBRATION_KEYS`` whose temperature a checkpoint's info records
+    no calibration of."""
+    return [camera for camera, key in CALIBRATION_KEYS.items() if not info.get(key)]
 
 
 def describe(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -56,7 +56,7 @@ from filters.trackers import Tracker
 from rho_track._logger import logger
 from rho_track._version import __version__
 from rho_track.errors import ConfigError, RhoTrackError
-from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint
+from rho_track.model.checkpoint import load_checkpoint, shipped_checkpoint, uncalibrated
 from rho_track.osm.map import OsmMap, load_map
 from rho_track.pipeline.global_search import (
     FineCheck,
@@ -191,12 +191,12 @@ def calibration_warning(info: dict[str, Any]) -> str | None:
     over the pinhole one (``VolumeMatcher.evidence_scale``; with the panoramas' left at 1.0
     the benchmark's kidnappings relocalized 10-20 frames late; bench/README.md, "The
     pinhole checkpoint: tiny_v9 epoch 25")."""
-    need = {"calibration": "panoramas", "calibration_pinhole": "pinhole frames"}
-    missing = [what for key, what in need.items() if not info.get(key)]
+    missing = uncalibrated(info)
     if not missing:
         return None
+    cams = " and ".join({"panorama": "panoramas", "pinhole": "pinhole frames"}[c] for c in missing)
     return (
-        f"the checkpoint's temperature for {' and '.join(missing)} is not calibrated: the "
+        f"the checkpoint's temperature for {cams} is not calibrated: the "
         "filter and the relocalization weigh its volumes as if it were (rho-track "
         "calibrate --variations all, then --camera pinhole)"
     )
@@ -211,7 +211,7 @@ class _Model:
     temperature: float
     tracking: SequentialConfig
     camera_heights_m: tuple[float, float] | None = None  # of its training data, if recorded
-    info: dict[str, Any] = dataclasses.field(default_factory=dict)  # its calibrations, ...
+    uncalibrated: str | None = None  # on pinhole logs, ``calibration_warning``
 
 
 class Localizer:
@@ -255,9 +255,8 @@ class Localizer:
                 tc = dataclasses.replace(
                     tc, tiles=dataclasses.replace(tc.tiles, per_frame_half_size_m=half)
                 )
-            info = blob.get("info")
             self._models[path] = _Model(path, matcher, temperature, tc, _trained_heights(blob),
-                                        info if isinstance(info, dict) else {})  # fmt: skip
+                                        calibration_warning(blob.get("info") or {}))  # fmt: skip
         return self._models[path]
 
     def map_for(self, meta: SequenceMeta) -> OsmMap:
@@ -354,10 +353,8 @@ class Localizer:
         unlike = height_warning(reader.meta.camera_height_m, m.camera_heights_m)
         if unlike:
             logger.warning("%s: %s (%s)", log, unlike, m.checkpoint.name)
-        pinhole = reader.meta.camera_model == "pinhole"
-        uncalibrated = calibration_warning(m.info) if pinhole else None
-        if uncalibrated:
-            logger.warning("%s: %s (%s)", log, uncalibrated, m.checkpoint.name)
+        if m.uncalibrated and reader.meta.camera_model == "pinhole":
+            logger.warning("%s: %s (%s)", log, m.uncalibrated, m.checkpoint.name)
         c = self.config
         tracker = spawn = None
         if c.filter != "none":

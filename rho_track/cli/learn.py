@@ -25,6 +25,7 @@ def _train(args: argparse.Namespace) -> int:
         variations=args.variations,
         batch_size=args.batch_size,
         lr=args.lr,
+        lr_schedule=args.lr_schedule,
         max_epochs=args.max_epochs,
         max_time_min=args.max_time_min,
         max_steps=args.max_steps,
@@ -105,6 +106,9 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--variations", default=d("variations"), help="clean, all, or a comma list")
     sp.add_argument("--batch-size", type=COUNT, default=d("batch_size"))
     sp.add_argument("--lr", type=float, default=d("lr"))
+    sp.add_argument("--lr-schedule", choices=("plateau", "cosine"), default=d("lr_schedule"),
+                    help="plateau: halve after an epoch without progress; cosine: anneal to "
+                    "lr/100 over --max-epochs")  # fmt: skip
     sp.add_argument("--max-epochs", type=COUNT, default=d("max_epochs"))
     sp.add_argument("--max-time-min", type=float, default=d("max_time_min"),
                     help="stop after this many minutes")  # fmt: skip

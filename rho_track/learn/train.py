@@ -53,6 +53,8 @@ from rho_track.model.configs import (
 from rho_track.model.rho import RhoModel, readout
 from sequences import variations
 
+LR_SCHEDULES = ("plateau", "cosine")
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -63,6 +65,9 @@ class TrainConfig:
     variations: str = "all"  # clean | all (the dataset's) | a comma-separated list
     batch_size: int = 4
     lr: float = 1e-3
+    # plateau: halve the rate after an epoch without a lower val/loss; cosine: anneal it
+    # from lr to lr / 100 over max_epochs (a warm restart of a converged run)
+    lr_schedule: str = "plateau"
     max_epochs: int = 30
     max_time_min: float | None = None
     max_steps: int = -1
@@ -90,8 +95,10 @@ class TrainConfig:
             positive=("lr", "max_time_min"),
             non_negative=("patience", "max_offset_m", "seed", "val_seed", "num_workers"),
             at_least={"batch_size": 1, "val_frames": 1, "threads": 1, "limit_train_batches": 1},
-            one_of={"preset": PRESETS},
+            one_of={"preset": PRESETS, "lr_schedule": LR_SCHEDULES},
         )
+        if self.lr_schedule == "cosine" and self.max_epochs == -1:
+            raise ConfigError("TrainConfig.lr_schedule 'cosine' needs max_epochs (its length)")
         for name in ("max_epochs", "max_steps"):  # Lightning's -1: no limit
             v = getattr(self, name)
             if v != -1 and not v >= 1:
@@ -141,11 +148,15 @@ class RhoLightning(L.LightningModule):
         model_config: dict[str, Any],
         lr: float = 1e-3,
         camera_heights_m: list[float] | None = None,  # of the training data, for the export
+        lr_schedule: str = "plateau",
+        schedule_epochs: int | None = None,  # cosine: the epochs it anneals over
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.model = RhoModel(config_from_dict(model_config))
         self.lr = lr
+        self.lr_schedule = lr_schedule
+        self.schedule_epochs = schedule_epochs
         self._val: list[tuple[np.ndarray, np.ndarray]] = []
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
@@ -182,6 +193,13 @@ class RhoLightning(L.LightningModule):
 
     def configure_optimizers(self) -> Any:
         opt = torch.optim.Adam(self.parameters(), lr=self.lr)
+        if self.lr_schedule == "cosine":
+            if not self.schedule_epochs:
+                raise ConfigError("the cosine schedule needs its number of epochs")
+            cos = torch.optim.lr_scheduler.CosineAnnealingLR(
+                opt, T_max=self.schedule_epochs, eta_min=self.lr / 100.0
+            )
+            return {"optimizer": opt, "lr_scheduler": {"scheduler": cos, "interval": "epoch"}}
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=1)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "monitor": "val/loss"}}
 
@@ -311,7 +329,10 @@ def train(cfg: TrainConfig) -> Path:
             ) from None
     train_loader, val_loader = make_loaders(cfg, mcfg)  # checks the dataset first
     out = writable_folder(cfg.out)
-    module = RhoLightning(config_to_dict(mcfg), cfg.lr, camera_heights(cfg.dataset))
+    module = RhoLightning(
+        config_to_dict(mcfg), cfg.lr, camera_heights(cfg.dataset), cfg.lr_schedule,
+        cfg.max_epochs if cfg.lr_schedule == "cosine" else None,
+    )  # fmt: skip
     if init is not None:
         module.model.load_state_dict(init.state_dict())
         # the warm start's own validation (its own config) on the same frames: the number
@@ -381,6 +402,14 @@ def _resumed_config(last: Path, cfg: TrainConfig) -> ModelConfig:
         for f in dataclasses.fields(saved)
         if getattr(asked, f.name) != getattr(saved, f.name)
     ]
+    hp = blob["hyper_parameters"]
+    schedule = (hp.get("lr_schedule", "plateau"), hp.get("schedule_epochs"))
+    if schedule != (cfg.lr_schedule, cfg.max_epochs if cfg.lr_schedule == "cosine" else None):
+        raise ConfigError(
+            f"--resume continues {last} on its learning-rate schedule ({schedule[0]}"
+            + (f" over {schedule[1]} epochs" if schedule[1] else "")
+            + "): give the same --lr-schedule and --max-epochs"
+        )
     if changed:
         raise ConfigError(
             f"--resume continues {last} with the model config it was trained with; "

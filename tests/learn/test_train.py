@@ -285,3 +285,49 @@ def test_export_of_a_run_folder_names_its_dataset_and_keeps_its_weights(tmp_path
     model, _ = load_checkpoint(path)
     for k, v in module.model.state_dict().items():
         torch.testing.assert_close(model.state_dict()[k], v)
+
+
+def test_cosine_schedule_anneals_from_lr_to_a_hundredth_over_its_epochs() -> None:
+    """``--lr-schedule cosine``: lr_k = lr/100 + (lr - lr/100) (1 + cos(pi k / n)) / 2,
+    stepped once per epoch, so a warm restart of a converged run ends at lr / 100."""
+    module = RhoLightning(
+        config_to_dict(make_config("tiny", SMALL)), lr=1e-3, lr_schedule="cosine",
+        schedule_epochs=4,
+    )  # fmt: skip
+    conf = module.configure_optimizers()
+    opt, sched = conf["optimizer"], conf["lr_scheduler"]["scheduler"]
+    assert conf["lr_scheduler"]["interval"] == "epoch"
+    seen = []
+    for _ in range(4):
+        seen.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    seen.append(opt.param_groups[0]["lr"])
+    lo = 1e-5
+    want = [lo + (1e-3 - lo) * (1 + math.cos(math.pi * k / 4)) / 2 for k in range(5)]
+    assert seen == pytest.approx(want, rel=1e-9)
+    assert seen[2] == pytest.approx(5.05e-4) and seen[4] == pytest.approx(1e-5)
+
+
+def test_cosine_schedule_needs_its_length_and_a_resume_keeps_the_schedule(tmp_path) -> None:
+    from rho_track.errors import ConfigError
+    from rho_track.learn.train import TrainConfig, _resumed_config
+
+    with pytest.raises(ConfigError, match="needs max_epochs"):
+        TrainConfig(dataset="d", lr_schedule="cosine", max_epochs=-1)
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        TrainConfig(dataset="d", lr_schedule="step")
+    cfg = make_config("tiny", SMALL)
+    last = tmp_path / "last.ckpt"
+    hp = {"model_config": config_to_dict(cfg), "lr": 1e-4, "lr_schedule": "cosine",
+          "schedule_epochs": 12}  # fmt: skip
+    torch.save({"hyper_parameters": hp}, last)
+    same = TrainConfig(dataset="d", lr_schedule="cosine", max_epochs=12)
+    assert _resumed_config(last, same) == cfg
+    for other in (TrainConfig(dataset="d"), TrainConfig(dataset="d", lr_schedule="cosine",
+                                                        max_epochs=20)):  # fmt: skip
+        with pytest.raises(ConfigError, match="cosine over 12 epochs"):
+            _resumed_config(last, other)
+    # a run saved before the option: plateau
+    torch.save({"hyper_parameters": {"model_config": config_to_dict(cfg), "lr": 1e-3}}, last)
+    assert _resumed_config(last, TrainConfig(dataset="d")) == cfg

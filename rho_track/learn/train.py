@@ -1,8 +1,11 @@
 """Training (``rho-track train``) with PyTorch Lightning.
 
 Loss: NLL of the ground-truth pose in the fused volume (trilinear, circular in yaw).
-Adam + ReduceLROnPlateau on the validation loss, early stopping on it, best and last
-checkpoints, resume, a progress bar and a CSV log of losses and recalls. Device-agnostic:
+Adam + ReduceLROnPlateau on the validation loss (or, ``lr_schedule="cosine"``, a cosine
+from ``lr`` to ``lr / 100`` over ``max_epochs``: the warm restart of a run whose plateau
+schedule has halved its rate away on the validation's noise), early stopping on it, best
+and last checkpoints, resume (on the run's own schedule), a progress bar and a CSV log of
+losses and recalls. Device-agnostic:
 ``accelerator="auto"`` picks CUDA when available; several GPUs or nodes go through
 Lightning's DDP strategy (``--devices N --strategy ddp``, or torchrun).
 

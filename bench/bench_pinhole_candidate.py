@@ -14,14 +14,17 @@ max(per_frame, raw GPS) - 1, smoothed >= filtered - 1).
     .venv/bin/python -m bench.bench_pinhole_candidate CANDIDATE.safetensors --out runs/cand \\
         [--workers 2] [--baseline bench/results/faults_pinhole_tiny_v9e25] [--keep]
 
-Writes ``<out>/P1.json`` ... (bench_faults' result files; a job whose file holds all its
-cases is not run again, so an interrupted run resumes), ``<out>/against_baseline.txt``
-and ``<out>/comparison.json``. About 30 min on two cores with ``--workers 2``.
+Writes ``<out>/candidate.json`` (the candidate file's SHA-256: an out folder holds one
+candidate's runs, and another candidate is refused there), ``<out>/P1.json`` ...
+(bench_faults' result files; a job whose file holds all its cases is not run again, so an
+interrupted run resumes), ``<out>/against_baseline.txt`` and ``<out>/comparison.json``.
+About 30 min on two cores with ``--workers 2``.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import subprocess
 import sys
@@ -68,6 +71,29 @@ def check_candidate(path: Path) -> None:
         )
 
 
+def claim(out: Path, checkpoint: Path) -> None:
+    """Bind ``out`` to the candidate file (its SHA-256 in ``candidate.json``); a folder
+    bound to another file, or holding results without a binding, is refused."""
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    marker = out / "candidate.json"
+    if marker.exists():
+        try:
+            bound = json.loads(marker.read_text()).get("file_sha256")
+        except (ValueError, AttributeError):
+            bound = None
+        if bound != digest:
+            raise RhoTrackError(
+                f"{out} holds the runs of another candidate ({marker}); give another --out"
+            )
+        return
+    if any((out / f"{n}.json").exists() for n in JOBS):
+        raise RhoTrackError(f"{out} holds results of an unknown checkpoint; give another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(
+        marker, json.dumps({"checkpoint": str(checkpoint), "file_sha256": digest}) + "\n"
+    )
+
+
 def job_cases(name: str) -> list[str]:
     return JOBS[name][JOBS[name].index("--cases") + 1].split(",")
 
@@ -82,12 +108,15 @@ def done(result: Path, name: str) -> bool:
     return all(c in cases for c in job_cases(name))
 
 
+def job_command(name: str, checkpoint: Path, out: Path, keep: bool) -> list[str]:
+    """bench_faults' arguments for job ``name`` (after ``python -m bench.bench_faults``)."""
+    args = ["--camera", "pinhole", *JOBS[name], "--checkpoint", str(checkpoint),
+            "--set", "threads=1", "--out", str(out / f"{name}.json")]  # fmt: skip
+    return args + (["--keep", str(out / name)] if keep else [])
+
+
 def run_job(name: str, checkpoint: Path, out: Path, keep: bool) -> tuple[str, int, float]:
-    cmd = [sys.executable, "-m", "bench.bench_faults", "--camera", "pinhole", *JOBS[name],
-           "--checkpoint", str(checkpoint), "--set", "threads=1", "--out",
-           str(out / f"{name}.json")]  # fmt: skip
-    if keep:
-        cmd += ["--keep", str(out / name)]
+    cmd = [sys.executable, "-m", "bench.bench_faults", *job_command(name, checkpoint, out, keep)]
     t0 = time.monotonic()
     with open(out / f"{name}.log", "w") as log:
         rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False).returncode
@@ -154,6 +183,16 @@ def text(cmp: dict[str, Any], baseline: str, candidate: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _check_result(p: Path, r: Any) -> None:
+    """RhoTrackError unless ``r`` has the fields ``compare`` reads."""
+    try:
+        for case in r["cases"].values():
+            _ = [float(case[t][k]) for t in ("per_frame", "filtered", "smoothed", "gps")
+                 for k in ("PR@5m", "PR@1m")] + [int(case["filtered"]["ttl"])]  # fmt: skip
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise RhoTrackError(f"{p}: not a bench_faults result (no {e})") from None
+
+
 def _load(folder: Path) -> dict[str, dict[str, Any]]:
     out = {}
     for name in JOBS:
@@ -163,6 +202,7 @@ def _load(folder: Path) -> dict[str, dict[str, Any]]:
                 out[name] = json.loads(p.read_text())
             except ValueError as e:
                 raise RhoTrackError(f"{p}: not a bench_faults result ({e})") from None
+            _check_result(p, out[name])
     return out
 
 
@@ -186,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         baseline = _load(a.baseline)
         if not baseline:
             raise RhoTrackError(f"{a.baseline}: no P1.json ... P7.json to compare with")
-        a.out.mkdir(parents=True, exist_ok=True)
+        claim(a.out, a.checkpoint)
     except (RhoTrackError, OSError) as e:
         print(f"bench_pinhole_candidate: {e}", file=sys.stderr)
         return 2
@@ -204,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
                 failed.append(name)
     try:
         cmp = compare(baseline, _load(a.out))
-    except RhoTrackError as e:
+    except (RhoTrackError, OSError) as e:
         print(f"bench_pinhole_candidate: {e}", file=sys.stderr)
         return 2
     report = text(cmp, str(a.baseline), str(a.checkpoint))

@@ -107,8 +107,9 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--batch-size", type=COUNT, default=d("batch_size"))
     sp.add_argument("--lr", type=float, default=d("lr"))
     sp.add_argument("--lr-schedule", choices=("plateau", "cosine"), default=d("lr_schedule"),
-                    help="plateau: halve after an epoch without progress; cosine: anneal to "
-                    "lr/100 over --max-epochs")  # fmt: skip
+                    help="plateau: halve after an epoch without progress (early stopping "
+                    "after --patience); cosine: anneal toward lr/100 over --max-epochs, "
+                    "no early stopping")  # fmt: skip
     sp.add_argument("--max-epochs", type=COUNT, default=d("max_epochs"))
     sp.add_argument("--max-time-min", type=float, default=d("max_time_min"),
                     help="stop after this many minutes")  # fmt: skip

@@ -1,11 +1,12 @@
 """Training (``rho-track train``) with PyTorch Lightning.
 
 Loss: NLL of the ground-truth pose in the fused volume (trilinear, circular in yaw).
-Adam + ReduceLROnPlateau on the validation loss (or, ``lr_schedule="cosine"``, a cosine
-from ``lr`` to ``lr / 100`` over ``max_epochs``: the warm restart of a run whose plateau
-schedule has halved its rate away on the validation's noise), early stopping on it, best
-and last checkpoints, resume (on the run's own schedule), a progress bar and a CSV log of
-losses and recalls. Device-agnostic:
+Adam + ReduceLROnPlateau on the validation loss with early stopping on it (or,
+``lr_schedule="cosine"``, a cosine from ``lr`` toward ``lr / 100`` over ``max_epochs``,
+epoch ``k`` at ``lr/100 + (lr - lr/100) (1 + cos(pi k / max_epochs)) / 2``, without early
+stopping: the warm restart of a run whose plateau schedule has halved its rate away on
+the validation's noise), best and last checkpoints, resume (on the run's own schedule), a
+progress bar and a CSV log of losses and recalls. Device-agnostic:
 ``accelerator="auto"`` picks CUDA when available; several GPUs or nodes go through
 Lightning's DDP strategy (``--devices N --strategy ddp``, or torchrun).
 
@@ -68,8 +69,9 @@ class TrainConfig:
     variations: str = "all"  # clean | all (the dataset's) | a comma-separated list
     batch_size: int = 4
     lr: float = 1e-3
-    # plateau: halve the rate after an epoch without a lower val/loss; cosine: anneal it
-    # from lr to lr / 100 over max_epochs (a warm restart of a converged run)
+    # plateau: halve the rate after an epoch without a lower val/loss (early stopping after
+    # ``patience``); cosine: anneal it from lr toward lr / 100 over max_epochs, no early
+    # stopping (a warm restart of a converged run)
     lr_schedule: str = "plateau"
     max_epochs: int = 30
     max_time_min: float | None = None
@@ -364,7 +366,11 @@ def train(cfg: TrainConfig) -> Path:
         max_time=timedelta(minutes=cfg.max_time_min) if cfg.max_time_min else None,
         callbacks=[
             ckpt,
-            EarlyStopping("val/loss", patience=cfg.patience, check_on_train_epoch_end=False),
+            *(  # a cosine run's length is its schedule's: stopping early cuts off its tail
+                [EarlyStopping("val/loss", patience=cfg.patience, check_on_train_epoch_end=False)]
+                if cfg.lr_schedule == "plateau"
+                else []
+            ),
             _EpochSeed(),
         ],
         limit_train_batches=cfg.limit_train_batches,
@@ -406,12 +412,15 @@ def _resumed_config(last: Path, cfg: TrainConfig) -> ModelConfig:
         if getattr(asked, f.name) != getattr(saved, f.name)
     ]
     hp = blob["hyper_parameters"]
-    schedule = (hp.get("lr_schedule", "plateau"), hp.get("schedule_epochs"))
-    if schedule != (cfg.lr_schedule, cfg.max_epochs if cfg.lr_schedule == "cosine" else None):
+    schedule = (hp.get("lr_schedule", "plateau"), hp.get("schedule_epochs"), hp.get("lr"))
+    asked_schedule = (
+        cfg.lr_schedule, cfg.max_epochs if cfg.lr_schedule == "cosine" else None, cfg.lr
+    )  # fmt: skip
+    if schedule != asked_schedule:  # Lightning restores the optimizer's and schedule's state
         raise ConfigError(
             f"--resume continues {last} on its learning-rate schedule ({schedule[0]}"
             + (f" over {schedule[1]} epochs" if schedule[1] else "")
-            + "): give the same --lr-schedule and --max-epochs"
+            + f" from lr {schedule[2]:g}): give the same --lr-schedule, --max-epochs and --lr"
         )
     if changed:
         raise ConfigError(

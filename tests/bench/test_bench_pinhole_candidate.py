@@ -91,13 +91,15 @@ def test_an_uncalibrated_candidate_is_refused_with_the_commands(tmp_path, capsys
 
 
 def test_finished_jobs_are_not_run_again_and_the_report_is_written(tmp_path, capsys) -> None:
-    """An out folder holding every job's full result (here: the shipped checkpoint's own
-    records) runs nothing and compares; those records have no run below its inputs."""
+    """An out folder bound to the shipped checkpoint and holding every job's full result
+    (the records of the shipped checkpoint's weights) runs nothing and compares; those
+    records have no run below its inputs."""
     out = tmp_path / "out"
-    out.mkdir()
+    shipped = shipped_checkpoint("pinhole")
+    cand.claim(out, shipped)
     for name in cand.JOBS:
         (out / f"{name}.json").write_bytes((cand.BASELINE / f"{name}.json").read_bytes())
-    rc = cand.main([str(shipped_checkpoint("pinhole")), "--out", str(out)])
+    rc = cand.main([str(shipped), "--out", str(out)])
     assert rc == 0
     assert "7 of 7 jobs done; running none" in capsys.readouterr().err
     c = json.loads((out / "comparison.json").read_text())
@@ -105,3 +107,74 @@ def test_finished_jobs_are_not_run_again_and_the_report_is_written(tmp_path, cap
     assert c["means"]["baseline"] == c["means"]["candidate"]
     assert c["means"]["candidate"]["smoothed@1m"] == pytest.approx(79.2, abs=0.05)
     assert (out / "against_baseline.txt").read_text().endswith("below their inputs: 0 of 46\n")
+
+
+def test_an_out_folder_holds_one_candidate(tmp_path, capsys) -> None:
+    """Runs of one checkpoint are never reported as another's: a folder bound to another
+    file, or holding results nobody bound it to, is refused with one line and exit 2."""
+    out = tmp_path / "out"
+    cand.claim(out, shipped_checkpoint("pinhole"))
+    cand.claim(out, shipped_checkpoint("pinhole"))  # the same file again: fine
+    other = shipped_checkpoint("equirectangular")  # calibrated for both cameras too
+    assert cand.main([str(other), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "holds the runs of another candidate" in err and len(err.strip().splitlines()) == 1
+    loose = tmp_path / "loose"
+    loose.mkdir()
+    (loose / "P1.json").write_text("{}")
+    with pytest.raises(RhoTrackError, match="unknown checkpoint"):
+        cand.claim(loose, other)
+
+
+def test_a_malformed_result_is_one_line_and_exit_2(tmp_path, capsys) -> None:
+    out = tmp_path / "out"
+    shipped = shipped_checkpoint("pinhole")
+    cand.claim(out, shipped)
+    for name in cand.JOBS:
+        (out / f"{name}.json").write_bytes((cand.BASELINE / f"{name}.json").read_bytes())
+    broken = json.loads((out / "P4.json").read_text())
+    del broken["cases"]["clean"]["gps"]
+    (out / "P4.json").write_text(json.dumps(broken))
+    assert cand.main([str(shipped), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("bench_pinhole_candidate: ") and "P4.json" in err[-1]
+
+
+def test_a_failed_job_is_exit_1_and_the_rest_is_still_reported(tmp_path, monkeypatch) -> None:
+    out = tmp_path / "out"
+    shipped = shipped_checkpoint("pinhole")
+    cand.claim(out, shipped)
+    for name in [n for n in cand.JOBS if n != "P7"]:
+        (out / f"{name}.json").write_bytes((cand.BASELINE / f"{name}.json").read_bytes())
+    ran = []
+    monkeypatch.setattr(cand, "run_job", lambda n, *a: ran.append(n) or (n, 1, 0.0))
+    assert cand.main([str(shipped), "--out", str(out)]) == 1
+    assert ran == ["P7"]
+    c = json.loads((out / "comparison.json").read_text())
+    assert c["runs"] == 42  # P7's four cases missing
+
+
+def test_each_job_command_is_one_bench_faults_accepts(tmp_path, monkeypatch) -> None:
+    """bench_faults parses every job's arguments and reaches its run with them."""
+    seen = []
+
+    def run_region(region, frames, sequence, cases, log, save, cfg, checkpoint, camera,
+                   route, height, keep):  # fmt: skip
+        seen.append({"region": region, "sequence": sequence, "cases": cases, "route": route,
+                     "checkpoint": checkpoint, "camera": camera, "keep": keep,
+                     "threads": cfg.threads})  # fmt: skip
+        raise RhoTrackError("stop here")
+
+    monkeypatch.setattr(bench_faults, "run_region", run_region)
+    for name in cand.JOBS:
+        args = cand.job_command(name, tmp_path / "c.safetensors", tmp_path, keep=True)
+        assert bench_faults.main(args) == 2
+    assert len(seen) == len(cand.JOBS)
+    assert all(s["checkpoint"] == tmp_path / "c.safetensors" for s in seen)
+    assert all(s["camera"] == "pinhole" and s["threads"] == 1 for s in seen)
+    assert [s["cases"] for s in seen] == [cand.job_cases(n) for n in cand.JOBS]
+    assert [(s["region"], s["sequence"], s["route"]) for s in seen[2:4]] == [
+        ("helsinki", 100, "feature_poor"),
+        ("helsinki", 103, "any"),
+    ]
+    assert seen[-1]["keep"] == tmp_path / "P7"

@@ -322,12 +322,49 @@ def test_cosine_schedule_needs_its_length_and_a_resume_keeps_the_schedule(tmp_pa
     hp = {"model_config": config_to_dict(cfg), "lr": 1e-4, "lr_schedule": "cosine",
           "schedule_epochs": 12}  # fmt: skip
     torch.save({"hyper_parameters": hp}, last)
-    same = TrainConfig(dataset="d", lr_schedule="cosine", max_epochs=12)
+    same = TrainConfig(dataset="d", lr_schedule="cosine", max_epochs=12, lr=1e-4)
     assert _resumed_config(last, same) == cfg
-    for other in (TrainConfig(dataset="d"), TrainConfig(dataset="d", lr_schedule="cosine",
-                                                        max_epochs=20)):  # fmt: skip
-        with pytest.raises(ConfigError, match="cosine over 12 epochs"):
+    others = (
+        TrainConfig(dataset="d", lr=1e-4),  # plateau
+        TrainConfig(dataset="d", lr_schedule="cosine", max_epochs=20, lr=1e-4),
+        TrainConfig(dataset="d", lr_schedule="cosine", max_epochs=12, lr=5e-5),
+    )
+    for other in others:
+        with pytest.raises(ConfigError, match=r"cosine over 12 epochs from lr 0\.0001"):
             _resumed_config(last, other)
     # a run saved before the option: plateau
     torch.save({"hyper_parameters": {"model_config": config_to_dict(cfg), "lr": 1e-3}}, last)
     assert _resumed_config(last, TrainConfig(dataset="d")) == cfg
+
+
+class _LrSeen(Callback):
+    def __init__(self) -> None:
+        self.lrs: list[float] = []
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.lrs.append(trainer.optimizers[0].param_groups[0]["lr"])
+
+
+def test_cosine_run_steps_per_epoch_and_resumes_where_it_stopped(tmp_path) -> None:
+    """Under Lightning: a cosine run of 4 epochs stopped after 2 and resumed from
+    last.ckpt trains its epochs at the formula's rates, as one uninterrupted run would."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    cfg = make_config("tiny", SMALL)
+    data = DataLoader(_Random(cfg, 2), batch_size=2)
+    lo = 1e-5
+    want = [lo + (1e-3 - lo) * (1 + math.cos(math.pi * k / 4)) / 2 for k in range(4)]
+    seen = []
+    for epochs, resume in ((2, None), (4, tmp_path / "last.ckpt")):
+        torch.manual_seed(0)
+        module = RhoLightning(config_to_dict(cfg), lr=1e-3, lr_schedule="cosine",
+                              schedule_epochs=4)  # fmt: skip
+        lrs = _LrSeen()
+        trainer = L.Trainer(
+            max_epochs=epochs, accelerator="cpu", logger=False, enable_progress_bar=False,
+            enable_model_summary=False, num_sanity_val_steps=0,
+            callbacks=[ModelCheckpoint(dirpath=str(tmp_path), save_last=True), lrs],
+        )  # fmt: skip
+        trainer.fit(module, data, data, ckpt_path=str(resume) if resume else None)
+        seen += lrs.lrs
+    assert seen == pytest.approx(want, rel=1e-9)

@@ -18,7 +18,8 @@ Writes ``<out>/candidate.json`` (the candidate file's SHA-256: an out folder hol
 candidate's runs, and another candidate is refused there), ``<out>/P1.json`` ...
 (bench_faults' result files; a job whose file holds all its cases is not run again, so an
 interrupted run resumes), ``<out>/against_baseline.txt`` and ``<out>/comparison.json``.
-About 30 min on two cores with ``--workers 2``.
+The 46 jobs took about 30 min two at a time on two cores (2026-12-25, run by hand before
+this script).
 """
 
 from __future__ import annotations

@@ -18,8 +18,9 @@ Writes ``<out>/candidate.json`` (the candidate file's SHA-256: an out folder hol
 candidate's runs, and another candidate is refused there), ``<out>/P1.json`` ...
 (bench_faults' result files; a job whose file holds all its cases is not run again, so an
 interrupted run resumes), ``<out>/against_baseline.txt`` and ``<out>/comparison.json``.
-The 46 jobs took about 30 min two at a time on two cores (2026-12-25, run by hand before
-this script).
+With the shipped checkpoint as the candidate (2026-12-25, AMD EPYC, 2 cores, the test
+suite running beside it for the first 12 min) it took 19 min and reproduced all 46
+recorded runs to the digit (bench/results/faults_pinhole_shipped_rerun_2026-12-25/).
 """
 
 from __future__ import annotations

@@ -92,6 +92,11 @@ class TrainConfig:
     pinhole_fraction: float = 0.0  # share of batches of pinhole samples (learn.data)
     pinhole_hfov_deg: tuple[float, float] = (60.0, 120.0)  # their FoV range
 
+    @property
+    def schedule_epochs(self) -> int | None:
+        """The epochs a cosine schedule anneals over (None: the plateau schedule)."""
+        return self.max_epochs if self.lr_schedule == "cosine" else None
+
     def __post_init__(self) -> None:
         if not 0.0 <= self.pinhole_fraction <= 1.0:
             raise ConfigError(f"pinhole_fraction must be in [0, 1], got {self.pinhole_fraction}")
@@ -336,7 +341,7 @@ def train(cfg: TrainConfig) -> Path:
     out = writable_folder(cfg.out)
     module = RhoLightning(
         config_to_dict(mcfg), cfg.lr, camera_heights(cfg.dataset), cfg.lr_schedule,
-        cfg.max_epochs if cfg.lr_schedule == "cosine" else None,
+        cfg.schedule_epochs,
     )  # fmt: skip
     if init is not None:
         module.model.load_state_dict(init.state_dict())
@@ -413,10 +418,8 @@ def _resumed_config(last: Path, cfg: TrainConfig) -> ModelConfig:
     ]
     hp = blob["hyper_parameters"]
     schedule = (hp.get("lr_schedule", "plateau"), hp.get("schedule_epochs"), hp.get("lr"))
-    asked_schedule = (
-        cfg.lr_schedule, cfg.max_epochs if cfg.lr_schedule == "cosine" else None, cfg.lr
-    )  # fmt: skip
-    if schedule != asked_schedule:  # Lightning restores the optimizer's and schedule's state
+    # Lightning restores the optimizer's and the schedule's state from last.ckpt
+    if schedule != (cfg.lr_schedule, cfg.schedule_epochs, cfg.lr):
         raise ConfigError(
             f"--resume continues {last} on its learning-rate schedule ({schedule[0]}"
             + (f" over {schedule[1]} epochs" if schedule[1] else "")
